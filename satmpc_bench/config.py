@@ -1,0 +1,232 @@
+"""Experiment configuration: YAML validated once, at the boundary, into frozen models.
+
+Every model forbids unknown keys so that a typo is an error naming the field, never a
+silently ignored setting. Precedence: CLI option > YAML > default (see
+:func:`apply_overrides`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import ConfigError
+from .systems import SYSTEMS
+
+PosInt = Annotated[int, Field(ge=1)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class SystemConfig(_Model):
+    """Which registered system, and parameter overrides of its defaults."""
+
+    name: str = "chen_allgower"
+    params: dict[str, float] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _known(self) -> SystemConfig:
+        if self.name not in SYSTEMS:
+            known = ", ".join(sorted(SYSTEMS))
+            raise ValueError(f"unknown system {self.name!r} (known: {known})")
+        unknown = set(self.params) - set(SYSTEMS[self.name].defaults)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {sorted(unknown)} for {self.name!r}")
+        return self
+
+
+class ConstraintsConfig(_Model):
+    """Box constraints X = [x_min, x_max], U = [u_min, u_max]; 0 must be interior."""
+
+    x_min: list[float]
+    x_max: list[float]
+    u_min: list[float]
+    u_max: list[float]
+
+    @model_validator(mode="after")
+    def _boxes(self) -> ConstraintsConfig:
+        for lo_name, hi_name in (("x_min", "x_max"), ("u_min", "u_max")):
+            lo, hi = getattr(self, lo_name), getattr(self, hi_name)
+            if len(lo) != len(hi):
+                raise ValueError(f"{lo_name} and {hi_name} differ in length")
+            for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+                if not a < b:
+                    raise ValueError(f"{lo_name}[{i}] = {a} is not below {hi_name}[{i}] = {b}")
+                if not a < 0.0 < b:
+                    raise ValueError(
+                        f"0 is not inside [{lo_name}[{i}], {hi_name}[{i}]] = [{a}, {b}]"
+                    )
+        return self
+
+
+def _check_spd(name: str, m: list[list[float]], size: int) -> None:
+    a = np.asarray(m, dtype=float)
+    if a.shape != (size, size):
+        raise ValueError(f"{name} must be {size}x{size}, got shape {a.shape}")
+    if not np.allclose(a, a.T, rtol=0.0, atol=1e-12):
+        raise ValueError(f"{name} is not symmetric")
+    if np.min(np.linalg.eigvalsh(a)) <= 0.0:
+        raise ValueError(f"{name} is not positive definite")
+
+
+class CostConfig(_Model):
+    """Stage cost x'Qx + u'Ru, terminal cost x'Px, terminal set x'Px <= alpha."""
+
+    Q: list[list[float]]
+    R: list[list[float]]
+    P: list[list[float]]
+    alpha: Annotated[float, Field(gt=0.0)]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scalar_r(cls, data: Any) -> Any:
+        # R = 0.1 for a single input is how the paper writes it.
+        if isinstance(data, dict) and isinstance(data.get("R"), int | float):
+            return {**data, "R": [[float(data["R"])]]}
+        return data
+
+
+class SamplingConfig(_Model):
+    """Uniform rejection sampling of feasible initial states in the state box."""
+
+    n_samples: PosInt = 5000
+    seed: Annotated[int, Field(ge=0)] = 20190612
+    max_draws: PosInt = 100_000
+
+
+class DisturbanceConfig(_Model):
+    """Additive disturbance w uniform in [-bound, bound], i.i.d. per step."""
+
+    enabled: bool = True
+    bound: list[Annotated[float, Field(ge=0.0)]]
+    samples: Literal["saturated", "all"] = "saturated"
+
+
+class ClosedLoopConfig(_Model):
+    """Closed-loop simulation settings and the reuse rule."""
+
+    max_steps: PosInt = 200
+    state_tol: Annotated[float, Field(ge=0.0)] = 1e-6
+    reuse_rule: Literal["first", "every"] = "first"
+
+
+class SaturationConfig(_Model):
+    """An input is at a bound when it lies within ``tol`` of it."""
+
+    tol: Annotated[float, Field(gt=0.0)] = 1e-6
+
+
+class SolverConfig(_Model):
+    """The NLP solver (IPOPT), converged tightly so bound activity is unambiguous."""
+
+    name: Literal["ipopt"] = "ipopt"
+    tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    max_iter: PosInt = 200
+
+
+class ParallelConfig(_Model):
+    """joblib settings: jobs (-1 = all cores) and samples per work chunk."""
+
+    jobs: int = 2
+    chunk_size: PosInt = 25
+
+    @model_validator(mode="after")
+    def _jobs(self) -> ParallelConfig:
+        if self.jobs < 1 and self.jobs != -1:
+            raise ValueError(f"jobs must be >= 1 or -1 (all cores), got {self.jobs}")
+        return self
+
+
+class Experiment(_Model):
+    """One Monte-Carlo experiment: system, OCP, sampling, disturbances, execution."""
+
+    name: str
+    system: SystemConfig = Field(default_factory=SystemConfig)
+    constraints: ConstraintsConfig
+    cost: CostConfig
+    horizon: PosInt
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    disturbance: DisturbanceConfig
+    closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
+    saturation: SaturationConfig = Field(default_factory=SaturationConfig)
+    solver: SolverConfig = Field(default_factory=SolverConfig)
+    parallel: ParallelConfig = Field(default_factory=ParallelConfig)
+
+    @model_validator(mode="after")
+    def _dimensions(self) -> Experiment:
+        sys = SYSTEMS[self.system.name]
+        n, m = sys.n_states, sys.n_inputs
+        c = self.constraints
+        if len(c.x_min) != n:
+            raise ValueError(f"constraints.x_min has {len(c.x_min)} entries, system has {n}")
+        if len(c.u_min) != m:
+            raise ValueError(f"constraints.u_min has {len(c.u_min)} entries, system has {m}")
+        _check_spd("cost.Q", self.cost.Q, n)
+        _check_spd("cost.R", self.cost.R, m)
+        _check_spd("cost.P", self.cost.P, n)
+        if len(self.disturbance.bound) != n:
+            raise ValueError(
+                f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"
+            )
+        return self
+
+
+def _format_error(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    msg = first["msg"].removeprefix("Value error, ")
+    more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{path}: {loc}: {msg}{more}"
+
+
+def parse_config(data: Any, source: Path) -> Experiment:
+    """Validate already-parsed YAML data; ``source`` only names the file in errors."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: (top level): expected a mapping, got {type(data).__name__}")
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(source, err)) from None
+
+
+def load_config(path: Path) -> Experiment:
+    """Read and validate a YAML experiment (``yaml.safe_load`` only: nothing is executed)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read: {err}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{path}: malformed YAML: {where}{problem}") from None
+    return parse_config(data, path)
+
+
+def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
+    """Return a copy with CLI overrides applied (``None`` means "not given")."""
+    sampling: dict[str, Any] = {}
+    parallel: dict[str, Any] = {}
+    if overrides.get("samples") is not None:
+        sampling["n_samples"] = overrides["samples"]
+    if overrides.get("seed") is not None:
+        sampling["seed"] = overrides["seed"]
+    if overrides.get("jobs") is not None:
+        parallel["jobs"] = overrides["jobs"]
+    data = exp.model_dump()
+    data["sampling"].update(sampling)
+    data["parallel"].update(parallel)
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(Path("command line"), err)) from None

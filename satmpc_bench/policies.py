@@ -1,0 +1,68 @@
+"""Saturation analysis and the classic / reuse decision (the paper's Algorithm 1).
+
+Pure functions on arrays, so Algorithm 1 can be tested on hand-made input sequences.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoundLabel = Literal["lower", "upper", "mixed", "none"]
+Controller = Literal["classic", "reuse"]
+CONTROLLERS: tuple[Controller, ...] = ("classic", "reuse")
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Where u(0) sits and how many leading predicted inputs stay at that bound.
+
+    ``run`` counts u(0) itself: run = 5 means u(0..4) are at the bound, so Algorithm 1
+    applies those five inputs after one NLP and solves again at step 5.
+    """
+
+    bound: BoundLabel
+    run: int
+
+
+def saturation(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) -> Saturation:
+    """Classify a predicted input sequence ``u`` of shape (N, m).
+
+    An input is at a bound when within ``tol`` of it: IPOPT, an interior-point method,
+    returns active bounds ~1e-8 inside (or outside) them, so exact equality misses most.
+    With several inputs (the paper's extension) every input must be saturated at step 0;
+    each keeps its own bound, and the run is the shortest of the per-input runs.
+    """
+    if u.ndim != 2 or u.shape[0] == 0:
+        raise ValueError(f"expected inputs of shape (N, m), got {u.shape}")
+    at_lo = np.abs(u - u_min) <= tol
+    at_hi = np.abs(u - u_max) <= tol
+    first_lo, first_hi = at_lo[0], at_hi[0]
+    if not np.all(first_lo | first_hi):
+        return Saturation("none", 0)
+    # An input within tol of both bounds is impossible for a valid box (u_min < 0 < u_max)
+    # unless tol is absurd; prefer the lower bound then, deterministically.
+    same = np.where(first_lo, at_lo, at_hi)  # (N, m): still at the bound u(0) hit
+    runs = [int(np.argmin(col)) if not np.all(col) else len(col) for col in same.T]
+    if np.all(first_lo):
+        label: BoundLabel = "lower"
+    elif np.all(first_hi & ~first_lo):
+        label = "upper"
+    else:
+        label = "mixed"
+    return Saturation(label, min(runs))
+
+
+def reused_inputs(
+    u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float
+) -> FloatArray:
+    """The inputs u(1..k) Algorithm 1 applies without solving after an NLP gave ``u``.
+
+    Empty (shape (0, m)) when u(0) is not saturated or u(1) already left the bound.
+    """
+    sat = saturation(u, u_min, u_max, tol)
+    return u[1 : max(sat.run, 1)]

@@ -1,0 +1,269 @@
+"""Run directories: the only module that reads or writes result files.
+
+A run directory holds ``samples.parquet``, ``trajectories.parquet``, ``steps.parquet``
+and ``manifest.json``. Chunks are written atomically (temporary file, then rename) as
+workers finish them; the final tables are assembled from the chunks and the manifest is
+written last, so a directory without a complete manifest is never mistaken for a run.
+Every Parquet file also carries the run's metadata in its schema, so a file copied out
+of its directory still says what produced it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import ResultsError, UserError
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+CHUNK_DIR = "chunks"
+META_KEY = b"satmpc_bench"
+
+_LIST = pa.list_(pa.float64())
+SCHEMAS: dict[str, pa.Schema] = {
+    "samples": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("status", pa.string()),
+            ("x0", _LIST),
+            ("bound", pa.string()),
+            ("sat_run", pa.int64()),
+            ("n_draws", pa.int64()),
+            ("decide_seconds", pa.float64()),
+            ("u_pred", _LIST),
+            ("first_status", pa.string()),
+            ("first_iterations", pa.int64()),
+            ("first_seconds", pa.float64()),
+        ]
+    ),
+    "trajectories": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("controller", pa.string()),
+            ("scenario", pa.string()),
+            ("status", pa.string()),
+            ("n_nlp", pa.int64()),
+            ("cost", pa.float64()),
+            ("n_steps", pa.int64()),
+            ("detail", pa.string()),
+            ("solve_seconds", pa.float64()),
+            ("iterations", pa.int64()),
+            ("copied", pa.bool_()),
+        ]
+    ),
+    "steps": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("controller", pa.string()),
+            ("scenario", pa.string()),
+            ("k", pa.int64()),
+            ("x", _LIST),
+            ("u", _LIST),
+            ("nlp", pa.bool_()),
+        ]
+    ),
+}
+SORT_KEYS: dict[str, list[str]] = {
+    "samples": ["sample_id"],
+    "trajectories": ["sample_id", "scenario", "controller"],
+    "steps": ["sample_id", "scenario", "controller", "k"],
+}
+TABLES = tuple(SCHEMAS)
+
+
+@dataclass(frozen=True)
+class Run:
+    """A complete run read back from disk."""
+
+    path: Path
+    manifest: dict[str, Any]
+    samples: pd.DataFrame
+    trajectories: pd.DataFrame
+
+    def steps(self) -> pd.DataFrame:
+        """Per-step data, read on demand (it is the largest table)."""
+        return _read_table(self.path, "steps")
+
+
+def versions() -> dict[str, str]:
+    """Versions of the interpreter and of every package that can change a number."""
+    out = {"python": platform.python_version()}
+    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "joblib", "pydantic"):
+        try:
+            out[pkg] = importlib_metadata.version(pkg)
+        except importlib_metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def git_commit() -> str:
+    """The commit of the source tree this package runs from, or 'unknown'."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    commit = out.stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"],
+        cwd=here, capture_output=True, text=True, timeout=5,
+    )  # fmt: skip
+    return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
+    schema = SCHEMAS[name]
+    table = pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
+    if meta is not None:
+        table = table.replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
+    return table
+
+
+def _write_table(path: Path, table: pa.Table) -> None:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+class RunWriter:
+    """Writes one run directory: chunks as they arrive, then the final tables."""
+
+    def __init__(self, path: Path, force: bool = False) -> None:
+        self.path = path
+        if path.exists() and any(path.iterdir()):
+            if not force:
+                raise UserError(
+                    f"{path}: output directory exists and is not empty "
+                    "(use --force to replace it, or choose another --out)"
+                )
+            if not path.is_dir():
+                raise UserError(f"{path}: exists and is not a directory")
+            shutil.rmtree(path)
+        self.chunks = path / CHUNK_DIR
+        self.chunks.mkdir(parents=True, exist_ok=True)
+
+    def write_chunk(self, number: int, frames: dict[str, pd.DataFrame]) -> None:
+        for name in TABLES:
+            table = _to_table(name, frames[name], None)
+            _write_table(self.chunks / f"{name}-{number:06d}.parquet", table)
+
+    def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
+        """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
+        counts: dict[str, int] = {}
+        for name in TABLES:
+            files = sorted(self.chunks.glob(f"{name}-*.parquet"))
+            parts = [pq.read_table(f) for f in files]
+            table = pa.concat_tables(parts) if parts else SCHEMAS[name].empty_table()
+            order = [(k, "ascending") for k in SORT_KEYS[name]]
+            table = table.sort_by(order).replace_schema_metadata(
+                {META_KEY: json.dumps(meta).encode()}
+            )
+            _write_table(self.path / f"{name}.parquet", table)
+            counts[name] = table.num_rows
+        manifest = {**meta, "complete": True, "rows": counts}
+        _atomic_write_bytes(
+            self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode()
+        )
+        shutil.rmtree(self.chunks)
+        return manifest
+
+
+def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
+    """Metadata recorded with every run: enough to re-run it exactly."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "tool": "satmpc-bench",
+        "config": config,
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "command": command,
+        "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+
+
+def _read_table(path: Path, name: str) -> pd.DataFrame:
+    file = path / f"{name}.parquet"
+    if not file.is_file():
+        raise ResultsError(f"{file}: missing (the run directory is incomplete)")
+    try:
+        return pq.read_table(file).to_pandas()
+    except (pa.ArrowInvalid, OSError) as err:
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest of a complete run, or a ResultsError saying what is wrong."""
+    if not path.exists():
+        raise ResultsError(f"{path}: no such run directory")
+    if not path.is_dir():
+        raise ResultsError(f"{path}: not a directory")
+    file = path / MANIFEST
+    if not file.is_file():
+        raise ResultsError(f"{path}: no {MANIFEST}: not a run directory, or the run did not finish")
+    try:
+        manifest = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ResultsError(f"{file}: corrupt manifest: {err}") from None
+    if not isinstance(manifest, dict):
+        raise ResultsError(f"{file}: corrupt manifest: not a JSON object")
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ResultsError(
+            f"{file}: schema_version {version!r} is not supported (this tool reads {SCHEMA_VERSION})"
+        )
+    if manifest.get("complete") is not True:
+        raise ResultsError(f"{file}: the run is not complete")
+    return manifest
+
+
+def read_run(path: Path) -> Run:
+    """Read a complete run directory (samples and trajectories; steps on demand)."""
+    manifest = read_manifest(path)
+    return Run(path, manifest, _read_table(path, "samples"), _read_table(path, "trajectories"))
+
+
+def newest_run(results_dir: Path) -> Path:
+    """The most recently finished run below ``results_dir``."""
+    runs = [m.parent for m in results_dir.glob(f"**/{MANIFEST}")]
+    if not runs:
+        raise ResultsError(f"{results_dir}: no finished run found (give RUN_DIR)")
+    return max(runs, key=lambda p: (p / MANIFEST).stat().st_mtime)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a text artefact (a report) atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write_bytes(path, text.encode())

@@ -1,0 +1,271 @@
+"""The Monte-Carlo study: work list, chunks, joblib workers, progress, streaming results.
+
+Workers receive plain data (the experiment as a dict and a list of sample indices) and
+build their CasADi solvers once per process, in a worker-local cache. Every outcome,
+a failed NLP included, comes back as table rows; nothing a worker computes raises.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from joblib import Parallel, delayed
+from tqdm import tqdm
+
+from .config import Experiment
+from .ocp import IpoptSolver, OCPSolver, Problem, Solution
+from .policies import CONTROLLERS, saturation
+from .sampling import Decision, disturbance_sequence, draw_feasible, sample_rngs
+from .results import RunWriter, new_meta
+from .simulate import Trajectory, closed_loop
+
+Rows = dict[str, list[Any]]
+
+
+@dataclass
+class ChunkResult:
+    """Rows of the three result tables for one chunk of sample indices."""
+
+    samples: pd.DataFrame
+    trajectories: pd.DataFrame
+    steps: pd.DataFrame
+
+
+class Worker:
+    """Everything a worker process builds once: the problem and its solvers."""
+
+    def __init__(self, exp: Experiment) -> None:
+        self.exp = exp
+        self.problem = Problem.from_experiment(exp)
+        self.reference: OCPSolver = IpoptSolver(
+            self.problem, tol=exp.solver.tol, max_iter=exp.solver.max_iter
+        )
+        self.closed_loop_solver: OCPSolver = self.reference
+
+    def decide(self, x0: np.ndarray) -> Decision:
+        """Feasible when the reference NLP solves; its solution is the first NLP."""
+        sol = self.reference.solve(x0)
+        return Decision(sol.success, sol.seconds, sol if sol.success else None)
+
+    def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
+        exp, pb = self.exp, self.problem
+        rng_x, rng_w = sample_rngs(exp.sampling.seed, index)
+        draw = draw_feasible(rng_x, pb.x_min, pb.x_max, self.decide, exp.sampling.max_draws)
+        srow: Rows = {k: [] for k in SAMPLE_COLUMNS}
+        trows: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
+        steps: Rows = {k: [] for k in STEP_COLUMNS}
+        if draw.x0 is None or draw.solution is None:
+            _append(srow, _sample_row(index, "no_feasible_draw", None, None, draw, pb.horizon))
+            return srow, trows, steps
+        first = draw.solution
+        sat = saturation(first.u, pb.u_min, pb.u_max, exp.saturation.tol)
+        _append(srow, _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run))
+        scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
+        d = exp.disturbance
+        if d.enabled and (d.samples == "all" or sat.bound != "none"):
+            w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
+            scenarios.append(("disturbed", w))
+        for scenario, w in scenarios:
+            classic = self._loop(draw.x0, "classic", w, first)
+            # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
+            # bound; otherwise the reuse trajectory is the classic one, row for row.
+            reuse = self._loop(draw.x0, "reuse", w, first) if sat.run >= 2 else classic
+            for ctrl, traj in zip(CONTROLLERS, (classic, reuse), strict=True):
+                _append(trows, _trajectory_row(index, ctrl, scenario, traj, traj is classic and ctrl == "reuse"))
+                _extend(steps, _step_rows(index, ctrl, scenario, traj))
+        return srow, trows, steps
+
+    def _loop(
+        self, x0: np.ndarray, ctrl: str, w: np.ndarray | None, first: Solution
+    ) -> Trajectory:
+        cl = self.exp.closed_loop
+        return closed_loop(
+            self.problem,
+            self.closed_loop_solver,
+            x0,
+            "reuse" if ctrl == "reuse" else "classic",
+            reuse_rule=cl.reuse_rule,
+            sat_tol=self.exp.saturation.tol,
+            max_steps=cl.max_steps,
+            state_tol=cl.state_tol,
+            disturbance=w,
+            first=first,
+        )
+
+
+SAMPLE_COLUMNS = (
+    "sample_id", "status", "x0", "bound", "sat_run", "n_draws", "decide_seconds",
+    "u_pred", "first_status", "first_iterations", "first_seconds",
+)  # fmt: skip
+TRAJECTORY_COLUMNS = (
+    "sample_id", "controller", "scenario", "status", "n_nlp", "cost", "n_steps",
+    "detail", "solve_seconds", "iterations", "copied",
+)  # fmt: skip
+STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
+
+
+def _append(rows: Rows, row: dict[str, Any]) -> None:
+    for k, v in row.items():
+        rows[k].append(v)
+
+
+def _extend(rows: Rows, more: Rows) -> None:
+    for k, v in more.items():
+        rows[k].extend(v)
+
+
+def _sample_row(
+    index: int,
+    status: str,
+    x0: np.ndarray | None,
+    first: Solution | None,
+    draw: Any,
+    horizon: int,
+    bound: str = "none",
+    run: int = 0,
+) -> dict[str, Any]:
+    return {
+        "sample_id": index,
+        "status": status,
+        "x0": None if x0 is None else x0.tolist(),
+        "bound": bound,
+        "sat_run": run,
+        "n_draws": draw.n_draws,
+        "decide_seconds": draw.decide_seconds,
+        "u_pred": None if first is None else first.u.ravel().tolist(),
+        "first_status": None if first is None else first.status,
+        "first_iterations": None if first is None else first.iterations,
+        "first_seconds": None if first is None else first.seconds,
+    }
+
+
+def _trajectory_row(
+    index: int, ctrl: str, scenario: str, t: Trajectory, copied: bool
+) -> dict[str, Any]:
+    return {
+        "sample_id": index,
+        "controller": ctrl,
+        "scenario": scenario,
+        "status": t.status,
+        "n_nlp": t.n_nlp,
+        "cost": t.cost,
+        "n_steps": t.n_steps,
+        "detail": t.detail,
+        "solve_seconds": float(t.solve_seconds.sum()),
+        "iterations": int(t.iterations.sum()),
+        "copied": copied,
+    }
+
+
+def _step_rows(index: int, ctrl: str, scenario: str, t: Trajectory) -> Rows:
+    n = t.n_steps + 1  # the final state gets a row with no input
+    return {
+        "sample_id": [index] * n,
+        "controller": [ctrl] * n,
+        "scenario": [scenario] * n,
+        "k": list(range(n)),
+        "x": t.x.tolist(),
+        "u": t.u.tolist() + [None],
+        "nlp": t.nlp.tolist() + [False],
+    }
+
+
+# A worker-local cache: built on first use inside each worker process, never at import.
+_WORKERS: dict[str, Worker] = {}
+
+
+def _worker_for(exp_data: dict[str, Any]) -> Worker:
+    key = json.dumps(exp_data, sort_keys=True)
+    worker = _WORKERS.get(key)
+    if worker is None:
+        _WORKERS.clear()
+        worker = Worker(Experiment.model_validate(exp_data))
+        _WORKERS[key] = worker
+    return worker
+
+
+def run_chunk(exp_data: dict[str, Any], indices: Sequence[int]) -> ChunkResult:
+    """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
+    worker = _worker_for(exp_data)
+    s: Rows = {k: [] for k in SAMPLE_COLUMNS}
+    t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
+    st: Rows = {k: [] for k in STEP_COLUMNS}
+    for i in indices:
+        a, b, c = worker.run_sample(int(i))
+        _extend(s, a)
+        _extend(t, b)
+        _extend(st, c)
+    return ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st))
+
+
+def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
+    """Consecutive chunks of sample indices 0..n_samples-1."""
+    return [
+        list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)
+    ]
+
+
+def iter_chunks(
+    exp: Experiment,
+    chunks: Sequence[Sequence[int]],
+    progress: bool = True,
+) -> Iterator[tuple[int, ChunkResult]]:
+    """Run chunks on joblib workers and yield (chunk number, result) as they complete."""
+    exp_data = exp.model_dump(mode="json")
+    total = sum(len(c) for c in chunks)
+    bar = tqdm(
+        total=total,
+        unit="sample",
+        file=sys.stderr,
+        disable=not progress,
+        desc=exp.name,
+        smoothing=0.05,
+    )
+    jobs = exp.parallel.jobs
+    tasks = (delayed(_numbered)(n, exp_data, c) for n, c in enumerate(chunks))
+    try:
+        if jobs == 1:
+            results: Iterator[tuple[int, ChunkResult]] = (
+                _numbered(n, exp_data, c) for n, c in enumerate(chunks)
+            )
+        else:
+            results = Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks)
+        for number, result in results:
+            bar.update(len(chunks[number]))
+            yield number, result
+    finally:
+        bar.close()
+
+
+def _numbered(number: int, exp_data: dict[str, Any], indices: Sequence[int]) -> tuple[int, ChunkResult]:
+    return number, run_chunk(exp_data, indices)
+
+
+def run_experiment(
+    exp: Experiment,
+    out: Path,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    command: list[str] | None = None,
+) -> dict[str, Any]:
+    """Run the whole study into the run directory ``out``; returns its manifest."""
+    writer = RunWriter(out, force=force)
+    meta = new_meta(exp.model_dump(mode="json"), command or [])
+    t0 = time.perf_counter()
+    chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
+    for number, result in iter_chunks(exp, chunks, progress=progress):
+        writer.write_chunk(
+            number,
+            {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},
+        )
+    meta["wall_seconds"] = time.perf_counter() - t0
+    return writer.finalize(meta)

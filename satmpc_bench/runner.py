@@ -225,7 +225,7 @@ def iter_chunks(
         total=total,
         unit="sample",
         file=sys.stderr,
-        disable=not progress,
+        disable=None if progress else True,  # None: quiet when stderr is no terminal
         desc=exp.name,
         smoothing=0.05,
     )

@@ -1,0 +1,5 @@
+"""``python -m satmpc_bench``."""
+
+from .cli import main
+
+main()

@@ -1,0 +1,105 @@
+"""Command-line interface: parse, call one library function, map user errors to exit 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import __version__, api
+from .errors import UserError
+from .report import FORMATS
+
+app = typer.Typer(
+    name="satmpc-bench",
+    help="Reproducible Monte-Carlo benchmark of saturation-reuse NMPC.",
+    no_args_is_help=True,
+    add_completion=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def _fail(err: UserError) -> typer.Exit:
+    typer.echo(f"error: {err}", err=True)
+    return typer.Exit(code=2)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"satmpc-bench {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """Reproducible Monte-Carlo benchmark of saturation-reuse NMPC."""
+
+
+@app.command()
+def run(
+    config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/paper.yaml.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default: results/<name>-<time>).")
+    ] = None,
+    samples: Annotated[int | None, typer.Option(help="Override sampling.n_samples.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override sampling.seed.")] = None,
+    jobs: Annotated[int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")] = None,
+    force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Run an experiment: sample feasible states, simulate classic and reuse NMPC.
+
+    Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
+    """
+    try:
+        path = api.run(config, out=out, samples=samples, seed=seed, jobs=jobs, force=force,
+                       progress=not quiet)  # fmt: skip
+        typer.echo(api.report(path, "text"))
+    except UserError as err:
+        raise _fail(err) from None
+    typer.echo(f"results: {path}")
+
+
+@app.command()
+def report(
+    run_dir: Annotated[
+        Path | None, typer.Argument(help="Run directory (default: newest under results/).")
+    ] = None,
+    format: Annotated[str, typer.Option("--format", "-f", help=f"One of {', '.join(FORMATS)}.")] = "text",
+) -> None:
+    """Print the paper's tables for a run, next to the paper's own numbers.
+
+    Example: satmpc-bench report results/paper --format markdown
+    """
+    if format not in FORMATS:
+        typer.echo(f"error: --format: {format!r} is not one of {', '.join(FORMATS)}", err=True)
+        raise typer.Exit(code=2)
+    try:
+        typer.echo(api.report(run_dir, format), nl=False)
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
+def validate(
+    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.")],
+) -> None:
+    """Check a config without running it.
+
+    Example: satmpc-bench validate configs/paper.yaml
+    """
+    try:
+        exp = api.validate(config)
+    except UserError as err:
+        raise _fail(err) from None
+    typer.echo(f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,352 @@
+"""The paper's tables from result DataFrames, next to the paper's own numbers; pure.
+
+Percentages follow the paper's tables: the cost change is
+(mean reuse cost - mean classic cost) / mean classic cost and the NLP saving is
+(mean classic NLPs - mean reuse NLPs) / mean classic NLPs, both over the samples of one
+class whose classic *and* reuse trajectories ended ``ok`` (pairs stay pairs).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import pandas as pd
+
+BOUNDS = ("lower", "upper")
+SCENARIOS = ("nominal", "disturbed")
+TABLE_KEYS = tuple(f"{b}/{s}" for s in SCENARIOS for b in BOUNDS)
+TABLE_TITLES = {
+    "lower/nominal": "Table 2: u(0) at the lower bound, nominal",
+    "upper/nominal": "Table 3: u(0) at the upper bound, nominal",
+    "lower/disturbed": "Table 4: u(0) at the lower bound, disturbed",
+    "upper/disturbed": "Table 5: u(0) at the upper bound, disturbed",
+}
+TABLE_FIELDS = (
+    "n", "n_removed", "cost_classic", "cost_reuse", "cost_change_pct",
+    "nlp_classic", "nlp_reuse", "nlp_saving_pct",
+)  # fmt: skip
+FORMATS = ("text", "markdown", "latex", "csv", "json")
+
+
+def _paper_table(
+    cost: tuple[float, float, float], nlp: tuple[float, float, float], n: int | None
+) -> dict[str, Any]:
+    return {
+        "n": n,
+        "n_removed": 0 if n is not None else None,
+        "cost_classic": cost[0],
+        "cost_reuse": cost[1],
+        "cost_change_pct": cost[2],
+        "nlp_classic": nlp[0],
+        "nlp_reuse": nlp[1],
+        "nlp_saving_pct": nlp[2],
+    }
+
+
+# Dyrska, Mitze, Moennigmann, "Accelerated Nonlinear Model Predictive Control by
+# Exploiting Saturation", Section 4: Table 1 (distribution of u(0)), Tables 2-5 (mean
+# cost and mean number of solved NLPs, classic vs. "here"), and the text's 10.38 %
+# overall saving. Nominal n is Table 1's share of the 5000 samples (12.5 % -> 625,
+# 28.18 % -> 1409; 625 + 1409 = 2034, the disturbed study's size). The paper does not
+# split its 7 removed disturbed trajectories (of 2034) between Tables 4 and 5.
+PAPER: dict[str, Any] = {
+    "distribution": {
+        "lower_pct": 12.5,
+        "upper_pct": 28.18,
+        "other_pct": 59.32,
+        "n_feasible": 5000,
+        "n_draws": None,
+    },
+    "tables": {
+        "lower/nominal": _paper_table((0.377, 0.386, 2.3873), (12.8688, 10.6752, 17.033), 625),
+        "upper/nominal": _paper_table((0.4407, 0.442, 0.295), (12.1001, 8.5578, 29.275), 1409),
+        "lower/disturbed": _paper_table(
+            (0.3799, 0.3892, 2.3895), (13.0516, 10.8806, 16.634), None
+        ),
+        "upper/disturbed": _paper_table(
+            (0.4425, 0.4438, 0.2929), (12.2011, 8.6468, 29.131), None
+        ),
+    },
+    "overall": {"nlp_saving_pct": 10.38, "nlp_saving_total_pct": None},
+    "disturbed_removed": {"removed": 7, "of": 2034},
+}
+
+PAPER_NOTES = (
+    "Paper Table 2's 17.033 % does not follow from its own means "
+    "(12.8688 -> 10.6752 is 17.046 %); Table 4's 2.3895 % neither "
+    "(0.3799 -> 0.3892 is 2.448 %). The other percentages agree with their means.",
+    "nlp_saving_pct is the paper's overall figure: share(lower) x saving(lower) + "
+    "share(upper) x saving(upper) (0.125 x 17.033 + 0.2818 x 29.275 = 10.38). "
+    "nlp_saving_total_pct is NLPs saved / classic NLPs over all feasible samples.",
+)
+
+
+def _pct(a: float, b: float) -> float | None:
+    return None if b == 0 else 100.0 * a / b
+
+
+def distribution(samples: pd.DataFrame) -> dict[str, Any]:
+    """Table 1: where u(0) sits, in percent of the feasible samples."""
+    ok = samples[samples["status"] == "ok"]
+    n = len(ok)
+    lower = int((ok["bound"] == "lower").sum())
+    upper = int((ok["bound"] == "upper").sum())
+    return {
+        "lower_pct": _pct(lower, n),
+        "upper_pct": _pct(upper, n),
+        "other_pct": _pct(n - lower - upper, n),
+        "n_feasible": n,
+        "n_draws": int(samples["n_draws"].sum()),
+    }
+
+
+def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> pd.DataFrame:
+    """One row per sample: classic and reuse status, cost and NLP count side by side."""
+    t = trajectories[trajectories["scenario"] == scenario]
+    if ids is not None:
+        t = t[t["sample_id"].isin(ids)]
+    wide = t.pivot(index="sample_id", columns="controller", values=["status", "cost", "n_nlp"])
+    wide.columns = [f"{a}_{b}" for a, b in wide.columns]
+    for col in ("status_classic", "status_reuse", "cost_classic", "cost_reuse",
+                "n_nlp_classic", "n_nlp_reuse"):  # fmt: skip
+        if col not in wide:
+            wide[col] = pd.Series(dtype=object)
+    wide["ok"] = (wide["status_classic"] == "ok") & (wide["status_reuse"] == "ok")
+    return wide
+
+
+def table(samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenario: str) -> dict[str, Any]:
+    """One of Tables 2-5: mean cost and NLP count for classic vs. reuse, and the changes."""
+    ids = samples.loc[(samples["status"] == "ok") & (samples["bound"] == bound), "sample_id"]
+    w = paired(trajectories, scenario, ids)
+    ok = w[w["ok"]]
+    out: dict[str, Any] = {"n": len(ok), "n_removed": int(len(w) - len(ok))}
+    if len(ok) == 0:
+        return out | {f: None for f in TABLE_FIELDS[2:]}
+    cc, cr = float(ok["cost_classic"].astype(float).mean()), float(ok["cost_reuse"].astype(float).mean())
+    nc, nr = float(ok["n_nlp_classic"].astype(float).mean()), float(ok["n_nlp_reuse"].astype(float).mean())
+    return out | {
+        "cost_classic": cc,
+        "cost_reuse": cr,
+        "cost_change_pct": _pct(cr - cc, cc),
+        "nlp_classic": nc,
+        "nlp_reuse": nr,
+        "nlp_saving_pct": _pct(nc - nr, nc),
+    }
+
+
+def overall(
+    dist: dict[str, Any], tables: dict[str, dict[str, Any]], samples: pd.DataFrame,
+    trajectories: pd.DataFrame,
+) -> dict[str, Any]:
+    """The NLP saving over the whole feasible set, both ways (see PAPER_NOTES)."""
+    weighted: float | None = 0.0
+    for b in BOUNDS:
+        share, saving = dist[f"{b}_pct"], tables[f"{b}/nominal"]["nlp_saving_pct"]
+        if share is None or saving is None:
+            if share:  # a class that exists but has no usable pairs: undefined
+                weighted = None
+                break
+            continue
+        weighted = None if weighted is None else weighted + share / 100.0 * saving
+    ids = samples.loc[samples["status"] == "ok", "sample_id"]
+    w = paired(trajectories, "nominal", ids)
+    ok = w[w["ok"]]
+    total_c = float(ok["n_nlp_classic"].astype(float).sum())
+    total_r = float(ok["n_nlp_reuse"].astype(float).sum())
+    return {"nlp_saving_pct": weighted, "nlp_saving_total_pct": _pct(total_c - total_r, total_c)}
+
+
+def status_counts(samples: pd.DataFrame, trajectories: pd.DataFrame) -> dict[str, Any]:
+    """Every status, counted: trajectories by scenario and controller, samples by status."""
+    t = trajectories.groupby(["scenario", "controller", "status"]).size()
+    traj: dict[str, dict[str, int]] = {}
+    for (sc, ctrl, st), count in t.items():  # type: ignore[misc]
+        traj.setdefault(f"{sc}/{ctrl}", {})[str(st)] = int(count)
+    return {
+        "samples": {str(k): int(v) for k, v in samples["status"].value_counts().items()},
+        "trajectories": traj,
+    }
+
+
+def build_report(
+    samples: pd.DataFrame, trajectories: pd.DataFrame, meta: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The whole report as a JSON-ready dict (the JSON format is a contract)."""
+    dist = distribution(samples)
+    tables = {k: table(samples, trajectories, *k.split("/")) for k in TABLE_KEYS}
+    return {
+        "distribution": dist,
+        "tables": tables,
+        "overall": overall(dist, tables, samples, trajectories),
+        "paper": PAPER,
+        "statuses": status_counts(samples, trajectories),
+        "run": meta or {},
+    }
+
+
+# ---------------------------------------------------------------- rendering
+
+
+@dataclass(frozen=True)
+class Section:
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, tuple[Any, ...]], ...]
+
+
+def _fmt(v: Any, digits: int) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, int):
+        return str(v)
+    return f"{v:.{digits}f}"
+
+
+def sections(rep: dict[str, Any]) -> list[Section]:
+    """The report as titled tables of (label, values), shared by every text format."""
+    d, pd_ = rep["distribution"], rep["paper"]["distribution"]
+    out = [
+        Section(
+            "Table 1: u(0) over the feasible samples (% of feasible samples)",
+            ("ours", "paper"),
+            (
+                ("lower bound %", (_fmt(d["lower_pct"], 2), _fmt(pd_["lower_pct"], 2))),
+                ("upper bound %", (_fmt(d["upper_pct"], 2), _fmt(pd_["upper_pct"], 2))),
+                ("other %", (_fmt(d["other_pct"], 2), _fmt(pd_["other_pct"], 2))),
+                ("feasible samples", (_fmt(d["n_feasible"], 0), _fmt(pd_["n_feasible"], 0))),
+                ("draws", (_fmt(d["n_draws"], 0), _fmt(pd_["n_draws"], 0))),
+            ),
+        )
+    ]
+    for key in TABLE_KEYS:
+        t, p = rep["tables"][key], rep["paper"]["tables"][key]
+        title = f"{TABLE_TITLES[key]} (n = {t['n']}, removed {t['n_removed']})"
+        out.append(
+            Section(
+                title,
+                ("classic", "reuse", "%", "paper classic", "paper reuse", "paper %"),
+                (
+                    (
+                        "cost (change %)",
+                        tuple(_fmt(t[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct"))
+                        + tuple(_fmt(p[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")),
+                    ),
+                    (
+                        "NLPs (saving %)",
+                        tuple(_fmt(t[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct"))
+                        + tuple(_fmt(p[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct")),
+                    ),
+                ),
+            )
+        )
+    o, po = rep["overall"], rep["paper"]["overall"]
+    out.append(
+        Section(
+            "NLP saving over all feasible samples, nominal (%)",
+            ("ours", "paper"),
+            (
+                ("nlp_saving_pct (share-weighted)", (_fmt(o["nlp_saving_pct"], 2), _fmt(po["nlp_saving_pct"], 2))),
+                ("nlp_saving_total_pct (plain ratio)", (_fmt(o["nlp_saving_total_pct"], 2), _fmt(po["nlp_saving_total_pct"], 2))),
+            ),
+        )
+    )
+    rows: list[tuple[str, tuple[Any, ...]]] = []
+    for group, counts in sorted(rep["statuses"]["trajectories"].items()):
+        for st, c in sorted(counts.items()):
+            rows.append((f"{group} {st}", (str(c),)))
+    for st, c in sorted(rep["statuses"]["samples"].items()):
+        rows.append((f"samples {st}", (str(c),)))
+    pr = rep["paper"]["disturbed_removed"]
+    removed = sum(rep["tables"][k]["n_removed"] for k in TABLE_KEYS if k.endswith("disturbed"))
+    size = removed + sum(rep["tables"][k]["n"] for k in TABLE_KEYS if k.endswith("disturbed"))
+    rows.append(("disturbed saturated samples removed", (f"{removed} of {size} (paper: {pr['removed']} of {pr['of']})",)))
+    out.append(Section("Statuses (non-ok trajectories are left out of Tables 2-5)", ("count",), tuple(rows)))
+    return out
+
+
+def _header(rep: dict[str, Any]) -> str:
+    run = rep.get("run") or {}
+    if not run:
+        return "satmpc-bench report"
+    cfg = run.get("config", {})
+    wall = run.get("wall_seconds")
+    wall_s = f", wall {wall:.1f} s" if isinstance(wall, int | float) else ""
+    return (
+        f"satmpc-bench report: {run.get('path', '?')} (config {cfg.get('name', '?')!r}, "
+        f"seed {cfg.get('sampling', {}).get('seed', '?')}{wall_s})"
+    )
+
+
+def render_text(rep: dict[str, Any]) -> str:
+    lines = [_header(rep), ""]
+    for s in sections(rep):
+        width = max(len(r[0]) for r in s.rows)
+        colw = [max(len(c), *(len(str(r[1][i])) for r in s.rows)) for i, c in enumerate(s.columns)]
+        lines.append(s.title)
+        lines.append("  " + " " * width + "  " + "  ".join(c.rjust(w) for c, w in zip(s.columns, colw, strict=True)))
+        for label, vals in s.rows:
+            lines.append("  " + label.ljust(width) + "  " + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True)))
+        lines.append("")
+    lines += [f"Note: {n}" for n in PAPER_NOTES]
+    return "\n".join(lines) + "\n"
+
+
+def render_markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# {_header(rep)}", ""]
+    for s in sections(rep):
+        lines += [f"## {s.title}", "", "| | " + " | ".join(s.columns) + " |",
+                  "|---|" + "---:|" * len(s.columns)]  # fmt: skip
+        lines += [f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows]
+        lines.append("")
+    lines += [f"- {n}" for n in PAPER_NOTES]
+    return "\n".join(lines) + "\n"
+
+
+def _tex(s: str) -> str:
+    return s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+
+
+def render_latex(rep: dict[str, Any]) -> str:
+    lines = [f"% {_header(rep)}"]
+    for s in sections(rep):
+        lines += [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(s.title)}}}",
+                  r"\begin{tabular}{l" + "r" * len(s.columns) + "}", r"\toprule",
+                  " & " + " & ".join(_tex(c) for c in s.columns) + r" \\", r"\midrule"]  # fmt: skip
+        lines += [_tex(label) + " & " + " & ".join(_tex(str(v)) for v in vals) + r" \\" for label, vals in s.rows]
+        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
+    return "\n".join(lines)
+
+
+def render_csv(rep: dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["table", "row", "column", "value"])
+    for s in sections(rep):
+        for label, vals in s.rows:
+            for col, v in zip(s.columns, vals, strict=True):
+                w.writerow([s.title, label, col, v])
+    return buf.getvalue()
+
+
+def render_json(rep: dict[str, Any]) -> str:
+    return json.dumps(rep, indent=2, sort_keys=False) + "\n"
+
+
+RENDERERS = {
+    "text": render_text,
+    "markdown": render_markdown,
+    "latex": render_latex,
+    "csv": render_csv,
+    "json": render_json,
+}
+
+
+def render(rep: dict[str, Any], fmt: str) -> str:
+    """Render the report in one of FORMATS."""
+    return RENDERERS[fmt](rep)

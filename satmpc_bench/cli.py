@@ -48,7 +48,9 @@ def run(
     ] = None,
     samples: Annotated[int | None, typer.Option(help="Override sampling.n_samples.")] = None,
     seed: Annotated[int | None, typer.Option(help="Override sampling.seed.")] = None,
-    jobs: Annotated[int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")] = None,
+    jobs: Annotated[
+        int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")
+    ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -57,8 +59,9 @@ def run(
     Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
     """
     try:
-        path = api.run(config, out=out, samples=samples, seed=seed, jobs=jobs, force=force,
-                       progress=not quiet)  # fmt: skip
+        path = api.run(
+            config, out=out, samples=samples, seed=seed, jobs=jobs, force=force, progress=not quiet
+        )
         typer.echo(api.report(path, "text"))
     except UserError as err:
         raise _fail(err) from None
@@ -70,7 +73,9 @@ def report(
     run_dir: Annotated[
         Path | None, typer.Argument(help="Run directory (default: newest under results/).")
     ] = None,
-    format: Annotated[str, typer.Option("--format", "-f", help=f"One of {', '.join(FORMATS)}.")] = "text",
+    format: Annotated[
+        str, typer.Option("--format", "-f", help=f"One of {', '.join(FORMATS)}.")
+    ] = "text",
 ) -> None:
     """Print the paper's tables for a run, next to the paper's own numbers.
 

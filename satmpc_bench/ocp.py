@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -109,7 +109,9 @@ def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]
     xk = p
     for k in range(N):
         J += ca.bilin(Q, xk, xk) + ca.bilin(R, U[k], U[k])
-        xn = ca.vertcat(*problem.system.dynamics(ca.vertsplit(xk), ca.vertsplit(U[k]), problem.params))
+        xn = ca.vertcat(
+            *problem.system.dynamics(ca.vertsplit(xk), ca.vertsplit(U[k]), problem.params)
+        )
         g.append(X[k] - xn)
         w += [U[k], X[k]]
         xk = X[k]
@@ -155,7 +157,7 @@ class IpoptSolver:
         self.problem = problem
         self.name = "ipopt"
         nlp, self._bounds = build_nlp(problem)
-        opts = {
+        opts: dict[str, Any] = {
             "print_time": False,
             "error_on_fail": False,
             "ipopt": {

@@ -57,9 +57,7 @@ def saturation(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) 
     return Saturation(label, min(runs))
 
 
-def reused_inputs(
-    u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float
-) -> FloatArray:
+def reused_inputs(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) -> FloatArray:
     """The inputs u(1..k) Algorithm 1 applies without solving after an NLP gave ``u``.
 
     Empty (shape (0, m)) when u(0) is not saturated or u(1) already left the bound.

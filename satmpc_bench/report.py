@@ -27,9 +27,15 @@ TABLE_TITLES = {
     "upper/disturbed": "Table 5: u(0) at the upper bound, disturbed",
 }
 TABLE_FIELDS = (
-    "n", "n_removed", "cost_classic", "cost_reuse", "cost_change_pct",
-    "nlp_classic", "nlp_reuse", "nlp_saving_pct",
-)  # fmt: skip
+    "n",
+    "n_removed",
+    "cost_classic",
+    "cost_reuse",
+    "cost_change_pct",
+    "nlp_classic",
+    "nlp_reuse",
+    "nlp_saving_pct",
+)
 FORMATS = ("text", "markdown", "latex", "csv", "json")
 
 
@@ -65,12 +71,8 @@ PAPER: dict[str, Any] = {
     "tables": {
         "lower/nominal": _paper_table((0.377, 0.386, 2.3873), (12.8688, 10.6752, 17.033), 625),
         "upper/nominal": _paper_table((0.4407, 0.442, 0.295), (12.1001, 8.5578, 29.275), 1409),
-        "lower/disturbed": _paper_table(
-            (0.3799, 0.3892, 2.3895), (13.0516, 10.8806, 16.634), None
-        ),
-        "upper/disturbed": _paper_table(
-            (0.4425, 0.4438, 0.2929), (12.2011, 8.6468, 29.131), None
-        ),
+        "lower/disturbed": _paper_table((0.3799, 0.3892, 2.3895), (13.0516, 10.8806, 16.634), None),
+        "upper/disturbed": _paper_table((0.4425, 0.4438, 0.2929), (12.2011, 8.6468, 29.131), None),
     },
     "overall": {"nlp_saving_pct": 10.38, "nlp_saving_total_pct": None},
     "disturbed_removed": {"removed": 7, "of": 2034},
@@ -84,6 +86,11 @@ PAPER_NOTES = (
     "share(upper) x saving(upper) (0.125 x 17.033 + 0.2818 x 29.275 = 10.38). "
     "nlp_saving_total_pct is NLPs saved / classic NLPs over all feasible samples.",
 )
+
+
+def _split(key: str) -> tuple[str, str]:
+    bound, scenario = key.split("/")
+    return bound, scenario
 
 
 def _pct(a: float, b: float) -> float | None:
@@ -111,16 +118,24 @@ def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> 
     if ids is not None:
         t = t[t["sample_id"].isin(ids)]
     wide = t.pivot(index="sample_id", columns="controller", values=["status", "cost", "n_nlp"])
-    wide.columns = [f"{a}_{b}" for a, b in wide.columns]
-    for col in ("status_classic", "status_reuse", "cost_classic", "cost_reuse",
-                "n_nlp_classic", "n_nlp_reuse"):  # fmt: skip
+    wide.columns = [f"{col[0]}_{col[1]}" for col in wide.columns.to_flat_index()]
+    for col in (
+        "status_classic",
+        "status_reuse",
+        "cost_classic",
+        "cost_reuse",
+        "n_nlp_classic",
+        "n_nlp_reuse",
+    ):
         if col not in wide:
             wide[col] = pd.Series(dtype=object)
     wide["ok"] = (wide["status_classic"] == "ok") & (wide["status_reuse"] == "ok")
     return wide
 
 
-def table(samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenario: str) -> dict[str, Any]:
+def table(
+    samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenario: str
+) -> dict[str, Any]:
     """One of Tables 2-5: mean cost and NLP count for classic vs. reuse, and the changes."""
     ids = samples.loc[(samples["status"] == "ok") & (samples["bound"] == bound), "sample_id"]
     w = paired(trajectories, scenario, ids)
@@ -128,8 +143,14 @@ def table(samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenari
     out: dict[str, Any] = {"n": len(ok), "n_removed": int(len(w) - len(ok))}
     if len(ok) == 0:
         return out | {f: None for f in TABLE_FIELDS[2:]}
-    cc, cr = float(ok["cost_classic"].astype(float).mean()), float(ok["cost_reuse"].astype(float).mean())
-    nc, nr = float(ok["n_nlp_classic"].astype(float).mean()), float(ok["n_nlp_reuse"].astype(float).mean())
+    cc, cr = (
+        float(ok["cost_classic"].astype(float).mean()),
+        float(ok["cost_reuse"].astype(float).mean()),
+    )
+    nc, nr = (
+        float(ok["n_nlp_classic"].astype(float).mean()),
+        float(ok["n_nlp_reuse"].astype(float).mean()),
+    )
     return out | {
         "cost_classic": cc,
         "cost_reuse": cr,
@@ -141,7 +162,9 @@ def table(samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenari
 
 
 def overall(
-    dist: dict[str, Any], tables: dict[str, dict[str, Any]], samples: pd.DataFrame,
+    dist: dict[str, Any],
+    tables: dict[str, dict[str, Any]],
+    samples: pd.DataFrame,
     trajectories: pd.DataFrame,
 ) -> dict[str, Any]:
     """The NLP saving over the whole feasible set, both ways (see PAPER_NOTES)."""
@@ -166,8 +189,9 @@ def status_counts(samples: pd.DataFrame, trajectories: pd.DataFrame) -> dict[str
     """Every status, counted: trajectories by scenario and controller, samples by status."""
     t = trajectories.groupby(["scenario", "controller", "status"]).size()
     traj: dict[str, dict[str, int]] = {}
-    for (sc, ctrl, st), count in t.items():  # type: ignore[misc]
-        traj.setdefault(f"{sc}/{ctrl}", {})[str(st)] = int(count)
+    for key, count in zip(t.index.to_flat_index(), t.to_numpy(), strict=True):
+        sc, ctrl, st = (str(part) for part in key)
+        traj.setdefault(f"{sc}/{ctrl}", {})[st] = int(count)
     return {
         "samples": {str(k): int(v) for k, v in samples["status"].value_counts().items()},
         "trajectories": traj,
@@ -179,7 +203,7 @@ def build_report(
 ) -> dict[str, Any]:
     """The whole report as a JSON-ready dict (the JSON format is a contract)."""
     dist = distribution(samples)
-    tables = {k: table(samples, trajectories, *k.split("/")) for k in TABLE_KEYS}
+    tables = {k: table(samples, trajectories, *_split(k)) for k in TABLE_KEYS}
     return {
         "distribution": dist,
         "tables": tables,
@@ -234,13 +258,19 @@ def sections(rep: dict[str, Any]) -> list[Section]:
                 (
                     (
                         "cost (change %)",
-                        tuple(_fmt(t[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct"))
-                        + tuple(_fmt(p[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")),
+                        tuple(
+                            _fmt(t[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")
+                        )
+                        + tuple(
+                            _fmt(p[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")
+                        ),
                     ),
                     (
                         "NLPs (saving %)",
                         tuple(_fmt(t[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct"))
-                        + tuple(_fmt(p[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct")),
+                        + tuple(
+                            _fmt(p[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct")
+                        ),
                     ),
                 ),
             )
@@ -251,8 +281,14 @@ def sections(rep: dict[str, Any]) -> list[Section]:
             "NLP saving over all feasible samples, nominal (%)",
             ("ours", "paper"),
             (
-                ("nlp_saving_pct (share-weighted)", (_fmt(o["nlp_saving_pct"], 2), _fmt(po["nlp_saving_pct"], 2))),
-                ("nlp_saving_total_pct (plain ratio)", (_fmt(o["nlp_saving_total_pct"], 2), _fmt(po["nlp_saving_total_pct"], 2))),
+                (
+                    "nlp_saving_pct (share-weighted)",
+                    (_fmt(o["nlp_saving_pct"], 2), _fmt(po["nlp_saving_pct"], 2)),
+                ),
+                (
+                    "nlp_saving_total_pct (plain ratio)",
+                    (_fmt(o["nlp_saving_total_pct"], 2), _fmt(po["nlp_saving_total_pct"], 2)),
+                ),
             ),
         )
     )
@@ -265,8 +301,17 @@ def sections(rep: dict[str, Any]) -> list[Section]:
     pr = rep["paper"]["disturbed_removed"]
     removed = sum(rep["tables"][k]["n_removed"] for k in TABLE_KEYS if k.endswith("disturbed"))
     size = removed + sum(rep["tables"][k]["n"] for k in TABLE_KEYS if k.endswith("disturbed"))
-    rows.append(("disturbed saturated samples removed", (f"{removed} of {size} (paper: {pr['removed']} of {pr['of']})",)))
-    out.append(Section("Statuses (non-ok trajectories are left out of Tables 2-5)", ("count",), tuple(rows)))
+    rows.append(
+        (
+            "disturbed saturated samples removed",
+            (f"{removed} of {size} (paper: {pr['removed']} of {pr['of']})",),
+        )
+    )
+    out.append(
+        Section(
+            "Statuses (non-ok trajectories are left out of Tables 2-5)", ("count",), tuple(rows)
+        )
+    )
     return out
 
 
@@ -289,9 +334,19 @@ def render_text(rep: dict[str, Any]) -> str:
         width = max(len(r[0]) for r in s.rows)
         colw = [max(len(c), *(len(str(r[1][i])) for r in s.rows)) for i, c in enumerate(s.columns)]
         lines.append(s.title)
-        lines.append("  " + " " * width + "  " + "  ".join(c.rjust(w) for c, w in zip(s.columns, colw, strict=True)))
+        lines.append(
+            "  "
+            + " " * width
+            + "  "
+            + "  ".join(c.rjust(w) for c, w in zip(s.columns, colw, strict=True))
+        )
         for label, vals in s.rows:
-            lines.append("  " + label.ljust(width) + "  " + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True)))
+            lines.append(
+                "  "
+                + label.ljust(width)
+                + "  "
+                + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
+            )
         lines.append("")
     lines += [f"Note: {n}" for n in PAPER_NOTES]
     return "\n".join(lines) + "\n"
@@ -300,25 +355,45 @@ def render_text(rep: dict[str, Any]) -> str:
 def render_markdown(rep: dict[str, Any]) -> str:
     lines = [f"# {_header(rep)}", ""]
     for s in sections(rep):
-        lines += [f"## {s.title}", "", "| | " + " | ".join(s.columns) + " |",
-                  "|---|" + "---:|" * len(s.columns)]  # fmt: skip
-        lines += [f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows]
+        lines += [
+            f"## {s.title}",
+            "",
+            "| | " + " | ".join(s.columns) + " |",
+            "|---|" + "---:|" * len(s.columns),
+        ]
+        lines += [
+            f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows
+        ]
         lines.append("")
     lines += [f"- {n}" for n in PAPER_NOTES]
     return "\n".join(lines) + "\n"
 
 
 def _tex(s: str) -> str:
-    return s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")
+    return (
+        s.replace("\\", r"\textbackslash{}")
+        .replace("_", r"\_")
+        .replace("%", r"\%")
+        .replace("&", r"\&")
+    )
 
 
 def render_latex(rep: dict[str, Any]) -> str:
     lines = [f"% {_header(rep)}"]
     for s in sections(rep):
-        lines += [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(s.title)}}}",
-                  r"\begin{tabular}{l" + "r" * len(s.columns) + "}", r"\toprule",
-                  " & " + " & ".join(_tex(c) for c in s.columns) + r" \\", r"\midrule"]  # fmt: skip
-        lines += [_tex(label) + " & " + " & ".join(_tex(str(v)) for v in vals) + r" \\" for label, vals in s.rows]
+        lines += [
+            r"\begin{table}[t]",
+            r"\centering",
+            rf"\caption{{{_tex(s.title)}}}",
+            r"\begin{tabular}{l" + "r" * len(s.columns) + "}",
+            r"\toprule",
+            " & " + " & ".join(_tex(c) for c in s.columns) + r" \\",
+            r"\midrule",
+        ]
+        lines += [
+            _tex(label) + " & " + " & ".join(_tex(str(v)) for v in vals) + r" \\"
+            for label, vals in s.rows
+        ]
         lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(lines)
 

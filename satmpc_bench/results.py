@@ -124,8 +124,11 @@ def git_commit() -> str:
     commit = out.stdout.strip()
     dirty = subprocess.run(
         ["git", "status", "--porcelain", "--untracked-files=no"],
-        cwd=here, capture_output=True, text=True, timeout=5,
-    )  # fmt: skip
+        cwd=here,
+        capture_output=True,
+        text=True,
+        timeout=5,
+    )
     return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
@@ -192,9 +195,7 @@ class RunWriter:
             _write_table(self.path / f"{name}.parquet", table)
             counts[name] = table.num_rows
         manifest = {**meta, "complete": True, "rows": counts}
-        _atomic_write_bytes(
-            self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode()
-        )
+        _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)
         return manifest
 
@@ -218,10 +219,11 @@ def _read_table(path: Path, name: str) -> pd.DataFrame:
     if not file.is_file():
         raise ResultsError(f"{file}: missing (the run directory is incomplete)")
     try:
-        return pq.read_table(file).to_pandas()
+        df: pd.DataFrame = pq.read_table(file).to_pandas()
     except (pa.ArrowInvalid, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
+    return df
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
@@ -242,7 +244,8 @@ def read_manifest(path: Path) -> dict[str, Any]:
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise ResultsError(
-            f"{file}: schema_version {version!r} is not supported (this tool reads {SCHEMA_VERSION})"
+            f"{file}: schema_version {version!r} is not supported "
+            f"(this tool reads {SCHEMA_VERSION})"
         )
     if manifest.get("complete") is not True:
         raise ResultsError(f"{file}: the run is not complete")

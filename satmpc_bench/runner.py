@@ -23,8 +23,8 @@ from tqdm import tqdm
 from .config import Experiment
 from .ocp import IpoptSolver, OCPSolver, Problem, Solution
 from .policies import CONTROLLERS, saturation
-from .sampling import Decision, disturbance_sequence, draw_feasible, sample_rngs
 from .results import RunWriter, new_meta
+from .sampling import Decision, disturbance_sequence, draw_feasible, sample_rngs
 from .simulate import Trajectory, closed_loop
 
 Rows = dict[str, list[Any]]
@@ -67,25 +67,30 @@ class Worker:
             return srow, trows, steps
         first = draw.solution
         sat = saturation(first.u, pb.u_min, pb.u_max, exp.saturation.tol)
-        _append(srow, _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run))
+        _append(
+            srow, _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run)
+        )
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
         if d.enabled and (d.samples == "all" or sat.bound != "none"):
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
-        for scenario, w in scenarios:
-            classic = self._loop(draw.x0, "classic", w, first)
+        for scenario, dist in scenarios:
+            classic = self._loop(draw.x0, "classic", dist, first)
             # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
             # bound; otherwise the reuse trajectory is the classic one, row for row.
-            reuse = self._loop(draw.x0, "reuse", w, first) if sat.run >= 2 else classic
+            reuse = self._loop(draw.x0, "reuse", dist, first) if sat.run >= 2 else classic
             for ctrl, traj in zip(CONTROLLERS, (classic, reuse), strict=True):
-                _append(trows, _trajectory_row(index, ctrl, scenario, traj, traj is classic and ctrl == "reuse"))
+                _append(
+                    trows,
+                    _trajectory_row(
+                        index, ctrl, scenario, traj, traj is classic and ctrl == "reuse"
+                    ),
+                )
                 _extend(steps, _step_rows(index, ctrl, scenario, traj))
         return srow, trows, steps
 
-    def _loop(
-        self, x0: np.ndarray, ctrl: str, w: np.ndarray | None, first: Solution
-    ) -> Trajectory:
+    def _loop(self, x0: np.ndarray, ctrl: str, w: np.ndarray | None, first: Solution) -> Trajectory:
         cl = self.exp.closed_loop
         return closed_loop(
             self.problem,
@@ -102,13 +107,31 @@ class Worker:
 
 
 SAMPLE_COLUMNS = (
-    "sample_id", "status", "x0", "bound", "sat_run", "n_draws", "decide_seconds",
-    "u_pred", "first_status", "first_iterations", "first_seconds",
-)  # fmt: skip
+    "sample_id",
+    "status",
+    "x0",
+    "bound",
+    "sat_run",
+    "n_draws",
+    "decide_seconds",
+    "u_pred",
+    "first_status",
+    "first_iterations",
+    "first_seconds",
+)
 TRAJECTORY_COLUMNS = (
-    "sample_id", "controller", "scenario", "status", "n_nlp", "cost", "n_steps",
-    "detail", "solve_seconds", "iterations", "copied",
-)  # fmt: skip
+    "sample_id",
+    "controller",
+    "scenario",
+    "status",
+    "n_nlp",
+    "cost",
+    "n_steps",
+    "detail",
+    "solve_seconds",
+    "iterations",
+    "copied",
+)
 STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
 
 
@@ -173,8 +196,8 @@ def _step_rows(index: int, ctrl: str, scenario: str, t: Trajectory) -> Rows:
         "scenario": [scenario] * n,
         "k": list(range(n)),
         "x": t.x.tolist(),
-        "u": t.u.tolist() + [None],
-        "nlp": t.nlp.tolist() + [False],
+        "u": [*t.u.tolist(), None],
+        "nlp": [*t.nlp.tolist(), False],
     }
 
 
@@ -208,9 +231,7 @@ def run_chunk(exp_data: dict[str, Any], indices: Sequence[int]) -> ChunkResult:
 
 def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
     """Consecutive chunks of sample indices 0..n_samples-1."""
-    return [
-        list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)
-    ]
+    return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
 
 
 def iter_chunks(
@@ -245,7 +266,9 @@ def iter_chunks(
         bar.close()
 
 
-def _numbered(number: int, exp_data: dict[str, Any], indices: Sequence[int]) -> tuple[int, ChunkResult]:
+def _numbered(
+    number: int, exp_data: dict[str, Any], indices: Sequence[int]
+) -> tuple[int, ChunkResult]:
     return number, run_chunk(exp_data, indices)
 
 

@@ -29,9 +29,7 @@ def sample_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.G
     return np.random.default_rng(state), np.random.default_rng(dist)
 
 
-def disturbance_sequence(
-    rng: np.random.Generator, bound: FloatArray, n_steps: int
-) -> FloatArray:
+def disturbance_sequence(rng: np.random.Generator, bound: FloatArray, n_steps: int) -> FloatArray:
     """w(k) uniform in [-bound, bound], i.i.d. per step, shape (n_steps, n)."""
     return rng.uniform(-bound, bound, size=(n_steps, bound.size))
 

@@ -1,0 +1,33 @@
+# One line per target; `make run` and `make test` work on a fresh clone.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install run test test-slow lint bench golden paper clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/satmpc-bench run configs/paper.yaml
+
+test: $(STAMP)
+	$(BIN)/pytest -m "not slow"
+
+test-slow: $(STAMP)
+	$(BIN)/pytest -m slow
+
+lint: $(STAMP)
+	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench
+
+golden: $(STAMP)
+	$(BIN)/python -m tests.make_golden
+
+paper: $(STAMP)
+	$(BIN)/satmpc-bench run configs/paper.yaml --out results/paper --force && $(BIN)/satmpc-bench report results/paper --format markdown > results/paper/report.md
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,41 @@
+"""Shared fixtures: the paper's problem, a solver built once, one smoke run per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from satmpc_bench.config import Experiment, load_config
+from satmpc_bench.ocp import IpoptSolver, Problem
+from satmpc_bench.runner import run_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+@pytest.fixture(scope="session")
+def paper_exp() -> Experiment:
+    return load_config(CONFIGS / "paper.yaml")
+
+
+@pytest.fixture(scope="session")
+def problem(paper_exp: Experiment) -> Problem:
+    return Problem.from_experiment(paper_exp)
+
+
+@pytest.fixture(scope="session")
+def ipopt(problem: Problem, paper_exp: Experiment) -> IpoptSolver:
+    return IpoptSolver(problem, tol=paper_exp.solver.tol, max_iter=paper_exp.solver.max_iter)
+
+
+@pytest.fixture(scope="session")
+def smoke_exp() -> Experiment:
+    return load_config(CONFIGS / "smoke.yaml")
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory, smoke_exp: Experiment) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "smoke"
+    run_experiment(smoke_exp, out, progress=False)
+    return out

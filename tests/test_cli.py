@@ -1,0 +1,143 @@
+"""The CLI through Typer's CliRunner: contracts of the files and of the JSON report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+from typer.testing import CliRunner
+
+from satmpc_bench.cli import app
+
+from .conftest import CONFIGS
+
+runner = CliRunner()
+
+JSON_KEYS = {
+    "distribution": {"lower_pct", "upper_pct", "other_pct", "n_feasible", "n_draws"},
+    "table": {
+        "n",
+        "n_removed",
+        "cost_classic",
+        "cost_reuse",
+        "cost_change_pct",
+        "nlp_classic",
+        "nlp_reuse",
+        "nlp_saving_pct",
+    },
+    "overall": {"nlp_saving_pct", "nlp_saving_total_pct"},
+}
+
+
+def test_validate_ok() -> None:
+    r = runner.invoke(app, ["validate", str(CONFIGS / "paper.yaml")])
+    assert r.exit_code == 0, r.output
+    assert "ok" in r.output
+
+
+def test_validate_bad_is_one_line_exit_2(tmp_path: Path) -> None:
+    p = tmp_path / "c.yaml"
+    p.write_text((CONFIGS / "smoke.yaml").read_text().replace("horizon: 12", "horizon: -1"))
+    r = runner.invoke(app, ["validate", str(p)])
+    assert r.exit_code == 2
+    assert r.output.strip().count("\n") == 0
+    assert "horizon: Input should be greater than or equal to 1" in r.output
+    assert "Traceback" not in r.output
+
+
+def test_report_missing_dir(tmp_path: Path) -> None:
+    r = runner.invoke(app, ["report", str(tmp_path / "nope")])
+    assert r.exit_code == 2
+    assert "no such run directory" in r.output
+
+
+def test_report_bad_format(smoke_run: Path) -> None:
+    r = runner.invoke(app, ["report", str(smoke_run), "--format", "xml"])
+    assert r.exit_code == 2 and "--format" in r.output
+
+
+def test_json_contract(smoke_run: Path) -> None:
+    r = runner.invoke(app, ["report", str(smoke_run), "--format", "json"])
+    assert r.exit_code == 0, r.output
+    rep = json.loads(r.stdout)
+    for part in (rep, rep["paper"]):
+        assert set(part["distribution"]) >= JSON_KEYS["distribution"]
+        assert set(part["tables"]) == {
+            "lower/nominal",
+            "upper/nominal",
+            "lower/disturbed",
+            "upper/disturbed",
+        }
+        for t in part["tables"].values():
+            assert set(t) == JSON_KEYS["table"]
+        assert set(part["overall"]) == JSON_KEYS["overall"]
+
+
+def test_parquet_contract(smoke_run: Path) -> None:
+    s = pq.read_table(smoke_run / "samples.parquet")
+    assert str(s.schema.field("sample_id").type) == "int64"
+    x0_type = s.schema.field("x0").type
+    assert pa.types.is_list(x0_type) and x0_type.value_type == pa.float64()
+    assert set(s.column("bound").to_pylist()) <= {"lower", "upper", "none"}
+    assert str(s.schema.field("sat_run").type) == "int64"
+    t = pq.read_table(smoke_run / "trajectories.parquet")
+    for col, typ in (
+        ("sample_id", "int64"),
+        ("controller", "string"),
+        ("scenario", "string"),
+        ("status", "string"),
+        ("n_nlp", "int64"),
+        ("cost", "double"),
+        ("n_steps", "int64"),
+    ):
+        assert str(t.schema.field(col).type) == typ
+    assert set(t.column("controller").to_pylist()) == {"classic", "reuse"}
+    meta = json.loads(s.schema.metadata[b"satmpc_bench"])
+    assert meta["schema_version"] == 1 and meta["config"]["name"] == "smoke"
+    assert {"casadi", "numpy", "python"} <= set(meta["versions"])
+    manifest = json.loads((smoke_run / "manifest.json").read_text())
+    assert manifest["complete"] is True and manifest["wall_seconds"] > 0
+    steps = pq.read_table(smoke_run / "steps.parquet").to_pandas()
+    # Per-step NLP flags add up to the trajectory's NLP count.
+    tr = t.to_pandas().set_index(["sample_id", "controller", "scenario"])
+    got = steps.groupby(["sample_id", "controller", "scenario"])["nlp"].sum()
+    ok = tr["status"] == "ok"
+    assert (got[ok[ok].index] == tr.loc[ok, "n_nlp"]).all()
+
+
+def test_run_refuses_existing_directory(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    r = runner.invoke(
+        app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--samples", "1"]
+    )
+    assert r.exit_code == 2
+    assert str(out) in r.output and "exists" in r.output
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_run_small_via_cli(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = [
+        "run",
+        str(CONFIGS / "smoke.yaml"),
+        "--out",
+        str(out),
+        "--samples",
+        "3",
+        "--jobs",
+        "1",
+        "--seed",
+        "5",
+        "--quiet",
+    ]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "Table 1" in r.stdout
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["sampling"]["n_samples"] == 3
+    assert manifest["config"]["sampling"]["seed"] == 5
+    assert manifest["rows"]["samples"] == 3

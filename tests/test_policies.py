@@ -1,0 +1,57 @@
+"""Saturation analysis on hand-made input sequences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from satmpc_bench.policies import reused_inputs, saturation
+
+LO, HI = np.array([-0.5]), np.array([0.5])
+
+
+def seq(*vals: float) -> np.ndarray:
+    return np.array(vals, dtype=float).reshape(-1, 1)
+
+
+@pytest.mark.parametrize(
+    ("u", "bound", "run"),
+    [
+        (seq(-0.5, -0.5, -0.5, 0.1), "lower", 3),
+        (seq(0.5, 0.5, 0.2, 0.5), "upper", 2),  # only the leading run counts
+        (seq(0.5, 0.1, 0.5), "upper", 1),
+        (seq(0.3, 0.5, 0.5), "none", 0),
+        (seq(-0.5, -0.5, -0.5), "lower", 3),  # the whole horizon
+        (seq(-0.5, 0.5, 0.5), "lower", 1),  # the other bound does not extend the run
+    ],
+)
+def test_hand_made(u: np.ndarray, bound: str, run: int) -> None:
+    s = saturation(u, LO, HI, 1e-6)
+    assert (s.bound, s.run) == (bound, run)
+
+
+def test_tolerance_boundary() -> None:
+    # IPOPT returns active bounds ~1e-8 off; 1e-6 counts them, 1e-5 away does not.
+    assert saturation(seq(-0.5 + 1e-8, -0.50000001, 0.0), LO, HI, 1e-6).run == 2
+    assert saturation(seq(-0.5 + 1e-5, -0.5), LO, HI, 1e-6).bound == "none"
+    assert saturation(seq(-0.5 + 1e-5, -0.5), LO, HI, 1e-4).run == 2
+
+
+def test_reused_inputs_are_the_predicted_tail_of_the_run() -> None:
+    u = seq(-0.5, -0.5, -0.5, -0.2, -0.5)
+    np.testing.assert_array_equal(reused_inputs(u, LO, HI, 1e-6), seq(-0.5, -0.5))
+    assert reused_inputs(seq(0.1, 0.5), LO, HI, 1e-6).shape == (0, 1)
+    assert reused_inputs(seq(0.5, 0.1), LO, HI, 1e-6).shape == (0, 1)
+
+
+def test_several_inputs_need_all_saturated_and_take_the_shortest_run() -> None:
+    lo, hi = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
+    u = np.array([[-1.0, 2.0], [-1.0, 2.0], [-1.0, 0.3], [-1.0, 2.0]])
+    s = saturation(u, lo, hi, 1e-9)
+    assert (s.bound, s.run) == ("mixed", 2)
+    both_low = np.array([[-1.0, -2.0], [-1.0, -2.0], [0.0, -2.0]])
+    assert saturation(both_low, lo, hi, 1e-9) == saturation(both_low, lo, hi, 1e-9)
+    assert saturation(both_low, lo, hi, 1e-9).bound == "lower"
+    assert saturation(both_low, lo, hi, 1e-9).run == 2
+    one_free = np.array([[-1.0, 0.0], [-1.0, -2.0]])
+    assert saturation(one_free, lo, hi, 1e-9).bound == "none"

@@ -1,0 +1,95 @@
+"""Report numbers on synthetic results with a hand-computed answer."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from satmpc_bench.report import FORMATS, PAPER, build_report, render
+
+
+def _synthetic() -> tuple[pd.DataFrame, pd.DataFrame]:
+    samples = pd.DataFrame(
+        {
+            "sample_id": [0, 1, 2, 3, 4],
+            "status": ["ok", "ok", "ok", "ok", "no_feasible_draw"],
+            "bound": ["lower", "lower", "upper", "none", "none"],
+            "n_draws": [3, 1, 4, 2, 10],
+        }
+    )
+    rows = [
+        # id, controller, scenario, status, n_nlp, cost
+        (0, "classic", "nominal", "ok", 10, 1.0),
+        (0, "reuse", "nominal", "ok", 8, 1.1),
+        (1, "classic", "nominal", "ok", 14, 3.0),
+        (1, "reuse", "nominal", "ok", 12, 3.1),
+        (2, "classic", "nominal", "ok", 12, 2.0),
+        (2, "reuse", "nominal", "ok", 6, 2.0),
+        (3, "classic", "nominal", "ok", 4, 0.5),
+        (3, "reuse", "nominal", "ok", 4, 0.5),
+        (0, "classic", "disturbed", "ok", 11, 1.0),
+        (0, "reuse", "disturbed", "ok", 9, 1.2),
+        (1, "classic", "disturbed", "infeasible", 3, 0.4),
+        (1, "reuse", "disturbed", "ok", 12, 3.3),
+        (2, "classic", "disturbed", "ok", 12, 2.0),
+        (2, "reuse", "disturbed", "state_violation", 6, 1.0),
+    ]
+    traj = pd.DataFrame(
+        rows, columns=["sample_id", "controller", "scenario", "status", "n_nlp", "cost"]
+    )
+    return samples, traj
+
+
+def test_hand_computed_tables() -> None:
+    rep = build_report(*_synthetic())
+    d = rep["distribution"]
+    assert (d["lower_pct"], d["upper_pct"], d["other_pct"]) == (50.0, 25.0, 25.0)
+    assert (d["n_feasible"], d["n_draws"]) == (4, 20)
+    lo = rep["tables"]["lower/nominal"]
+    assert (lo["n"], lo["n_removed"]) == (2, 0)
+    assert lo["cost_classic"] == pytest.approx(2.0) and lo["cost_reuse"] == pytest.approx(2.1)
+    assert lo["cost_change_pct"] == pytest.approx(5.0)
+    assert (lo["nlp_classic"], lo["nlp_reuse"]) == (12.0, 10.0)
+    assert lo["nlp_saving_pct"] == pytest.approx(100 * 2 / 12)
+    up = rep["tables"]["upper/nominal"]
+    assert up["nlp_saving_pct"] == pytest.approx(50.0) and up["cost_change_pct"] == pytest.approx(
+        0.0
+    )
+    # A pair with a non-ok trajectory is removed as a whole, on either side.
+    ld = rep["tables"]["lower/disturbed"]
+    assert (ld["n"], ld["n_removed"], ld["nlp_classic"], ld["nlp_reuse"]) == (1, 1, 11.0, 9.0)
+    ud = rep["tables"]["upper/disturbed"]
+    assert (ud["n"], ud["n_removed"], ud["cost_classic"]) == (0, 1, None)
+    o = rep["overall"]
+    assert o["nlp_saving_pct"] == pytest.approx(0.5 * 100 * 2 / 12 + 0.25 * 50.0)
+    assert o["nlp_saving_total_pct"] == pytest.approx(100 * (40 - 30) / 40)
+    st = rep["statuses"]
+    assert st["trajectories"]["disturbed/classic"] == {"infeasible": 1, "ok": 2}
+    assert st["samples"] == {"ok": 4, "no_feasible_draw": 1}
+
+
+def test_paper_overall_is_the_share_weighted_sum() -> None:
+    t = PAPER["tables"]
+    d = PAPER["distribution"]
+    weighted = (
+        d["lower_pct"] / 100 * t["lower/nominal"]["nlp_saving_pct"]
+        + d["upper_pct"] / 100 * t["upper/nominal"]["nlp_saving_pct"]
+    )
+    assert round(weighted, 2) == PAPER["overall"]["nlp_saving_pct"]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_every_format_renders(fmt: str) -> None:
+    out = render(build_report(*_synthetic()), fmt)
+    assert "16.6667" in out or fmt == "json"
+    if fmt == "json":
+        data = json.loads(out)
+        assert set(data["tables"]) == {
+            "lower/nominal",
+            "upper/nominal",
+            "lower/disturbed",
+            "upper/disturbed",
+        }
+        assert set(data["paper"]["tables"]["lower/nominal"]) == set(data["tables"]["lower/nominal"])

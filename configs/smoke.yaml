@@ -30,9 +30,13 @@ closed_loop:
 saturation:
   tol: 1.0e-6              # |u - bound| <= tol counts as saturated
 solver:
-  name: ipopt
-  tol: 1.0e-10
-  max_iter: 200            # feasible OCPs converge in < 30 iterations; see README
+  reference:               # IPOPT: feasibility, first NLP (classification), fallback
+    tol: 1.0e-10           # converge tightly before classifying saturation
+    max_iter: 200          # feasible OCPs converge in < 30 iterations; see README
+  closed_loop: sqp         # later NLPs: sqpmethod + qrqp, warm-started, IPOPT fallback
+  sqp:
+    tol: 1.0e-10
+    max_iter: 50
 parallel:
   jobs: 2
   chunk_size: 5

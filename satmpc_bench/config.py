@@ -122,12 +122,33 @@ class SaturationConfig(_Model):
     tol: Annotated[float, Field(gt=0.0)] = 1e-6
 
 
-class SolverConfig(_Model):
-    """The NLP solver (IPOPT), converged tightly so bound activity is unambiguous."""
+class IpoptConfig(_Model):
+    """The reference solver, converged tightly so bound activity is unambiguous."""
 
-    name: Literal["ipopt"] = "ipopt"
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
     max_iter: PosInt = 200
+
+
+class SqpConfig(_Model):
+    """CasADi sqpmethod + qrqp (exact Hessian); an active-set method lands on bounds."""
+
+    tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    max_iter: PosInt = 50
+
+
+class SolverConfig(_Model):
+    """Which solver answers which NLP.
+
+    IPOPT (``reference``) decides feasibility and solves the first NLP at x0, which
+    classifies the sample. ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start
+    unless ``warm_start``) or ``sqp``, warm-started from the shifted previous solution
+    (primal only) and falling back to the reference whenever it does not converge.
+    """
+
+    reference: IpoptConfig = Field(default_factory=IpoptConfig)
+    closed_loop: Literal["ipopt", "sqp"] = "ipopt"
+    warm_start: bool = False
+    sqp: SqpConfig = Field(default_factory=SqpConfig)
 
 
 class ParallelConfig(_Model):

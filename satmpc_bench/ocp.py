@@ -190,3 +190,101 @@ class IpoptSolver:
             ok, status = False, "nan"
         u, x = split_w(self.problem, w, x0)
         return Solution(u, x, ok, status, iters, seconds, self.name)
+
+
+class SqpSolver:
+    """CasADi ``sqpmethod`` with ``qrqp`` and the exact Hessian, called through buffers.
+
+    Warm-started from a shifted previous solution it needs a few iterations; a plain
+    ``solver(x0=..., p=...)`` call would spend 100-150 us converting NumPy arguments,
+    so the arguments live in preallocated arrays bound once with ``Function.buffer``.
+    """
+
+    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
+        self.problem = problem
+        self.name = "sqp"
+        nlp, bounds = build_nlp(problem)
+        quiet = {"print_iter": False, "print_header": False, "print_info": False}
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "error_on_fail": False,
+            "qpsol": "qrqp",
+            "qpsol_options": {**quiet, "error_on_fail": False},
+            "hessian_approximation": "exact",
+            "tol_pr": tol,
+            "tol_du": tol,
+            "max_iter": max_iter,
+        }
+        self._solver = ca.nlpsol("ocp_sqp", "sqpmethod", nlp, opts)
+        nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
+        self._w0 = np.zeros(nw)
+        self._p = np.zeros(problem.n)
+        self._args = [self._w0, self._p, bounds["lbx"].copy(), bounds["ubx"].copy(),
+                      bounds["lbg"].copy(), bounds["ubg"].copy(), np.zeros(nw), np.zeros(ng)]  # fmt: skip
+        self._w = np.zeros(nw)
+        self._res = [
+            self._w,
+            np.zeros(1),
+            np.zeros(ng),
+            np.zeros(nw),
+            np.zeros(ng),
+            np.zeros(problem.n),
+        ]
+        self._buf, self._trigger = self._solver.buffer()
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+        self._mem = self._find_buffer_memory()
+
+    def _find_buffer_memory(self) -> int:
+        # A buffer evaluates in its own memory slot, so stats() of slot 0 never see it.
+        # Evaluate once at the origin and find the slot that holds the statistics.
+        self._w0[:] = 0.0
+        self._p[:] = 0.0
+        self._trigger()
+        for mem in range(8):
+            try:
+                self._solver.stats(mem)
+            except RuntimeError:
+                continue
+            return mem
+        raise RuntimeError("sqpmethod buffer evaluation left no statistics")
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        self._w0[:] = cold_guess(self.problem, x0) if guess is None else join_w(guess.u, guess.x)
+        self._p[:] = x0
+        t0 = time.perf_counter()
+        self._trigger()
+        seconds = time.perf_counter() - t0
+        stats = self._solver.stats(self._mem)
+        ok = bool(stats["success"])
+        status = str(stats["return_status"])
+        w = self._w.copy()
+        if ok and not np.all(np.isfinite(w)):
+            ok, status = False, "nan"
+        u, x = split_w(self.problem, w, x0)
+        return Solution(u, x, ok, status, int(stats.get("iter_count", -1)), seconds, self.name)
+
+
+class FallbackSolver:
+    """Try a fast solver; when it does not converge, the reference answers instead.
+
+    The returned solution's ``seconds`` include the failed attempt, so timings stay honest.
+    """
+
+    def __init__(self, fast: OCPSolver, reference: OCPSolver) -> None:
+        self.fast = fast
+        self.reference = reference
+        self.name = f"{fast.name}+{reference.name}"
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        sol = self.fast.solve(x0, guess)
+        if sol.success:
+            return sol
+        ref = self.reference.solve(x0)
+        return Solution(ref.u, ref.x, ref.success, ref.status, ref.iterations,
+                        ref.seconds + sol.seconds, f"{ref.solver}(fallback)")  # fmt: skip

@@ -62,6 +62,7 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("detail", pa.string()),
             ("solve_seconds", pa.float64()),
             ("iterations", pa.int64()),
+            ("n_fallback", pa.int64()),
             ("copied", pa.bool_()),
         ]
     ),

@@ -21,7 +21,7 @@ from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from .config import Experiment
-from .ocp import IpoptSolver, OCPSolver, Problem, Solution
+from .ocp import FallbackSolver, IpoptSolver, OCPSolver, Problem, Solution, SqpSolver
 from .policies import CONTROLLERS, saturation
 from .results import RunWriter, new_meta
 from .sampling import Decision, disturbance_sequence, draw_feasible, sample_rngs
@@ -45,10 +45,15 @@ class Worker:
     def __init__(self, exp: Experiment) -> None:
         self.exp = exp
         self.problem = Problem.from_experiment(exp)
+        s = exp.solver
         self.reference: OCPSolver = IpoptSolver(
-            self.problem, tol=exp.solver.tol, max_iter=exp.solver.max_iter
+            self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
         )
         self.closed_loop_solver: OCPSolver = self.reference
+        if s.closed_loop == "sqp":
+            fast = SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            self.closed_loop_solver = FallbackSolver(fast, self.reference)
+        self.warm_start = s.warm_start or s.closed_loop == "sqp"
 
     def decide(self, x0: np.ndarray) -> Decision:
         """Feasible when the reference NLP solves; its solution is the first NLP."""
@@ -103,6 +108,7 @@ class Worker:
             state_tol=cl.state_tol,
             disturbance=w,
             first=first,
+            warm_start=self.warm_start,
         )
 
 
@@ -130,6 +136,7 @@ TRAJECTORY_COLUMNS = (
     "detail",
     "solve_seconds",
     "iterations",
+    "n_fallback",
     "copied",
 )
 STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
@@ -184,6 +191,7 @@ def _trajectory_row(
         "detail": t.detail,
         "solve_seconds": float(t.solve_seconds.sum()),
         "iterations": int(t.iterations.sum()),
+        "n_fallback": sum(name.endswith("(fallback)") for name in t.solvers),
         "copied": copied,
     }
 

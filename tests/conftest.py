@@ -26,7 +26,9 @@ def problem(paper_exp: Experiment) -> Problem:
 
 @pytest.fixture(scope="session")
 def ipopt(problem: Problem, paper_exp: Experiment) -> IpoptSolver:
-    return IpoptSolver(problem, tol=paper_exp.solver.tol, max_iter=paper_exp.solver.max_iter)
+    return IpoptSolver(
+        problem, tol=paper_exp.solver.reference.tol, max_iter=paper_exp.solver.reference.max_iter
+    )
 
 
 @pytest.fixture(scope="session")

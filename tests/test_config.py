@@ -23,7 +23,7 @@ def test_paper_config_states_the_paper(paper_exp: Experiment) -> None:
     assert e.cost.P == [[5.9353, 5.2774], [5.2774, 5.9353]] and e.cost.alpha == 0.0606
     assert e.horizon == 12 and e.sampling.n_samples == 5000
     assert e.disturbance.bound == [0.01, 0.01] and e.disturbance.samples == "saturated"
-    assert e.parallel.jobs == 2 and e.solver.tol == 1e-10 and e.saturation.tol == 1e-6
+    assert e.parallel.jobs == 2 and e.solver.reference.tol == 1e-10 and e.saturation.tol == 1e-6
 
 
 def test_overrides_take_precedence(paper_exp: Experiment) -> None:

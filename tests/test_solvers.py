@@ -1,0 +1,75 @@
+"""The fast closed-loop solver (SQP + qrqp, warm-started) against the IPOPT reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from satmpc_bench.ocp import FallbackSolver, IpoptSolver, Problem, SqpSolver
+from satmpc_bench.policies import saturation
+from satmpc_bench.simulate import closed_loop
+
+# Feasible states of both classes and unsaturated ones (from the smoke run's samples).
+STATES = [
+    (1.004, -0.6015), (-0.227325, -0.110735), (0.815111, -1.971987), (0.859944, -1.971793),
+    (0.687045, -0.329289), (0.912585, -0.646912), (-0.222416, 0.0845), (0.285381, -0.633347),
+    (-0.915435, 0.979427), (1.069467, -1.260795),
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def sqp(problem: Problem) -> SqpSolver:
+    return SqpSolver(problem)
+
+
+@pytest.mark.parametrize("x0", STATES)
+def test_same_inputs_and_class(
+    problem: Problem, ipopt: IpoptSolver, sqp: SqpSolver, x0: tuple[float, float]
+) -> None:
+    x = np.array(x0)
+    ref = ipopt.solve(x)
+    assert ref.success, ref.status
+    # Cold start. (Warm-starting from the converged primal with zero multipliers can
+    # end in "Search_Direction_Becomes_Too_Small": the fallback covers that case.)
+    fast = sqp.solve(x)
+    assert fast.success, fast.status
+    # IPOPT stops 1e-8 inside/outside active bounds; inputs agree far below the 1e-6 class tol.
+    np.testing.assert_allclose(fast.u, ref.u, rtol=0, atol=1e-6)
+    lo, hi = problem.u_min, problem.u_max
+    assert saturation(fast.u, lo, hi, 1e-6) == saturation(ref.u, lo, hi, 1e-6)
+
+
+@pytest.mark.parametrize("controller", ["classic", "reuse"])
+@pytest.mark.parametrize("x0", STATES[:5])
+def test_closed_loop_nlp_counts_and_costs_agree(
+    problem: Problem, ipopt: IpoptSolver, sqp: SqpSolver, x0: tuple[float, float], controller: str
+) -> None:
+    x = np.array(x0)
+    first = ipopt.solve(x)
+    assert first.success
+    ref = closed_loop(problem, ipopt, x, controller, first=first)  # type: ignore[arg-type]
+    fast = closed_loop(
+        problem, FallbackSolver(sqp, ipopt), x, controller, first=first, warm_start=True
+    )  # type: ignore[arg-type]
+    assert ref.status == fast.status == "ok"
+    assert (ref.n_nlp, ref.n_steps) == (fast.n_nlp, fast.n_steps)
+    np.testing.assert_array_equal(ref.nlp, fast.nlp)
+    assert fast.cost == pytest.approx(ref.cost, rel=1e-6)
+    assert all(name == "sqp" for name in fast.solvers[1:])
+
+
+def test_fallback_answers_when_the_fast_solver_fails(problem: Problem, ipopt: IpoptSolver) -> None:
+    crippled = SqpSolver(problem, max_iter=1)  # cannot converge from a cold start
+    x = np.array(STATES[0])
+    assert not crippled.solve(x).success
+    sol = FallbackSolver(crippled, ipopt).solve(x)
+    ref = ipopt.solve(x)
+    assert sol.success and sol.solver == "ipopt(fallback)"
+    np.testing.assert_array_equal(sol.u, ref.u)
+    assert sol.seconds > ref.seconds * 0.5
+
+
+def test_infeasible_state_fails_in_both(problem: Problem, ipopt: IpoptSolver) -> None:
+    x = np.array([2.0, 2.0])
+    sol = FallbackSolver(SqpSolver(problem, max_iter=5), ipopt).solve(x)
+    assert not sol.success

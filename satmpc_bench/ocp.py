@@ -222,8 +222,16 @@ class SqpSolver:
         nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
         self._w0 = np.zeros(nw)
         self._p = np.zeros(problem.n)
-        self._args = [self._w0, self._p, bounds["lbx"].copy(), bounds["ubx"].copy(),
-                      bounds["lbg"].copy(), bounds["ubg"].copy(), np.zeros(nw), np.zeros(ng)]  # fmt: skip
+        self._args = [
+            self._w0,
+            self._p,
+            bounds["lbx"].copy(),
+            bounds["ubx"].copy(),
+            bounds["lbg"].copy(),
+            bounds["ubg"].copy(),
+            np.zeros(nw),
+            np.zeros(ng),
+        ]
         self._w = np.zeros(nw)
         self._res = [
             self._w,
@@ -235,9 +243,9 @@ class SqpSolver:
         ]
         self._buf, self._trigger = self._solver.buffer()
         for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, memoryview(a), a.nbytes)  # type: ignore[arg-type]
         for i, r in enumerate(self._res):
-            self._buf.set_res(i, memoryview(r))
+            self._buf.set_res(i, memoryview(r), r.nbytes)  # type: ignore[arg-type]
         self._mem = self._find_buffer_memory()
 
     def _find_buffer_memory(self) -> int:
@@ -286,5 +294,12 @@ class FallbackSolver:
         if sol.success:
             return sol
         ref = self.reference.solve(x0)
-        return Solution(ref.u, ref.x, ref.success, ref.status, ref.iterations,
-                        ref.seconds + sol.seconds, f"{ref.solver}(fallback)")  # fmt: skip
+        return Solution(
+            ref.u,
+            ref.x,
+            ref.success,
+            ref.status,
+            ref.iterations,
+            ref.seconds + sol.seconds,
+            f"{ref.solver}(fallback)",
+        )

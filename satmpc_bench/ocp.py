@@ -243,9 +243,9 @@ class SqpSolver:
         ]
         self._buf, self._trigger = self._solver.buffer()
         for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a), a.nbytes)  # type: ignore[arg-type]
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type,call-arg]
         for i, r in enumerate(self._res):
-            self._buf.set_res(i, memoryview(r), r.nbytes)  # type: ignore[arg-type]
+            self._buf.set_res(i, memoryview(r))  # type: ignore[arg-type,call-arg]
         self._mem = self._find_buffer_memory()
 
     def _find_buffer_memory(self) -> int:

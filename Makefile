@@ -4,6 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
+BENCH_SAMPLES ?= 300
+
 .PHONY: install run test test-slow lint bench golden paper clean
 
 $(STAMP): pyproject.toml
@@ -22,6 +24,9 @@ test-slow: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench
+
+bench: $(STAMP)
+	$(BIN)/python -m satmpc_bench.bench --samples $(BENCH_SAMPLES)
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

@@ -32,9 +32,12 @@ closed_loop:
 saturation:
   tol: 1.0e-6              # |u - bound| <= tol counts as saturated
 solver:
-  reference:               # IPOPT: feasibility, first NLP (classification), fallback
+  reference:               # IPOPT for every NLP
     tol: 1.0e-10           # converge tightly before classifying saturation
     max_iter: 200          # feasible OCPs converge in < 30 iterations; see README
+  feasibility:
+    method: ipopt          # a draw is feasible when IPOPT solves its OCP
+  first: ipopt
   closed_loop: ipopt       # the baseline: IPOPT for every NLP, cold start
   warm_start: false
 parallel:

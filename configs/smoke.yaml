@@ -30,9 +30,15 @@ closed_loop:
 saturation:
   tol: 1.0e-6              # |u - bound| <= tol counts as saturated
 solver:
-  reference:               # IPOPT: feasibility, first NLP (classification), fallback
+  reference:               # IPOPT: the baseline, and the fallback of every SQP solve
     tol: 1.0e-10           # converge tightly before classifying saturation
     max_iter: 200          # feasible OCPs converge in < 30 iterations; see README
+  feasibility:             # rejection sampling: quick convex-Hessian SQP + rollout
+    method: sqp
+    max_iter: 15
+    tol: 1.0e-8
+    grid: 81               # 81 x 81 lattice, trusted where a 4 x 4 block agrees
+  first: sqp               # the NLP at x0 (classification), from the certificate
   closed_loop: sqp         # later NLPs: sqpmethod + qrqp, warm-started, IPOPT fallback
   sqp:
     tol: 1.0e-10

@@ -136,16 +136,43 @@ class SqpConfig(_Model):
     max_iter: PosInt = 50
 
 
+class FeasibilityConfig(_Model):
+    """How a drawn state is decided feasible during rejection sampling.
+
+    ``ipopt``: the reference solve itself. ``sqp``: a convex-Hessian SQP with at most
+    ``max_iter`` iterations whose inputs, rolled out, must meet every constraint within
+    ``tol``. ``grid`` > 0 decides a grid x grid lattice over the state box first and
+    trusts it in cells whose corners and neighbours' corners all agree (2 states only).
+    """
+
+    method: Literal["ipopt", "sqp"] = "ipopt"
+    max_iter: PosInt = 15
+    tol: Annotated[float, Field(gt=0.0)] = 1e-8
+    grid: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _grid(self) -> FeasibilityConfig:
+        if 0 < self.grid < 3:
+            raise ValueError(f"grid must be 0 (off) or >= 3 points per axis, got {self.grid}")
+        if self.grid and self.method != "sqp":
+            raise ValueError("grid needs method: sqp (it is decided by the quick test)")
+        return self
+
+
 class SolverConfig(_Model):
     """Which solver answers which NLP.
 
-    IPOPT (``reference``) decides feasibility and solves the first NLP at x0, which
-    classifies the sample. ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start
-    unless ``warm_start``) or ``sqp``, warm-started from the shifted previous solution
-    (primal only) and falling back to the reference whenever it does not converge.
+    IPOPT (``reference``) is the baseline for every NLP. ``first`` solves the NLP at
+    x0, which classifies the sample: ``ipopt``, or ``sqp`` warm-started from the
+    feasibility certificate. ``closed_loop`` solves the later NLPs: ``ipopt`` (cold
+    start unless ``warm_start``) or ``sqp``, warm-started from the shifted previous
+    solution (primal only). Every ``sqp`` solve falls back to the reference whenever it
+    does not converge.
     """
 
     reference: IpoptConfig = Field(default_factory=IpoptConfig)
+    feasibility: FeasibilityConfig = Field(default_factory=FeasibilityConfig)
+    first: Literal["ipopt", "sqp"] = "ipopt"
     closed_loop: Literal["ipopt", "sqp"] = "ipopt"
     warm_start: bool = False
     sqp: SqpConfig = Field(default_factory=SqpConfig)
@@ -191,6 +218,10 @@ class Experiment(_Model):
         _check_spd("cost.Q", self.cost.Q, n)
         _check_spd("cost.R", self.cost.R, m)
         _check_spd("cost.P", self.cost.P, n)
+        if self.solver.feasibility.grid and n != 2:
+            raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
+        if self.solver.first == "sqp" and self.solver.feasibility.method != "sqp":
+            raise ValueError("solver.first: sqp needs solver.feasibility.method: sqp")
         if len(self.disturbance.bound) != n:
             raise ValueError(
                 f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"

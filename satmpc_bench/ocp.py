@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import casadi as ca
 import numpy as np
@@ -192,17 +192,32 @@ class IpoptSolver:
         return Solution(u, x, ok, status, iters, seconds, self.name)
 
 
-class SqpSolver:
-    """CasADi ``sqpmethod`` with ``qrqp`` and the exact Hessian, called through buffers.
+def convex_hessian(nlp: dict[str, ca.SX]) -> ca.Function:
+    """A positive semidefinite Lagrangian Hessian: objective plus terminal-set curvature.
 
-    Warm-started from a shifted previous solution it needs a few iterations; a plain
-    ``solver(x0=..., p=...)`` call would spend 100-150 us converting NumPy arguments,
-    so the arguments live in preallocated arrays bound once with ``Function.buffer``.
+    The bilinear dynamics make the exact Hessian indefinite away from a solution, which
+    sends SQP on long detours from a cold start. Dropping the dynamics' curvature leaves
+    lam_f * (Q, R, P blocks) + max(lam_T, 0) * 2P: convex QPs, quick feasibility answers.
+    """
+    w, p, g = nlp["x"], nlp["p"], nlp["g"]
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    hess_f = ca.hessian(nlp["f"], w)[0]
+    hess_t = ca.hessian(g[-1], w)[0]
+    h = lam_f * hess_f + ca.fmax(lam_g[-1], 0) * hess_t
+    return ca.Function(
+        "nlp_hess_l", [w, p, lam_f, lam_g], [h], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
+    )
+
+
+class _BufferedSqp:
+    """CasADi ``sqpmethod`` + ``qrqp`` called through preallocated buffers.
+
+    A plain ``solver(x0=..., p=...)`` call spends 100-150 us converting NumPy arguments;
+    binding arrays once with ``Function.buffer`` cuts that to a few microseconds.
     """
 
-    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
-        self.problem = problem
-        self.name = "sqp"
+    def __init__(self, problem: Problem, name: str, **options: Any) -> None:
         nlp, bounds = build_nlp(problem)
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
@@ -212,70 +227,145 @@ class SqpSolver:
             "print_status": False,
             "error_on_fail": False,
             "qpsol": "qrqp",
-            "qpsol_options": {**quiet, "error_on_fail": False},
-            "hessian_approximation": "exact",
-            "tol_pr": tol,
-            "tol_du": tol,
-            "max_iter": max_iter,
+            "qpsol_options": {**quiet, "error_on_fail": False, "max_iter": 200},
         }
-        self._solver = ca.nlpsol("ocp_sqp", "sqpmethod", nlp, opts)
+        if options.pop("convex_hessian", False):
+            opts["hess_lag"] = convex_hessian(nlp)
+        opts.update(options)
+        self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
         nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
-        self._w0 = np.zeros(nw)
-        self._p = np.zeros(problem.n)
-        self._args = [
-            self._w0,
-            self._p,
-            bounds["lbx"].copy(),
-            bounds["ubx"].copy(),
-            bounds["lbg"].copy(),
-            bounds["ubg"].copy(),
-            np.zeros(nw),
-            np.zeros(ng),
-        ]
-        self._w = np.zeros(nw)
-        self._res = [
-            self._w,
-            np.zeros(1),
-            np.zeros(ng),
-            np.zeros(nw),
-            np.zeros(ng),
-            np.zeros(problem.n),
-        ]
-        self._buf, self._trigger = self._solver.buffer()
-        for i, a in enumerate(self._args):
+        self.w0 = np.zeros(nw)
+        self.p = np.zeros(problem.n)
+        self.w = np.zeros(nw)
+        args = [self.w0, self.p, bounds["lbx"].copy(), bounds["ubx"].copy(),
+                bounds["lbg"].copy(), bounds["ubg"].copy(), np.zeros(nw), np.zeros(ng)]  # fmt: skip
+        res = [self.w, np.zeros(1), np.zeros(ng), np.zeros(nw), np.zeros(ng), np.zeros(problem.n)]
+        self._keep = (args, res)  # the buffers must outlive every call
+        self._buf, self._trigger = self.solver.buffer()
+        for i, a in enumerate(args):
             self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type,call-arg]
-        for i, r in enumerate(self._res):
+        for i, r in enumerate(res):
             self._buf.set_res(i, memoryview(r))  # type: ignore[arg-type,call-arg]
         self._mem = self._find_buffer_memory()
 
     def _find_buffer_memory(self) -> int:
         # A buffer evaluates in its own memory slot, so stats() of slot 0 never see it.
         # Evaluate once at the origin and find the slot that holds the statistics.
-        self._w0[:] = 0.0
-        self._p[:] = 0.0
+        self.w0[:] = 0.0
+        self.p[:] = 0.0
         self._trigger()
         for mem in range(8):
             try:
-                self._solver.stats(mem)
+                self.solver.stats(mem)
             except RuntimeError:
                 continue
             return mem
         raise RuntimeError("sqpmethod buffer evaluation left no statistics")
 
-    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
-        self._w0[:] = cold_guess(self.problem, x0) if guess is None else join_w(guess.u, guess.x)
-        self._p[:] = x0
+    def __call__(self, w0: FloatArray, x0: FloatArray) -> tuple[FloatArray, bool, str, int, float]:
+        """Solve from ``w0`` at ``x0``: (w, success, status, iterations, seconds)."""
+        self.w0[:] = w0
+        self.p[:] = x0
         t0 = time.perf_counter()
         self._trigger()
         seconds = time.perf_counter() - t0
-        stats = self._solver.stats(self._mem)
+        stats = self.solver.stats(self._mem)
         ok = bool(stats["success"])
         status = str(stats["return_status"])
-        w = self._w.copy()
+        w = self.w.copy()
         if ok and not np.all(np.isfinite(w)):
             ok, status = False, "nan"
+        return w, ok, status, int(stats.get("iter_count", -1)), seconds
+
+
+class SqpSolver:
+    """``sqpmethod`` + ``qrqp`` with the exact Hessian, converged tightly.
+
+    Warm-started from a shifted previous solution (primal only) it needs a few
+    iterations; an active-set QP puts active inputs exactly on their bounds.
+    ``min_step_size`` is tiny so that a start at the solution (zero multipliers) goes on
+    to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
+    """
+
+    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
+        self.problem = problem
+        self.name = "sqp"
+        self._sqp = _BufferedSqp(
+            problem, "ocp_sqp", hessian_approximation="exact", tol_pr=tol, tol_du=tol,
+            max_iter=max_iter, min_step_size=1e-20,
+        )  # fmt: skip
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        w0 = cold_guess(self.problem, x0) if guess is None else join_w(guess.u, guess.x)
+        w, ok, status, iters, seconds = self._sqp(w0, x0)
         u, x = split_w(self.problem, w, x0)
-        return Solution(u, x, ok, status, int(stats.get("iter_count", -1)), seconds, self.name)
+        return Solution(u, x, ok, status, iters, seconds, self.name)
+
+
+def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
+    """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
+    xs = np.empty((u.shape[0] + 1, problem.n))
+    xs[0] = x0
+    for k in range(u.shape[0]):
+        xs[k + 1] = problem.step(xs[k], u[k])
+    return xs
+
+
+def violation(problem: Problem, xs: FloatArray) -> float:
+    """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
+    box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
+    return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
+
+
+def meets_constraints(problem: Problem, xs: FloatArray, tol: float) -> bool:
+    """x(1..N) in X and x(N) in T, each within ``tol``."""
+    return violation(problem, xs) <= tol
+
+
+Verdict = Literal["feasible", "infeasible", "unsure"]
+
+
+class SqpFeasibility:
+    """A quick feasibility test: convex-Hessian SQP, then a rollout as the certificate.
+
+    "feasible" only when the inputs it finds, applied open loop, meet every constraint
+    (within ``tol``, the order of IPOPT's own bound relaxation); the rollout then is a
+    feasible primal to warm-start the first solve from. "unsure" when they miss by less
+    than ``unsure_below``: states on the edge of F, where IPOPT's 1e-8 relaxation of the
+    terminal set decides, so the caller should ask the reference. "infeasible" otherwise:
+    measured against IPOPT it agreed on every state we tried (see the README), but it is
+    a test, not a proof. It starts from the rollout of u = 0, not from x(k) = x0: from
+    that guess the linearised terminal constraint can stall SQP near (-0.42, 0.17).
+    """
+
+    def __init__(
+        self, problem: Problem, max_iter: int = 15, tol: float = 1e-8, unsure_below: float = 1e-3
+    ) -> None:
+        self.problem = problem
+        self.tol = tol
+        self.unsure_below = unsure_below
+        self._u0 = np.zeros((problem.horizon, problem.m))
+        self.name = "sqp-feasibility"
+        self._sqp = _BufferedSqp(
+            problem, "ocp_feasibility", convex_hessian=True, tol_pr=tol, tol_du=1e-6,
+            max_iter=max_iter,
+        )  # fmt: skip
+
+    def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
+        """(verdict, the certificate's primal when feasible, seconds)."""
+        t0 = time.perf_counter()
+        w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
+        w, _, _, iters, _ = self._sqp(w0, x0)
+        u, _ = split_w(self.problem, w, x0)
+        u = np.clip(u, self.problem.u_min, self.problem.u_max)
+        if not np.all(np.isfinite(u)):
+            return "unsure", None, time.perf_counter() - t0
+        xs = rollout(self.problem, x0, u)
+        v = violation(self.problem, xs)
+        seconds = time.perf_counter() - t0
+        if v <= self.tol:
+            return "feasible", Solution(u, xs, True, "rollout", iters, seconds, self.name), seconds
+        return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
 
 
 class FallbackSolver:

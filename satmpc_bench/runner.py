@@ -21,10 +21,24 @@ from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from .config import Experiment
-from .ocp import FallbackSolver, IpoptSolver, OCPSolver, Problem, Solution, SqpSolver
+from .ocp import (
+    FallbackSolver,
+    IpoptSolver,
+    OCPSolver,
+    Problem,
+    Solution,
+    SqpFeasibility,
+    SqpSolver,
+)
 from .policies import CONTROLLERS, saturation
 from .results import RunWriter, new_meta
-from .sampling import Decision, disturbance_sequence, draw_feasible, sample_rngs
+from .sampling import (
+    Decision,
+    FeasibilityGrid,
+    disturbance_sequence,
+    draw_feasible,
+    sample_rngs,
+)
 from .simulate import Trajectory, closed_loop
 
 Rows = dict[str, list[Any]]
@@ -54,11 +68,62 @@ class Worker:
             fast = SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(fast, self.reference)
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
+        f = s.feasibility
+        self.quick = (
+            SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol)
+            if f.method == "sqp"
+            else None
+        )
+        self.first_solver: OCPSolver = self.reference
+        if s.first == "sqp":
+            fast_first = SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            self.first_solver = FallbackSolver(fast_first, self.reference)
+        self.grid: FeasibilityGrid | None = None
+
+    def use_grid(self, values: list[list[bool]] | None) -> None:
+        pb = self.problem
+        self.grid = (
+            None if values is None else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values))
+        )
+
+    def quick_test(self, points: Sequence[Sequence[float]]) -> list[bool]:
+        """The quick feasibility test at lattice points (for the grid)."""
+        assert self.quick is not None
+        out = []
+        for x in points:
+            xa = np.array(x, dtype=float)
+            verdict = self.quick.test(xa)[0]
+            if verdict == "unsure":
+                out.append(self.reference.solve(xa).success)
+            else:
+                out.append(verdict == "feasible")
+        return out
 
     def decide(self, x0: np.ndarray) -> Decision:
-        """Feasible when the reference NLP solves; its solution is the first NLP."""
-        sol = self.reference.solve(x0)
-        return Decision(sol.success, sol.seconds, sol if sol.success else None)
+        """Is x0 feasible? A feasible decision carries the first NLP's solution.
+
+        With the IPOPT method, the reference solve is the decision. With the quick test,
+        a state the grid trusts as infeasible costs a lookup; otherwise the test decides,
+        and a state it accepts still needs a converged first solve (SQP from the
+        certificate, else IPOPT), or it is rejected after all. Where the grid trusts a
+        state as feasible but the test finds no certificate, the reference decides.
+        """
+        t0 = time.perf_counter()
+        if self.quick is None:
+            sol = self.reference.solve(x0)
+            return Decision(sol.success, sol.seconds, sol if sol.success else None)
+        trusted = self.grid.lookup(x0) if self.grid is not None else None
+        if trusted is False:
+            return Decision(False, time.perf_counter() - t0)
+        verdict, guess, _ = self.quick.test(x0)
+        if verdict == "infeasible" and trusted is None:
+            return Decision(False, time.perf_counter() - t0)
+        if verdict != "feasible":  # unsure, or the grid and the test disagree
+            sol = self.reference.solve(x0)
+            return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None)
+        spent = time.perf_counter() - t0
+        sol = self.first_solver.solve(x0, guess)
+        return Decision(sol.success, spent, sol if sol.success else None)
 
     def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
         exp, pb = self.exp, self.problem
@@ -223,9 +288,12 @@ def _worker_for(exp_data: dict[str, Any]) -> Worker:
     return worker
 
 
-def run_chunk(exp_data: dict[str, Any], indices: Sequence[int]) -> ChunkResult:
+def run_chunk(
+    exp_data: dict[str, Any], indices: Sequence[int], grid: list[list[bool]] | None = None
+) -> ChunkResult:
     """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
     worker = _worker_for(exp_data)
+    worker.use_grid(grid)
     s: Rows = {k: [] for k in SAMPLE_COLUMNS}
     t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
     st: Rows = {k: [] for k in STEP_COLUMNS}
@@ -242,42 +310,66 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
     return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
 
 
+def _grid_part(exp_data: dict[str, Any], points: list[list[float]]) -> list[bool]:
+    return _worker_for(exp_data).quick_test(points)
+
+
+def _numbered(
+    number: int, exp_data: dict[str, Any], indices: Sequence[int], grid: list[list[bool]] | None
+) -> tuple[int, ChunkResult]:
+    return number, run_chunk(exp_data, indices, grid)
+
+
 def iter_chunks(
     exp: Experiment,
     chunks: Sequence[Sequence[int]],
     progress: bool = True,
 ) -> Iterator[tuple[int, ChunkResult]]:
-    """Run chunks on joblib workers and yield (chunk number, result) as they complete."""
+    """Run chunks on joblib workers and yield (chunk number, result) as they complete.
+
+    With a feasibility grid configured, the workers first decide the lattice (split
+    among them), and every chunk then receives the grid as plain data.
+    """
     exp_data = exp.model_dump(mode="json")
-    total = sum(len(c) for c in chunks)
+    jobs = exp.parallel.jobs
     bar = tqdm(
-        total=total,
+        total=sum(len(c) for c in chunks),
         unit="sample",
         file=sys.stderr,
         disable=None if progress else True,  # None: quiet when stderr is no terminal
         desc=exp.name,
         smoothing=0.05,
     )
-    jobs = exp.parallel.jobs
-    tasks = (delayed(_numbered)(n, exp_data, c) for n, c in enumerate(chunks))
-    try:
+    points = exp.solver.feasibility.grid
+    with bar, Parallel(n_jobs=jobs, return_as="generator_unordered") as parallel:
+        grid: list[list[bool]] | None = None
+        if points:
+            pb = Problem.from_experiment(exp)
+            lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
+            parts = [lattice[i : i + points] for i in range(0, len(lattice), points)]
+            if jobs == 1:
+                rows = [_grid_part(exp_data, part) for part in parts]
+            else:
+                numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
+                rows = [r for _, r in sorted(numbered)]
+            grid = rows
         if jobs == 1:
             results: Iterator[tuple[int, ChunkResult]] = (
-                _numbered(n, exp_data, c) for n, c in enumerate(chunks)
+                _numbered(n, exp_data, c, grid) for n, c in enumerate(chunks)
             )
         else:
-            results = Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks)
+            results = parallel(
+                delayed(_numbered)(n, exp_data, c, grid) for n, c in enumerate(chunks)
+            )
         for number, result in results:
             bar.update(len(chunks[number]))
             yield number, result
-    finally:
-        bar.close()
 
 
-def _numbered(
-    number: int, exp_data: dict[str, Any], indices: Sequence[int]
-) -> tuple[int, ChunkResult]:
-    return number, run_chunk(exp_data, indices)
+def _grid_row(
+    number: int, exp_data: dict[str, Any], points: list[list[float]]
+) -> tuple[int, list[bool]]:
+    return number, _grid_part(exp_data, points)
 
 
 def run_experiment(

@@ -1,0 +1,165 @@
+"""``make bench``: the fast setup against the IPOPT baseline, same samples, same process tree.
+
+Both setups run the same experiment (configs/paper.yaml vs configs/paper-baseline.yaml,
+``--samples`` of them), one after the other in this process tree, and the figures are
+ratios measured in the same run (the machines are noisy). Writes results/bench/*.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .config import apply_overrides, load_config
+from .report import TABLE_KEYS, build_report
+from .results import read_run
+from .runner import run_experiment
+
+
+def _tree_rss_bytes(root: int) -> int:
+    """Resident memory of a process and all its descendants (Linux /proc)."""
+    total = 0
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            ppid, pages = int(fields[1]), int(fields[21])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(entry))
+        rss[int(entry)] = pages * os.sysconf("SC_PAGE_SIZE")
+    stack = [root]
+    while stack:
+        pid = stack.pop()
+        total += rss.get(pid, 0)
+        stack.extend(children.get(pid, []))
+    return total
+
+
+class PeakMemory:
+    """Polls the RSS of this process tree in a thread; ``peak`` in bytes."""
+
+    def __init__(self, interval: float = 0.05) -> None:
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
+
+    def _poll(self, interval: float) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, _tree_rss_bytes(os.getpid()))
+            self._stop.wait(interval)
+
+    def __enter__(self) -> PeakMemory:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
+    r = read_run(run_dir)
+    s, t = r.samples, r.trajectories
+    solved = t[~t["copied"]]
+    n_solves = int(solved["n_nlp"].sum()) + int(s["n_draws"].sum())
+    per_traj = solved["solve_seconds"] / solved["n_nlp"].where(solved["n_nlp"] > 0)
+    return {
+        "wall_seconds": wall,
+        "peak_memory_mb": peak / 2**20,
+        "solves": n_solves,
+        "solves_per_second": n_solves / wall,
+        "feasibility_decisions": int(s["n_draws"].sum()),
+        "median_decision_ms": 1e3 * float((s["decide_seconds"] / s["n_draws"]).median()),
+        "median_first_solve_ms": 1e3 * float(s["first_seconds"].median()),
+        "median_closed_loop_solve_ms": 1e3 * float(per_traj.median()),
+        "fallbacks": int(solved["n_fallback"].sum()),
+    }
+
+
+def _agreement(fast: Path, base: Path) -> dict[str, Any]:
+    a, b = read_run(fast), read_run(base)
+    sa, sb = a.samples.set_index("sample_id"), b.samples.set_index("sample_id")
+    same_x0 = bool(all(np.array_equal(x, y) for x, y in zip(sa["x0"], sb["x0"], strict=True)))
+    same_class = float(((sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])).mean())
+    keys = ["sample_id", "controller", "scenario"]
+    m = pd.merge(a.trajectories, b.trajectories, on=keys, suffixes=("_f", "_b"), how="outer")
+    cost_ok = np.isclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
+    same = (m["status_f"] == m["status_b"]) & (m["n_nlp_f"] == m["n_nlp_b"]) & cost_ok
+    ra, rb = build_report(a.samples, a.trajectories), build_report(b.samples, b.trajectories)
+    pp = 0.0
+    for key in TABLE_KEYS:
+        for f in ("cost_change_pct", "nlp_saving_pct"):
+            x, y = ra["tables"][key][f], rb["tables"][key][f]
+            if x is not None and y is not None:
+                pp = max(pp, abs(x - y))
+    for f in ("lower_pct", "upper_pct", "other_pct"):
+        pp = max(pp, abs(ra["distribution"][f] - rb["distribution"][f]))
+    return {
+        "same_samples": same_x0,
+        "same_class_share": same_class,
+        "trajectories_agreeing_share": float(same.mean()),
+        "trajectories_compared": len(m),
+        "max_table_difference_pp": pp,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--samples", type=int, default=300, help="samples per setup (5000: full)")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--configs", type=Path, default=Path("configs"))
+    ap.add_argument("--out", type=Path, default=Path("results/bench"))
+    args = ap.parse_args(argv)
+    setups = {"fast": "paper.yaml", "baseline": "paper-baseline.yaml"}
+    figures: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        dirs = {}
+        for name, file in setups.items():
+            exp = apply_overrides(
+                load_config(args.configs / file), samples=args.samples, jobs=args.jobs
+            )
+            dirs[name] = Path(tmp) / name
+            with PeakMemory() as mem:
+                t0 = time.perf_counter()
+                run_experiment(exp, dirs[name], progress=True)
+                wall = time.perf_counter() - t0
+            figures[name] = _figures(dirs[name], wall, mem.peak)
+        agreement = _agreement(dirs["fast"], dirs["baseline"])
+    out = {
+        "samples": args.samples,
+        "jobs": args.jobs,
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "setups": figures,
+        "speedup": figures["baseline"]["wall_seconds"] / figures["fast"]["wall_seconds"],
+        "agreement": agreement,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"bench-{args.samples}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    cols = list(figures["fast"])
+    print(f"{'':32s}{'fast':>14s}{'baseline':>14s}")
+    for c in cols:
+        print(f"{c:32s}{figures['fast'][c]:14.3f}{figures['baseline'][c]:14.3f}")
+    print(f"speedup (baseline wall / fast wall): {out['speedup']:.2f}x")
+    for k, v in agreement.items():
+        print(f"{k}: {v}")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -37,7 +37,7 @@ solver:
     method: sqp
     max_iter: 15
     tol: 1.0e-8
-    grid: 81               # 81 x 81 lattice, trusted where a 4 x 4 block agrees
+    grid: 61               # 61 x 61 lattice, trusted where a 4 x 4 block agrees
   first: sqp               # the NLP at x0 (classification), from the certificate
   closed_loop: sqp         # later NLPs: sqpmethod + qrqp, warm-started, IPOPT fallback
   sqp:

@@ -86,6 +86,8 @@ class Solution:
     iterations: int
     seconds: float
     solver: str
+    weak_bounds: bool = False  # an input on a bound with a near-zero multiplier (SQP only)
+    w: FloatArray | None = None  # the raw decision vector, when the solver has it
 
 
 class OCPSolver(Protocol):
@@ -129,9 +131,7 @@ def split_w(problem: Problem, w: FloatArray, x0: FloatArray) -> tuple[FloatArray
     """Decision vector -> (inputs (N, m), states (N+1, n))."""
     n, m, N = problem.n, problem.m, problem.horizon
     blocks = w.reshape(N, m + n)
-    u = blocks[:, :m].copy()
-    x = np.vstack([x0[None, :], blocks[:, m:]])
-    return u, x
+    return blocks[:, :m].copy(), np.concatenate((x0[None, :], blocks[:, m:]))
 
 
 def join_w(u: FloatArray, x: FloatArray) -> FloatArray:
@@ -237,9 +237,10 @@ class _BufferedSqp:
         self.w0 = np.zeros(nw)
         self.p = np.zeros(problem.n)
         self.w = np.zeros(nw)
+        self.lam_w = np.zeros(nw)
         args = [self.w0, self.p, bounds["lbx"].copy(), bounds["ubx"].copy(),
                 bounds["lbg"].copy(), bounds["ubg"].copy(), np.zeros(nw), np.zeros(ng)]  # fmt: skip
-        res = [self.w, np.zeros(1), np.zeros(ng), np.zeros(nw), np.zeros(ng), np.zeros(problem.n)]
+        res = [self.w, np.zeros(1), np.zeros(ng), self.lam_w, np.zeros(ng), np.zeros(problem.n)]
         self._keep = (args, res)  # the buffers must outlive every call
         self._buf, self._trigger = self.solver.buffer()
         for i, a in enumerate(args):
@@ -287,19 +288,43 @@ class SqpSolver:
     to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
     """
 
-    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
+    # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound
+    # whose multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for
+    # the classification. An active-set SQP puts such an input exactly on the bound, so
+    # both answers are "converged" but classify differently. Flag them (with margin).
+    WEAK_MULTIPLIER = 1e-4
+
+    def __init__(
+        self,
+        problem: Problem,
+        tol: float = 1e-10,
+        max_iter: int = 50,
+        sat_tol: float | None = None,
+    ) -> None:
         self.problem = problem
         self.name = "sqp"
+        self.sat_tol = sat_tol  # None: do not look for weakly active bounds
+        m, n = problem.m, problem.n
+        self._u_idx = np.concatenate([np.arange(m) + k * (m + n) for k in range(problem.horizon)])
         self._sqp = _BufferedSqp(
             problem, "ocp_sqp", hessian_approximation="exact", tol_pr=tol, tol_du=tol,
             max_iter=max_iter, min_step_size=1e-20,
         )  # fmt: skip
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
-        w0 = cold_guess(self.problem, x0) if guess is None else join_w(guess.u, guess.x)
+        if guess is None:
+            w0 = cold_guess(self.problem, x0)
+        else:
+            w0 = guess.w if guess.w is not None else join_w(guess.u, guess.x)
         w, ok, status, iters, seconds = self._sqp(w0, x0)
         u, x = split_w(self.problem, w, x0)
-        return Solution(u, x, ok, status, iters, seconds, self.name)
+        weak = False
+        if self.sat_tol is not None:
+            lam_u = self._sqp.lam_w[self._u_idx].reshape(u.shape)
+            pb, tol = self.problem, self.sat_tol
+            on_bound = (np.abs(u - pb.u_min) <= tol) | (np.abs(u - pb.u_max) <= tol)
+            weak = bool(np.any(on_bound & (np.abs(lam_u) < self.WEAK_MULTIPLIER)))
+        return Solution(u, x, ok, status, iters, seconds, self.name, weak, w)
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -374,14 +399,15 @@ class FallbackSolver:
     The returned solution's ``seconds`` include the failed attempt, so timings stay honest.
     """
 
-    def __init__(self, fast: OCPSolver, reference: OCPSolver) -> None:
+    def __init__(self, fast: OCPSolver, reference: OCPSolver, refer_weak: bool = False) -> None:
         self.fast = fast
         self.reference = reference
+        self.refer_weak = refer_weak  # also ask the reference when a bound is weakly active
         self.name = f"{fast.name}+{reference.name}"
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         sol = self.fast.solve(x0, guess)
-        if sol.success:
+        if sol.success and not (self.refer_weak and sol.weak_bounds):
             return sol
         ref = self.reference.solve(x0)
         return Solution(

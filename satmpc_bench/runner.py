@@ -76,8 +76,12 @@ class Worker:
         )
         self.first_solver: OCPSolver = self.reference
         if s.first == "sqp":
-            fast_first = SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            self.first_solver = FallbackSolver(fast_first, self.reference)
+            fast_first = SqpSolver(
+                self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter, sat_tol=exp.saturation.tol
+            )
+            # The first NLP classifies the sample: where SQP and IPOPT could classify a
+            # weakly active bound differently, the reference decides.
+            self.first_solver = FallbackSolver(fast_first, self.reference, refer_weak=True)
         self.grid: FeasibilityGrid | None = None
 
     def use_grid(self, values: list[list[bool]] | None) -> None:
@@ -324,6 +328,7 @@ def iter_chunks(
     exp: Experiment,
     chunks: Sequence[Sequence[int]],
     progress: bool = True,
+    timings: dict[str, float] | None = None,
 ) -> Iterator[tuple[int, ChunkResult]]:
     """Run chunks on joblib workers and yield (chunk number, result) as they complete.
 
@@ -341,6 +346,8 @@ def iter_chunks(
         smoothing=0.05,
     )
     points = exp.solver.feasibility.grid
+    clock = timings if timings is not None else {}
+    t0 = time.perf_counter()
     with bar, Parallel(n_jobs=jobs, return_as="generator_unordered") as parallel:
         grid: list[list[bool]] | None = None
         if points:
@@ -353,6 +360,7 @@ def iter_chunks(
                 numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
                 rows = [r for _, r in sorted(numbered)]
             grid = rows
+        clock["grid_seconds"] = time.perf_counter() - t0
         if jobs == 1:
             results: Iterator[tuple[int, ChunkResult]] = (
                 _numbered(n, exp_data, c, grid) for n, c in enumerate(chunks)
@@ -364,6 +372,7 @@ def iter_chunks(
         for number, result in results:
             bar.update(len(chunks[number]))
             yield number, result
+        clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
 
 
 def _grid_row(
@@ -385,10 +394,12 @@ def run_experiment(
     meta = new_meta(exp.model_dump(mode="json"), command or [])
     t0 = time.perf_counter()
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
-    for number, result in iter_chunks(exp, chunks, progress=progress):
+    phases: dict[str, float] = {}
+    for number, result in iter_chunks(exp, chunks, progress=progress, timings=phases):
         writer.write_chunk(
             number,
             {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},
         )
     meta["wall_seconds"] = time.perf_counter() - t0
+    meta["phases"] = phases
     return writer.finalize(meta)

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from .ocp import OCPSolver, Problem, Solution
+from .ocp import OCPSolver, Problem, Solution, split_w
 from .policies import Controller, reused_inputs
 
 FloatArray = NDArray[np.float64]
@@ -39,10 +39,27 @@ class Trajectory:
 
 
 def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Solution:
-    """Warm start for the next step: drop u(0), repeat the last input, restart at x_next."""
-    u = np.vstack([sol.u[1:], sol.u[-1:]])
-    x_tail = problem.step(sol.x[-1], sol.u[-1])
-    x = np.vstack([x_next[None, :], sol.x[2:], x_tail[None, :]])
+    """Warm start for the next step: drop u(0), repeat the last input, restart at x_next.
+
+    Done on the raw decision vector [u(0), x(1), ..., u(N-1), x(N)] when the solver gave
+    one (x_next is the parameter then, not part of it), else on (u, x).
+    """
+    if sol.w is not None:
+        m, n = problem.m, problem.n
+        w = np.empty_like(sol.w)
+        w[: -(m + n)] = sol.w[m + n :]
+        u_last, x_last = sol.w[-(m + n) : -n], sol.w[-n:]
+        w[-(m + n) : -n] = u_last
+        w[-n:] = problem.step(x_last, u_last)
+        u, x = split_w(problem, w, x_next)
+        return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w)
+    u = np.empty_like(sol.u)
+    u[:-1] = sol.u[1:]
+    u[-1] = sol.u[-1]
+    x = np.empty_like(sol.x)
+    x[0] = x_next
+    x[1:-1] = sol.x[2:]
+    x[-1] = problem.step(sol.x[-1], sol.u[-1])
     return Solution(u, x, True, "guess", 0, 0.0, "shift")
 
 
@@ -81,10 +98,13 @@ def closed_loop(
     prev: Solution | None = None
     x = xs[0]
     k = 0
-    lo = problem.x_min - state_tol
-    hi = problem.x_max + state_tol
+    # Plain floats on the hot path: NumPy reductions on 2-vectors cost more than the math.
+    lo = (problem.x_min - state_tol).tolist()
+    hi = (problem.x_max + state_tol).tolist()
+    u_lo, u_hi = problem.u_min, problem.u_max
     while True:
-        if np.any(x < lo) or np.any(x > hi):
+        xl = x.tolist()
+        if any(v < a or v > b for v, a, b in zip(xl, lo, hi, strict=True)):
             status = "state_violation"
             break
         if problem.in_terminal_set(x):
@@ -116,7 +136,7 @@ def closed_loop(
             solved = True
             if controller == "reuse" and (reuse_rule == "every" or len(secs) == 1):
                 queue = list(reused_inputs(sol.u, problem.u_min, problem.u_max, sat_tol))
-        u = np.clip(u, problem.u_min, problem.u_max)
+        u = np.minimum(np.maximum(u, u_lo), u_hi)
         cost += problem.stage_cost(x, u)
         x = problem.step(x, u)
         if disturbance is not None:

@@ -42,4 +42,4 @@ solver:
   warm_start: false
 parallel:
   jobs: 2
-  chunk_size: 25
+  chunk_size: 100

@@ -45,4 +45,4 @@ solver:
     max_iter: 50
 parallel:
   jobs: 2
-  chunk_size: 25
+  chunk_size: 100          # samples per work unit (fewer, larger chunks: less overhead)

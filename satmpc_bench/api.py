@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from .config import Experiment, apply_overrides, load_config
+from .errors import UserError
 from .report import build_report, render
 from .results import newest_run, read_run
 from .runner import run_experiment
@@ -28,15 +30,44 @@ def run(
     seed: int | None = None,
     jobs: int | None = None,
     force: bool = False,
+    resume: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Run an experiment into a new run directory and return its path."""
+    """Run an experiment into a new run directory (or finish one) and return its path.
+
+    SIGTERM is handled like Ctrl-C: the chunks already written stay, and the caller
+    gets :class:`InterruptedRunError` naming the directory to ``--resume``.
+    """
     exp = apply_overrides(load_config(config), samples=samples, seed=seed, jobs=jobs)
+    if force and resume:
+        raise UserError("--force and --resume exclude each other")
     if out is None:
+        if resume:
+            raise UserError("--resume needs --out DIR (the interrupted run)")
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         out = DEFAULT_RESULTS / f"{exp.name}-{stamp}"
-    run_experiment(exp, out, force=force, progress=progress, command=sys.argv)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        run_experiment(exp, out, force=force, resume=resume, progress=progress, command=sys.argv)
+    except KeyboardInterrupt:
+        raise InterruptedRunError(out, config) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return out
+
+
+class InterruptedRunError(Exception):
+    """A run stopped by SIGINT or SIGTERM; its finished chunks are on disk."""
+
+    def __init__(self, out: Path, config: Path) -> None:
+        super().__init__(
+            f"interrupted: the finished chunks are saved in {out}; "
+            f"finish with: satmpc-bench run {config} --out {out} --resume"
+        )
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def report(run_dir: Path | None = None, fmt: str = "text") -> str:
@@ -51,3 +82,11 @@ def report(run_dir: Path | None = None, fmt: str = "text") -> str:
         "versions": r.manifest.get("versions"),
     }
     return render(build_report(r.samples, r.trajectories, meta), fmt)
+
+
+def plot(run_dir: Path | None, out: Path, sample: int | None = None) -> list[Path]:
+    """Write the paper's figures for a run directory (default: the newest)."""
+    from .plots import plot_run  # matplotlib only when figures are asked for
+
+    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    return plot_run(path, out, sample)

@@ -26,41 +26,50 @@ from .results import read_run
 from .runner import run_experiment
 
 
-def _tree_rss_bytes(root: int) -> int:
-    """Resident memory of a process and all its descendants (Linux /proc)."""
-    total = 0
+def _pss_bytes(pid: int) -> int:
+    # Proportional set size: shared library pages split among the processes using them,
+    # so a tree of processes that all import casadi is not counted several times over.
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def _tree_pss_bytes(root: int) -> int:
+    """Memory (PSS) of a process and all its descendants (Linux /proc)."""
     children: dict[int, list[int]] = {}
-    rss: dict[int, int] = {}
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         try:
             with open(f"/proc/{entry}/stat") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-            ppid, pages = int(fields[1]), int(fields[21])
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
         except (OSError, IndexError, ValueError):
             continue
         children.setdefault(ppid, []).append(int(entry))
-        rss[int(entry)] = pages * os.sysconf("SC_PAGE_SIZE")
-    stack = [root]
+    total, stack = 0, [root]
     while stack:
         pid = stack.pop()
-        total += rss.get(pid, 0)
+        total += _pss_bytes(pid)
         stack.extend(children.get(pid, []))
     return total
 
 
 class PeakMemory:
-    """Polls the RSS of this process tree in a thread; ``peak`` in bytes."""
+    """Polls the memory (PSS) of this process tree in a thread; ``peak`` in bytes."""
 
-    def __init__(self, interval: float = 0.05) -> None:
+    def __init__(self, interval: float = 0.1) -> None:
         self.peak = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
 
     def _poll(self, interval: float) -> None:
         while not self._stop.is_set():
-            self.peak = max(self.peak, _tree_rss_bytes(os.getpid()))
+            self.peak = max(self.peak, _tree_pss_bytes(os.getpid()))
             self._stop.wait(interval)
 
     def __enter__(self) -> PeakMemory:

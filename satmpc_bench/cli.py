@@ -52,19 +52,35 @@ def run(
         int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")
     ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    resume: Annotated[
+        bool, typer.Option(help="Finish an interrupted run in --out (same config).")
+    ] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Run an experiment: sample feasible states, simulate classic and reuse NMPC.
 
     Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
+
+    InterruptedRunError (Ctrl-C, SIGTERM)? The finished chunks are kept:
+    satmpc-bench run configs/smoke.yaml --out results/smoke --resume
     """
     try:
         path = api.run(
-            config, out=out, samples=samples, seed=seed, jobs=jobs, force=force, progress=not quiet
+            config,
+            out=out,
+            samples=samples,
+            seed=seed,
+            jobs=jobs,
+            force=force,
+            resume=resume,
+            progress=not quiet,
         )
         typer.echo(api.report(path, "text"))
     except UserError as err:
         raise _fail(err) from None
+    except api.InterruptedRunError as err:
+        typer.echo(f"{err}", err=True)
+        raise typer.Exit(code=130) from None
     typer.echo(f"results: {path}")
 
 
@@ -88,6 +104,28 @@ def report(
         typer.echo(api.report(run_dir, format), nl=False)
     except UserError as err:
         raise _fail(err) from None
+
+
+@app.command()
+def plot(
+    run_dir: Annotated[
+        Path | None, typer.Argument(help="Run directory (default: newest under results/).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Where to write the figures.")] = Path("figures"),
+    sample: Annotated[
+        int | None, typer.Option(help="Sample for Fig. 2 (default: a long lower-bound run).")
+    ] = None,
+) -> None:
+    """Draw the paper's figures (feasible set, one trajectory, trajectories) as PNG and PDF.
+
+    Example: satmpc-bench plot results/paper --out results/paper/figures
+    """
+    try:
+        files = api.plot(run_dir, out, sample)
+    except UserError as err:
+        raise _fail(err) from None
+    for f in files:
+        typer.echo(str(f))
 
 
 @app.command()

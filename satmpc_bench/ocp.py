@@ -238,8 +238,16 @@ class _BufferedSqp:
         self.p = np.zeros(problem.n)
         self.w = np.zeros(nw)
         self.lam_w = np.zeros(nw)
-        args = [self.w0, self.p, bounds["lbx"].copy(), bounds["ubx"].copy(),
-                bounds["lbg"].copy(), bounds["ubg"].copy(), np.zeros(nw), np.zeros(ng)]  # fmt: skip
+        args = [
+            self.w0,
+            self.p,
+            bounds["lbx"].copy(),
+            bounds["ubx"].copy(),
+            bounds["lbg"].copy(),
+            bounds["ubg"].copy(),
+            np.zeros(nw),
+            np.zeros(ng),
+        ]
         res = [self.w, np.zeros(1), np.zeros(ng), self.lam_w, np.zeros(ng), np.zeros(problem.n)]
         self._keep = (args, res)  # the buffers must outlive every call
         self._buf, self._trigger = self.solver.buffer()
@@ -307,9 +315,14 @@ class SqpSolver:
         m, n = problem.m, problem.n
         self._u_idx = np.concatenate([np.arange(m) + k * (m + n) for k in range(problem.horizon)])
         self._sqp = _BufferedSqp(
-            problem, "ocp_sqp", hessian_approximation="exact", tol_pr=tol, tol_du=tol,
-            max_iter=max_iter, min_step_size=1e-20,
-        )  # fmt: skip
+            problem,
+            "ocp_sqp",
+            hessian_approximation="exact",
+            tol_pr=tol,
+            tol_du=tol,
+            max_iter=max_iter,
+            min_step_size=1e-20,
+        )
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         if guess is None:
@@ -372,9 +385,13 @@ class SqpFeasibility:
         self._u0 = np.zeros((problem.horizon, problem.m))
         self.name = "sqp-feasibility"
         self._sqp = _BufferedSqp(
-            problem, "ocp_feasibility", convex_hessian=True, tol_pr=tol, tol_du=1e-6,
+            problem,
+            "ocp_feasibility",
+            convex_hessian=True,
+            tol_pr=tol,
+            tol_du=1e-6,
             max_iter=max_iter,
-        )  # fmt: skip
+        )
 
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""

@@ -15,7 +15,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 BOUNDS = ("lower", "upper")
 SCENARIOS = ("nominal", "disturbed")
@@ -101,14 +103,23 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     """Table 1: where u(0) sits, in percent of the feasible samples."""
     ok = samples[samples["status"] == "ok"]
     n = len(ok)
-    lower = int((ok["bound"] == "lower").sum())
-    upper = int((ok["bound"] == "upper").sum())
-    return {
-        "lower_pct": _pct(lower, n),
-        "upper_pct": _pct(upper, n),
-        "other_pct": _pct(n - lower - upper, n),
+    is_lower = (ok["bound"] == "lower").to_numpy(dtype=float)
+    is_upper = (ok["bound"] == "upper").to_numpy(dtype=float)
+    out: dict[str, Any] = {
+        "lower_pct": _pct(float(is_lower.sum()), n),
+        "upper_pct": _pct(float(is_upper.sum()), n),
+        "other_pct": _pct(float(n - is_lower.sum() - is_upper.sum()), n),
         "n_feasible": n,
         "n_draws": int(samples["n_draws"].sum()),
+    }
+    if n == 0:
+        return out | {"lower_pct_ci": None, "upper_pct_ci": None, "other_pct_ci": None}
+    idx = _resample(n, salt=1)
+    lo, up = 100.0 * is_lower[idx].mean(axis=1), 100.0 * is_upper[idx].mean(axis=1)
+    return out | {
+        "lower_pct_ci": _interval(lo),
+        "upper_pct_ci": _interval(up),
+        "other_pct_ci": _interval(100.0 - lo - up),
     }
 
 
@@ -117,8 +128,14 @@ def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> 
     t = trajectories[trajectories["scenario"] == scenario]
     if ids is not None:
         t = t[t["sample_id"].isin(ids)]
-    wide = t.pivot(index="sample_id", columns="controller", values=["status", "cost", "n_nlp"])
-    wide.columns = [f"{col[0]}_{col[1]}" for col in wide.columns.to_flat_index()]
+    values = ["status", "cost", "n_nlp"]
+    if "solve_seconds" in t:
+        values.append("solve_seconds")
+    wide = t.pivot(index="sample_id", columns="controller", values=values)
+    wide.columns = [
+        f"{'time' if col[0] == 'solve_seconds' else col[0]}_{col[1]}"
+        for col in wide.columns.to_flat_index()
+    ]
     for col in (
         "status_classic",
         "status_reuse",
@@ -126,39 +143,109 @@ def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> 
         "cost_reuse",
         "n_nlp_classic",
         "n_nlp_reuse",
+        "time_classic",
+        "time_reuse",
     ):
         if col not in wide:
-            wide[col] = pd.Series(dtype=object)
+            # No timings (synthetic data) read as NaN; no rows at all as empty columns.
+            wide[col] = np.nan if col.startswith("time") else pd.Series(dtype=object)
     wide["ok"] = (wide["status_classic"] == "ok") & (wide["status_reuse"] == "ok")
     return wide
+
+
+# Bootstrap: resample the samples (pairs stay pairs), B times, with a fixed seed so the
+# report is reproducible; 95 % percentile intervals.
+BOOTSTRAP = 2000
+BOOTSTRAP_SEED = 20190612
+LEVEL = 0.95
+
+
+def _resample(n: int, salt: int) -> NDArray[np.intp]:
+    rng = np.random.default_rng([BOOTSTRAP_SEED, salt, n])
+    return rng.integers(0, n, size=(BOOTSTRAP, n))
+
+
+def _interval(values: NDArray[np.float64]) -> list[float] | None:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return None
+    a = (1.0 - LEVEL) / 2.0
+    lo, hi = np.quantile(v, [a, 1.0 - a])
+    return [float(lo), float(hi)]
+
+
+def _change(new: NDArray[np.float64], old: NDArray[np.float64]) -> NDArray[np.float64]:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(100.0 * (new - old) / old, dtype=float)
+
+
+def _table_numbers(cols: dict[str, NDArray[np.float64]]) -> dict[str, Any]:
+    """The table's statistics from per-pair columns, each of shape (..., n)."""
+    m = {k: v.mean(axis=-1) for k, v in cols.items()}
+    nlp_c, nlp_r = cols["n_nlp_classic"].sum(axis=-1), cols["n_nlp_reuse"].sum(axis=-1)
+    t_c, t_r = cols["time_classic"].sum(axis=-1), cols["time_reuse"].sum(axis=-1)
+    return {
+        "cost_classic": m["cost_classic"],
+        "cost_reuse": m["cost_reuse"],
+        "cost_change_pct": _change(m["cost_reuse"], m["cost_classic"]),
+        "nlp_classic": m["n_nlp_classic"],
+        "nlp_reuse": m["n_nlp_reuse"],
+        "nlp_saving_pct": -_change(m["n_nlp_reuse"], m["n_nlp_classic"]),
+        "time_classic_s": t_c,
+        "time_reuse_s": t_r,
+        "time_mean_classic_ms": 1e3 * m["time_classic"],
+        "time_mean_reuse_ms": 1e3 * m["time_reuse"],
+        "time_saving_pct": -_change(t_r, t_c),
+        "time_per_nlp_classic_ms": 1e3 * t_c / np.where(nlp_c > 0, nlp_c, np.nan),
+        "time_per_nlp_reuse_ms": 1e3 * t_r / np.where(nlp_r > 0, nlp_r, np.nan),
+    }
+
+
+TIME_FIELDS = (
+    "time_classic_s",
+    "time_reuse_s",
+    "time_mean_classic_ms",
+    "time_mean_reuse_ms",
+    "time_saving_pct",
+    "time_per_nlp_classic_ms",
+    "time_per_nlp_reuse_ms",
+)
 
 
 def table(
     samples: pd.DataFrame, trajectories: pd.DataFrame, bound: str, scenario: str
 ) -> dict[str, Any]:
-    """One of Tables 2-5: mean cost and NLP count for classic vs. reuse, and the changes."""
+    """One of Tables 2-5, with a 95 % bootstrap interval (``*_ci``) beside every number.
+
+    Besides the paper's columns: the solver wall time of both controllers (total, per
+    trajectory, per NLP) and the share of it saved, since users pay in seconds.
+    """
     ids = samples.loc[(samples["status"] == "ok") & (samples["bound"] == bound), "sample_id"]
     w = paired(trajectories, scenario, ids)
     ok = w[w["ok"]]
     out: dict[str, Any] = {"n": len(ok), "n_removed": int(len(w) - len(ok))}
+    fields = (*TABLE_FIELDS[2:], *TIME_FIELDS)
     if len(ok) == 0:
-        return out | {f: None for f in TABLE_FIELDS[2:]}
-    cc, cr = (
-        float(ok["cost_classic"].astype(float).mean()),
-        float(ok["cost_reuse"].astype(float).mean()),
-    )
-    nc, nr = (
-        float(ok["n_nlp_classic"].astype(float).mean()),
-        float(ok["n_nlp_reuse"].astype(float).mean()),
-    )
-    return out | {
-        "cost_classic": cc,
-        "cost_reuse": cr,
-        "cost_change_pct": _pct(cr - cc, cc),
-        "nlp_classic": nc,
-        "nlp_reuse": nr,
-        "nlp_saving_pct": _pct(nc - nr, nc),
+        return out | {f: None for f in fields} | {f"{f}_ci": None for f in fields}
+    cols = {
+        k: ok[k].to_numpy(dtype=float)
+        for k in (
+            "cost_classic",
+            "cost_reuse",
+            "n_nlp_classic",
+            "n_nlp_reuse",
+            "time_classic",
+            "time_reuse",
+        )
     }
+    point = _table_numbers(cols)
+    idx = _resample(len(ok), salt=sum(map(ord, f"{bound}/{scenario}")))
+    boot = _table_numbers({k: v[idx] for k, v in cols.items()})
+    for f in fields:
+        value = float(point[f])
+        out[f] = value if math.isfinite(value) else None
+        out[f"{f}_ci"] = _interval(np.asarray(boot[f], dtype=float))
+    return out
 
 
 def overall(
@@ -177,12 +264,48 @@ def overall(
                 break
             continue
         weighted = None if weighted is None else weighted + share / 100.0 * saving
-    ids = samples.loc[samples["status"] == "ok", "sample_id"]
-    w = paired(trajectories, "nominal", ids)
-    ok = w[w["ok"]]
-    total_c = float(ok["n_nlp_classic"].astype(float).sum())
-    total_r = float(ok["n_nlp_reuse"].astype(float).sum())
-    return {"nlp_saving_pct": weighted, "nlp_saving_total_pct": _pct(total_c - total_r, total_c)}
+    feasible = samples[samples["status"] == "ok"].set_index("sample_id")
+    w = paired(trajectories, "nominal", feasible.index.to_series()).reindex(feasible.index)
+    ok = w["ok"].fillna(False).to_numpy(dtype=bool)
+    c = np.where(ok, w["n_nlp_classic"].to_numpy(dtype=float), 0.0)
+    r = np.where(ok, w["n_nlp_reuse"].to_numpy(dtype=float), 0.0)
+    total_c, total_r = float(c.sum()), float(r.sum())
+    out: dict[str, Any] = {
+        "nlp_saving_pct": weighted,
+        "nlp_saving_total_pct": _pct(total_c - total_r, total_c),
+        "nlp_saving_pct_ci": None,
+        "nlp_saving_total_pct_ci": None,
+    }
+    if len(feasible) == 0:
+        return out
+    # Bootstrap over all feasible samples: shares and savings move together.
+    idx = _resample(len(feasible), salt=2)
+    cb, rb = c[idx], r[idx]
+    total = -_change(rb.sum(axis=1), cb.sum(axis=1))
+    acc = np.zeros(BOOTSTRAP)
+    for b in BOUNDS:
+        member = (feasible["bound"] == b).to_numpy()[idx]
+        share = 100.0 * member.mean(axis=1)
+        saving = -_change((rb * member).sum(axis=1), (cb * member).sum(axis=1))
+        acc += np.where(share > 0, share / 100.0 * np.nan_to_num(saving), 0.0)
+    out["nlp_saving_total_pct_ci"] = _interval(total)
+    out["nlp_saving_pct_ci"] = _interval(acc) if weighted is not None else None
+    return out
+
+
+def flags(rep: dict[str, Any]) -> list[str]:
+    """Paper values that fall outside our 95 % interval, as 'section.field' names."""
+    out = []
+    paper = rep["paper"]
+    parts = [("distribution", rep["distribution"], paper["distribution"])]
+    parts += [(k, rep["tables"][k], paper["tables"][k]) for k in TABLE_KEYS]
+    parts += [("overall", rep["overall"], paper["overall"])]
+    for name, ours, theirs in parts:
+        for field, value in theirs.items():
+            ci = ours.get(f"{field}_ci")
+            if value is not None and ci is not None and not ci[0] <= value <= ci[1]:
+                out.append(f"{name}.{field}")
+    return out
 
 
 def status_counts(samples: pd.DataFrame, trajectories: pd.DataFrame) -> dict[str, Any]:
@@ -204,7 +327,7 @@ def build_report(
     """The whole report as a JSON-ready dict (the JSON format is a contract)."""
     dist = distribution(samples)
     tables = {k: table(samples, trajectories, *_split(k)) for k in TABLE_KEYS}
-    return {
+    rep: dict[str, Any] = {
         "distribution": dist,
         "tables": tables,
         "overall": overall(dist, tables, samples, trajectories),
@@ -212,6 +335,8 @@ def build_report(
         "statuses": status_counts(samples, trajectories),
         "run": meta or {},
     }
+    rep["flags"] = flags(rep)
+    return rep
 
 
 # ---------------------------------------------------------------- rendering
@@ -232,67 +357,87 @@ def _fmt(v: Any, digits: int) -> str:
     return f"{v:.{digits}f}"
 
 
+def _ci(v: list[float] | None, digits: int) -> str:
+    return "-" if v is None else f"[{v[0]:.{digits}f}, {v[1]:.{digits}f}]"
+
+
+def _paper(ours: dict[str, Any], theirs: dict[str, Any], field: str, digits: int) -> str:
+    """The paper's value, starred when it lies outside our 95 % interval."""
+    value, ci = theirs.get(field), ours.get(f"{field}_ci")
+    text = _fmt(value, digits)
+    if value is not None and ci is not None and not ci[0] <= value <= ci[1]:
+        text += "*"
+    return text
+
+
 def sections(rep: dict[str, Any]) -> list[Section]:
-    """The report as titled tables of (label, values), shared by every text format."""
+    """The report as titled tables of (label, values), shared by every text format.
+
+    Every number has its 95 % bootstrap interval on the row below ("95% CI"); a paper
+    value outside our interval is starred.
+    """
     d, pd_ = rep["distribution"], rep["paper"]["distribution"]
+    dist_rows: list[tuple[str, tuple[Any, ...]]] = [
+        (label, (_fmt(d[f], 2), _ci(d.get(f"{f}_ci"), 2), _paper(d, pd_, f, 2)))
+        for label, f in (
+            ("lower bound %", "lower_pct"),
+            ("upper bound %", "upper_pct"),
+            ("other %", "other_pct"),
+        )
+    ]
+    dist_rows += [
+        ("feasible samples", (_fmt(d["n_feasible"], 0), "", _fmt(pd_["n_feasible"], 0))),
+        ("draws", (_fmt(d["n_draws"], 0), "", _fmt(pd_["n_draws"], 0))),
+    ]
     out = [
         Section(
             "Table 1: u(0) over the feasible samples (% of feasible samples)",
-            ("ours", "paper"),
-            (
-                ("lower bound %", (_fmt(d["lower_pct"], 2), _fmt(pd_["lower_pct"], 2))),
-                ("upper bound %", (_fmt(d["upper_pct"], 2), _fmt(pd_["upper_pct"], 2))),
-                ("other %", (_fmt(d["other_pct"], 2), _fmt(pd_["other_pct"], 2))),
-                ("feasible samples", (_fmt(d["n_feasible"], 0), _fmt(pd_["n_feasible"], 0))),
-                ("draws", (_fmt(d["n_draws"], 0), _fmt(pd_["n_draws"], 0))),
-            ),
+            ("ours", "95% CI", "paper"),
+            tuple(dist_rows),
         )
     ]
+    triples = (
+        ("cost (change %)", ("cost_classic", "cost_reuse", "cost_change_pct"), True),
+        ("NLPs (saving %)", ("nlp_classic", "nlp_reuse", "nlp_saving_pct"), True),
+        ("solver time s (saved %)", ("time_classic_s", "time_reuse_s", "time_saving_pct"), False),
+        ("time per NLP ms", ("time_per_nlp_classic_ms", "time_per_nlp_reuse_ms", None), False),
+    )
     for key in TABLE_KEYS:
         t, p = rep["tables"][key], rep["paper"]["tables"][key]
         title = f"{TABLE_TITLES[key]} (n = {t['n']}, removed {t['n_removed']})"
+        rows: list[tuple[str, tuple[Any, ...]]] = []
+        for label, fields, in_paper in triples:
+            ours = tuple(_fmt(t[f], 4) if f else "" for f in fields)
+            paper = tuple(_paper(t, p, f, 4) if in_paper and f else "" for f in fields)
+            rows.append((label, ours + paper))
+            rows.append(
+                (
+                    "  95% CI",
+                    (*tuple(_ci(t[f"{f}_ci"], 4) if f else "" for f in fields), "", "", ""),
+                )
+            )
         out.append(
             Section(
                 title,
                 ("classic", "reuse", "%", "paper classic", "paper reuse", "paper %"),
-                (
-                    (
-                        "cost (change %)",
-                        tuple(
-                            _fmt(t[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")
-                        )
-                        + tuple(
-                            _fmt(p[f], 4) for f in ("cost_classic", "cost_reuse", "cost_change_pct")
-                        ),
-                    ),
-                    (
-                        "NLPs (saving %)",
-                        tuple(_fmt(t[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct"))
-                        + tuple(
-                            _fmt(p[f], 4) for f in ("nlp_classic", "nlp_reuse", "nlp_saving_pct")
-                        ),
-                    ),
-                ),
+                tuple(rows),
             )
         )
     o, po = rep["overall"], rep["paper"]["overall"]
     out.append(
         Section(
             "NLP saving over all feasible samples, nominal (%)",
-            ("ours", "paper"),
-            (
-                (
-                    "nlp_saving_pct (share-weighted)",
-                    (_fmt(o["nlp_saving_pct"], 2), _fmt(po["nlp_saving_pct"], 2)),
-                ),
-                (
-                    "nlp_saving_total_pct (plain ratio)",
-                    (_fmt(o["nlp_saving_total_pct"], 2), _fmt(po["nlp_saving_total_pct"], 2)),
-                ),
+            ("ours", "95% CI", "paper"),
+            tuple(
+                (label, (_fmt(o[f], 2), _ci(o[f"{f}_ci"], 2), _paper(o, po, f, 2)))
+                for label, f in (
+                    ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
+                    ("nlp_saving_total_pct (plain ratio)", "nlp_saving_total_pct"),
+                )
             ),
         )
     )
-    rows: list[tuple[str, tuple[Any, ...]]] = []
+    rows = []
     for group, counts in sorted(rep["statuses"]["trajectories"].items()):
         for st, c in sorted(counts.items()):
             rows.append((f"{group} {st}", (str(c),)))
@@ -313,6 +458,16 @@ def sections(rep: dict[str, Any]) -> list[Section]:
         )
     )
     return out
+
+
+def _notes(rep: dict[str, Any]) -> list[str]:
+    flagged = rep.get("flags") or []
+    star = (
+        "* paper value outside our 95 % bootstrap interval: " + ", ".join(flagged)
+        if flagged
+        else "every paper value lies inside our 95 % bootstrap interval"
+    )
+    return [star, *PAPER_NOTES]
 
 
 def _header(rep: dict[str, Any]) -> str:
@@ -348,7 +503,7 @@ def render_text(rep: dict[str, Any]) -> str:
                 + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
             )
         lines.append("")
-    lines += [f"Note: {n}" for n in PAPER_NOTES]
+    lines += [f"Note: {n}" for n in _notes(rep)]
     return "\n".join(lines) + "\n"
 
 
@@ -365,7 +520,7 @@ def render_markdown(rep: dict[str, Any]) -> str:
             f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows
         ]
         lines.append("")
-    lines += [f"- {n}" for n in PAPER_NOTES]
+    lines += [f"- {n}" for n in _notes(rep)]
     return "\n".join(lines) + "\n"
 
 

@@ -39,6 +39,7 @@ SCHEMAS: dict[str, pa.Schema] = {
         [
             ("sample_id", pa.int64()),
             ("status", pa.string()),
+            ("detail", pa.string()),
             ("x0", _LIST),
             ("bound", pa.string()),
             ("sat_run", pa.int64()),
@@ -148,7 +149,10 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
     schema = SCHEMAS[name]
-    table = pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
+    if len(df) == 0:  # an empty frame has no element types to convert from
+        table = schema.empty_table()
+    else:
+        table = pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
     if meta is not None:
         table = table.replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
     return table
@@ -160,22 +164,70 @@ def _write_table(path: Path, table: pa.Table) -> None:
     _atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
-class RunWriter:
-    """Writes one run directory: chunks as they arrive, then the final tables."""
+RUN_START = "run.json"
 
-    def __init__(self, path: Path, force: bool = False) -> None:
+
+class RunWriter:
+    """Writes one run directory: chunks as they arrive, then the final tables.
+
+    ``run.json`` (the metadata, written first) marks a run in progress; ``resume`` picks
+    such a directory up again, refusing when its config differs from the one given.
+    """
+
+    def __init__(
+        self, path: Path, meta: dict[str, Any], force: bool = False, resume: bool = False
+    ) -> None:
         self.path = path
+        self.chunks = path / CHUNK_DIR
+        if resume:
+            self.meta = self._resume(meta)
+            return
+        if path.exists() and not path.is_dir():
+            raise UserError(f"{path}: exists and is not a directory")
         if path.exists() and any(path.iterdir()):
             if not force:
                 raise UserError(
                     f"{path}: output directory exists and is not empty "
-                    "(use --force to replace it, or choose another --out)"
+                    "(use --resume to finish an interrupted run, --force to replace it, "
+                    "or choose another --out)"
                 )
-            if not path.is_dir():
-                raise UserError(f"{path}: exists and is not a directory")
             shutil.rmtree(path)
-        self.chunks = path / CHUNK_DIR
         self.chunks.mkdir(parents=True, exist_ok=True)
+        self.meta = meta
+        _atomic_write_bytes(path / RUN_START, (json.dumps(meta, indent=2) + "\n").encode())
+
+    def _resume(self, meta: dict[str, Any]) -> dict[str, Any]:
+        path = self.path
+        if (path / MANIFEST).is_file():
+            raise UserError(f"{path}: the run is already complete; nothing to resume")
+        start = path / RUN_START
+        if not start.is_file():
+            raise UserError(f"{path}: no {RUN_START}: not an interrupted run of this tool")
+        try:
+            old = json.loads(start.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise UserError(f"{start}: corrupt: {err}") from None
+        if old.get("schema_version") != SCHEMA_VERSION:
+            raise UserError(
+                f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
+            )
+        diff = _first_difference(old.get("config"), meta["config"], "config")
+        if diff is not None:
+            raise UserError(f"{path}: cannot resume: {diff} differs from the interrupted run")
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        for tmp in self.chunks.glob(".*.tmp"):
+            tmp.unlink()  # a write cut short: the chunk is redone
+        old["resumed"] = [*old.get("resumed", []), meta["started_at"]]
+        old["versions"], old["git_commit"] = meta["versions"], meta["git_commit"]
+        return dict(old)
+
+    def done_chunks(self) -> set[int]:
+        """Chunk numbers whose every table is on disk."""
+        done: set[int] | None = None
+        for name in TABLES:
+            nums = {int(f.stem.rsplit("-", 1)[1]) for f in self.chunks.glob(f"{name}-*.parquet")}
+            done = nums if done is None else done & nums
+        return done or set()
 
     def write_chunk(self, number: int, frames: dict[str, pd.DataFrame]) -> None:
         for name in TABLES:
@@ -198,7 +250,18 @@ class RunWriter:
         manifest = {**meta, "complete": True, "rows": counts}
         _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)
+        (self.path / RUN_START).unlink(missing_ok=True)
         return manifest
+
+
+def _first_difference(a: Any, b: Any, where: str) -> str | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            d = _first_difference(a.get(key), b.get(key), f"{where}.{key}")
+            if d is not None:
+                return d
+        return None
+    return None if a == b else where
 
 
 def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:

@@ -8,9 +8,11 @@ a failed NLP included, comes back as table rows; nothing a worker computes raise
 from __future__ import annotations
 
 import json
+import os
+import signal
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
+from joblib.externals.loky.process_executor import TerminatedWorkerError
 from tqdm import tqdm
 
 from .config import Experiment
@@ -130,6 +133,7 @@ class Worker:
         return Decision(sol.success, spent, sol if sol.success else None)
 
     def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
+        _maybe_die(index)
         exp, pb = self.exp, self.problem
         rng_x, rng_w = sample_rngs(exp.sampling.seed, index)
         draw = draw_feasible(rng_x, pb.x_min, pb.x_max, self.decide, exp.sampling.max_draws)
@@ -184,6 +188,7 @@ class Worker:
 SAMPLE_COLUMNS = (
     "sample_id",
     "status",
+    "detail",
     "x0",
     "bound",
     "sat_run",
@@ -234,6 +239,7 @@ def _sample_row(
     return {
         "sample_id": index,
         "status": status,
+        "detail": "",
         "x0": None if x0 is None else x0.tolist(),
         "bound": bound,
         "sat_run": run,
@@ -276,6 +282,28 @@ def _step_rows(index: int, ctrl: str, scenario: str, t: Trajectory) -> Rows:
         "u": [*t.u.tolist(), None],
         "nlp": [*t.nlp.tolist(), False],
     }
+
+
+FAULT_ENV = "SATMPC_BENCH_KILL_AT"
+
+
+def _maybe_die(index: int) -> None:
+    """Fault injection for the worker-crash tests: ``SATMPC_BENCH_KILL_AT=i[:marker]``.
+
+    The worker processing sample i kills itself (as a segfault would), every time, or
+    only while the marker file does not exist yet (it creates it first).
+    """
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    at, _, marker = spec.partition(":")
+    if int(at) != index:
+        return
+    if marker:
+        if Path(marker).exists():
+            return
+        Path(marker).touch()
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
 # A worker-local cache: built on first use inside each worker process, never at import.
@@ -324,54 +352,96 @@ def _numbered(
     return number, run_chunk(exp_data, indices, grid)
 
 
+def _decide_grid(exp: Experiment, exp_data: dict[str, Any]) -> list[list[bool]]:
+    """The feasibility lattice, one row of points per task, split among the workers."""
+    points = exp.solver.feasibility.grid
+    pb = Problem.from_experiment(exp)
+    lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
+    parts = [lattice[i : i + points] for i in range(0, len(lattice), points)]
+    if exp.parallel.jobs == 1:
+        return [_grid_part(exp_data, part) for part in parts]
+    with Parallel(n_jobs=exp.parallel.jobs, return_as="generator_unordered") as parallel:
+        numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
+        return [r for _, r in sorted(numbered)]
+
+
+def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
+    """Rows for a chunk whose worker died twice: its samples, marked, with the reason."""
+    rows: Rows = {k: [] for k in SAMPLE_COLUMNS}
+    for i in indices:
+        _append(
+            rows,
+            {
+                **{k: None for k in SAMPLE_COLUMNS},
+                "sample_id": i,
+                "status": "worker_failed",
+                "bound": "none",
+                "sat_run": 0,
+                "n_draws": 0,
+                "decide_seconds": 0.0,
+                "detail": reason,
+            },
+        )
+    empty_t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
+    empty_s: Rows = {k: [] for k in STEP_COLUMNS}
+    return ChunkResult(pd.DataFrame(rows), pd.DataFrame(empty_t), pd.DataFrame(empty_s))
+
+
 def iter_chunks(
     exp: Experiment,
-    chunks: Sequence[Sequence[int]],
+    chunks: Mapping[int, Sequence[int]],
     progress: bool = True,
     timings: dict[str, float] | None = None,
 ) -> Iterator[tuple[int, ChunkResult]]:
     """Run chunks on joblib workers and yield (chunk number, result) as they complete.
 
-    With a feasibility grid configured, the workers first decide the lattice (split
-    among them), and every chunk then receives the grid as plain data.
+    With a feasibility grid configured, the workers first decide the lattice and every
+    chunk receives it as plain data. A worker that dies (segfault, OOM kill) breaks the
+    pool: the unfinished chunks are then run again one at a time, each in a fresh pool,
+    so a chunk that kills its worker a second time is recorded as failed, with the
+    reason, and the others complete.
     """
     exp_data = exp.model_dump(mode="json")
     jobs = exp.parallel.jobs
+    clock = timings if timings is not None else {}
+    pending = dict(chunks)
     bar = tqdm(
-        total=sum(len(c) for c in chunks),
+        total=sum(len(c) for c in pending.values()),
         unit="sample",
         file=sys.stderr,
         disable=None if progress else True,  # None: quiet when stderr is no terminal
         desc=exp.name,
         smoothing=0.05,
     )
-    points = exp.solver.feasibility.grid
-    clock = timings if timings is not None else {}
     t0 = time.perf_counter()
-    with bar, Parallel(n_jobs=jobs, return_as="generator_unordered") as parallel:
-        grid: list[list[bool]] | None = None
-        if points:
-            pb = Problem.from_experiment(exp)
-            lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
-            parts = [lattice[i : i + points] for i in range(0, len(lattice), points)]
-            if jobs == 1:
-                rows = [_grid_part(exp_data, part) for part in parts]
-            else:
-                numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
-                rows = [r for _, r in sorted(numbered)]
-            grid = rows
+    with bar:
+        grid = _decide_grid(exp, exp_data) if exp.solver.feasibility.grid and pending else None
         clock["grid_seconds"] = time.perf_counter() - t0
         if jobs == 1:
-            results: Iterator[tuple[int, ChunkResult]] = (
-                _numbered(n, exp_data, c, grid) for n, c in enumerate(chunks)
-            )
+            for number, indices in pending.items():
+                bar.update(len(indices))
+                yield number, run_chunk(exp_data, indices, grid)
         else:
-            results = parallel(
-                delayed(_numbered)(n, exp_data, c, grid) for n, c in enumerate(chunks)
-            )
-        for number, result in results:
-            bar.update(len(chunks[number]))
-            yield number, result
+            try:
+                with Parallel(n_jobs=jobs, return_as="generator_unordered") as parallel:
+                    snapshot = list(pending.items())  # pending shrinks as results arrive
+                    tasks = (delayed(_numbered)(n, exp_data, c, grid) for n, c in snapshot)
+                    for number, result in parallel(tasks):
+                        del pending[number]
+                        bar.update(len(chunks[number]))
+                        yield number, result
+            except TerminatedWorkerError:
+                for number, indices in list(pending.items()):
+                    try:
+                        # n_jobs=1 would run in this process; 2 keeps the chunk in a worker.
+                        with Parallel(n_jobs=2, backend="loky") as alone:
+                            (result,) = alone([delayed(run_chunk)(exp_data, indices, grid)])
+                    except TerminatedWorkerError as err:
+                        reason = str(err).strip().splitlines()[0][:300]
+                        result = failed_chunk(indices, f"worker died twice: {reason}")
+                    del pending[number]
+                    bar.update(len(indices))
+                    yield number, result
         clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
 
 
@@ -386,20 +456,30 @@ def run_experiment(
     out: Path,
     *,
     force: bool = False,
+    resume: bool = False,
     progress: bool = True,
     command: list[str] | None = None,
 ) -> dict[str, Any]:
-    """Run the whole study into the run directory ``out``; returns its manifest."""
-    writer = RunWriter(out, force=force)
+    """Run the whole study into the run directory ``out``; returns its manifest.
+
+    Chunks are saved as they finish, so an interruption loses only the chunks in
+    flight; ``resume`` computes only the chunks not yet on disk. A chunk's results
+    depend only on (seed, sample index), so a resumed run equals an uninterrupted one.
+    """
     meta = new_meta(exp.model_dump(mode="json"), command or [])
+    writer = RunWriter(out, meta, force=force, resume=resume)
+    meta = writer.meta
     t0 = time.perf_counter()
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
+    done = writer.done_chunks()
+    todo = {n: c for n, c in enumerate(chunks) if n not in done}
     phases: dict[str, float] = {}
-    for number, result in iter_chunks(exp, chunks, progress=progress, timings=phases):
+    for number, result in iter_chunks(exp, todo, progress=progress, timings=phases):
         writer.write_chunk(
             number,
             {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},
         )
     meta["wall_seconds"] = time.perf_counter() - t0
     meta["phases"] = phases
+    meta["chunks_resumed"] = len(done)
     return writer.finalize(meta)

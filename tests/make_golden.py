@@ -22,7 +22,13 @@ def smoke_numbers(run_dir: Path) -> dict[str, object]:
     """The guarded part of the report: everything but run metadata and the paper."""
     r = read_run(run_dir)
     rep = build_report(r.samples, r.trajectories)
-    return {k: rep[k] for k in ("distribution", "tables", "overall", "statuses")}
+    out = {k: rep[k] for k in ("distribution", "tables", "overall", "statuses")}
+    # Wall-clock timings differ from run to run: not part of the guarded numbers.
+    out["tables"] = {
+        key: {f: v for f, v in t.items() if not f.startswith("time_")}
+        for key, t in rep["tables"].items()
+    }
+    return out
 
 
 def main() -> None:

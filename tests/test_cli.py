@@ -71,8 +71,14 @@ def test_json_contract(smoke_run: Path) -> None:
             "upper/disturbed",
         }
         for t in part["tables"].values():
-            assert set(t) == JSON_KEYS["table"]
-        assert set(part["overall"]) == JSON_KEYS["overall"]
+            assert set(t) >= JSON_KEYS["table"]
+        assert set(part["overall"]) >= JSON_KEYS["overall"]
+    # Every number of ours has its interval beside it.
+    for t in rep["tables"].values():
+        for k in JSON_KEYS["table"] - {"n", "n_removed"}:
+            ci = t[f"{k}_ci"]
+            assert ci is None or (len(ci) == 2 and ci[0] <= t[k] <= ci[1])
+    assert isinstance(rep["flags"], list)
 
 
 def test_parquet_contract(smoke_run: Path) -> None:

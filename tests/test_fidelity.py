@@ -60,7 +60,9 @@ def test_share_of_saturated_states(run: tuple[pd.DataFrame, pd.DataFrame], bound
     assert rep["distribution"][f"{bound}_pct"] == pytest.approx(100 * p, abs=K * se)
 
 
-@pytest.mark.parametrize("key", ["lower/nominal", "upper/nominal", "lower/disturbed", "upper/disturbed"])
+@pytest.mark.parametrize(
+    "key", ["lower/nominal", "upper/nominal", "lower/disturbed", "upper/disturbed"]
+)
 def test_nlp_saving_and_cost_change(run: tuple[pd.DataFrame, pd.DataFrame], key: str) -> None:
     samples, traj = run
     bound, scenario = key.split("/")

@@ -25,6 +25,10 @@ def _compare(got: Any, want: Any, where: str) -> None:
         assert isinstance(got, dict) and set(got) == set(want), where
         for k in want:
             _compare(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            _compare(g, w, f"{where}[{i}]")
     elif isinstance(want, float) and not isinstance(want, bool):
         assert got == pytest.approx(want, rel=REL, abs=1e-12), where
     else:

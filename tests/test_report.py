@@ -92,4 +92,4 @@ def test_every_format_renders(fmt: str) -> None:
             "lower/disturbed",
             "upper/disturbed",
         }
-        assert set(data["paper"]["tables"]["lower/nominal"]) == set(data["tables"]["lower/nominal"])
+        assert set(data["tables"]["lower/nominal"]) >= set(data["paper"]["tables"]["lower/nominal"])

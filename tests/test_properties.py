@@ -1,0 +1,80 @@
+"""Property tests (Hypothesis) for the saturation analysis and Algorithm 1."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from satmpc_bench.ocp import Problem, Solution
+from satmpc_bench.policies import reused_inputs, saturation
+from satmpc_bench.simulate import closed_loop
+
+LO, HI = np.array([-0.5]), np.array([0.5])
+TOL = 1e-6
+
+# Inputs drawn from the bounds themselves, values within the tolerance, and the interior.
+value = st.one_of(
+    st.sampled_from([-0.5, 0.5, -0.5 + 1e-8, 0.5 - 1e-8]),
+    st.floats(-0.5, 0.5, allow_nan=False),
+)
+plan = st.lists(value, min_size=1, max_size=12).map(lambda v: np.array(v).reshape(-1, 1))
+
+
+@given(plan)
+def test_run_is_the_leading_block_at_u0s_bound(u: np.ndarray) -> None:
+    s = saturation(u, LO, HI, TOL)
+    assert 0 <= s.run <= len(u)
+    if s.bound == "none":
+        assert s.run == 0
+        assert abs(u[0, 0] - LO[0]) > TOL and abs(u[0, 0] - HI[0]) > TOL
+        return
+    bound = LO[0] if s.bound == "lower" else HI[0]
+    assert np.all(np.abs(u[: s.run, 0] - bound) <= TOL)
+    if s.run < len(u):
+        assert abs(u[s.run, 0] - bound) > TOL
+
+
+@given(plan)
+def test_reused_inputs_are_the_run_after_u0(u: np.ndarray) -> None:
+    r = reused_inputs(u, LO, HI, TOL)
+    s = saturation(u, LO, HI, TOL)
+    assert len(r) == max(s.run - 1, 0)
+    np.testing.assert_array_equal(r, u[1 : 1 + len(r)])
+
+
+class Replay:
+    """A fake solver that answers the same plan at every state."""
+
+    name = "replay"
+
+    def __init__(self, u: np.ndarray) -> None:
+        self.u = u
+
+    def solve(self, x0: np.ndarray, guess: Solution | None = None) -> Solution:
+        x = np.tile(x0, (len(self.u) + 1, 1))
+        return Solution(self.u, x, True, "ok", 1, 0.0, self.name)
+
+
+states = st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)).map(np.array)
+
+
+@settings(max_examples=60, deadline=None)
+@given(plan, states, st.sampled_from(["first", "every"]))
+def test_algorithm1_properties(problem: Problem, u: np.ndarray, x0: np.ndarray, rule: str) -> None:
+    solver = Replay(u)
+    c = closed_loop(problem, solver, x0, "classic", max_steps=15)
+    r = closed_loop(problem, solver, x0, "reuse", max_steps=15, reuse_rule=rule)  # type: ignore[arg-type]
+    for t in (c, r):
+        assert t.n_nlp <= t.n_steps or (t.n_steps == 0 and t.n_nlp == 0)
+        assert t.n_nlp == int(t.nlp.sum())
+    s = saturation(u, LO, HI, TOL)
+    if s.run < 2:
+        np.testing.assert_array_equal(c.x, r.x)
+        np.testing.assert_array_equal(r.nlp, c.nlp)
+        assert (c.cost, c.n_nlp) == (r.cost, r.n_nlp)
+    elif r.n_steps > 0:
+        k = min(s.run, r.n_steps)
+        # The reuse trajectory applies the first NLP's saturated inputs, without solving.
+        np.testing.assert_array_equal(r.u[:k], np.clip(u[:k], LO, HI))
+        assert r.nlp[:k].tolist() == [True] + [False] * (k - 1)

@@ -1,0 +1,251 @@
+"""Nothing lost, nothing silent: bad input, bad results, interruption, crashes, determinism."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from satmpc_bench.cli import app
+from satmpc_bench.config import apply_overrides
+from satmpc_bench.results import read_run
+from satmpc_bench.runner import FAULT_ENV, run_experiment
+
+from .conftest import CONFIGS, ROOT
+from .test_config import BAD, _base, _set
+
+runner = CliRunner()
+TIMING = {"decide_seconds", "first_seconds", "solve_seconds"}
+
+
+def _tables(path: Path) -> dict[str, pd.DataFrame]:
+    r = read_run(path)
+    out = {"samples": r.samples, "trajectories": r.trajectories, "steps": r.steps()}
+    return {k: v.drop(columns=[c for c in v.columns if c in TIMING]) for k, v in out.items()}
+
+
+def assert_same_results(a: Path, b: Path) -> None:
+    """Identical Parquet contents, every column but the timings."""
+    ta, tb = _tables(a), _tables(b)
+    for name in ta:
+        pd.testing.assert_frame_equal(ta[name], tb[name], check_exact=True, obj=name)
+
+
+# ------------------------------------------------------------------ bad input
+
+
+@pytest.mark.parametrize(("field", "value", "message"), BAD, ids=[b[0] for b in BAD])
+def test_bad_config_via_cli(tmp_path: Path, field: str, value: Any, message: str) -> None:
+    data = _base()
+    _set(data, field, value)
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    r = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2
+    line = r.output.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert line.startswith(f"error: {path}: ")
+    assert not (tmp_path / "out").exists()  # refused before anything started
+
+
+def test_bad_override_via_cli(tmp_path: Path) -> None:
+    r = runner.invoke(
+        app, ["run", str(CONFIGS / "smoke.yaml"), "--jobs", "0", "--out", str(tmp_path / "o")]
+    )
+    assert r.exit_code == 2 and "jobs must be >= 1 or -1" in r.output
+
+
+# ------------------------------------------------------------------ bad results
+
+
+def _copy(run: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "copy"
+    shutil.copytree(run, dst)
+    return dst
+
+
+def _report(path: Path) -> Any:
+    return runner.invoke(app, ["report", str(path)])
+
+
+def test_report_on_empty_dir(tmp_path: Path) -> None:
+    r = _report(tmp_path)
+    assert r.exit_code == 2 and "no manifest.json" in r.output
+
+
+def test_report_on_partial_run(smoke_run: Path, tmp_path: Path) -> None:
+    d = _copy(smoke_run, tmp_path)
+    (d / "manifest.json").unlink()
+    (d / "run.json").write_text("{}")
+    r = _report(d)
+    assert r.exit_code == 2 and "did not finish" in r.output
+
+
+def test_report_on_missing_table(smoke_run: Path, tmp_path: Path) -> None:
+    d = _copy(smoke_run, tmp_path)
+    (d / "trajectories.parquet").unlink()
+    r = _report(d)
+    assert r.exit_code == 2 and "trajectories.parquet: missing" in r.output
+
+
+def test_report_on_corrupt_parquet(smoke_run: Path, tmp_path: Path) -> None:
+    d = _copy(smoke_run, tmp_path)
+    (d / "samples.parquet").write_bytes(b"not parquet at all")
+    r = _report(d)
+    assert r.exit_code == 2 and "samples.parquet: not a readable Parquet file" in r.output
+    assert "Traceback" not in r.output
+
+
+@pytest.mark.parametrize("text", ["{not json", "[1, 2]"])
+def test_report_on_corrupt_manifest(smoke_run: Path, tmp_path: Path, text: str) -> None:
+    d = _copy(smoke_run, tmp_path)
+    (d / "manifest.json").write_text(text)
+    r = _report(d)
+    assert r.exit_code == 2 and "corrupt manifest" in r.output
+
+
+def test_report_on_unknown_schema(smoke_run: Path, tmp_path: Path) -> None:
+    d = _copy(smoke_run, tmp_path)
+    m = json.loads((d / "manifest.json").read_text())
+    m["schema_version"] = 99
+    (d / "manifest.json").write_text(json.dumps(m))
+    r = _report(d)
+    assert r.exit_code == 2 and "schema_version 99 is not supported" in r.output
+
+
+# ------------------------------------------------------------------ run directories
+
+
+def test_resume_a_complete_run_refuses(smoke_run: Path, tmp_path: Path) -> None:
+    d = _copy(smoke_run, tmp_path)
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(d), "--resume"])
+    assert r.exit_code == 2 and "already complete" in r.output
+
+
+def test_resume_with_another_config_refuses(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "run.json").write_text(json.dumps({"schema_version": 1, "config": {"horizon": 11}}))
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--resume"])
+    assert r.exit_code == 2 and "config." in r.output and "differs" in r.output
+
+
+def test_resume_needs_out() -> None:
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--resume"])
+    assert r.exit_code == 2 and "--resume needs --out" in r.output
+
+
+# ------------------------------------------------------------------ determinism
+
+
+def test_same_results_for_one_and_two_jobs(smoke_run: Path, smoke_exp: Any, tmp_path: Path) -> None:
+    out = tmp_path / "jobs1"
+    run_experiment(apply_overrides(smoke_exp, jobs=1), out, progress=False)
+    assert_same_results(out, smoke_run)
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["config"]["sampling"]["seed"] == smoke_exp.sampling.seed
+    assert {"casadi", "numpy", "python"} <= set(m["versions"])
+
+
+# ------------------------------------------------------------------ processes
+
+
+def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "satmpc_bench", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def _interrupt_and_resume(smoke_run: Path, tmp_path: Path, sig: int) -> None:
+    out = tmp_path / "interrupted"
+    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:
+        if len(list((out / "chunks").glob("trajectories-*.parquet"))) >= 2:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the run finished before it could be interrupted"
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    assert not (out / "manifest.json").exists()
+    # A chunk counts as saved once all three of its tables are on disk.
+    per_table = [
+        {f.name.split("-")[1] for f in (out / "chunks").glob(f"{t}-*.parquet")}
+        for t in ("samples", "trajectories", "steps")
+    ]
+    saved = len(set.intersection(*per_table))
+    assert 1 <= saved < 8
+    r = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--resume", "--quiet")
+    _, err = r.communicate(timeout=180)
+    assert r.returncode == 0, err
+    assert json.loads((out / "manifest.json").read_text())["chunks_resumed"] >= saved
+    assert_same_results(out, smoke_run)
+
+
+def test_sigint_then_resume_equals_uninterrupted(smoke_run: Path, tmp_path: Path) -> None:
+    _interrupt_and_resume(smoke_run, tmp_path, signal.SIGINT)
+
+
+@pytest.mark.slow
+def test_sigterm_then_resume_equals_uninterrupted(smoke_run: Path, tmp_path: Path) -> None:
+    _interrupt_and_resume(smoke_run, tmp_path, signal.SIGTERM)
+
+
+def test_worker_killed_once_is_retried(smoke_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "crash-once"
+    marker = tmp_path / "died"
+    p = _cli(
+        "run",
+        str(CONFIGS / "smoke.yaml"),
+        "--out",
+        str(out),
+        "--quiet",
+        env={FAULT_ENV: f"7:{marker}"},
+    )
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err
+    assert marker.exists()  # the worker really died
+    assert_same_results(out, smoke_run)
+
+
+def test_worker_killed_twice_records_the_chunk_as_failed(smoke_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "crash-always"
+    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet", env={FAULT_ENV: "7"})
+    stdout, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err
+    got, want = _tables(out), _tables(smoke_run)
+    s = got["samples"].set_index("sample_id")
+    failed = s[s["status"] == "worker_failed"]
+    assert list(failed.index) == [5, 6, 7, 8, 9]  # sample 7's chunk (chunk_size 5)
+    assert failed["detail"].str.contains("worker died twice").all()
+    # Every other chunk is intact, and the report counts the failures.
+    keep = ~want["samples"]["sample_id"].between(5, 9)
+    # (The failed rows' nulls turn the integer columns to float in pandas: compare values.)
+    pd.testing.assert_frame_equal(
+        got["samples"][keep].reset_index(drop=True),
+        want["samples"][keep].reset_index(drop=True),
+        check_dtype=False,
+    )
+    tk = ~want["trajectories"]["sample_id"].between(5, 9)
+    pd.testing.assert_frame_equal(
+        got["trajectories"].reset_index(drop=True), want["trajectories"][tk].reset_index(drop=True)
+    )
+    assert "samples worker_failed" in stdout

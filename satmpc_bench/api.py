@@ -90,3 +90,19 @@ def plot(run_dir: Path | None, out: Path, sample: int | None = None) -> list[Pat
 
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
     return plot_run(path, out, sample)
+
+
+def summary(run_dir: Path) -> str:
+    """A few lines for the end of ``run``: what was done, how long, where the files are."""
+    r = read_run(run_dir)
+    s, t = r.samples, r.trajectories
+    sample_st = ", ".join(f"{k} {v}" for k, v in s["status"].value_counts().sort_index().items())
+    traj_st = ", ".join(f"{k} {v}" for k, v in t["status"].value_counts().sort_index().items())
+    wall = r.manifest.get("wall_seconds")
+    wall_s = f"{wall:.1f} s" if isinstance(wall, int | float) else "?"
+    return (
+        f"{len(s)} samples ({sample_st}) from {int(s['n_draws'].sum())} draws; "
+        f"{len(t)} trajectories ({traj_st}); wall {wall_s}\n"
+        f"results: {run_dir} (report: satmpc-bench report {run_dir}; "
+        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures)"
+    )

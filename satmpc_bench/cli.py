@@ -76,12 +76,12 @@ def run(
             progress=not quiet,
         )
         typer.echo(api.report(path, "text"))
+        typer.echo(api.summary(path))
     except UserError as err:
         raise _fail(err) from None
     except api.InterruptedRunError as err:
         typer.echo(f"{err}", err=True)
         raise typer.Exit(code=130) from None
-    typer.echo(f"results: {path}")
 
 
 @app.command()

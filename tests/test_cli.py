@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 from typer.testing import CliRunner
 
 from satmpc_bench.cli import app
@@ -147,3 +150,31 @@ def test_run_small_via_cli(tmp_path: Path) -> None:
     assert manifest["config"]["sampling"]["n_samples"] == 3
     assert manifest["config"]["sampling"]["seed"] == 5
     assert manifest["rows"]["samples"] == 3
+
+
+def test_version() -> None:
+    from satmpc_bench import __version__
+
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"satmpc-bench {__version__}"
+
+
+@pytest.mark.parametrize("command", ["run", "report", "validate", "plot"])
+def test_help_has_examples(command: str) -> None:
+    r = runner.invoke(app, [command, "--help"])
+    assert r.exit_code == 0
+    assert "Example: satmpc-bench" in r.output
+
+
+def test_python_dash_m() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "satmpc_bench", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "run" in out.stdout and "report" in out.stdout
+
+
+def test_plot_via_cli(tmp_path: Path) -> None:
+    fixture = Path(__file__).resolve().parent / "data" / "fixture-run"
+    r = runner.invoke(app, ["plot", str(fixture), "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "fig1-feasible-set.png").is_file()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -93,3 +95,50 @@ def test_every_format_renders(fmt: str) -> None:
             "upper/disturbed",
         }
         assert set(data["tables"]["lower/nominal"]) >= set(data["paper"]["tables"]["lower/nominal"])
+
+
+def test_bootstrap_interval_matches_the_normal_theory() -> None:
+    # n iid NLP counts with known spread: the 95 % interval of the mean is
+    # mean +- 1.96 sd / sqrt(n) (CLT); the percentile bootstrap must agree to ~10 %.
+    rng = np.random.default_rng(0)
+    n = 4000
+    c = rng.integers(5, 20, size=n).astype(float)
+    samples = pd.DataFrame({"sample_id": range(n), "status": "ok", "bound": "lower", "n_draws": 1})
+    traj = pd.concat(
+        [
+            pd.DataFrame({"sample_id": range(n), "controller": "classic", "scenario": "nominal",
+                          "status": "ok", "n_nlp": c, "cost": 1.0, "solve_seconds": 0.01}),
+            pd.DataFrame({"sample_id": range(n), "controller": "reuse", "scenario": "nominal",
+                          "status": "ok", "n_nlp": c, "cost": 1.0, "solve_seconds": 0.01}),
+        ]
+    )  # fmt: skip
+    t = build_report(samples, traj)["tables"]["lower/nominal"]
+    lo, hi = t["nlp_classic_ci"]
+    half = 1.96 * c.std(ddof=1) / np.sqrt(n)
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
+    assert lo < c.mean() < hi
+    # Identical controllers: every change is exactly 0, so its interval collapses to 0.
+    assert t["nlp_saving_pct_ci"] == [0.0, 0.0] and t["cost_change_pct_ci"] == [0.0, 0.0]
+    assert t["time_saving_pct"] == 0.0
+
+
+def test_flags_name_paper_values_outside_our_interval() -> None:
+    rep = build_report(*_synthetic())
+    # One upper-bound pair saving exactly 50 %: its interval is [50, 50], the paper's 29.3 % out.
+    assert "upper/nominal.nlp_saving_pct" in rep["flags"]
+    # Four samples: the share interval is wide enough to hold the paper's 12.5 %.
+    assert "distribution.lower_pct" not in rep["flags"]
+    assert "* paper value outside" in render(rep, "text")
+
+
+GOLDEN_TEXT = Path(__file__).resolve().parent / "data" / "report-synthetic.txt"
+
+
+def test_text_report_golden() -> None:
+    samples, traj = _synthetic()
+    traj = traj.assign(solve_seconds=traj["n_nlp"] * 0.002)
+    got = render(build_report(samples, traj), "text")
+    if not GOLDEN_TEXT.exists():  # first run: write it, and fail so it gets reviewed
+        GOLDEN_TEXT.write_text(got)
+        pytest.fail(f"wrote {GOLDEN_TEXT}; review and commit it")
+    assert got == GOLDEN_TEXT.read_text()

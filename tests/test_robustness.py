@@ -59,6 +59,20 @@ def test_bad_config_via_cli(tmp_path: Path, field: str, value: Any, message: str
     assert not (tmp_path / "out").exists()  # refused before anything started
 
 
+def test_missing_config_via_cli(tmp_path: Path) -> None:
+    r = runner.invoke(app, ["validate", str(tmp_path / "nope.yaml")])
+    assert r.exit_code == 2
+    assert r.output.strip() == f"error: {tmp_path / 'nope.yaml'}: file not found"
+
+
+def test_malformed_yaml_via_cli(tmp_path: Path) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text("name: x\nhorizon: [12\n")
+    r = runner.invoke(app, ["run", str(p)])
+    assert r.exit_code == 2
+    assert r.output.startswith(f"error: {p}: malformed YAML: line 3, column 1")
+
+
 def test_bad_override_via_cli(tmp_path: Path) -> None:
     r = runner.invoke(
         app, ["run", str(CONFIGS / "smoke.yaml"), "--jobs", "0", "--out", str(tmp_path / "o")]

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-slow lint bench golden paper clean
+.PHONY: install run test test-slow lint bench bench-dask golden paper clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -27,6 +27,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m satmpc_bench.bench --samples $(BENCH_SAMPLES)
+
+bench-dask: $(STAMP)
+	$(BIN)/python -m satmpc_bench.bench --dask --samples $(BENCH_SAMPLES)
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

@@ -32,13 +32,20 @@ def run(
     force: bool = False,
     resume: bool = False,
     progress: bool = True,
+    backend: str | None = None,
+    scheduler: str | None = None,
 ) -> Path:
     """Run an experiment into a new run directory (or finish one) and return its path.
 
     SIGTERM is handled like Ctrl-C: the chunks already written stay, and the caller
     gets :class:`InterruptedRunError` naming the directory to ``--resume``.
     """
-    exp = apply_overrides(load_config(config), samples=samples, seed=seed, jobs=jobs)
+    if scheduler is not None and backend is None:
+        backend = "dask"
+    exp = apply_overrides(
+        load_config(config), samples=samples, seed=seed, jobs=jobs, backend=backend,
+        scheduler=scheduler,
+    )  # fmt: skip
     if force and resume:
         raise UserError("--force and --resume exclude each other")
     if out is None:

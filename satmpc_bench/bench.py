@@ -92,6 +92,7 @@ def _figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
         "peak_memory_mb": peak / 2**20,
         "solves": n_solves,
         "solves_per_second": n_solves / wall,
+        "samples_per_second": len(s) / wall,
         "feasibility_decisions": int(s["n_draws"].sum()),
         "median_decision_ms": 1e3 * float((s["decide_seconds"] / s["n_draws"]).median()),
         "median_first_solve_ms": 1e3 * float(s["first_seconds"].median()),
@@ -133,14 +134,26 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--configs", type=Path, default=Path("configs"))
     ap.add_argument("--out", type=Path, default=Path("results/bench"))
+    ap.add_argument(
+        "--dask", action="store_true", help="compare loky with a 2-worker Dask LocalCluster"
+    )
     args = ap.parse_args(argv)
-    setups = {"fast": "paper.yaml", "baseline": "paper-baseline.yaml"}
+    # (name, config file, backend): the fast setup against the baseline, or the fast
+    # setup on loky against the same on Dask.
+    if args.dask:
+        setups = [("loky", "paper.yaml", "loky"), ("dask", "paper.yaml", "dask")]
+    else:
+        setups = [("fast", "paper.yaml", "loky"), ("baseline", "paper-baseline.yaml", "loky")]
+    a_name, b_name = setups[0][0], setups[1][0]
     figures: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         dirs = {}
-        for name, file in setups.items():
+        for name, file, backend in setups:
             exp = apply_overrides(
-                load_config(args.configs / file), samples=args.samples, jobs=args.jobs
+                load_config(args.configs / file),
+                samples=args.samples,
+                jobs=args.jobs,
+                backend=backend,
             )
             dirs[name] = Path(tmp) / name
             with PeakMemory() as mem:
@@ -148,23 +161,24 @@ def main(argv: list[str] | None = None) -> None:
                 run_experiment(exp, dirs[name], progress=True)
                 wall = time.perf_counter() - t0
             figures[name] = _figures(dirs[name], wall, mem.peak)
-        agreement = _agreement(dirs["fast"], dirs["baseline"])
+        agreement = _agreement(dirs[a_name], dirs[b_name])
     out = {
         "samples": args.samples,
         "jobs": args.jobs,
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "setups": figures,
-        "speedup": figures["baseline"]["wall_seconds"] / figures["fast"]["wall_seconds"],
+        "speedup": figures[b_name]["wall_seconds"] / figures[a_name]["wall_seconds"],
         "agreement": agreement,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"bench-{args.samples}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.json"
+    kind = "dask" if args.dask else "bench"
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    path = args.out / f"{kind}-{args.samples}-{stamp}.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
-    cols = list(figures["fast"])
-    print(f"{'':32s}{'fast':>14s}{'baseline':>14s}")
-    for c in cols:
-        print(f"{c:32s}{figures['fast'][c]:14.3f}{figures['baseline'][c]:14.3f}")
-    print(f"speedup (baseline wall / fast wall): {out['speedup']:.2f}x")
+    print(f"{'':32s}{a_name:>14s}{b_name:>14s}")
+    for c in figures[a_name]:
+        print(f"{c:32s}{figures[a_name][c]:14.3f}{figures[b_name][c]:14.3f}")
+    print(f"ratio ({b_name} wall / {a_name} wall): {out['speedup']:.2f}x")
     for k, v in agreement.items():
         print(f"{k}: {v}")
     print(f"wrote {path}")

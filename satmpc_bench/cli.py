@@ -51,6 +51,13 @@ def run(
     jobs: Annotated[
         int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")
     ] = None,
+    backend: Annotated[
+        str | None, typer.Option(help="Override parallel.backend: loky or dask.")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (implies dask)."),
+    ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
     resume: Annotated[
         bool, typer.Option(help="Finish an interrupted run in --out (same config).")
@@ -61,7 +68,9 @@ def run(
 
     Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
 
-    InterruptedRunError (Ctrl-C, SIGTERM)? The finished chunks are kept:
+    On a Dask cluster: satmpc-bench run configs/paper.yaml --scheduler tcp://HOST:8786
+
+    Interrupted (Ctrl-C, SIGTERM)? The finished chunks are kept:
     satmpc-bench run configs/smoke.yaml --out results/smoke --resume
     """
     try:
@@ -74,6 +83,8 @@ def run(
             force=force,
             resume=resume,
             progress=not quiet,
+            backend=backend,
+            scheduler=scheduler,
         )
         typer.echo(api.report(path, "text"))
         typer.echo(api.summary(path))

@@ -179,15 +179,24 @@ class SolverConfig(_Model):
 
 
 class ParallelConfig(_Model):
-    """joblib settings: jobs (-1 = all cores) and samples per work chunk."""
+    """joblib settings: jobs (-1 = all cores), samples per work chunk, backend.
+
+    ``backend: dask`` runs the same work through joblib's Dask backend: on the cluster
+    at ``scheduler`` (e.g. ``tcp://127.0.0.1:8786``), or without one on a
+    ``distributed.LocalCluster`` of ``jobs`` single-threaded worker processes.
+    """
 
     jobs: int = 2
     chunk_size: PosInt = 25
+    backend: Literal["loky", "dask"] = "loky"
+    scheduler: str | None = None
 
     @model_validator(mode="after")
     def _jobs(self) -> ParallelConfig:
         if self.jobs < 1 and self.jobs != -1:
             raise ValueError(f"jobs must be >= 1 or -1 (all cores), got {self.jobs}")
+        if self.scheduler is not None and self.backend != "dask":
+            raise ValueError("scheduler needs backend: dask")
         return self
 
 
@@ -273,8 +282,9 @@ def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
         sampling["n_samples"] = overrides["samples"]
     if overrides.get("seed") is not None:
         sampling["seed"] = overrides["seed"]
-    if overrides.get("jobs") is not None:
-        parallel["jobs"] = overrides["jobs"]
+    for key in ("jobs", "backend", "scheduler"):
+        if overrides.get(key) is not None:
+            parallel[key] = overrides[key]
     data = exp.model_dump()
     data["sampling"].update(sampling)
     data["parallel"].update(parallel)

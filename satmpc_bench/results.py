@@ -214,7 +214,8 @@ class RunWriter:
             raise UserError(
                 f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
             )
-        diff = _first_difference(old.get("config"), meta["config"], "config")
+        diff = _first_difference(_results_config(old.get("config")),
+                                 _results_config(meta["config"]), "config")  # fmt: skip
         if diff is not None:
             raise UserError(f"{path}: cannot resume: {diff} differs from the interrupted run")
         self.chunks.mkdir(parents=True, exist_ok=True)
@@ -255,6 +256,16 @@ class RunWriter:
         shutil.rmtree(self.chunks)
         (self.path / RUN_START).unlink(missing_ok=True)
         return manifest
+
+
+def _results_config(config: Any) -> Any:
+    """The config less what cannot change a number (how many workers, which backend)."""
+    if not isinstance(config, dict) or not isinstance(config.get("parallel"), dict):
+        return config
+    kept = {
+        k: v for k, v in config["parallel"].items() if k not in ("jobs", "backend", "scheduler")
+    }
+    return {**config, "parallel": kept}
 
 
 def _first_difference(a: Any, b: Any, where: str) -> str | None:

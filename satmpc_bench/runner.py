@@ -13,17 +13,19 @@ import signal
 import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from joblib import Parallel, delayed
+from joblib import Parallel, delayed, parallel_config
 from joblib.externals.loky.process_executor import TerminatedWorkerError
 from tqdm import tqdm
 
 from .config import Experiment
+from .errors import UserError
 from .ocp import (
     FallbackSolver,
     IpoptSolver,
@@ -352,17 +354,55 @@ def _numbered(
     return number, run_chunk(exp_data, indices, grid)
 
 
-def _decide_grid(exp: Experiment, exp_data: dict[str, Any]) -> list[list[bool]]:
+@contextmanager
+def _pool(exp: Experiment) -> Iterator[Parallel]:
+    """A joblib ``Parallel`` on the configured backend, kept for the whole run."""
+    par = exp.parallel
+    if par.backend == "loky":
+        with Parallel(n_jobs=par.jobs, return_as="generator_unordered") as parallel:
+            yield parallel
+        return
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UserError(
+            "parallel.backend: dask needs the dask extra: pip install 'satmpc-bench[dask]'"
+        ) from None
+    if par.scheduler is not None:
+        try:
+            client = Client(par.scheduler, timeout="10s")
+        except OSError as err:
+            raise UserError(f"parallel.scheduler: cannot reach {par.scheduler}: {err}") from None
+        cluster = None
+    else:
+        workers = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)  # fmt: skip
+        client = Client(cluster)
+    try:
+        with (
+            parallel_config(backend="dask"),
+            Parallel(n_jobs=-1, return_as="generator_unordered") as parallel,
+        ):
+            yield parallel
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _decide_grid(
+    exp: Experiment, exp_data: dict[str, Any], parallel: Parallel | None
+) -> list[list[bool]]:
     """The feasibility lattice, one row of points per task, split among the workers."""
     points = exp.solver.feasibility.grid
     pb = Problem.from_experiment(exp)
     lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
     parts = [lattice[i : i + points] for i in range(0, len(lattice), points)]
-    if exp.parallel.jobs == 1:
+    if parallel is None:
         return [_grid_part(exp_data, part) for part in parts]
-    with Parallel(n_jobs=exp.parallel.jobs, return_as="generator_unordered") as parallel:
-        numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
-        return [r for _, r in sorted(numbered)]
+    numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
+    return [r for _, r in sorted(numbered)]
 
 
 def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
@@ -414,16 +454,20 @@ def iter_chunks(
         smoothing=0.05,
     )
     t0 = time.perf_counter()
+    in_process = jobs == 1 and exp.parallel.backend == "loky"
+    needs_grid = bool(exp.solver.feasibility.grid and pending)
     with bar:
-        grid = _decide_grid(exp, exp_data) if exp.solver.feasibility.grid and pending else None
-        clock["grid_seconds"] = time.perf_counter() - t0
-        if jobs == 1:
+        if in_process:
+            grid = _decide_grid(exp, exp_data, None) if needs_grid else None
+            clock["grid_seconds"] = time.perf_counter() - t0
             for number, indices in pending.items():
                 bar.update(len(indices))
                 yield number, run_chunk(exp_data, indices, grid)
         else:
             try:
-                with Parallel(n_jobs=jobs, return_as="generator_unordered") as parallel:
+                with _pool(exp) as parallel:
+                    grid = _decide_grid(exp, exp_data, parallel) if needs_grid else None
+                    clock["grid_seconds"] = time.perf_counter() - t0
                     snapshot = list(pending.items())  # pending shrinks as results arrive
                     tasks = (delayed(_numbered)(n, exp_data, c, grid) for n, c in snapshot)
                     for number, result in parallel(tasks):

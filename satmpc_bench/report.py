@@ -38,6 +38,10 @@ TABLE_FIELDS = (
     "nlp_reuse",
     "nlp_saving_pct",
 )
+# The per-sample numbers of a classic/reuse pair, as columns of ``paired``.
+PAIR_NUMBERS = (
+    "cost_classic", "cost_reuse", "n_nlp_classic", "n_nlp_reuse", "time_classic", "time_reuse",
+)  # fmt: skip
 FORMATS = ("text", "markdown", "latex", "csv", "json")
 
 
@@ -136,16 +140,7 @@ def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> 
         f"{'time' if col[0] == 'solve_seconds' else col[0]}_{col[1]}"
         for col in wide.columns.to_flat_index()
     ]
-    for col in (
-        "status_classic",
-        "status_reuse",
-        "cost_classic",
-        "cost_reuse",
-        "n_nlp_classic",
-        "n_nlp_reuse",
-        "time_classic",
-        "time_reuse",
-    ):
+    for col in ("status_classic", "status_reuse", *PAIR_NUMBERS):
         if col not in wide:
             # No timings (synthetic data) read as NaN; no rows at all as empty columns.
             wide[col] = np.nan if col.startswith("time") else pd.Series(dtype=object)
@@ -227,17 +222,7 @@ def table(
     fields = (*TABLE_FIELDS[2:], *TIME_FIELDS)
     if len(ok) == 0:
         return out | {f: None for f in fields} | {f"{f}_ci": None for f in fields}
-    cols = {
-        k: ok[k].to_numpy(dtype=float)
-        for k in (
-            "cost_classic",
-            "cost_reuse",
-            "n_nlp_classic",
-            "n_nlp_reuse",
-            "time_classic",
-            "time_reuse",
-        )
-    }
+    cols = {k: ok[k].to_numpy(dtype=float) for k in PAIR_NUMBERS}
     point = _table_numbers(cols)
     idx = _resample(len(ok), salt=sum(map(ord, f"{bound}/{scenario}")))
     boot = _table_numbers({k: v[idx] for k, v in cols.items()})

@@ -355,11 +355,6 @@ def violation(problem: Problem, xs: FloatArray) -> float:
     return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
 
 
-def meets_constraints(problem: Problem, xs: FloatArray, tol: float) -> bool:
-    """x(1..N) in X and x(N) in T, each within ``tol``."""
-    return violation(problem, xs) <= tol
-
-
 Verdict = Literal["feasible", "infeasible", "unsure"]
 
 

@@ -342,9 +342,3 @@ def newest_run(results_dir: Path) -> Path:
     if not runs:
         raise ResultsError(f"{results_dir}: no finished run found (give RUN_DIR)")
     return max(runs, key=lambda p: (p / MANIFEST).stat().st_mtime)
-
-
-def write_text(path: Path, text: str) -> None:
-    """Write a text artefact (a report) atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(path, text.encode())

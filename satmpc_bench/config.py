@@ -240,10 +240,11 @@ class Experiment(_Model):
 
 def _format_error(path: Path, err: ValidationError) -> str:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
     more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
-    return f"{path}: {loc}: {msg}{more}"
+    # Whole-experiment checks name their field in the message ("cost.Q is not ...").
+    return f"{path}: {loc}: {msg}{more}" if loc else f"{path}: {msg}{more}"
 
 
 def parse_config(data: Any, source: Path) -> Experiment:

@@ -175,6 +175,12 @@ def test_same_results_for_one_and_two_jobs(smoke_run: Path, smoke_exp: Any, tmp_
 # ------------------------------------------------------------------ processes
 
 
+def _default_sigint() -> None:
+    # A shell without job control starts background commands with SIGINT ignored, and
+    # Python then keeps ignoring it; a user's foreground run has the default handler.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "satmpc_bench", *args],
@@ -183,6 +189,7 @@ def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, **(env or {})},
+        preexec_fn=_default_sigint,
     )
 
 

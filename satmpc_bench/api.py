@@ -11,7 +11,7 @@ from typing import Any
 from .config import Experiment, apply_overrides, load_config
 from .errors import UserError
 from .report import build_report, render
-from .results import newest_run, read_run
+from .results import Run, newest_run, read_run
 from .runner import run_experiment
 
 DEFAULT_RESULTS = Path("results")
@@ -80,7 +80,11 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 def report(run_dir: Path | None = None, fmt: str = "text") -> str:
     """Render the report of a run directory (default: the newest under results/)."""
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
-    r = read_run(path)
+    return _render(read_run(path), fmt)
+
+
+def _render(r: Run, fmt: str) -> str:
+    path = r.path
     meta: dict[str, Any] = {
         "path": str(path),
         "config": r.manifest.get("config", {}),
@@ -99,9 +103,14 @@ def plot(run_dir: Path | None, out: Path, sample: int | None = None) -> list[Pat
     return plot_run(path, out, sample)
 
 
-def summary(run_dir: Path) -> str:
-    """A few lines for the end of ``run``: what was done, how long, where the files are."""
+def finished(run_dir: Path) -> str:
+    """What ``run`` prints at the end: the report, then what was done and where it is."""
     r = read_run(run_dir)
+    return _render(r, "text") + _summary(r)
+
+
+def _summary(r: Run) -> str:
+    run_dir = r.path
     s, t = r.samples, r.trajectories
     sample_st = ", ".join(f"{k} {v}" for k, v in s["status"].value_counts().sort_index().items())
     traj_st = ", ".join(f"{k} {v}" for k, v in t["status"].value_counts().sort_index().items())

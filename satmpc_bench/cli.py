@@ -86,8 +86,7 @@ def run(
             backend=backend,
             scheduler=scheduler,
         )
-        typer.echo(api.report(path, "text"))
-        typer.echo(api.summary(path))
+        typer.echo(api.finished(path))
     except UserError as err:
         raise _fail(err) from None
     except api.InterruptedRunError as err:

@@ -86,8 +86,8 @@ class Solution:
     iterations: int
     seconds: float
     solver: str
-    weak_bounds: bool = False  # an input on a bound with a near-zero multiplier (SQP only)
     w: FloatArray | None = None  # the raw decision vector, when the solver has it
+    lam_u: FloatArray | None = None  # the inputs' bound multipliers (SQP only), (N, m)
 
 
 class OCPSolver(Protocol):
@@ -139,6 +139,11 @@ def join_w(u: FloatArray, x: FloatArray) -> FloatArray:
     return np.hstack([u, x[1:]]).ravel()
 
 
+def guess_vector(guess: Solution) -> FloatArray:
+    """The decision vector of a warm start."""
+    return guess.w if guess.w is not None else join_w(guess.u, guess.x)
+
+
 def cold_guess(problem: Problem, x0: FloatArray) -> FloatArray:
     """The cold start: zero inputs, every predicted state at x0."""
     u = np.zeros((problem.horizon, problem.m))
@@ -170,7 +175,7 @@ class IpoptSolver:
         self._solver = ca.nlpsol("ocp", "ipopt", nlp, opts)
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
-        w0 = cold_guess(self.problem, x0) if guess is None else join_w(guess.u, guess.x)
+        w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
         t0 = time.perf_counter()
         try:
             res = self._solver(x0=w0, p=x0, **self._bounds)
@@ -189,7 +194,7 @@ class IpoptSolver:
         if ok and not np.all(np.isfinite(w)):
             ok, status = False, "nan"
         u, x = split_w(self.problem, w, x0)
-        return Solution(u, x, ok, status, iters, seconds, self.name)
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w)
 
 
 def convex_hessian(nlp: dict[str, ca.SX]) -> ca.Function:
@@ -296,22 +301,9 @@ class SqpSolver:
     to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
     """
 
-    # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound
-    # whose multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for
-    # the classification. An active-set SQP puts such an input exactly on the bound, so
-    # both answers are "converged" but classify differently. Flag them (with margin).
-    WEAK_MULTIPLIER = 1e-4
-
-    def __init__(
-        self,
-        problem: Problem,
-        tol: float = 1e-10,
-        max_iter: int = 50,
-        sat_tol: float | None = None,
-    ) -> None:
+    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
         self.problem = problem
         self.name = "sqp"
-        self.sat_tol = sat_tol  # None: do not look for weakly active bounds
         m, n = problem.m, problem.n
         self._u_idx = np.concatenate([np.arange(m) + k * (m + n) for k in range(problem.horizon)])
         self._sqp = _BufferedSqp(
@@ -325,19 +317,27 @@ class SqpSolver:
         )
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
-        if guess is None:
-            w0 = cold_guess(self.problem, x0)
-        else:
-            w0 = guess.w if guess.w is not None else join_w(guess.u, guess.x)
+        w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
         w, ok, status, iters, seconds = self._sqp(w0, x0)
         u, x = split_w(self.problem, w, x0)
-        weak = False
-        if self.sat_tol is not None:
-            lam_u = self._sqp.lam_w[self._u_idx].reshape(u.shape)
-            pb, tol = self.problem, self.sat_tol
-            on_bound = (np.abs(u - pb.u_min) <= tol) | (np.abs(u - pb.u_max) <= tol)
-            weak = bool(np.any(on_bound & (np.abs(lam_u) < self.WEAK_MULTIPLIER)))
-        return Solution(u, x, ok, status, iters, seconds, self.name, weak, w)
+        lam_u = self._sqp.lam_w[self._u_idx].reshape(u.shape)
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w, lam_u=lam_u)
+
+
+# IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose
+# multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for the
+# classification. An active-set SQP puts such an input exactly on the bound, so both
+# answers are "converged" but classify differently. Flag them (with margin).
+WEAK_MULTIPLIER = 1e-4
+
+
+def weakly_active(problem: Problem, sol: Solution, sat_tol: float) -> bool:
+    """An input within ``sat_tol`` of a bound whose multiplier is below WEAK_MULTIPLIER."""
+    if sol.lam_u is None:
+        return False
+    u = sol.u
+    on_bound = (np.abs(u - problem.u_min) <= sat_tol) | (np.abs(u - problem.u_max) <= sat_tol)
+    return bool(np.any(on_bound & (np.abs(sol.lam_u) < WEAK_MULTIPLIER)))
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -411,15 +411,25 @@ class FallbackSolver:
     The returned solution's ``seconds`` include the failed attempt, so timings stay honest.
     """
 
-    def __init__(self, fast: OCPSolver, reference: OCPSolver, refer_weak: bool = False) -> None:
+    def __init__(
+        self,
+        fast: OCPSolver,
+        reference: OCPSolver,
+        weak_bounds_of: tuple[Problem, float] | None = None,
+    ) -> None:
         self.fast = fast
         self.reference = reference
-        self.refer_weak = refer_weak  # also ask the reference when a bound is weakly active
+        # (problem, saturation tol): also ask the reference when a bound is weakly active.
+        self.weak_bounds_of = weak_bounds_of
         self.name = f"{fast.name}+{reference.name}"
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         sol = self.fast.solve(x0, guess)
-        if sol.success and not (self.refer_weak and sol.weak_bounds):
+        weak = False
+        if self.weak_bounds_of is not None:
+            problem, sat_tol = self.weak_bounds_of
+            weak = weakly_active(problem, sol, sat_tol)
+        if sol.success and not weak:
             return sol
         ref = self.reference.solve(x0)
         return Solution(

@@ -68,10 +68,15 @@ class Worker:
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
         )
+        # One SQP solver serves the first and the closed-loop NLPs (same NLP, same options).
+        sqp = (
+            SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            if "sqp" in (s.first, s.closed_loop)
+            else None
+        )
         self.closed_loop_solver: OCPSolver = self.reference
-        if s.closed_loop == "sqp":
-            fast = SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            self.closed_loop_solver = FallbackSolver(fast, self.reference)
+        if sqp is not None and s.closed_loop == "sqp":
+            self.closed_loop_solver = FallbackSolver(sqp, self.reference)
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         f = s.feasibility
         self.quick = (
@@ -80,13 +85,12 @@ class Worker:
             else None
         )
         self.first_solver: OCPSolver = self.reference
-        if s.first == "sqp":
-            fast_first = SqpSolver(
-                self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter, sat_tol=exp.saturation.tol
-            )
+        if sqp is not None and s.first == "sqp":
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
-            self.first_solver = FallbackSolver(fast_first, self.reference, refer_weak=True)
+            self.first_solver = FallbackSolver(
+                sqp, self.reference, weak_bounds_of=(self.problem, exp.saturation.tol)
+            )
         self.grid: FeasibilityGrid | None = None
 
     def use_grid(self, values: list[list[bool]] | None) -> None:

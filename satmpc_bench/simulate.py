@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from .ocp import OCPSolver, Problem, Solution, split_w
+from .ocp import OCPSolver, Problem, Solution, join_w, split_w
 from .policies import Controller, reused_inputs
 
 FloatArray = NDArray[np.float64]
@@ -41,26 +41,18 @@ class Trajectory:
 def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Solution:
     """Warm start for the next step: drop u(0), repeat the last input, restart at x_next.
 
-    Done on the raw decision vector [u(0), x(1), ..., u(N-1), x(N)] when the solver gave
-    one (x_next is the parameter then, not part of it), else on (u, x).
+    Done on the decision vector [u(0), x(1), ..., u(N-1), x(N)]; x_next is the NLP's
+    parameter, not part of it.
     """
-    if sol.w is not None:
-        m, n = problem.m, problem.n
-        w = np.empty_like(sol.w)
-        w[: -(m + n)] = sol.w[m + n :]
-        u_last, x_last = sol.w[-(m + n) : -n], sol.w[-n:]
-        w[-(m + n) : -n] = u_last
-        w[-n:] = problem.step(x_last, u_last)
-        u, x = split_w(problem, w, x_next)
-        return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w)
-    u = np.empty_like(sol.u)
-    u[:-1] = sol.u[1:]
-    u[-1] = sol.u[-1]
-    x = np.empty_like(sol.x)
-    x[0] = x_next
-    x[1:-1] = sol.x[2:]
-    x[-1] = problem.step(sol.x[-1], sol.u[-1])
-    return Solution(u, x, True, "guess", 0, 0.0, "shift")
+    m, n = problem.m, problem.n
+    old = sol.w if sol.w is not None else join_w(sol.u, sol.x)
+    w = np.empty_like(old)
+    w[: -(m + n)] = old[m + n :]
+    u_last, x_last = old[-(m + n) : -n], old[-n:]
+    w[-(m + n) : -n] = u_last
+    w[-n:] = problem.step(x_last, u_last)
+    u, x = split_w(problem, w, x_next)
+    return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w)
 
 
 def closed_loop(

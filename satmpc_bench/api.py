@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import shlex
 import signal
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .config import Experiment, apply_overrides, load_config
+from .config import Experiment, apply_overrides, load_config, parse_config
 from .errors import UserError
 from .report import build_report, render
-from .results import Run, newest_run, read_run
+from .results import Run, newest_run, read_run, recorded_config
 from .runner import run_experiment
 
 DEFAULT_RESULTS = Path("results")
@@ -23,7 +24,7 @@ def validate(config: Path) -> Experiment:
 
 
 def run(
-    config: Path,
+    config: Path | None,
     *,
     out: Path | None = None,
     samples: int | None = None,
@@ -37,39 +38,52 @@ def run(
 ) -> Path:
     """Run an experiment into a new run directory (or finish one) and return its path.
 
-    SIGTERM is handled like Ctrl-C: the chunks already written stay, and the caller
-    gets :class:`InterruptedRunError` naming the directory to ``--resume``.
+    With ``resume`` the config is optional: the run directory recorded its resolved
+    config (CLI overrides included), and that is what is finished. A config given anyway
+    must agree with it, except for the execution settings (jobs, backend, scheduler).
+    SIGTERM is handled like Ctrl-C: the chunks already written stay, and the caller gets
+    :class:`InterruptedRunError` with the command that finishes the run.
     """
     if scheduler is not None and backend is None:
         backend = "dask"
-    exp = apply_overrides(
-        load_config(config), samples=samples, seed=seed, jobs=jobs, backend=backend,
-        scheduler=scheduler,
-    )  # fmt: skip
     if force and resume:
         raise UserError("--force and --resume exclude each other")
+    if resume and out is None:
+        raise UserError("--resume needs --out DIR (the interrupted run)")
+    if config is not None:
+        base = load_config(config)
+    elif resume and out is not None:
+        base = parse_config(*recorded_config(out))
+    else:
+        raise UserError("run needs a CONFIG file (or --out DIR --resume to finish a run)")
+    exp = apply_overrides(
+        base, samples=samples, seed=seed, jobs=jobs, backend=backend, scheduler=scheduler
+    )
     if out is None:
-        if resume:
-            raise UserError("--resume needs --out DIR (the interrupted run)")
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         out = DEFAULT_RESULTS / f"{exp.name}-{stamp}"
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         run_experiment(exp, out, force=force, resume=resume, progress=progress, command=sys.argv)
     except KeyboardInterrupt:
-        raise InterruptedRunError(out, config) from None
+        raise InterruptedRunError(out) from None
     finally:
         signal.signal(signal.SIGTERM, previous)
     return out
 
 
+def resume_command(out: Path) -> str:
+    """The shell command that finishes (or retries the failed chunks of) the run in ``out``."""
+    return f"satmpc-bench run --out {shlex.quote(str(out))} --resume"
+
+
 class InterruptedRunError(Exception):
     """A run stopped by SIGINT or SIGTERM; its finished chunks are on disk."""
 
-    def __init__(self, out: Path, config: Path) -> None:
+    def __init__(self, out: Path) -> None:
         super().__init__(
             f"interrupted: the finished chunks are saved in {out}; "
-            f"finish with: satmpc-bench run {config} --out {out} --resume"
+            f"finish with: {resume_command(out)}"
         )
 
 
@@ -116,9 +130,15 @@ def _summary(r: Run) -> str:
     traj_st = ", ".join(f"{k} {v}" for k, v in t["status"].value_counts().sort_index().items())
     wall = r.manifest.get("wall_seconds")
     wall_s = f"{wall:.1f} s" if isinstance(wall, int | float) else "?"
+    failed = int((s["status"] == "worker_failed").sum())
+    retry = (
+        f"\n{failed} samples lost with their workers; retry them with: {resume_command(run_dir)}"
+        if failed
+        else ""
+    )
     return (
         f"{len(s)} samples ({sample_st}) from {int(s['n_draws'].sum())} draws; "
         f"{len(t)} trajectories ({traj_st}); wall {wall_s}\n"
         f"results: {run_dir} (report: satmpc-bench report {run_dir}; "
-        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures)"
+        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures){retry}"
     )

@@ -42,7 +42,10 @@ def _root(
 
 @app.command()
 def run(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/paper.yaml.")],
+    config: Annotated[
+        Path | None,
+        typer.Argument(help="Experiment YAML, e.g. configs/paper.yaml (not needed to --resume)."),
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default: results/<name>-<time>).")
     ] = None,
@@ -60,7 +63,8 @@ def run(
     ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
     resume: Annotated[
-        bool, typer.Option(help="Finish an interrupted run in --out (same config).")
+        bool,
+        typer.Option(help="Finish an interrupted run in --out, or retry its failed chunks."),
     ] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -70,8 +74,8 @@ def run(
 
     On a Dask cluster: satmpc-bench run configs/paper.yaml --scheduler tcp://HOST:8786
 
-    Interrupted (Ctrl-C, SIGTERM)? The finished chunks are kept:
-    satmpc-bench run configs/smoke.yaml --out results/smoke --resume
+    Interrupted (Ctrl-C, SIGTERM)? The finished chunks are kept; the run directory
+    recorded its config, so it is finished with: satmpc-bench run --out results/smoke --resume
     """
     try:
         path = api.run(

@@ -286,6 +286,8 @@ def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
     for key in ("jobs", "backend", "scheduler"):
         if overrides.get(key) is not None:
             parallel[key] = overrides[key]
+    if parallel.get("backend") == "loky":
+        parallel.setdefault("scheduler", None)  # a recorded scheduler means nothing to loky
     data = exp.model_dump()
     data["sampling"].update(sampling)
     data["parallel"].update(parallel)

@@ -124,13 +124,16 @@ def git_commit() -> str:
     if out.returncode != 0:
         return "unknown"
     commit = out.stdout.strip()
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"],
-        cwd=here,
-        capture_output=True,
-        text=True,
-        timeout=5,
-    )
+    try:
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return commit + "-unknown-state"  # the commit is known, whether it is clean is not
     return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
@@ -201,29 +204,46 @@ class RunWriter:
 
     def _resume(self, meta: dict[str, Any]) -> dict[str, Any]:
         path = self.path
-        if (path / MANIFEST).is_file():
-            raise UserError(f"{path}: the run is already complete; nothing to resume")
-        start = path / RUN_START
-        if not start.is_file():
-            raise UserError(f"{path}: no {RUN_START}: not an interrupted run of this tool")
-        try:
-            old = json.loads(start.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise UserError(f"{start}: corrupt: {err}") from None
-        if old.get("schema_version") != SCHEMA_VERSION:
-            raise UserError(
-                f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
-            )
+        old = _resumable_meta(path)
         diff = _first_difference(_results_config(old.get("config")),
                                  _results_config(meta["config"]), "config")  # fmt: skip
         if diff is not None:
-            raise UserError(f"{path}: cannot resume: {diff} differs from the interrupted run")
+            raise UserError(
+                f"{path}: cannot resume: {diff} differs from the interrupted run "
+                f"(to finish it as recorded: satmpc-bench run --out {path} --resume)"
+            )
+        if (path / MANIFEST).is_file():
+            old = self._reopen(old)
         self.chunks.mkdir(parents=True, exist_ok=True)
         for tmp in self.chunks.glob(".*.tmp"):
             tmp.unlink()  # a write cut short: the chunk is redone
         old["resumed"] = [*old.get("resumed", []), meta["started_at"]]
         old["versions"], old["git_commit"] = meta["versions"], meta["git_commit"]
         return dict(old)
+
+    def _reopen(self, manifest: dict[str, Any]) -> dict[str, Any]:
+        """Turn a complete run with failed chunks back into an interrupted one.
+
+        The chunks that completed are written back from the final tables, ``run.json``
+        follows, and only then does the manifest go: at every moment the directory is
+        either a complete run or a resumable one. The failed chunks are then missing and
+        get computed again.
+        """
+        size = int(manifest["config"]["parallel"]["chunk_size"])
+        tables = {name: pq.read_table(self.path / f"{name}.parquet") for name in TABLES}
+        samples = tables["samples"].to_pandas()
+        chunk_of = samples["sample_id"] // size
+        failed = set(chunk_of[samples["status"] == "worker_failed"])
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        for name, table in tables.items():
+            ids = table.column("sample_id").to_numpy() // size
+            for number in sorted(set(chunk_of) - failed):
+                part = table.filter(pa.array(ids == number)).replace_schema_metadata(None)
+                _write_table(self.chunks / f"{name}-{number:06d}.parquet", part)
+        old = {k: v for k, v in manifest.items() if k not in ("complete", "rows")}
+        _atomic_write_bytes(self.path / RUN_START, (json.dumps(old, indent=2) + "\n").encode())
+        (self.path / MANIFEST).unlink()
+        return old
 
     def done_chunks(self) -> set[int]:
         """Chunk numbers whose every table is on disk."""
@@ -256,6 +276,42 @@ class RunWriter:
         shutil.rmtree(self.chunks)
         (self.path / RUN_START).unlink(missing_ok=True)
         return manifest
+
+
+def _resumable_meta(path: Path) -> dict[str, Any]:
+    """The recorded metadata of a run that ``--resume`` can finish, or why it cannot.
+
+    That is an interrupted run (``run.json``, no manifest) or a complete run with chunks
+    lost with their workers (``worker_failed`` samples), whose chunks are retried.
+    """
+    if (path / MANIFEST).is_file():
+        manifest = read_manifest(path)
+        status = pq.read_table(path / "samples.parquet", columns=["status"]).column("status")
+        if "worker_failed" not in set(status.to_pylist()):
+            raise UserError(f"{path}: the run is already complete; nothing to resume")
+        return manifest
+    start = path / RUN_START
+    if not path.is_dir():
+        raise UserError(f"{path}: no such run directory")
+    if not start.is_file():
+        raise UserError(f"{path}: no {RUN_START}: not an interrupted run of this tool")
+    try:
+        old = json.loads(start.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise UserError(f"{start}: corrupt: {err}") from None
+    if not isinstance(old, dict):
+        raise UserError(f"{start}: corrupt: not a JSON object")
+    if old.get("schema_version") != SCHEMA_VERSION:
+        raise UserError(
+            f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
+        )
+    return old
+
+
+def recorded_config(path: Path) -> tuple[Any, Path]:
+    """The resolved config a resumable run recorded, and the file it came from."""
+    meta = _resumable_meta(path)  # or says why the directory cannot be resumed
+    return meta.get("config"), path / (MANIFEST if (path / MANIFEST).is_file() else RUN_START)
 
 
 def _results_config(config: Any) -> Any:

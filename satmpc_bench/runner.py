@@ -11,21 +11,19 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
-from joblib import Parallel, delayed, parallel_config
-from joblib.externals.loky.process_executor import TerminatedWorkerError
 from tqdm import tqdm
 
 from .config import Experiment
-from .errors import UserError
+from .execution import Executor, Task, TaskFailed, make_executor
 from .ocp import (
     FallbackSolver,
     IpoptSolver,
@@ -93,10 +91,12 @@ class Worker:
             )
         self.grid: FeasibilityGrid | None = None
 
-    def use_grid(self, values: list[list[bool]] | None) -> None:
+    def use_grid(self, values: list[list[bool | None]] | None) -> None:
         pb = self.problem
         self.grid = (
-            None if values is None else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values))
+            None
+            if values is None
+            else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values, dtype=float))
         )
 
     def quick_test(self, points: Sequence[Sequence[float]]) -> list[bool]:
@@ -293,17 +293,18 @@ def _step_rows(index: int, ctrl: str, scenario: str, t: Trajectory) -> Rows:
 FAULT_ENV = "SATMPC_BENCH_KILL_AT"
 
 
-def _maybe_die(index: int) -> None:
-    """Fault injection for the worker-crash tests: ``SATMPC_BENCH_KILL_AT=i[:marker]``.
+def _maybe_die(index: int, phase: str = "") -> None:
+    """Fault injection for the worker-crash tests: ``SATMPC_BENCH_KILL_AT=[grid]i[:marker]``.
 
-    The worker processing sample i kills itself (as a segfault would), every time, or
-    only while the marker file does not exist yet (it creates it first).
+    The worker processing sample i (``grid<i>``: row i of the feasibility lattice) kills
+    itself (as a segfault would), every time, or only while the marker file does not
+    exist yet (it creates it first).
     """
     spec = os.environ.get(FAULT_ENV)
     if not spec:
         return
     at, _, marker = spec.partition(":")
-    if int(at) != index:
+    if at != f"{phase}{index}":
         return
     if marker:
         if Path(marker).exists():
@@ -312,22 +313,31 @@ def _maybe_die(index: int) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-# A worker-local cache: built on first use inside each worker process, never at import.
-_WORKERS: dict[str, Worker] = {}
+# Worker-local caches, built on first use inside each worker, never at import: one per
+# thread, since a solver's buffers and memory are not to be shared (Dask workers run
+# several threads; CasADi releases the GIL while it solves, so threads do run in parallel).
+_LOCAL = threading.local()
+# Building the symbolic NLP is not guaranteed thread-safe in CasADi: one thread at a time.
+_BUILD_LOCK = threading.Lock()
 
 
 def _worker_for(exp_data: dict[str, Any]) -> Worker:
     key = json.dumps(exp_data, sort_keys=True)
-    worker = _WORKERS.get(key)
-    if worker is None:
-        _WORKERS.clear()
+    cached: tuple[str, Worker] | None = getattr(_LOCAL, "worker", None)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    _LOCAL.worker = None  # at most one experiment's solvers per thread
+    with _BUILD_LOCK:
         worker = Worker(Experiment.model_validate(exp_data))
-        _WORKERS[key] = worker
+    _LOCAL.worker = (key, worker)
     return worker
 
 
+GridValues = list[list[bool | None]]
+
+
 def run_chunk(
-    exp_data: dict[str, Any], indices: Sequence[int], grid: list[list[bool]] | None = None
+    exp_data: dict[str, Any], indices: Sequence[int], grid: GridValues | None = None
 ) -> ChunkResult:
     """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
     worker = _worker_for(exp_data)
@@ -348,65 +358,37 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
     return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
 
 
-def _grid_part(exp_data: dict[str, Any], points: list[list[float]]) -> list[bool]:
+def grid_row(exp_data: dict[str, Any], row: int, points: list[list[float]]) -> list[bool]:
+    """The quick feasibility test at one row of lattice points (a task of the grid phase)."""
+    _maybe_die(row, "grid")
     return _worker_for(exp_data).quick_test(points)
 
 
-def _numbered(
-    number: int, exp_data: dict[str, Any], indices: Sequence[int], grid: list[list[bool]] | None
-) -> tuple[int, ChunkResult]:
-    return number, run_chunk(exp_data, indices, grid)
-
-
-@contextmanager
-def _pool(exp: Experiment) -> Iterator[Parallel]:
-    """A joblib ``Parallel`` on the configured backend, kept for the whole run."""
-    par = exp.parallel
-    if par.backend == "loky":
-        with Parallel(n_jobs=par.jobs, return_as="generator_unordered") as parallel:
-            yield parallel
-        return
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise UserError(
-            "parallel.backend: dask needs the dask extra: pip install 'satmpc-bench[dask]'"
-        ) from None
-    if par.scheduler is not None:
-        try:
-            client = Client(par.scheduler, timeout="10s")
-        except OSError as err:
-            raise UserError(f"parallel.scheduler: cannot reach {par.scheduler}: {err}") from None
-        cluster = None
-    else:
-        workers = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)  # fmt: skip
-        client = Client(cluster)
-    try:
-        with (
-            parallel_config(backend="dask"),
-            Parallel(n_jobs=-1, return_as="generator_unordered") as parallel,
-        ):
-            yield parallel
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
 def _decide_grid(
-    exp: Experiment, exp_data: dict[str, Any], parallel: Parallel | None
-) -> list[list[bool]]:
-    """The feasibility lattice, one row of points per task, split among the workers."""
+    exp: Experiment, exp_data: dict[str, Any], executor: Executor
+) -> tuple[GridValues, list[int]]:
+    """The feasibility lattice, one row of points per task, split among the workers.
+
+    A row whose task killed its workers is unknown (``None``): no draw near it is trusted
+    to the grid, the quick test decides there instead. Returns (values, failed rows).
+    """
     points = exp.solver.feasibility.grid
     pb = Problem.from_experiment(exp)
     lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
-    parts = [lattice[i : i + points] for i in range(0, len(lattice), points)]
-    if parallel is None:
-        return [_grid_part(exp_data, part) for part in parts]
-    numbered = parallel(delayed(_grid_row)(n, exp_data, r) for n, r in enumerate(parts))
-    return [r for _, r in sorted(numbered)]
+    tasks = [
+        Task(n, grid_row, (exp_data, n, lattice[i : i + points]))
+        for n, i in enumerate(range(0, len(lattice), points))
+    ]
+    rows: dict[int, list[bool | None]] = {}
+    failed = []
+    for key, result in executor.run(tasks):
+        n = int(cast(int, key))
+        if isinstance(result, TaskFailed):
+            failed.append(n)
+            rows[n] = [None] * points
+        else:
+            rows[n] = list(result)
+    return [rows[n] for n in sorted(rows)], sorted(failed)
 
 
 def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
@@ -431,26 +413,29 @@ def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
     return ChunkResult(pd.DataFrame(rows), pd.DataFrame(empty_t), pd.DataFrame(empty_s))
 
 
+def _executor_for(exp: Experiment) -> Executor:
+    par = exp.parallel
+    jobs = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)
+    return make_executor(par.backend, jobs, par.scheduler)
+
+
 def iter_chunks(
     exp: Experiment,
     chunks: Mapping[int, Sequence[int]],
     progress: bool = True,
-    timings: dict[str, float] | None = None,
+    timings: dict[str, Any] | None = None,
 ) -> Iterator[tuple[int, ChunkResult]]:
-    """Run chunks on joblib workers and yield (chunk number, result) as they complete.
+    """Run chunks on the configured workers and yield (chunk number, result) as they complete.
 
     With a feasibility grid configured, the workers first decide the lattice and every
-    chunk receives it as plain data. A worker that dies (segfault, OOM kill) breaks the
-    pool: the unfinished chunks are then run again one at a time, each in a fresh pool,
-    so a chunk that kills its worker a second time is recorded as failed, with the
-    reason, and the others complete.
+    chunk receives it as plain data. A chunk that kills its workers (segfault, OOM kill)
+    comes back as ``worker_failed`` rows with the reason; the others complete, on every
+    backend (see :mod:`satmpc_bench.execution`).
     """
     exp_data = exp.model_dump(mode="json")
-    jobs = exp.parallel.jobs
     clock = timings if timings is not None else {}
-    pending = dict(chunks)
     bar = tqdm(
-        total=sum(len(c) for c in pending.values()),
+        total=sum(len(c) for c in chunks.values()),
         unit="sample",
         file=sys.stderr,
         disable=None if progress else True,  # None: quiet when stderr is no terminal
@@ -458,45 +443,26 @@ def iter_chunks(
         smoothing=0.05,
     )
     t0 = time.perf_counter()
-    in_process = jobs == 1 and exp.parallel.backend == "loky"
-    needs_grid = bool(exp.solver.feasibility.grid and pending)
-    with bar:
-        if in_process:
-            grid = _decide_grid(exp, exp_data, None) if needs_grid else None
+    executor = _executor_for(exp)
+    try:
+        with bar:
+            grid: GridValues | None = None
+            if exp.solver.feasibility.grid and chunks:
+                grid, failed_rows = _decide_grid(exp, exp_data, executor)
+                if failed_rows:
+                    clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0
-            for number, indices in pending.items():
+            tasks = [Task(n, run_chunk, (exp_data, c, grid)) for n, c in chunks.items()]
+            for key, result in executor.run(tasks):
+                number = int(cast(int, key))
+                indices = chunks[number]
+                if isinstance(result, TaskFailed):
+                    result = failed_chunk(indices, result.reason)
                 bar.update(len(indices))
-                yield number, run_chunk(exp_data, indices, grid)
-        else:
-            try:
-                with _pool(exp) as parallel:
-                    grid = _decide_grid(exp, exp_data, parallel) if needs_grid else None
-                    clock["grid_seconds"] = time.perf_counter() - t0
-                    snapshot = list(pending.items())  # pending shrinks as results arrive
-                    tasks = (delayed(_numbered)(n, exp_data, c, grid) for n, c in snapshot)
-                    for number, result in parallel(tasks):
-                        del pending[number]
-                        bar.update(len(chunks[number]))
-                        yield number, result
-            except TerminatedWorkerError:
-                for number, indices in list(pending.items()):
-                    try:
-                        # n_jobs=1 would run in this process; 2 keeps the chunk in a worker.
-                        with Parallel(n_jobs=2, backend="loky") as alone:
-                            (result,) = alone([delayed(run_chunk)(exp_data, indices, grid)])
-                    except TerminatedWorkerError as err:
-                        reason = str(err).strip().splitlines()[0][:300]
-                        result = failed_chunk(indices, f"worker died twice: {reason}")
-                    del pending[number]
-                    bar.update(len(indices))
-                    yield number, result
-        clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
-
-
-def _grid_row(
-    number: int, exp_data: dict[str, Any], points: list[list[float]]
-) -> tuple[int, list[bool]]:
-    return number, _grid_part(exp_data, points)
+                yield number, result
+            clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
+    finally:
+        executor.close()
 
 
 def run_experiment(
@@ -521,13 +487,15 @@ def run_experiment(
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
     done = writer.done_chunks()
     todo = {n: c for n, c in enumerate(chunks) if n not in done}
-    phases: dict[str, float] = {}
+    phases: dict[str, Any] = {}
     for number, result in iter_chunks(exp, todo, progress=progress, timings=phases):
         writer.write_chunk(
             number,
             {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},
         )
     meta["wall_seconds"] = time.perf_counter() - t0
+    if "grid_failed_rows" in phases:  # lattice rows lost with their workers (not trusted)
+        meta["grid_failed_rows"] = phases.pop("grid_failed_rows")
     meta["phases"] = phases
     meta["chunks_resumed"] = len(done)
     return writer.finalize(meta)

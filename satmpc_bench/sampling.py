@@ -41,12 +41,13 @@ class FeasibilityGrid:
     A point is answered from the grid when the corners of its cell *and* of the eight
     neighbouring cells (a 4 x 4 block of lattice points) all agree: the feasible set is a
     thin band, so a cell whose own corners agree can still be cut by it; the neighbours
-    make that unlikely. Anything else is left to the test (``None``).
+    make that unlikely. Anything else is left to the test (``None``), and so is a block
+    with an undecided point (NaN: its row's task was lost with its worker).
     """
 
     lower: FloatArray
     upper: FloatArray
-    values: NDArray[np.bool_]  # (points, points); axis 0 along x1, axis 1 along x2
+    values: FloatArray  # (points, points) of 1 / 0 / NaN; axis 0 along x1, axis 1 along x2
 
     @staticmethod
     def lattice(lower: FloatArray, upper: FloatArray, points: int) -> FloatArray:
@@ -60,9 +61,11 @@ class FeasibilityGrid:
         step = (self.upper - self.lower) / (p - 1)
         i, j = np.clip(np.floor((x - self.lower) / step).astype(int), 0, p - 2)
         block = self.values[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
-        if block.all():
+        if np.isnan(block).any():
+            return None
+        if (block == 1.0).all():
             return True
-        if not block.any():
+        if (block == 0.0).all():
             return False
         return None
 

@@ -1,0 +1,240 @@
+"""Where work units run: in this process, on loky worker processes, or on a Dask cluster.
+
+Every backend keeps one contract, so that a study never depends on where it ran:
+
+- each task's outcome is yielded as ``(key, result)`` as soon as it completes;
+- a task that kills the processes running it comes back as a :class:`TaskFailed` with the
+  reason, and every other task still completes;
+- on Ctrl-C or SIGTERM (a ``KeyboardInterrupt`` in the driver) the results that have
+  already arrived are still yielded before the interrupt propagates, the workers are
+  stopped and their resources released, so nothing computed is lost and nothing leaks.
+
+Tasks are plain functions with plain-data arguments (importable by name in a worker).
+"""
+
+from __future__ import annotations
+
+import signal
+from collections import Counter, deque
+from collections.abc import Callable, Hashable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from joblib.externals.loky import get_reusable_executor
+from joblib.externals.loky.process_executor import BrokenProcessPool
+
+from .errors import UserError
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work: ``fn(*args)`` in some worker, identified by ``key``."""
+
+    key: Hashable
+    fn: Callable[..., Any]
+    args: tuple[Any, ...]
+
+
+@dataclass(frozen=True)
+class TaskFailed:
+    """The outcome of a task that killed its worker processes (segfault, OOM kill)."""
+
+    reason: str
+
+
+class Executor(Protocol):
+    """Runs tasks somewhere and yields ``(key, result or TaskFailed)`` as they complete."""
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[tuple[Hashable, Any]]: ...
+
+    def close(self) -> None: ...
+
+
+def _first_line(err: BaseException, limit: int = 300) -> str:
+    text = str(err).strip()
+    return (text.splitlines()[0] if text else type(err).__name__)[:limit]
+
+
+class InProcess:
+    """Tasks one after another in this process (``jobs: 1``): no pool to start."""
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[tuple[Hashable, Any]]:
+        for t in tasks:
+            yield t.key, t.fn(*t.args)
+
+    def close(self) -> None:
+        pass
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C in a terminal reaches the whole foreground process group, workers included;
+    # the driver decides what an interrupt means and stops the workers itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class LokyExecutor:
+    """``jobs`` loky worker processes on this machine, kept across runs of one process.
+
+    At most ``jobs`` tasks are in flight, so when a worker dies the tasks that were
+    running are exactly known: each gets a strike and is run again, a task with a strike
+    alone in the pool. A task whose second run kills its worker again is the culprit and
+    becomes a :class:`TaskFailed`; the tasks that merely shared the pool with it complete.
+    """
+
+    #: Idle workers stay this many seconds, so runs in one process reuse them.
+    IDLE_SECONDS = 60
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = jobs
+        self._pool: Any = None
+
+    def _executor(self) -> Any:
+        # A broken executor is replaced by a fresh one on the next call.
+        self._pool = get_reusable_executor(
+            max_workers=self.jobs, timeout=self.IDLE_SECONDS, initializer=_ignore_sigint
+        )
+        return self._pool
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[tuple[Hashable, Any]]:
+        queue = deque(tasks)
+        strikes: Counter[Hashable] = Counter()
+        inflight: dict[Future[Any], Task] = {}
+        try:
+            while queue or inflight:
+                pool = self._executor()
+                self._fill(pool, queue, inflight, strikes)
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                broken: list[tuple[Task, BaseException]] = []
+                for fut in done:
+                    task = inflight.pop(fut)
+                    err = fut.exception()
+                    if err is None:
+                        yield task.key, fut.result()
+                    elif isinstance(err, BrokenProcessPool):
+                        broken.append((task, err))
+                    else:
+                        raise err  # a bug in the task: keep its traceback
+                if not broken:
+                    continue
+                # The pool is gone: every task still in flight fails the same way soon.
+                if inflight:
+                    wait(inflight)
+                for fut, task in list(inflight.items()):
+                    err = fut.exception()
+                    if err is None:
+                        yield task.key, fut.result()
+                    elif isinstance(err, BrokenProcessPool):
+                        broken.append((task, err))
+                    else:
+                        raise err
+                inflight.clear()
+                for task, err in reversed(broken):
+                    strikes[task.key] += 1
+                    if strikes[task.key] >= 2:
+                        yield task.key, TaskFailed(f"worker died twice: {_first_line(err)}")
+                    else:
+                        queue.appendleft(task)
+        except KeyboardInterrupt:
+            # Hand over what has arrived, then stop the workers cleanly.
+            finished = [(t, f) for f, t in inflight.items() if f.done() and not f.cancelled()]
+            self._shutdown()
+            for task, fut in finished:
+                if fut.exception() is None:
+                    yield task.key, fut.result()
+            raise
+        except GeneratorExit:  # the caller stopped listening (interrupted while writing)
+            self._shutdown()
+            raise
+
+    def _fill(
+        self,
+        pool: Any,
+        queue: deque[Task],
+        inflight: dict[Future[Any], Task],
+        strikes: Counter[Hashable],
+    ) -> None:
+        while queue and len(inflight) < self.jobs:
+            if any(strikes[t.key] for t in inflight.values()):
+                return  # a suspect runs alone
+            if strikes[queue[0].key] and inflight:
+                return
+            task = queue.popleft()
+            inflight[pool.submit(task.fn, *task.args)] = task
+
+    def _shutdown(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, kill_workers=True)
+            self._pool = None
+
+    def close(self) -> None:
+        """Nothing to do: idle workers are kept for the next run and time out by themselves."""
+
+
+class DaskExecutor:
+    """Tasks on a Dask cluster: an existing scheduler, or a LocalCluster of ``jobs`` workers.
+
+    Dask reschedules the tasks of a worker that dies; a task that has been running on
+    ``distributed.scheduler.allowed-failures`` + 1 dying workers ends in ``KilledWorker``,
+    which becomes a :class:`TaskFailed`. Workers may run several threads: every thread
+    builds its own solvers (see ``runner``).
+    """
+
+    def __init__(self, jobs: int, scheduler: str | None) -> None:
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise UserError(
+                "parallel.backend: dask needs the dask extra: pip install 'satmpc-bench[dask]'"
+            ) from None
+        self.cluster: Any = None
+        if scheduler is not None:
+            try:
+                self.client: Any = Client(scheduler, timeout="10s")
+            except OSError as err:
+                raise UserError(f"parallel.scheduler: cannot reach {scheduler}: {err}") from None
+        else:
+            self.cluster = LocalCluster(
+                n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None
+            )
+            self.client = Client(self.cluster)
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[tuple[Hashable, Any]]:
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        futures: dict[Any, Task] = {self.client.submit(t.fn, *t.args, pure=False): t for t in tasks}
+        try:
+            for fut in as_completed(list(futures)):
+                task = futures.pop(fut)
+                if fut.status == "error":
+                    err = fut.exception()
+                    if not isinstance(err, KilledWorker):
+                        raise err
+                    yield task.key, TaskFailed(f"workers died running it: {_first_line(err)}")
+                else:
+                    yield task.key, fut.result()
+                fut.release()
+        except KeyboardInterrupt:
+            finished = [(t, f) for f, t in futures.items() if f.status == "finished"]
+            results = [(t.key, f.result()) for t, f in finished]
+            self.client.cancel(list(futures))
+            yield from results
+            raise
+        except GeneratorExit:
+            self.client.cancel(list(futures))
+            raise
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def make_executor(backend: str, jobs: int, scheduler: str | None) -> Executor:
+    """The executor for the ``parallel`` settings (``jobs`` already resolved, >= 1)."""
+    if backend == "dask":
+        return DaskExecutor(jobs, scheduler)
+    if jobs == 1:
+        return InProcess()
+    return LokyExecutor(jobs)

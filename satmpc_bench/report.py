@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import math
+import textwrap
 from dataclasses import dataclass
 from typing import Any
 
@@ -468,9 +469,40 @@ def _header(rep: dict[str, Any]) -> str:
     )
 
 
+TEXT_WIDTH = 100  # the text report fits a 100-column terminal
+
+
+def _fold_paper(s: Section) -> Section:
+    """Paper columns ("paper X" beside each X) as a "paper" row under each row's interval.
+
+    Six columns side by side need ~120 terminal columns; folded, every number stays and
+    the table fits in TEXT_WIDTH.
+    """
+    n = len(s.columns) // 2
+    ours, theirs = s.columns[:n], s.columns[n:]
+    if n == 0 or len(s.columns) != 2 * n or theirs != tuple(f"paper {c}" for c in ours):
+        return s
+    rows: list[tuple[str, tuple[Any, ...]]] = []
+    waiting: tuple[Any, ...] | None = None
+    for label, vals in s.rows:
+        if waiting is not None and not label.startswith("  "):
+            rows.append(("  paper", waiting))
+            waiting = None
+        rows.append((label, vals[:n]))
+        if any(str(v) for v in vals[n:]):
+            waiting = vals[n:]
+    if waiting is not None:
+        rows.append(("  paper", waiting))
+    return Section(s.title, ours, tuple(rows))
+
+
 def render_text(rep: dict[str, Any]) -> str:
-    lines = [_header(rep), ""]
-    for s in sections(rep):
+    head = _header(rep)
+    if len(head) > TEXT_WIDTH and " (config " in head:
+        where, _, what = head.partition(" (config ")
+        head = f"{where}\n  (config {what}"
+    lines = [head, ""]
+    for s in map(_fold_paper, sections(rep)):
         width = max(len(r[0]) for r in s.rows)
         colw = [max(len(c), *(len(str(r[1][i])) for r in s.rows)) for i, c in enumerate(s.columns)]
         lines.append(s.title)
@@ -482,13 +514,18 @@ def render_text(rep: dict[str, Any]) -> str:
         )
         for label, vals in s.rows:
             lines.append(
-                "  "
-                + label.ljust(width)
-                + "  "
-                + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
+                (
+                    "  "
+                    + label.ljust(width)
+                    + "  "
+                    + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
+                ).rstrip()
             )
         lines.append("")
-    lines += [f"Note: {n}" for n in _notes(rep)]
+    for note in _notes(rep):
+        lines += textwrap.wrap(
+            f"Note: {note}", TEXT_WIDTH, subsequent_indent="  ", break_on_hyphens=False
+        )
     return "\n".join(lines) + "\n"
 
 

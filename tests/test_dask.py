@@ -9,13 +9,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from satmpc_bench.config import apply_overrides
-from satmpc_bench.runner import run_experiment
+from satmpc_bench.results import read_run
+from satmpc_bench.runner import FAULT_ENV, run_experiment
 
 from .conftest import CONFIGS, ROOT
 from .test_robustness import assert_same_results
@@ -37,11 +39,11 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _spawn(*args: str) -> subprocess.Popen[bytes]:
+def _spawn(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
     # Own session, so the whole process group (nanny and worker) can be killed.
     return subprocess.Popen(
         [DASK, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        start_new_session=True, cwd=ROOT,
+        start_new_session=True, cwd=ROOT, env={**os.environ, **(env or {})},
     )  # fmt: skip
 
 
@@ -52,18 +54,21 @@ def _wait_for_workers(address: str, n: int) -> None:
         client.wait_for_workers(n, timeout=60)
 
 
-@pytest.fixture()
-def cluster() -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
-    """A scheduler and two single-process workers on loopback, as separate processes."""
+@contextmanager
+def _cluster(
+    workers: int, threads: int, env: dict[str, str] | None = None
+) -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
+    """A scheduler and ``workers`` worker processes on loopback, as separate processes."""
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    procs = [_spawn("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")]
+    procs = [_spawn("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+                    env=env)]  # fmt: skip
     time.sleep(1.0)
-    for _ in range(2):
-        procs.append(_spawn("worker", address, "--nthreads", "1", "--nworkers", "1",
-                            "--no-dashboard", "--host", "127.0.0.1"))  # fmt: skip
+    for _ in range(workers):
+        procs.append(_spawn("worker", address, "--nthreads", str(threads), "--nworkers", "1",
+                            "--no-dashboard", "--host", "127.0.0.1", env=env))  # fmt: skip
     try:
-        _wait_for_workers(address, 2)
+        _wait_for_workers(address, workers)
         yield address, procs
     finally:
         for p in procs:
@@ -72,12 +77,57 @@ def cluster() -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
             p.wait(timeout=30)
 
 
-def _run_cli(out: Path, address: str) -> subprocess.Popen[str]:
+@pytest.fixture()
+def cluster() -> Iterator[tuple[str, list[subprocess.Popen[bytes]]]]:
+    """Two single-threaded workers."""
+    with _cluster(2, 1) as c:
+        yield c
+
+
+def _run_cli(out: Path, address: str, *more: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "satmpc_bench", "run", str(CONFIGS / "smoke.yaml"), "--out",
-         str(out), "--scheduler", address, "--quiet"],
+         str(out), "--scheduler", address, "--quiet", *more],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+
+
+def test_two_thread_worker_equals_loky(smoke_run: Path, tmp_path: Path) -> None:
+    """A worker with two threads runs two chunks at once, each with its own solvers."""
+    with _cluster(1, 2) as (address, _):
+        out = tmp_path / "threads"
+        p = _run_cli(out, address)
+        _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert_same_results(out, smoke_run)
+
+
+def test_killed_worker_becomes_failed_rows_and_resume_retries(
+    smoke_run: Path, tmp_path: Path
+) -> None:
+    """A chunk that kills every worker it runs on: KilledWorker -> worker_failed rows."""
+    # The scheduler gives up on a task after 1 + allowed-failures dead workers.
+    env = {"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "1", FAULT_ENV: "7"}
+    out = tmp_path / "killed-always"
+    with _cluster(2, 1, env=env) as (address, _):
+        p = _run_cli(out, address)
+        stdout, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        s = read_run(out).samples.set_index("sample_id")
+        failed = s[s["status"] == "worker_failed"]
+        # Sample 7's chunk (chunk_size 5) for sure; a chunk that shared a dying worker
+        # with it may have been given up too (Dask counts it as suspicious as well).
+        assert {5, 6, 7, 8, 9} <= set(failed.index)
+        assert failed["detail"].str.contains("workers died running it").all()
+        assert "retry them with: satmpc-bench run --out" in stdout
+    # The cluster is gone with its fault; the printed command retries on loky.
+    r = subprocess.run(
+        [sys.executable, "-m", "satmpc_bench", "run", "--out", str(out), "--resume",
+         "--backend", "loky", "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert_same_results(out, smoke_run)
 
 
 def test_external_scheduler_equals_loky(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -142,3 +144,14 @@ def test_text_report_golden() -> None:
         GOLDEN_TEXT.write_text(got)
         pytest.fail(f"wrote {GOLDEN_TEXT}; review and commit it")
     assert got == GOLDEN_TEXT.read_text()
+
+
+def test_text_report_fits_100_columns_and_keeps_every_number() -> None:
+    samples, traj = _synthetic()
+    traj = traj.assign(solve_seconds=traj["n_nlp"] * 0.002)
+    rep = build_report(samples, traj, {"path": "/home/someone/studies/" + "x" * 50, "config": {}})
+    text = render(rep, "text")
+    assert max(len(line) for line in text.splitlines()) <= 100
+    # Every number of the side-by-side markdown tables is in the text report too.
+    number = re.compile(r"-?\d+\.\d+\*?|\b\d+\b")
+    assert Counter(number.findall(render(rep, "markdown"))) <= Counter(number.findall(text))

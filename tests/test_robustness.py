@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import select
+import shlex
 import shutil
 import signal
 import subprocess
 import sys
+import termios
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +25,7 @@ from typer.testing import CliRunner
 from satmpc_bench.cli import app
 from satmpc_bench.config import apply_overrides
 from satmpc_bench.results import read_run
-from satmpc_bench.runner import FAULT_ENV, run_experiment
+from satmpc_bench.runner import FAULT_ENV, run_chunk, run_experiment
 
 from .conftest import CONFIGS, ROOT
 from .test_config import BAD, _base, _set
@@ -193,41 +198,129 @@ def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]
     )
 
 
-def _interrupt_and_resume(smoke_run: Path, tmp_path: Path, sig: int) -> None:
-    out = tmp_path / "interrupted"
-    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet")
+# A run with CLI overrides, so that only the run directory knows its config.
+OVERRIDES = ("--samples", "60", "--seed", "11", "--jobs", "2")
+SCRIPT = Path(sys.executable).parent / "satmpc-bench"
+
+
+@pytest.fixture(scope="module")
+def override_run(tmp_path_factory: pytest.TempPathFactory, smoke_exp: Any) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "overrides"
+    run_experiment(apply_overrides(smoke_exp, samples=60, seed=11, jobs=2), out, progress=False)
+    return out
+
+
+def _wait_for_chunks(out: Path, p: subprocess.Popen[Any], n: int) -> None:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and p.poll() is None:
-        if len(list((out / "chunks").glob("trajectories-*.parquet"))) >= 2:
-            break
+        if len(list((out / "chunks").glob("trajectories-*.parquet"))) >= n:
+            return
         time.sleep(0.05)
-    assert p.poll() is None, "the run finished before it could be interrupted"
-    p.send_signal(sig)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 130, err
-    assert "--resume" in err and "Traceback" not in err
-    assert not (out / "manifest.json").exists()
+    raise AssertionError("the run finished before it could be interrupted")
+
+
+def _saved_chunks(out: Path) -> int:
     # A chunk counts as saved once all three of its tables are on disk.
     per_table = [
         {f.name.split("-")[1] for f in (out / "chunks").glob(f"{t}-*.parquet")}
         for t in ("samples", "trajectories", "steps")
     ]
-    saved = len(set.intersection(*per_table))
-    assert 1 <= saved < 8
-    r = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--resume", "--quiet")
-    _, err = r.communicate(timeout=180)
-    assert r.returncode == 0, err
+    return len(set.intersection(*per_table))
+
+
+def _finish_as_printed(message: str, out: Path, reference: Path, saved: int) -> None:
+    """Run the printed command exactly as printed (from the same folder), then compare."""
+    assert not (out / "manifest.json").exists()
+    assert 1 <= saved < 12
+    command = message.split("finish with: ", 1)[1].strip()
+    argv = shlex.split(command)
+    assert argv[0] == "satmpc-bench"
+    r = subprocess.run([str(SCRIPT), *argv[1:], "--quiet"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=180)  # fmt: skip
+    assert r.returncode == 0, r.stderr
     assert json.loads((out / "manifest.json").read_text())["chunks_resumed"] >= saved
-    assert_same_results(out, smoke_run)
+    assert_same_results(out, reference)
 
 
-def test_sigint_then_resume_equals_uninterrupted(smoke_run: Path, tmp_path: Path) -> None:
-    _interrupt_and_resume(smoke_run, tmp_path, signal.SIGINT)
+def _in_terminal(argv: list[str]) -> tuple[subprocess.Popen[bytes], int]:
+    """Start ``argv`` as a terminal's foreground job: own session, the pty as its tty."""
+    master, slave = os.openpty()
+
+    def child() -> None:
+        os.setsid()
+        fcntl.ioctl(slave, termios.TIOCSCTTY, 0)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    p = subprocess.Popen(argv, cwd=ROOT, stdin=slave, stdout=slave, stderr=slave,
+                         preexec_fn=child)  # fmt: skip
+    os.close(slave)
+    return p, master
 
 
-@pytest.mark.slow
-def test_sigterm_then_resume_equals_uninterrupted(smoke_run: Path, tmp_path: Path) -> None:
-    _interrupt_and_resume(smoke_run, tmp_path, signal.SIGTERM)
+def _read_all(master: int, p: subprocess.Popen[bytes], timeout: float) -> str:
+    out = b""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.2)
+        if ready:
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # EIO: every process holding the terminal is gone
+                break
+            if not data:
+                break
+            out += data
+        elif p.poll() is not None:
+            break
+    os.close(master)
+    return out.decode(errors="replace")
+
+
+def test_ctrl_c_in_a_terminal_then_printed_command(override_run: Path, tmp_path: Path) -> None:
+    """Ctrl-C as a terminal sends it (SIGINT to the whole foreground group, workers too)."""
+    out = tmp_path / "ctrl-c"
+    p, master = _in_terminal([str(SCRIPT), "run", str(CONFIGS / "smoke.yaml"), "--out", str(out),
+                              *OVERRIDES])  # fmt: skip
+    try:
+        _wait_for_chunks(out, p, 2)
+        os.write(master, b"\x03")  # the terminal's interrupt character
+        text = _read_all(master, p, 60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.wait(timeout=30) == 130, text
+    # After the interrupt the user sees our one line: no warning, no traceback.
+    after = text.rsplit("^C", 1)[-1].strip()
+    assert after.startswith("interrupted: "), text
+    assert len(after.splitlines()) == 1, after
+    assert "Warning" not in text and "Traceback" not in text, text
+    _finish_as_printed(after, out, override_run, _saved_chunks(out))
+
+
+def test_sigterm_then_printed_command(override_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sigterm"
+    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet", *OVERRIDES)
+    _wait_for_chunks(out, p, 2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("interrupted: "), err
+    _finish_as_printed(lines[0], out, override_run, _saved_chunks(out))
+
+
+def test_resume_with_the_config_and_without_the_overrides_says_how(
+    override_run: Path, tmp_path: Path
+) -> None:
+    """The old way (config, no overrides) is refused with the command that works."""
+    out = tmp_path / "old-way"
+    out.mkdir()
+    m = json.loads((override_run / "manifest.json").read_text())
+    (out / "run.json").write_text(json.dumps({**m, "complete": None}))
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--resume"])
+    assert r.exit_code == 2
+    assert "config.sampling.n_samples differs" in r.output
+    assert f"satmpc-bench run --out {out} --resume" in r.output
 
 
 def test_worker_killed_once_is_retried(smoke_run: Path, tmp_path: Path) -> None:
@@ -270,3 +363,39 @@ def test_worker_killed_twice_records_the_chunk_as_failed(smoke_run: Path, tmp_pa
         got["trajectories"].reset_index(drop=True), want["trajectories"][tk].reset_index(drop=True)
     )
     assert "samples worker_failed" in stdout
+
+
+@pytest.mark.parametrize("once", [True, False], ids=["once", "always"])
+def test_worker_killed_while_deciding_the_lattice(
+    smoke_run: Path, tmp_path: Path, once: bool
+) -> None:
+    """A lattice row that kills its worker: retried; lost for good, it is just not trusted."""
+    out = tmp_path / "grid-crash"
+    marker = tmp_path / "died"
+    spec = f"grid3:{marker}" if once else "grid3"
+    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet",
+             env={FAULT_ENV: spec})  # fmt: skip
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err
+    manifest = json.loads((out / "manifest.json").read_text())
+    if once:
+        assert marker.exists()
+        assert "grid_failed_rows" not in manifest
+    else:
+        assert manifest["grid_failed_rows"] == [3]
+    # Near an untrusted row the quick test (and IPOPT where unsure) decides: same verdicts.
+    assert_same_results(out, smoke_run)
+
+
+def test_two_threads_with_their_own_solvers_equal_one(smoke_exp: Any) -> None:
+    """Chunks run concurrently in two threads of one process (as in a Dask worker)."""
+    data = smoke_exp.model_dump(mode="json")
+    chunks = [list(range(0, 10)), list(range(10, 20))]
+    serial = [run_chunk(data, c) for c in chunks]
+    with ThreadPoolExecutor(2) as pool:
+        threaded = list(pool.map(lambda c: run_chunk(data, c), chunks))
+    for a, b in zip(serial, threaded, strict=True):
+        for name in ("samples", "trajectories", "steps"):
+            fa, fb = getattr(a, name), getattr(b, name)
+            keep = [c for c in fa.columns if c not in TIMING]
+            pd.testing.assert_frame_equal(fa[keep], fb[keep], check_exact=True, obj=name)

@@ -179,11 +179,12 @@ class SolverConfig(_Model):
 
 
 class ParallelConfig(_Model):
-    """joblib settings: jobs (-1 = all cores), samples per work chunk, backend.
+    """Where the work runs: jobs (-1 = all cores), samples per work chunk, backend.
 
-    ``backend: dask`` runs the same work through joblib's Dask backend: on the cluster
-    at ``scheduler`` (e.g. ``tcp://127.0.0.1:8786``), or without one on a
-    ``distributed.LocalCluster`` of ``jobs`` single-threaded worker processes.
+    ``backend: loky`` runs ``jobs`` worker processes here (``jobs: 1``: in this process).
+    ``backend: dask`` runs the same work as Dask futures: on the cluster at
+    ``scheduler`` (e.g. ``tcp://127.0.0.1:8786``; workers with any number of threads),
+    or without one on a ``distributed.LocalCluster`` of ``jobs`` single-threaded workers.
     """
 
     jobs: int = 2

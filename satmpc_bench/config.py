@@ -15,7 +15,16 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError
-from .systems import SYSTEMS
+from .systems import (
+    SYSTEMS,
+    EquilibriumError,
+    Model,
+    PluginError,
+    System,
+    equilibrium,
+    get_system,
+)
+from .systems.user import user_system
 
 PosInt = Annotated[int, Field(ge=1)]
 
@@ -24,25 +33,108 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
+class DiscretizationConfig(_Model):
+    """How a continuous-time model becomes the discrete map the NMPC predicts with."""
+
+    method: Literal["euler", "rk4"]
+    h: Annotated[float, Field(gt=0.0)]
+
+
+class OperatingPointConfig(_Model):
+    """The steady inputs u and the (published, possibly rounded) state x they hold.
+
+    The exact equilibrium for u is computed near x; the study runs in deviation
+    variables about it.
+    """
+
+    u: list[float]
+    x: list[float]
+
+
 class SystemConfig(_Model):
-    """Which registered system, and parameter overrides of its defaults."""
+    """A registered (or plugin) system by name, or a user system stated in YAML.
+
+    A user system gives ``states``, ``inputs``, ``params`` and either ``ode`` (with a
+    ``discretization``) or ``map``: one expression per state (see the README).
+    """
 
     name: str = "chen_allgower"
     params: dict[str, float] = Field(default_factory=dict)
+    states: list[str] | None = None
+    inputs: list[str] | None = None
+    ode: list[str] | dict[str, str] | None = None
+    map: list[str] | dict[str, str] | None = None
+    discretization: DiscretizationConfig | None = None
+    operating_point: OperatingPointConfig | None = None
 
     @model_validator(mode="after")
     def _known(self) -> SystemConfig:
-        if self.name not in SYSTEMS:
-            known = ", ".join(sorted(SYSTEMS))
-            raise ValueError(f"unknown system {self.name!r} (known: {known})")
-        unknown = set(self.params) - set(SYSTEMS[self.name].defaults)
+        system = self.resolve()
+        unknown = set(self.params) - set(system.defaults)
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)} for {self.name!r}")
+        if system.time == "continuous" and self.discretization is None:
+            raise ValueError(
+                f"{self.name!r} is a continuous-time model: give "
+                "discretization: {method: euler | rk4, h: ...}"
+            )
+        if system.time == "discrete" and self.discretization is not None:
+            raise ValueError(f"{self.name!r} is a discrete map: discretization does not apply")
+        op = self.operating_point
+        if op is not None:
+            for key, size in (("x", system.n_states), ("u", system.n_inputs)):
+                got = len(getattr(op, key))
+                if got != size:
+                    raise ValueError(f"operating_point.{key} has {got} entries, system has {size}")
+        self.model()  # the operating point must be an equilibrium
         return self
+
+    def resolve(self) -> System:
+        """The System this block names or states."""
+        if self.ode is not None and self.map is not None:
+            raise ValueError("give either ode (continuous) or map (discrete), not both")
+        equations = self.ode if self.ode is not None else self.map
+        if equations is None:
+            if self.states is not None or self.inputs is not None:
+                raise ValueError("a user system needs ode or map equations")
+            try:
+                return get_system(self.name)
+            except (KeyError, PluginError) as err:
+                raise ValueError(str(err).strip("'\"")) from None
+        if self.name in SYSTEMS:
+            raise ValueError(f"{self.name!r} is a built-in system: name your own system otherwise")
+        return user_system(
+            self.name,
+            self.states or [],
+            self.inputs or [],
+            self.params,
+            equations,
+            "continuous" if self.ode is not None else "discrete",
+        )
+
+    def model(self) -> Model:
+        """The discrete model, about the exact equilibrium of the operating point."""
+        system = self.resolve()
+        params = system.params(self.params)
+        d = self.discretization
+        method, h = (d.method, d.h) if d is not None else (None, None)
+        op = self.operating_point
+        point = (op.x, op.u) if op is not None else system.operating_point
+        if point is None:
+            return Model(system, params, method, h)
+        x_guess, u_eq = point
+        try:
+            x_eq = equilibrium(system, params, x_guess, u_eq)
+        except EquilibriumError as err:
+            raise ValueError(f"operating_point: {err}") from None
+        return Model(system, params, method, h, tuple(map(float, x_eq)), tuple(map(float, u_eq)))
 
 
 class ConstraintsConfig(_Model):
-    """Box constraints X = [x_min, x_max], U = [u_min, u_max]; 0 must be interior."""
+    """Box constraints X = [x_min, x_max], U = [u_min, u_max] in the system's own units.
+
+    The operating point (the origin unless the system states one) must be interior.
+    """
 
     x_min: list[float]
     x_max: list[float]
@@ -58,10 +150,6 @@ class ConstraintsConfig(_Model):
             for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
                 if not a < b:
                     raise ValueError(f"{lo_name}[{i}] = {a} is not below {hi_name}[{i}] = {b}")
-                if not a < 0.0 < b:
-                    raise ValueError(
-                        f"0 is not inside [{lo_name}[{i}], {hi_name}[{i}]] = [{a}, {b}]"
-                    )
         return self
 
 
@@ -218,13 +306,26 @@ class Experiment(_Model):
 
     @model_validator(mode="after")
     def _dimensions(self) -> Experiment:
-        sys = SYSTEMS[self.system.name]
-        n, m = sys.n_states, sys.n_inputs
+        model = self.system.model()
+        n, m = model.system.n_states, model.system.n_inputs
         c = self.constraints
         if len(c.x_min) != n:
             raise ValueError(f"constraints.x_min has {len(c.x_min)} entries, system has {n}")
         if len(c.u_min) != m:
             raise ValueError(f"constraints.u_min has {len(c.u_min)} entries, system has {m}")
+        for lo_name, hi_name, eq, what in (
+            ("x_min", "x_max", model.x_eq, "x"),
+            ("u_min", "u_max", model.u_eq, "u"),
+        ):
+            for i, (a, b, e) in enumerate(
+                zip(getattr(c, lo_name), getattr(c, hi_name), eq, strict=True)
+            ):
+                if not a < e < b:
+                    point = "0" if not model.shifted else f"the operating point {what}[{i}] = {e:g}"
+                    raise ValueError(
+                        f"constraints: {point} is not inside [{lo_name}[{i}], {hi_name}[{i}]]"
+                        f" = [{a}, {b}]"
+                    )
         _check_spd("cost.Q", self.cost.Q, n)
         _check_spd("cost.R", self.cost.R, m)
         _check_spd("cost.P", self.cost.P, n)

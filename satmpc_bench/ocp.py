@@ -17,17 +17,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import Experiment
-from .systems import System, get_system
+from .systems import Model
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class Problem:
-    """The OCP data as plain arrays; what a worker needs to build its solvers."""
+    """The OCP data as plain arrays; what a worker needs to build its solvers.
 
-    system: System
-    params: dict[str, float]
+    Everything is in the NLP's variables: deviation variables about the equilibrium
+    when the model is shifted (bounds shifted with it), the system's own otherwise.
+    """
+
+    model: Model
     x_min: FloatArray
     x_max: FloatArray
     u_min: FloatArray
@@ -40,15 +43,17 @@ class Problem:
 
     @classmethod
     def from_experiment(cls, exp: Experiment) -> Problem:
-        system = get_system(exp.system.name)
+        model = exp.system.model()
         c = exp.constraints
+        x_eq, u_eq = np.array(model.x_eq), np.array(model.u_eq)
+        shift_x = x_eq if model.shifted else 0.0
+        shift_u = u_eq if model.shifted else 0.0
         return cls(
-            system=system,
-            params=system.params(exp.system.params),
-            x_min=np.array(c.x_min, dtype=float),
-            x_max=np.array(c.x_max, dtype=float),
-            u_min=np.array(c.u_min, dtype=float),
-            u_max=np.array(c.u_max, dtype=float),
+            model=model,
+            x_min=np.array(c.x_min, dtype=float) - shift_x,
+            x_max=np.array(c.x_max, dtype=float) - shift_x,
+            u_min=np.array(c.u_min, dtype=float) - shift_u,
+            u_max=np.array(c.u_max, dtype=float) - shift_u,
             Q=np.array(exp.cost.Q, dtype=float),
             R=np.array(exp.cost.R, dtype=float),
             P=np.array(exp.cost.P, dtype=float),
@@ -58,15 +63,15 @@ class Problem:
 
     @property
     def n(self) -> int:
-        return self.system.n_states
+        return self.model.system.n_states
 
     @property
     def m(self) -> int:
-        return self.system.n_inputs
+        return self.model.system.n_inputs
 
     def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """Nominal dynamics f(x, u) on floats."""
-        return self.system.step(x, u, self.params)
+        return self.model.step(x, u)
 
     def in_terminal_set(self, x: FloatArray) -> bool:
         return bool(x @ self.P @ x <= self.alpha)
@@ -111,9 +116,7 @@ def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]
     xk = p
     for k in range(N):
         J += ca.bilin(Q, xk, xk) + ca.bilin(R, U[k], U[k])
-        xn = ca.vertcat(
-            *problem.system.dynamics(ca.vertsplit(xk), ca.vertsplit(U[k]), problem.params)
-        )
+        xn = ca.vertcat(*problem.model.map(ca.vertsplit(xk), ca.vertsplit(U[k])))
         g.append(X[k] - xn)
         w += [U[k], X[k]]
         xk = X[k]

@@ -31,7 +31,7 @@ def _single_shooting(problem: Problem) -> ca.Function:
     g = []
     for k in range(N):
         J += ca.bilin(ca.DM(problem.Q), x, x) + problem.R[0, 0] * U[k] ** 2
-        x = ca.vertcat(*problem.system.dynamics(ca.vertsplit(x), [U[k]], problem.params))
+        x = ca.vertcat(*problem.model.map(ca.vertsplit(x), [U[k]]))
         g.append(x)
     J += ca.bilin(ca.DM(problem.P), x, x)
     g.append(ca.bilin(ca.DM(problem.P), x, x))

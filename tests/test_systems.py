@@ -28,7 +28,7 @@ def test_casadi_and_numpy_agree(problem: Problem, x: tuple[float, float], u: flo
     f = ca.Function(
         "f",
         [xs, us],
-        [ca.vertcat(*problem.system.dynamics(ca.vertsplit(xs), [us], problem.params))],
+        [ca.vertcat(*problem.model.map(ca.vertsplit(xs), [us]))],
     )
     sym = np.asarray(f(np.array(x), u)).ravel()
     np.testing.assert_allclose(problem.step(np.array(x), np.array([u])), sym, rtol=0, atol=1e-15)

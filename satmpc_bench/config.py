@@ -163,13 +163,38 @@ def _check_spd(name: str, m: list[list[float]], size: int) -> None:
         raise ValueError(f"{name} is not positive definite")
 
 
+class TerminalConfig(_Model):
+    """How P and alpha are obtained: ``given`` (cost.P, cost.alpha) or ``auto``.
+
+    ``auto`` is the quasi-infinite-horizon recipe (see ``systems.terminal``): K from
+    the discrete LQR unless ``K`` is given, P from the Lyapunov equation scaled by
+    ``kappa`` >= 1, alpha the largest level meeting the input bounds, the state box and
+    the decrease condition.
+    """
+
+    method: Literal["given", "auto"] = "given"
+    kappa: Annotated[float, Field(ge=1.0)] = 1.1
+    K: list[list[float]] | None = None
+
+
 class CostConfig(_Model):
     """Stage cost x'Qx + u'Ru, terminal cost x'Px, terminal set x'Px <= alpha."""
 
     Q: list[list[float]]
     R: list[list[float]]
-    P: list[list[float]]
-    alpha: Annotated[float, Field(gt=0.0)]
+    P: list[list[float]] | None = None
+    alpha: Annotated[float, Field(gt=0.0)] | None = None
+    terminal: TerminalConfig = Field(default_factory=TerminalConfig)
+
+    @model_validator(mode="after")
+    def _terminal(self) -> CostConfig:
+        given = self.P is not None, self.alpha is not None
+        if self.terminal.method == "given" and not all(given):
+            missing = "P" if self.P is None else "alpha"
+            raise ValueError(f"{missing} is needed (or terminal: {{method: auto}})")
+        if self.terminal.method == "auto" and any(given):
+            raise ValueError("P and alpha are computed with terminal.method auto: remove them")
+        return self
 
     @model_validator(mode="before")
     @classmethod
@@ -231,12 +256,16 @@ class FeasibilityConfig(_Model):
     ``max_iter`` iterations whose inputs, rolled out, must meet every constraint within
     ``tol``. ``grid`` > 0 decides a grid x grid lattice over the state box first and
     trusts it in cells whose corners and neighbours' corners all agree (2 states only).
+    Without a grid, a state the quick test cannot certify is decided by the phase-1
+    (minimum-violation) problem, ``confirm: phase1``, in any dimension; ``none`` trusts
+    the quick test's "infeasible" (faster, not as strong as IPOPT's verdict).
     """
 
     method: Literal["ipopt", "sqp"] = "ipopt"
     max_iter: PosInt = 15
     tol: Annotated[float, Field(gt=0.0)] = 1e-8
     grid: Annotated[int, Field(ge=0)] = 0
+    confirm: Literal["phase1", "none"] = "phase1"
 
     @model_validator(mode="after")
     def _grid(self) -> FeasibilityConfig:
@@ -328,7 +357,11 @@ class Experiment(_Model):
                     )
         _check_spd("cost.Q", self.cost.Q, n)
         _check_spd("cost.R", self.cost.R, m)
-        _check_spd("cost.P", self.cost.P, n)
+        if self.cost.P is not None:
+            _check_spd("cost.P", self.cost.P, n)
+        K = self.cost.terminal.K
+        if K is not None and np.asarray(K, dtype=float).shape != (m, n):
+            raise ValueError(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")
         if self.solver.feasibility.grid and n != 2:
             raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
         if self.solver.first == "sqp" and self.solver.feasibility.method != "sqp":

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from .config import Experiment
+from .errors import ConfigError
 from .systems import Model
 
 FloatArray = NDArray[np.float64]
@@ -43,6 +44,9 @@ class Problem:
 
     @classmethod
     def from_experiment(cls, exp: Experiment) -> Problem:
+        """The problem of an experiment whose terminal ingredients are known (P, alpha)."""
+        if exp.cost.P is None or exp.cost.alpha is None:
+            raise ValueError("terminal ingredients not resolved: call resolve_terminal first")
         model = exp.system.model()
         c = exp.constraints
         x_eq, u_eq = np.array(model.x_eq), np.array(model.u_eq)
@@ -57,7 +61,7 @@ class Problem:
             Q=np.array(exp.cost.Q, dtype=float),
             R=np.array(exp.cost.R, dtype=float),
             P=np.array(exp.cost.P, dtype=float),
-            alpha=float(exp.cost.alpha),
+            alpha=float(exp.cost.alpha or 0.0),
             horizon=int(exp.horizon),
         )
 
@@ -78,6 +82,41 @@ class Problem:
 
     def stage_cost(self, x: FloatArray, u: FloatArray) -> float:
         return float(x @ self.Q @ x + u @ self.R @ u)
+
+
+def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None]:
+    """The experiment with P and alpha filled in (computed when ``terminal: auto``).
+
+    Computed once, in the driver; workers receive the resolved experiment as plain data.
+    Returns the experiment and the record of the computation (None when given).
+    """
+    if exp.cost.terminal.method == "given":
+        return exp, None
+    from .systems.terminal import TerminalError, terminal_ingredients
+
+    model = exp.system.model()
+    c = exp.constraints
+    shift_x = np.array(model.x_eq) if model.shifted else 0.0
+    shift_u = np.array(model.u_eq) if model.shifted else 0.0
+    K = exp.cost.terminal.K
+    try:
+        t = terminal_ingredients(
+            model,
+            np.array(exp.cost.Q, dtype=float),
+            np.array(exp.cost.R, dtype=float),
+            np.array(c.x_min, dtype=float) - shift_x,
+            np.array(c.x_max, dtype=float) - shift_x,
+            np.array(c.u_min, dtype=float) - shift_u,
+            np.array(c.u_max, dtype=float) - shift_u,
+            kappa=exp.cost.terminal.kappa,
+            K=None if K is None else np.array(K, dtype=float),
+        )
+    except TerminalError as err:
+        raise ConfigError(f"cost.terminal: {err}") from None
+    data = exp.model_dump(mode="json")
+    data["cost"] = {**data["cost"], "P": t.P.tolist(), "alpha": t.alpha,
+                    "terminal": {**data["cost"]["terminal"], "method": "given"}}  # fmt: skip
+    return Experiment.model_validate(data), t.record()
 
 
 @dataclass(frozen=True)
@@ -341,71 +380,6 @@ def weakly_active(problem: Problem, sol: Solution, sat_tol: float) -> bool:
     u = sol.u
     on_bound = (np.abs(u - problem.u_min) <= sat_tol) | (np.abs(u - problem.u_max) <= sat_tol)
     return bool(np.any(on_bound & (np.abs(sol.lam_u) < WEAK_MULTIPLIER)))
-
-
-def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
-    """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
-    xs = np.empty((u.shape[0] + 1, problem.n))
-    xs[0] = x0
-    for k in range(u.shape[0]):
-        xs[k + 1] = problem.step(xs[k], u[k])
-    return xs
-
-
-def violation(problem: Problem, xs: FloatArray) -> float:
-    """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
-    box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
-    return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
-
-
-Verdict = Literal["feasible", "infeasible", "unsure"]
-
-
-class SqpFeasibility:
-    """A quick feasibility test: convex-Hessian SQP, then a rollout as the certificate.
-
-    "feasible" only when the inputs it finds, applied open loop, meet every constraint
-    (within ``tol``, the order of IPOPT's own bound relaxation); the rollout then is a
-    feasible primal to warm-start the first solve from. "unsure" when they miss by less
-    than ``unsure_below``: states on the edge of F, where IPOPT's 1e-8 relaxation of the
-    terminal set decides, so the caller should ask the reference. "infeasible" otherwise:
-    measured against IPOPT it agreed on every state we tried (see the README), but it is
-    a test, not a proof. It starts from the rollout of u = 0, not from x(k) = x0: from
-    that guess the linearised terminal constraint can stall SQP near (-0.42, 0.17).
-    """
-
-    def __init__(
-        self, problem: Problem, max_iter: int = 15, tol: float = 1e-8, unsure_below: float = 1e-3
-    ) -> None:
-        self.problem = problem
-        self.tol = tol
-        self.unsure_below = unsure_below
-        self._u0 = np.zeros((problem.horizon, problem.m))
-        self.name = "sqp-feasibility"
-        self._sqp = _BufferedSqp(
-            problem,
-            "ocp_feasibility",
-            convex_hessian=True,
-            tol_pr=tol,
-            tol_du=1e-6,
-            max_iter=max_iter,
-        )
-
-    def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
-        """(verdict, the certificate's primal when feasible, seconds)."""
-        t0 = time.perf_counter()
-        w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
-        w, _, _, iters, _ = self._sqp(w0, x0)
-        u, _ = split_w(self.problem, w, x0)
-        u = np.clip(u, self.problem.u_min, self.problem.u_max)
-        if not np.all(np.isfinite(u)):
-            return "unsure", None, time.perf_counter() - t0
-        xs = rollout(self.problem, x0, u)
-        v = violation(self.problem, xs)
-        seconds = time.perf_counter() - t0
-        if v <= self.tol:
-            return "feasible", Solution(u, xs, True, "rollout", iters, seconds, self.name), seconds
-        return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
 
 
 class FallbackSolver:

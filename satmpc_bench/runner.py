@@ -24,20 +24,19 @@ from tqdm import tqdm
 
 from .config import Experiment
 from .execution import Executor, Task, TaskFailed, make_executor
+from .feasibility import Decider, FeasibilityGrid, Phase1, SqpFeasibility
 from .ocp import (
     FallbackSolver,
     IpoptSolver,
     OCPSolver,
     Problem,
     Solution,
-    SqpFeasibility,
     SqpSolver,
+    resolve_terminal,
 )
 from .policies import CONTROLLERS, saturation
 from .results import RunWriter, new_meta
 from .sampling import (
-    Decision,
-    FeasibilityGrid,
     disturbance_sequence,
     draw_feasible,
     sample_rngs,
@@ -77,11 +76,12 @@ class Worker:
             self.closed_loop_solver = FallbackSolver(sqp, self.reference)
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         f = s.feasibility
-        self.quick = (
+        quick = (
             SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol)
             if f.method == "sqp"
             else None
         )
+        phase1 = Phase1(self.problem) if quick is not None and f.confirm == "phase1" else None
         self.first_solver: OCPSolver = self.reference
         if sqp is not None and s.first == "sqp":
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
@@ -89,54 +89,7 @@ class Worker:
             self.first_solver = FallbackSolver(
                 sqp, self.reference, weak_bounds_of=(self.problem, exp.saturation.tol)
             )
-        self.grid: FeasibilityGrid | None = None
-
-    def use_grid(self, values: list[list[bool | None]] | None) -> None:
-        pb = self.problem
-        self.grid = (
-            None
-            if values is None
-            else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values, dtype=float))
-        )
-
-    def quick_test(self, points: Sequence[Sequence[float]]) -> list[bool]:
-        """The quick feasibility test at lattice points (for the grid)."""
-        assert self.quick is not None
-        out = []
-        for x in points:
-            xa = np.array(x, dtype=float)
-            verdict = self.quick.test(xa)[0]
-            if verdict == "unsure":
-                out.append(self.reference.solve(xa).success)
-            else:
-                out.append(verdict == "feasible")
-        return out
-
-    def decide(self, x0: np.ndarray) -> Decision:
-        """Is x0 feasible? A feasible decision carries the first NLP's solution.
-
-        With the IPOPT method, the reference solve is the decision. With the quick test,
-        a state the grid trusts as infeasible costs a lookup; otherwise the test decides,
-        and a state it accepts still needs a converged first solve (SQP from the
-        certificate, else IPOPT), or it is rejected after all. Where the grid trusts a
-        state as feasible but the test finds no certificate, the reference decides.
-        """
-        t0 = time.perf_counter()
-        if self.quick is None:
-            sol = self.reference.solve(x0)
-            return Decision(sol.success, sol.seconds, sol if sol.success else None)
-        trusted = self.grid.lookup(x0) if self.grid is not None else None
-        if trusted is False:
-            return Decision(False, time.perf_counter() - t0)
-        verdict, guess, _ = self.quick.test(x0)
-        if verdict == "infeasible" and trusted is None:
-            return Decision(False, time.perf_counter() - t0)
-        if verdict != "feasible":  # unsure, or the grid and the test disagree
-            sol = self.reference.solve(x0)
-            return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None)
-        spent = time.perf_counter() - t0
-        sol = self.first_solver.solve(x0, guess)
-        return Decision(sol.success, spent, sol if sol.success else None)
+        self.decide = Decider(self.problem, self.reference, self.first_solver, quick, phase1)
 
     def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
         _maybe_die(index)
@@ -341,7 +294,7 @@ def run_chunk(
 ) -> ChunkResult:
     """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
     worker = _worker_for(exp_data)
-    worker.use_grid(grid)
+    worker.decide.use_grid(grid)
     s: Rows = {k: [] for k in SAMPLE_COLUMNS}
     t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
     st: Rows = {k: [] for k in STEP_COLUMNS}
@@ -361,7 +314,7 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
 def grid_row(exp_data: dict[str, Any], row: int, points: list[list[float]]) -> list[bool]:
     """The quick feasibility test at one row of lattice points (a task of the grid phase)."""
     _maybe_die(row, "grid")
-    return _worker_for(exp_data).quick_test(points)
+    return _worker_for(exp_data).decide.lattice_row(points)
 
 
 def _decide_grid(
@@ -465,6 +418,25 @@ def iter_chunks(
         executor.close()
 
 
+def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:
+    """What the manifest says about the problem solved: model, shift, terminal set.
+
+    States, bounds and the terminal set are in the NLP's variables: deviation variables
+    about (x_eq, u_eq) when ``deviation_variables`` is true.
+    """
+    pb = Problem.from_experiment(exp)
+    return {
+        **pb.model.record(),
+        "x_min": pb.x_min.tolist(),
+        "x_max": pb.x_max.tolist(),
+        "u_min": pb.u_min.tolist(),
+        "u_max": pb.u_max.tolist(),
+        "P": pb.P.tolist(),
+        "alpha": pb.alpha,
+        "terminal": terminal or {"method": "given"},
+    }
+
+
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -480,15 +452,18 @@ def run_experiment(
     flight; ``resume`` computes only the chunks not yet on disk. A chunk's results
     depend only on (seed, sample index), so a resumed run equals an uninterrupted one.
     """
+    t0 = time.perf_counter()
     meta = new_meta(exp.model_dump(mode="json"), command or [])
+    resolved, terminal = resolve_terminal(exp)
+    meta["problem"] = problem_record(resolved, terminal)
+    terminal_seconds = time.perf_counter() - t0
     writer = RunWriter(out, meta, force=force, resume=resume)
     meta = writer.meta
-    t0 = time.perf_counter()
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
     done = writer.done_chunks()
     todo = {n: c for n, c in enumerate(chunks) if n not in done}
-    phases: dict[str, Any] = {}
-    for number, result in iter_chunks(exp, todo, progress=progress, timings=phases):
+    phases: dict[str, Any] = {"terminal_seconds": terminal_seconds}
+    for number, result in iter_chunks(resolved, todo, progress=progress, timings=phases):
         writer.write_chunk(
             number,
             {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},

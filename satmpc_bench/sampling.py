@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .feasibility import Decision
 from .ocp import Solution
 
 FloatArray = NDArray[np.float64]
@@ -32,51 +33,6 @@ def sample_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.G
 def disturbance_sequence(rng: np.random.Generator, bound: FloatArray, n_steps: int) -> FloatArray:
     """w(k) uniform in [-bound, bound], i.i.d. per step, shape (n_steps, n)."""
     return rng.uniform(-bound, bound, size=(n_steps, bound.size))
-
-
-@dataclass(frozen=True)
-class FeasibilityGrid:
-    """Feasibility decided on a lattice over a 2-D state box, trusted only where unanimous.
-
-    A point is answered from the grid when the corners of its cell *and* of the eight
-    neighbouring cells (a 4 x 4 block of lattice points) all agree: the feasible set is a
-    thin band, so a cell whose own corners agree can still be cut by it; the neighbours
-    make that unlikely. Anything else is left to the test (``None``), and so is a block
-    with an undecided point (NaN: its row's task was lost with its worker).
-    """
-
-    lower: FloatArray
-    upper: FloatArray
-    values: FloatArray  # (points, points) of 1 / 0 / NaN; axis 0 along x1, axis 1 along x2
-
-    @staticmethod
-    def lattice(lower: FloatArray, upper: FloatArray, points: int) -> FloatArray:
-        """The lattice points, shape (points * points, 2), x1-major."""
-        a = np.linspace(lower[0], upper[0], points)
-        b = np.linspace(lower[1], upper[1], points)
-        return np.array([(x, y) for x in a for y in b])
-
-    def lookup(self, x: FloatArray) -> bool | None:
-        p = self.values.shape[0]
-        step = (self.upper - self.lower) / (p - 1)
-        i, j = np.clip(np.floor((x - self.lower) / step).astype(int), 0, p - 2)
-        block = self.values[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
-        if np.isnan(block).any():
-            return None
-        if (block == 1.0).all():
-            return True
-        if (block == 0.0).all():
-            return False
-        return None
-
-
-@dataclass(frozen=True)
-class Decision:
-    """A feasibility decision at one state; ``solution`` is the reference NLP when known."""
-
-    feasible: bool
-    seconds: float
-    solution: Solution | None = None
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,279 @@
+"""Is a drawn initial state feasible? Every feasibility decision has its home here.
+
+Rejection sampling asks this for every draw; the baseline asks IPOPT on the OCP. The
+fast path decides with the same verdicts:
+
+- **feasible** only with a certificate: a quick convex-Hessian SQP whose inputs, rolled
+  out open loop, meet every constraint (:class:`SqpFeasibility`); the sample's first NLP
+  is then solved from that certificate;
+- **infeasible**, in any dimension, only when the minimum-violation (phase-1) problem,
+  solved by IPOPT, leaves a violation no OCP solver could call feasible
+  (:class:`Phase1`), which is what IPOPT's own infeasibility verdict rests on;
+- with 2 states, a lattice decided once (:class:`FeasibilityGrid`) answers draws whose
+  whole neighbourhood agrees;
+- anything unsure goes to IPOPT on the OCP (the reference).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from .ocp import OCPSolver, Problem, Solution, _BufferedSqp, build_nlp, join_w, split_w
+
+FloatArray = NDArray[np.float64]
+
+
+def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
+    """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
+    xs = np.empty((u.shape[0] + 1, problem.n))
+    xs[0] = x0
+    for k in range(u.shape[0]):
+        xs[k + 1] = problem.step(xs[k], u[k])
+    return xs
+
+
+def violation(problem: Problem, xs: FloatArray) -> float:
+    """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
+    box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
+    return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
+
+
+Verdict = Literal["feasible", "infeasible", "unsure"]
+
+
+class SqpFeasibility:
+    """A quick feasibility test: convex-Hessian SQP, then a rollout as the certificate.
+
+    "feasible" only when the inputs it finds, applied open loop, meet every constraint
+    (within ``tol``, the order of IPOPT's own bound relaxation); the rollout then is a
+    feasible primal to warm-start the first solve from. "unsure" when they miss by less
+    than ``unsure_below``: states on the edge of F, where IPOPT's 1e-8 relaxation of the
+    terminal set decides, so the caller should ask the reference. "infeasible" otherwise:
+    measured against IPOPT it agreed on every state we tried (see the README), but it is
+    a test, not a proof. It starts from the rollout of u = 0, not from x(k) = x0: from
+    that guess the linearised terminal constraint can stall SQP near (-0.42, 0.17).
+    """
+
+    def __init__(
+        self, problem: Problem, max_iter: int = 15, tol: float = 1e-8, unsure_below: float = 1e-3
+    ) -> None:
+        self.problem = problem
+        self.tol = tol
+        self.unsure_below = unsure_below
+        self._u0 = np.zeros((problem.horizon, problem.m))
+        self.name = "sqp-feasibility"
+        self._sqp = _BufferedSqp(
+            problem,
+            "ocp_feasibility",
+            convex_hessian=True,
+            tol_pr=tol,
+            tol_du=1e-6,
+            max_iter=max_iter,
+        )
+
+    def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
+        """(verdict, the certificate's primal when feasible, seconds)."""
+        t0 = time.perf_counter()
+        w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
+        w, _, _, iters, _ = self._sqp(w0, x0)
+        u, _ = split_w(self.problem, w, x0)
+        u = np.clip(u, self.problem.u_min, self.problem.u_max)
+        if not np.all(np.isfinite(u)):
+            return "unsure", None, time.perf_counter() - t0
+        xs = rollout(self.problem, x0, u)
+        v = violation(self.problem, xs)
+        seconds = time.perf_counter() - t0
+        if v <= self.tol:
+            return "feasible", Solution(u, xs, True, "rollout", iters, seconds, self.name), seconds
+        return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
+
+
+@dataclass(frozen=True)
+class FeasibilityGrid:
+    """Feasibility decided on a lattice over a 2-D state box, trusted only where unanimous.
+
+    A point is answered from the grid when the corners of its cell *and* of the eight
+    neighbouring cells (a 4 x 4 block of lattice points) all agree: the feasible set is a
+    thin band, so a cell whose own corners agree can still be cut by it; the neighbours
+    make that unlikely. Anything else is left to the test (``None``), and so is a block
+    with an undecided point (NaN: its row's task was lost with its worker).
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    values: FloatArray  # (points, points) of 1 / 0 / NaN; axis 0 along x1, axis 1 along x2
+
+    @staticmethod
+    def lattice(lower: FloatArray, upper: FloatArray, points: int) -> FloatArray:
+        """The lattice points, shape (points * points, 2), x1-major."""
+        a = np.linspace(lower[0], upper[0], points)
+        b = np.linspace(lower[1], upper[1], points)
+        return np.array([(x, y) for x in a for y in b])
+
+    def lookup(self, x: FloatArray) -> bool | None:
+        p = self.values.shape[0]
+        step = (self.upper - self.lower) / (p - 1)
+        i, j = np.clip(np.floor((x - self.lower) / step).astype(int), 0, p - 2)
+        block = self.values[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
+        if np.isnan(block).any():
+            return None
+        if (block == 1.0).all():
+            return True
+        if (block == 0.0).all():
+            return False
+        return None
+
+
+class Phase1:
+    """The minimum-violation problem: how far must X and T be relaxed for x0?
+
+    min sum(s) over inputs in U, predicted states with the dynamics, slacks s >= 0, such
+    that x_min - s_k <= x(k) <= x_max + s_k (k = 1..N) and x(N)'P x(N) - alpha <= s_T.
+    Its optimum is 0 exactly when the OCP is feasible; IPOPT converges on it from any
+    start (it is always feasible), fast even where the OCP solve would wander in its
+    restoration phase. A local optimum above ``infeasible_above`` is taken as
+    infeasibility, as IPOPT's own verdict is a local minimum of the violation.
+    """
+
+    def __init__(self, problem: Problem, infeasible_above: float = 1e-4) -> None:
+        self.problem = problem
+        self.infeasible_above = infeasible_above
+        n, N = problem.n, problem.horizon
+        nlp, bounds = build_nlp(problem)
+        w, p, g = nlp["x"], nlp["p"], nlp["g"]
+        s = ca.SX.sym("s", n * N + 1)
+        m = problem.m
+        states = ca.vertcat(*[w[k * (m + n) + m : (k + 1) * (m + n)] for k in range(N)])
+        x_lo = np.tile(problem.x_min, N)
+        x_hi = np.tile(problem.x_max, N)
+        box = ca.vertcat(states + s[:-1], states - s[:-1])
+        terminal = g[-1] - s[-1]
+        dyn = g[:-1]
+        self._lbg = np.r_[np.zeros(n * N), x_lo, -np.inf * np.ones(n * N), -np.inf]
+        self._ubg = np.r_[np.zeros(n * N), np.inf * np.ones(n * N), x_hi, problem.alpha]
+        # Inputs keep their box; states are free (their box is in g, relaxed).
+        self._lbx = np.r_[
+            np.where(np.isfinite(bounds["lbx"]), bounds["lbx"], -np.inf), np.zeros(n * N + 1)
+        ]
+        self._ubx = np.r_[bounds["ubx"], np.inf * np.ones(n * N + 1)]
+        u_mask = np.tile(np.r_[np.ones(m, bool), np.zeros(n, bool)], N)
+        self._lbx[: len(u_mask)][~u_mask] = -np.inf
+        self._ubx[: len(u_mask)][~u_mask] = np.inf
+        prob = {"x": ca.vertcat(w, s), "p": p, "f": ca.sum1(s), "g": ca.vertcat(dyn, box, terminal)}
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200},
+        }
+        self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
+        self._u0 = np.zeros((N, m))
+
+    def violation(self, x0: FloatArray) -> float:
+        """The smallest total violation found for x0 (0 when feasible)."""
+        pb = self.problem
+        xs = rollout(pb, x0, self._u0)
+        w0 = join_w(self._u0, xs)
+        over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
+        s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
+        res = self._solver(x0=np.r_[w0, s0], p=x0, lbx=self._lbx, ubx=self._ubx,
+                           lbg=self._lbg, ubg=self._ubg)  # fmt: skip
+        value = float(res["f"])
+        if not np.isfinite(value):
+            return float("inf")
+        return value
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A feasibility decision at one state; ``solution`` is the first NLP when known."""
+
+    feasible: bool
+    seconds: float
+    solution: Solution | None = None
+    how: str = ""  # which test decided: grid, certificate, phase1, reference
+
+
+class Decider:
+    """The feasibility decision for one worker: quick test, grid, phase-1, reference.
+
+    With ``method: ipopt`` the reference solve is the decision (the baseline). With
+    ``method: sqp``: a state the grid trusts as infeasible costs a lookup; otherwise
+    the quick test decides "feasible" by its certificate, and a state it accepts still
+    needs a converged first solve (SQP from the certificate, else IPOPT), or it is
+    rejected after all. Without a grid, a state the quick test cannot certify goes to
+    the phase-1 problem, and a small violation to the reference; with the grid (2-D),
+    the grid and the quick test must agree on "infeasible", else the reference decides.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        reference: OCPSolver,
+        first: OCPSolver,
+        quick: SqpFeasibility | None,
+        phase1: Phase1 | None,
+    ) -> None:
+        self.problem = problem
+        self.reference = reference
+        self.first = first
+        self.quick = quick
+        self.phase1 = phase1
+        self.grid: FeasibilityGrid | None = None
+
+    def use_grid(self, values: list[list[bool | None]] | None) -> None:
+        pb = self.problem
+        self.grid = (
+            None
+            if values is None
+            else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values, dtype=float))
+        )
+
+    def lattice_row(self, points: Sequence[Sequence[float]]) -> list[bool]:
+        """The quick test at lattice points (for the grid), the reference where unsure."""
+        assert self.quick is not None
+        out = []
+        for x in points:
+            xa = np.array(x, dtype=float)
+            verdict = self.quick.test(xa)[0]
+            if verdict == "unsure":
+                out.append(self.reference.solve(xa).success)
+            else:
+                out.append(verdict == "feasible")
+        return out
+
+    def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
+        sol = self.reference.solve(x0)
+        return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
+
+    def __call__(self, x0: FloatArray) -> Decision:
+        t0 = time.perf_counter()
+        if self.quick is None:
+            sol = self.reference.solve(x0)
+            return Decision(sol.success, sol.seconds, sol if sol.success else None, "reference")
+        trusted = self.grid.lookup(x0) if self.grid is not None else None
+        if trusted is False:
+            return Decision(False, time.perf_counter() - t0, None, "grid")
+        verdict, guess, _ = self.quick.test(x0)
+        if verdict == "feasible":
+            spent = time.perf_counter() - t0
+            sol = self.first.solve(x0, guess)
+            return Decision(sol.success, spent, sol if sol.success else None, "certificate")
+        if self.grid is not None:
+            if verdict == "infeasible" and trusted is None:
+                return Decision(False, time.perf_counter() - t0, None, "quick test")
+            return self._reference(x0, t0)  # unsure, or the grid and the test disagree
+        if self.phase1 is not None:
+            v = self.phase1.violation(x0)
+            if v > self.phase1.infeasible_above:
+                return Decision(False, time.perf_counter() - t0, None, "phase1")
+            return self._reference(x0, t0, "phase1+reference")
+        if verdict == "infeasible":
+            return Decision(False, time.perf_counter() - t0, None, "quick test")
+        return self._reference(x0, t0)

@@ -205,12 +205,24 @@ class CostConfig(_Model):
         return data
 
 
+class BoxConfig(_Model):
+    """A box [x_min, x_max] in the system's own units."""
+
+    x_min: list[float]
+    x_max: list[float]
+
+
 class SamplingConfig(_Model):
-    """Uniform rejection sampling of feasible initial states in the state box."""
+    """Uniform rejection sampling of feasible initial states in a box (default: X).
+
+    A smaller ``box`` (inside X) saves draws when the feasible set is a small part of
+    X; the report gives the feasible share of the box sampled either way.
+    """
 
     n_samples: PosInt = 5000
     seed: Annotated[int, Field(ge=0)] = 20190612
     max_draws: PosInt = 100_000
+    box: BoxConfig | None = None
 
 
 class DisturbanceConfig(_Model):
@@ -359,6 +371,20 @@ class Experiment(_Model):
         _check_spd("cost.R", self.cost.R, m)
         if self.cost.P is not None:
             _check_spd("cost.P", self.cost.P, n)
+        box = self.sampling.box
+        if box is not None:
+            for name in ("x_min", "x_max"):
+                if len(getattr(box, name)) != n:
+                    raise ValueError(
+                        f"sampling.box.{name} has {len(getattr(box, name))} entries, system has {n}"
+                    )
+            rows = zip(box.x_min, box.x_max, c.x_min, c.x_max, strict=True)
+            for i, (a, b, lo, hi) in enumerate(rows):
+                if not lo <= a < b <= hi:
+                    raise ValueError(
+                        f"sampling.box: [{a}, {b}] in state {i} is not a box inside X = "
+                        f"[{lo}, {hi}]"
+                    )
         K = self.cost.terminal.K
         if K is not None and np.asarray(K, dtype=float).shape != (m, n):
             raise ValueError(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")

@@ -32,15 +32,20 @@ FloatArray = NDArray[np.float64]
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
     """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
-    xs = np.empty((u.shape[0] + 1, problem.n))
+    xs = np.full((u.shape[0] + 1, problem.n), np.nan)
     xs[0] = x0
     for k in range(u.shape[0]):
-        xs[k + 1] = problem.step(xs[k], u[k])
+        try:
+            xs[k + 1] = problem.step(xs[k], u[k])
+        except (OverflowError, ValueError, ZeroDivisionError):
+            break  # outside the model's domain (sqrt of a negative level, ...): NaN rest
     return xs
 
 
 def violation(problem: Problem, xs: FloatArray) -> float:
     """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
+    if not np.all(np.isfinite(xs)):
+        return float("inf")
     box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
     return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
 
@@ -179,6 +184,7 @@ class Phase1:
         """The smallest total violation found for x0 (0 when feasible)."""
         pb = self.problem
         xs = rollout(pb, x0, self._u0)
+        xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
         w0 = join_w(self._u0, xs)
         over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
         s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]

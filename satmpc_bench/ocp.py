@@ -41,6 +41,8 @@ class Problem:
     P: FloatArray
     alpha: float
     horizon: int
+    box_min: FloatArray  # the box initial states are drawn from (default X)
+    box_max: FloatArray
 
     @classmethod
     def from_experiment(cls, exp: Experiment) -> Problem:
@@ -49,6 +51,7 @@ class Problem:
             raise ValueError("terminal ingredients not resolved: call resolve_terminal first")
         model = exp.system.model()
         c = exp.constraints
+        box = exp.sampling.box
         x_eq, u_eq = np.array(model.x_eq), np.array(model.u_eq)
         shift_x = x_eq if model.shifted else 0.0
         shift_u = u_eq if model.shifted else 0.0
@@ -63,6 +66,8 @@ class Problem:
             P=np.array(exp.cost.P, dtype=float),
             alpha=float(exp.cost.alpha or 0.0),
             horizon=int(exp.horizon),
+            box_min=np.array(box.x_min if box else c.x_min, dtype=float) - shift_x,
+            box_max=np.array(box.x_max if box else c.x_max, dtype=float) - shift_x,
         )
 
     @property

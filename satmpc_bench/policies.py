@@ -12,7 +12,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
-BoundLabel = Literal["lower", "upper", "mixed", "none"]
+# One input: "lower" | "upper" | "none". Several: the bound of each input, e.g.
+# "upper,lower" or "upper,none" (a sample's class is the tuple of bounds of u(0)).
+BoundLabel = str
+BOUNDS_OF_ONE = ("lower", "upper")
 Controller = Literal["classic", "reuse"]
 CONTROLLERS: tuple[Controller, ...] = ("classic", "reuse")
 
@@ -34,27 +37,37 @@ def saturation(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) 
 
     An input is at a bound when within ``tol`` of it: IPOPT, an interior-point method,
     returns active bounds ~1e-8 inside (or outside) them, so exact equality misses most.
-    With several inputs (the paper's extension) every input must be saturated at step 0;
-    each keeps its own bound, and the run is the shortest of the per-input runs.
+    With several inputs (the paper's extension) the label is the bound of each input
+    at step 0 ("upper,none", ...); reuse needs every input saturated at step 0, each
+    keeps its own bound, and the run is the shortest of the per-input runs.
     """
     if u.ndim != 2 or u.shape[0] == 0:
         raise ValueError(f"expected inputs of shape (N, m), got {u.shape}")
     at_lo = np.abs(u - u_min) <= tol
     at_hi = np.abs(u - u_max) <= tol
     first_lo, first_hi = at_lo[0], at_hi[0]
-    if not np.all(first_lo | first_hi):
+    if u.shape[1] > 1:
+        parts = [
+            "lower" if lo else "upper" if hi else "none"
+            for lo, hi in zip(first_lo, first_hi, strict=True)
+        ]
+        label = ",".join(parts)
+        if not np.all(first_lo | first_hi):
+            return Saturation(label, 0)
+    elif not np.all(first_lo | first_hi):
         return Saturation("none", 0)
     # An input within tol of both bounds is impossible for a valid box (u_min < 0 < u_max)
     # unless tol is absurd; prefer the lower bound then, deterministically.
     same = np.where(first_lo, at_lo, at_hi)  # (N, m): still at the bound u(0) hit
     runs = [int(np.argmin(col)) if not np.all(col) else len(col) for col in same.T]
-    if np.all(first_lo):
-        label: BoundLabel = "lower"
-    elif np.all(first_hi & ~first_lo):
-        label = "upper"
-    else:
-        label = "mixed"
+    if u.shape[1] == 1:
+        label = "lower" if first_lo[0] else "upper"
     return Saturation(label, min(runs))
+
+
+def all_saturated(label: BoundLabel) -> bool:
+    """Every input of u(0) at a bound: the class Algorithm 1 can reuse in."""
+    return "none" not in label.split(",")
 
 
 def reused_inputs(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) -> FloatArray:

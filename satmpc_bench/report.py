@@ -41,8 +41,13 @@ TABLE_FIELDS = (
 )
 # The per-sample numbers of a classic/reuse pair, as columns of ``paired``.
 PAIR_NUMBERS = (
-    "cost_classic", "cost_reuse", "n_nlp_classic", "n_nlp_reuse", "time_classic", "time_reuse",
-)  # fmt: skip
+    "cost_classic",
+    "cost_reuse",
+    "n_nlp_classic",
+    "n_nlp_reuse",
+    "time_classic",
+    "time_reuse",
+)
 FORMATS = ("text", "markdown", "latex", "csv", "json")
 
 
@@ -100,31 +105,95 @@ def _split(key: str) -> tuple[str, str]:
     return bound, scenario
 
 
+def classes(samples: pd.DataFrame) -> tuple[str, ...]:
+    """The saturation classes that get a table.
+
+    One input: lower and upper (always, as in the paper). Several inputs: every tuple
+    of bounds of u(0) (``upper,none``, ...) that has samples, except all-unsaturated.
+    """
+    labels = sorted(set(samples.loc[samples["status"] == "ok", "bound"].astype(str)))
+    if not any("," in b for b in labels):
+        return BOUNDS
+    return tuple(b for b in labels if set(b.split(",")) != {"none"})
+
+
+def table_keys(samples: pd.DataFrame) -> tuple[str, ...]:
+    """Table keys ``class/scenario``: with one input exactly the paper's four."""
+    return tuple(f"{b}/{s}" for s in SCENARIOS for b in classes(samples))
+
+
+def table_title(key: str) -> str:
+    if key in TABLE_TITLES:
+        return TABLE_TITLES[key]
+    bound, scenario = _split(key)
+    return f"u(0) at ({bound}), {scenario}"
+
+
+def is_paper_system(meta: dict[str, Any] | None) -> bool:
+    """The paper's values are shown only for the paper's system (eq. 12)."""
+    config = (meta or {}).get("config") or {}
+    return bool((config.get("system") or {}).get("name", "chen_allgower") == "chen_allgower")
+
+
+def _wilson(successes: int, trials: int, z: float = 1.959963984540054) -> list[float] | None:
+    """The Wilson score interval of a binomial share, in percent."""
+    if trials == 0:
+        return None
+    p = successes / trials
+    den = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / den
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / den
+    return [100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)]
+
+
 def _pct(a: float, b: float) -> float | None:
     return None if b == 0 else 100.0 * a / b
 
 
 def distribution(samples: pd.DataFrame) -> dict[str, Any]:
-    """Table 1: where u(0) sits, in percent of the feasible samples."""
+    """Table 1: where u(0) sits, in percent of the feasible samples, and the draws.
+
+    With several inputs every class (tuple of bounds) present gets its share. The
+    feasible share of the sampled box (feasible samples / draws, a binomial estimate
+    of the box's part inside the NMPC's region of attraction) has a Wilson interval.
+    """
     ok = samples[samples["status"] == "ok"]
     n = len(ok)
-    is_lower = (ok["bound"] == "lower").to_numpy(dtype=float)
-    is_upper = (ok["bound"] == "upper").to_numpy(dtype=float)
-    out: dict[str, Any] = {
-        "lower_pct": _pct(float(is_lower.sum()), n),
-        "upper_pct": _pct(float(is_upper.sum()), n),
-        "other_pct": _pct(float(n - is_lower.sum() - is_upper.sum()), n),
-        "n_feasible": n,
-        "n_draws": int(samples["n_draws"].sum()),
-    }
-    if n == 0:
-        return out | {"lower_pct_ci": None, "upper_pct_ci": None, "other_pct_ci": None}
-    idx = _resample(n, salt=1)
-    lo, up = 100.0 * is_lower[idx].mean(axis=1), 100.0 * is_upper[idx].mean(axis=1)
+    draws = int(samples["n_draws"].sum())
+    out: dict[str, Any] = {}
+    labels = sorted(set(ok["bound"].astype(str)))
+    if any("," in b for b in labels):
+        shares = {b: (ok["bound"] == b).to_numpy(dtype=float) for b in labels}
+        out |= {f"{b}_pct": _pct(float(v.sum()), n) for b, v in shares.items()}
+        if n:
+            idx = _resample(n, salt=1)
+            out |= {
+                f"{b}_pct_ci": _interval(100.0 * v[idx].mean(axis=1)) for b, v in shares.items()
+            }
+    else:
+        is_lower = (ok["bound"] == "lower").to_numpy(dtype=float)
+        is_upper = (ok["bound"] == "upper").to_numpy(dtype=float)
+        out |= {
+            "lower_pct": _pct(float(is_lower.sum()), n),
+            "upper_pct": _pct(float(is_upper.sum()), n),
+            "other_pct": _pct(float(n - is_lower.sum() - is_upper.sum()), n),
+        }
+        if n == 0:
+            out |= {"lower_pct_ci": None, "upper_pct_ci": None, "other_pct_ci": None}
+        else:
+            idx = _resample(n, salt=1)
+            lo, up = 100.0 * is_lower[idx].mean(axis=1), 100.0 * is_upper[idx].mean(axis=1)
+            out |= {
+                "lower_pct_ci": _interval(lo),
+                "upper_pct_ci": _interval(up),
+                "other_pct_ci": _interval(100.0 - lo - up),
+            }
     return out | {
-        "lower_pct_ci": _interval(lo),
-        "upper_pct_ci": _interval(up),
-        "other_pct_ci": _interval(100.0 - lo - up),
+        "n_feasible": n,
+        "n_draws": draws,
+        "draws_per_sample": draws / len(samples) if len(samples) else None,
+        "feasible_share_pct": _pct(float(n), draws),
+        "feasible_share_pct_ci": _wilson(n, draws),
     }
 
 
@@ -242,7 +311,8 @@ def overall(
 ) -> dict[str, Any]:
     """The NLP saving over the whole feasible set, both ways (see PAPER_NOTES)."""
     weighted: float | None = 0.0
-    for b in BOUNDS:
+    bounds = classes(samples)
+    for b in bounds:
         share, saving = dist[f"{b}_pct"], tables[f"{b}/nominal"]["nlp_saving_pct"]
         if share is None or saving is None:
             if share:  # a class that exists but has no usable pairs: undefined
@@ -269,7 +339,7 @@ def overall(
     cb, rb = c[idx], r[idx]
     total = -_change(rb.sum(axis=1), cb.sum(axis=1))
     acc = np.zeros(BOOTSTRAP)
-    for b in BOUNDS:
+    for b in bounds:
         member = (feasible["bound"] == b).to_numpy()[idx]
         share = 100.0 * member.mean(axis=1)
         saving = -_change((rb * member).sum(axis=1), (cb * member).sum(axis=1))
@@ -281,8 +351,10 @@ def overall(
 
 def flags(rep: dict[str, Any]) -> list[str]:
     """Paper values that fall outside our 95 % interval, as 'section.field' names."""
-    out = []
+    out: list[str] = []
     paper = rep["paper"]
+    if paper is None:
+        return out
     parts = [("distribution", rep["distribution"], paper["distribution"])]
     parts += [(k, rep["tables"][k], paper["tables"][k]) for k in TABLE_KEYS]
     parts += [("overall", rep["overall"], paper["overall"])]
@@ -312,12 +384,12 @@ def build_report(
 ) -> dict[str, Any]:
     """The whole report as a JSON-ready dict (the JSON format is a contract)."""
     dist = distribution(samples)
-    tables = {k: table(samples, trajectories, *_split(k)) for k in TABLE_KEYS}
+    tables = {k: table(samples, trajectories, *_split(k)) for k in table_keys(samples)}
     rep: dict[str, Any] = {
         "distribution": dist,
         "tables": tables,
         "overall": overall(dist, tables, samples, trajectories),
-        "paper": PAPER,
+        "paper": PAPER if is_paper_system(meta) and set(tables) == set(TABLE_KEYS) else None,
         "statuses": status_counts(samples, trajectories),
         "run": meta or {},
     }
@@ -356,29 +428,49 @@ def _paper(ours: dict[str, Any], theirs: dict[str, Any], field: str, digits: int
     return text
 
 
+def _paper_cell(
+    ours: dict[str, Any], theirs: dict[str, Any], field: str, paper: Any
+) -> tuple[str, ...]:
+    return (_paper(ours, theirs, field, 2),) if paper else ()
+
+
 def sections(rep: dict[str, Any]) -> list[Section]:
     """The report as titled tables of (label, values), shared by every text format.
 
     Every number has its 95 % bootstrap interval on the row below ("95% CI"); a paper
-    value outside our interval is starred.
+    value outside our interval is starred. Paper columns only for the paper's system.
     """
-    d, pd_ = rep["distribution"], rep["paper"]["distribution"]
+    paper = rep["paper"]
+    d = rep["distribution"]
+    pd_ = paper["distribution"] if paper else {}
+    theirs = ("paper",) if paper else ()
+    shares = [(f"{f[:-4]} %" if "," in f else f"{f[:-4]} bound %", f) for f in d
+              if f.endswith("_pct") and f != "feasible_share_pct"]  # fmt: skip
+    shares = [("other %", f) if f == "other_pct" else (lab, f) for lab, f in shares]
+
+    def paper_of(f: str, digits: int) -> tuple[str, ...]:
+        return (_paper(d, pd_, f, digits),) if paper else ()
+
     dist_rows: list[tuple[str, tuple[Any, ...]]] = [
-        (label, (_fmt(d[f], 2), _ci(d.get(f"{f}_ci"), 2), _paper(d, pd_, f, 2)))
-        for label, f in (
-            ("lower bound %", "lower_pct"),
-            ("upper bound %", "upper_pct"),
-            ("other %", "other_pct"),
-        )
+        (label, (_fmt(d[f], 2), _ci(d.get(f"{f}_ci"), 2), *paper_of(f, 2))) for label, f in shares
     ]
     dist_rows += [
-        ("feasible samples", (_fmt(d["n_feasible"], 0), "", _fmt(pd_["n_feasible"], 0))),
-        ("draws", (_fmt(d["n_draws"], 0), "", _fmt(pd_["n_draws"], 0))),
+        ("feasible samples", (_fmt(d["n_feasible"], 0), "", *paper_of("n_feasible", 0))),
+        ("draws", (_fmt(d["n_draws"], 0), "", *paper_of("n_draws", 0))),
+        ("draws per sample", (_fmt(d.get("draws_per_sample"), 2), "", *(("",) if paper else ()))),
+        (
+            "feasible share of box %",
+            (
+                _fmt(d.get("feasible_share_pct"), 2),
+                _ci(d.get("feasible_share_pct_ci"), 2),
+                *(("",) if paper else ()),
+            ),
+        ),
     ]
     out = [
         Section(
             "Table 1: u(0) over the feasible samples (% of feasible samples)",
-            ("ours", "95% CI", "paper"),
+            ("ours", "95% CI", *theirs),
             tuple(dist_rows),
         )
     ]
@@ -388,34 +480,36 @@ def sections(rep: dict[str, Any]) -> list[Section]:
         ("solver time s (saved %)", ("time_classic_s", "time_reuse_s", "time_saving_pct"), False),
         ("time per NLP ms", ("time_per_nlp_classic_ms", "time_per_nlp_reuse_ms", None), False),
     )
-    for key in TABLE_KEYS:
-        t, p = rep["tables"][key], rep["paper"]["tables"][key]
-        title = f"{TABLE_TITLES[key]} (n = {t['n']}, removed {t['n_removed']})"
+    for key in rep["tables"]:
+        t = rep["tables"][key]
+        p = paper["tables"][key] if paper else {}
+        title = f"{table_title(key)} (n = {t['n']}, removed {t['n_removed']})"
         rows: list[tuple[str, tuple[Any, ...]]] = []
         for label, fields, in_paper in triples:
             ours = tuple(_fmt(t[f], 4) if f else "" for f in fields)
-            paper = tuple(_paper(t, p, f, 4) if in_paper and f else "" for f in fields)
-            rows.append((label, ours + paper))
-            rows.append(
-                (
-                    "  95% CI",
-                    (*tuple(_ci(t[f"{f}_ci"], 4) if f else "" for f in fields), "", "", ""),
-                )
-            )
-        out.append(
-            Section(
-                title,
-                ("classic", "reuse", "%", "paper classic", "paper reuse", "paper %"),
-                tuple(rows),
-            )
-        )
-    o, po = rep["overall"], rep["paper"]["overall"]
+            extra = tuple(_paper(t, p, f, 4) if in_paper and f else "" for f in fields)
+            rows.append((label, ours + (extra if paper else ())))
+            cis = tuple(_ci(t[f"{f}_ci"], 4) if f else "" for f in fields)
+            rows.append(("  95% CI", cis + (("", "", "") if paper else ())))
+        columns: tuple[str, ...] = ("classic", "reuse", "%")
+        if paper:
+            columns += ("paper classic", "paper reuse", "paper %")
+        out.append(Section(title, columns, tuple(rows)))
+    o = rep["overall"]
+    po = paper["overall"] if paper else {}
     out.append(
         Section(
             "NLP saving over all feasible samples, nominal (%)",
-            ("ours", "95% CI", "paper"),
+            ("ours", "95% CI", *theirs),
             tuple(
-                (label, (_fmt(o[f], 2), _ci(o[f"{f}_ci"], 2), _paper(o, po, f, 2)))
+                (
+                    label,
+                    (
+                        _fmt(o[f], 2),
+                        _ci(o[f"{f}_ci"], 2),
+                        *((_paper(o, po, f, 2),) if paper else ()),
+                    ),
+                )
                 for label, f in (
                     ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
                     ("nlp_saving_total_pct (plain ratio)", "nlp_saving_total_pct"),
@@ -429,24 +523,27 @@ def sections(rep: dict[str, Any]) -> list[Section]:
             rows.append((f"{group} {st}", (str(c),)))
     for st, c in sorted(rep["statuses"]["samples"].items()):
         rows.append((f"samples {st}", (str(c),)))
-    pr = rep["paper"]["disturbed_removed"]
-    removed = sum(rep["tables"][k]["n_removed"] for k in TABLE_KEYS if k.endswith("disturbed"))
-    size = removed + sum(rep["tables"][k]["n"] for k in TABLE_KEYS if k.endswith("disturbed"))
-    rows.append(
-        (
-            "disturbed saturated samples removed",
-            (f"{removed} of {size} (paper: {pr['removed']} of {pr['of']})",),
-        )
-    )
+    disturbed = [k for k in rep["tables"] if k.endswith("disturbed")]
+    removed = sum(rep["tables"][k]["n_removed"] for k in disturbed)
+    size = removed + sum(rep["tables"][k]["n"] for k in disturbed)
+    text = f"{removed} of {size}"
+    if paper:
+        pr = paper["disturbed_removed"]
+        text += f" (paper: {pr['removed']} of {pr['of']})"
+    rows.append(("disturbed saturated samples removed", (text,)))
     out.append(
         Section(
-            "Statuses (non-ok trajectories are left out of Tables 2-5)", ("count",), tuple(rows)
+            "Statuses (non-ok trajectories are left out of the class tables)",
+            ("count",),
+            tuple(rows),
         )
     )
     return out
 
 
 def _notes(rep: dict[str, Any]) -> list[str]:
+    if rep["paper"] is None:
+        return []
     flagged = rep.get("flags") or []
     star = (
         "* paper value outside our 95 % bootstrap interval: " + ", ".join(flagged)

@@ -34,7 +34,7 @@ from .ocp import (
     SqpSolver,
     resolve_terminal,
 )
-from .policies import CONTROLLERS, saturation
+from .policies import CONTROLLERS, all_saturated, saturation
 from .results import RunWriter, new_meta
 from .sampling import (
     disturbance_sequence,
@@ -95,7 +95,7 @@ class Worker:
         _maybe_die(index)
         exp, pb = self.exp, self.problem
         rng_x, rng_w = sample_rngs(exp.sampling.seed, index)
-        draw = draw_feasible(rng_x, pb.x_min, pb.x_max, self.decide, exp.sampling.max_draws)
+        draw = draw_feasible(rng_x, pb.box_min, pb.box_max, self.decide, exp.sampling.max_draws)
         srow: Rows = {k: [] for k in SAMPLE_COLUMNS}
         trows: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
         steps: Rows = {k: [] for k in STEP_COLUMNS}
@@ -109,7 +109,7 @@ class Worker:
         )
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
-        if d.enabled and (d.samples == "all" or sat.bound != "none"):
+        if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
         for scenario, dist in scenarios:

@@ -7,6 +7,7 @@ so a state already in T costs 0 and needs 0 NLPs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -17,8 +18,8 @@ from .ocp import OCPSolver, Problem, Solution, join_w, split_w
 from .policies import Controller, reused_inputs
 
 FloatArray = NDArray[np.float64]
-Status = Literal["ok", "infeasible", "max_steps", "state_violation"]
-STATUSES: tuple[Status, ...] = ("ok", "infeasible", "max_steps", "state_violation")
+Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite"]
+STATUSES: tuple[Status, ...] = ("ok", "infeasible", "max_steps", "state_violation", "nonfinite")
 
 
 @dataclass
@@ -99,6 +100,10 @@ def closed_loop(
         if any(v < a or v > b for v, a, b in zip(xl, lo, hi, strict=True)):
             status = "state_violation"
             break
+        if not all(math.isfinite(v) for v in xl):  # a model that overflowed or hit NaN
+            status = "nonfinite"
+            detail = detail or "the simulated state is not finite"
+            break
         if problem.in_terminal_set(x):
             break
         if k >= max_steps:
@@ -130,7 +135,11 @@ def closed_loop(
                 queue = list(reused_inputs(sol.u, problem.u_min, problem.u_max, sat_tol))
         u = np.minimum(np.maximum(u, u_lo), u_hi)
         cost += problem.stage_cost(x, u)
-        x = problem.step(x, u)
+        try:
+            x = problem.step(x, u)
+        except (OverflowError, ValueError, ZeroDivisionError) as err:  # math domain errors
+            x = np.full(n, np.nan)
+            detail = f"the model raised {type(err).__name__}: {err}"
         if disturbance is not None:
             x = x + disturbance[k]
         xs.append(x)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.policies import reused_inputs, saturation
+from satmpc_bench.policies import Saturation, reused_inputs, saturation
 
 LO, HI = np.array([-0.5]), np.array([0.5])
 
@@ -48,10 +48,10 @@ def test_several_inputs_need_all_saturated_and_take_the_shortest_run() -> None:
     lo, hi = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
     u = np.array([[-1.0, 2.0], [-1.0, 2.0], [-1.0, 0.3], [-1.0, 2.0]])
     s = saturation(u, lo, hi, 1e-9)
-    assert (s.bound, s.run) == ("mixed", 2)
+    assert (s.bound, s.run) == ("lower,upper", 2)
     both_low = np.array([[-1.0, -2.0], [-1.0, -2.0], [0.0, -2.0]])
     assert saturation(both_low, lo, hi, 1e-9) == saturation(both_low, lo, hi, 1e-9)
-    assert saturation(both_low, lo, hi, 1e-9).bound == "lower"
+    assert saturation(both_low, lo, hi, 1e-9).bound == "lower,lower"
     assert saturation(both_low, lo, hi, 1e-9).run == 2
     one_free = np.array([[-1.0, 0.0], [-1.0, -2.0]])
-    assert saturation(one_free, lo, hi, 1e-9).bound == "none"
+    assert saturation(one_free, lo, hi, 1e-9) == Saturation("lower,none", 0)

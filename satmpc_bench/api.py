@@ -109,12 +109,18 @@ def _render(r: Run, fmt: str) -> str:
     return render(build_report(r.samples, r.trajectories, meta), fmt)
 
 
-def plot(run_dir: Path | None, out: Path, sample: int | None = None) -> list[Path]:
-    """Write the paper's figures for a run directory (default: the newest)."""
+def plot(
+    run_dir: Path | None, out: Path, sample: int | None = None, states: str | None = None
+) -> list[Path]:
+    """Write the paper's figures for a run directory (default: the newest).
+
+    ``states`` is "x1,x3" (names or 1-based numbers): the pair Fig. 1 and 3 show.
+    """
     from .plots import plot_run  # matplotlib only when figures are asked for
 
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
-    return plot_run(path, out, sample)
+    pair = None if states is None else [s.strip() for s in states.split(",")]
+    return plot_run(path, out, sample, pair)
 
 
 def finished(run_dir: Path) -> str:

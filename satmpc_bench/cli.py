@@ -129,13 +129,17 @@ def plot(
     sample: Annotated[
         int | None, typer.Option(help="Sample for Fig. 2 (default: a long lower-bound run).")
     ] = None,
+    states: Annotated[
+        str | None,
+        typer.Option(help="Two states for Fig. 1 and 3, e.g. x1,x3 or 1,3 (default: first two)."),
+    ] = None,
 ) -> None:
     """Draw the paper's figures (feasible set, one trajectory, trajectories) as PNG and PDF.
 
     Example: satmpc-bench plot results/paper --out results/paper/figures
     """
     try:
-        files = api.plot(run_dir, out, sample)
+        files = api.plot(run_dir, out, sample, states)
     except UserError as err:
         raise _fail(err) from None
     for f in files:

@@ -6,6 +6,8 @@ The figure functions take DataFrames and return matplotlib Figures; only
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +23,81 @@ from matplotlib.figure import Figure
 from .errors import UserError
 from .results import read_run
 
-COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black", "mixed": "tab:purple"}
+COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
 LABELS = {"upper": "u(0) at upper bound", "lower": "u(0) at lower bound", "none": "unsaturated"}
 COLUMN = (3.5, 3.0)  # inches: one column of a two-column paper
+
+
+@dataclass(frozen=True)
+class View:
+    """What the figures need to know about a run's problem, in the NLP's variables."""
+
+    names: tuple[str, ...]
+    x_min: np.ndarray
+    x_max: np.ndarray
+    P: np.ndarray
+    alpha: float
+    pair: tuple[int, int]
+    shifted: bool
+
+    def label(self, i: int) -> str:
+        name = self.names[i]
+        return f"$\\Delta${name}" if self.shifted else name
+
+
+def view_of(manifest: dict[str, Any], states: Sequence[str] | None = None) -> View:
+    """The problem of a run (new runs record it; older ones only have their config)."""
+    config = manifest["config"]
+    prob = manifest.get("problem")
+    if prob is not None:
+        names = tuple(prob["states"])
+        lo, hi = np.array(prob["x_min"]), np.array(prob["x_max"])
+        P, alpha, shifted = (
+            np.array(prob["P"]),
+            float(prob["alpha"]),
+            bool(prob["deviation_variables"]),
+        )
+    else:
+        c, cost = config["constraints"], config["cost"]
+        names = tuple(f"x{i + 1}" for i in range(len(c["x_min"])))
+        lo, hi = np.array(c["x_min"]), np.array(c["x_max"])
+        P, alpha, shifted = np.array(cost["P"]), float(cost["alpha"]), False
+    if len(names) < 2:
+        raise UserError("figures need a system with at least 2 states")
+    pair = (0, 1)
+    if states is not None:
+        if len(states) != 2:
+            raise UserError(f"--states: give two states, got {len(states)}")
+        idx = []
+        for s in states:
+            if s in names:
+                idx.append(names.index(s))
+            elif s.isdigit() and 1 <= int(s) <= len(names):
+                idx.append(int(s) - 1)
+            else:
+                raise UserError(f"--states: {s!r} is not a state (states: {', '.join(names)})")
+        if idx[0] == idx[1]:
+            raise UserError("--states: give two different states")
+        pair = (idx[0], idx[1])
+    return View(names, lo, hi, P, alpha, pair, shifted)
+
+
+def _colour(bound: str) -> str:
+    """One input: the paper's colours. Several: grey unless every input is saturated."""
+    if bound in COLOURS:
+        return COLOURS[bound]
+    parts = set(bound.split(","))
+    if parts == {"none"}:
+        return "black"
+    if "none" in parts:
+        return "0.6"
+    return {frozenset({"upper"}): "tab:red", frozenset({"lower"}): "tab:blue"}.get(
+        frozenset(parts), "tab:purple"
+    )
+
+
+def _label(bound: str) -> str:
+    return LABELS.get(bound, f"u(0) at ({bound})")
 
 
 def _ellipse(P: np.ndarray, alpha: float, n: int = 200) -> np.ndarray:
@@ -35,49 +109,68 @@ def _ellipse(P: np.ndarray, alpha: float, n: int = 200) -> np.ndarray:
     return pts
 
 
-def _frame(ax: Any, config: dict[str, Any]) -> None:
-    c, cost = config["constraints"], config["cost"]
-    lo, hi = c["x_min"], c["x_max"]
+def _projected(P: np.ndarray, pair: tuple[int, int]) -> np.ndarray:
+    """The shadow of {x'Px <= a} on two coordinates is {y' M y <= a}, M = (P^-1 block)^-1."""
+    idx = list(pair)
+    out: np.ndarray = np.linalg.inv(np.linalg.inv(P)[np.ix_(idx, idx)])
+    return out
+
+
+def _frame(ax: Any, view: View) -> None:
+    i, j = view.pair
+    lo, hi = view.x_min, view.x_max
     ax.plot(
-        [lo[0], hi[0], hi[0], lo[0], lo[0]],
-        [lo[1], lo[1], hi[1], hi[1], lo[1]],
+        [lo[i], hi[i], hi[i], lo[i], lo[i]],
+        [lo[j], lo[j], hi[j], hi[j], lo[j]],
         color="0.5",
         lw=0.8,
         label="state box X",
     )
-    e = _ellipse(np.array(cost["P"]), float(cost["alpha"]))
+    e = _ellipse(_projected(view.P, view.pair), view.alpha)
     ax.fill(e[:, 0], e[:, 1], color="tab:green", alpha=0.6, lw=0, label="terminal set T")
-    ax.set_xlabel("$x_1$")
-    ax.set_ylabel("$x_2$")
-    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(view.label(i))
+    ax.set_ylabel(view.label(j))
+    if len(view.names) == 2:
+        ax.set_aspect("equal", adjustable="box")
 
 
-def feasible_set(samples: pd.DataFrame, config: dict[str, Any]) -> Figure:
+def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
     """Fig. 1: sampled feasible initial states coloured by where u(0) sits."""
     fig, ax = plt.subplots(figsize=(COLUMN[0], COLUMN[0]), layout="constrained")
     ok = samples[samples["status"] == "ok"]
-    for bound in ("none", "lower", "upper"):
-        pts = np.array(ok.loc[ok["bound"] == bound, "x0"].tolist()).reshape(-1, 2)
+    i, j = view.pair
+    present = set(ok["bound"].astype(str))
+    if any("," in b for b in present):
+        labels = sorted(present, key=lambda b: ("none" not in b, b))
+    else:  # one input: the paper's three classes, even an empty one
+        labels = ["none", "lower", "upper"]
+    for bound in labels:
+        pts = np.array(ok.loc[ok["bound"] == bound, "x0"].tolist()).reshape(-1, len(view.names))
         ax.scatter(
-            pts[:, 0],
-            pts[:, 1],
+            pts[:, i],
+            pts[:, j],
             s=1.5,
-            color=COLOURS[bound],
+            color=_colour(bound),
             lw=0,
-            label=f"{LABELS[bound]} ({len(pts)})",
+            label=f"{_label(bound)} ({len(pts)})",
             rasterized=True,
         )
-    _frame(ax, config)
-    ax.set_title(f"Feasible initial states (n = {len(ok)})", fontsize=9)
-    ax.legend(fontsize=6, markerscale=4, loc="upper right")
+    _frame(ax, view)
+    title = f"Feasible initial states (n = {len(ok)})"
+    if len(view.names) > 2:
+        title += ", projected"
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=5 if len(labels) > 3 else 6, markerscale=4, loc="upper right")
     return fig
 
 
 def default_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> int:
-    """A lower-bound sample with a long reused run, as the paper's Fig. 2."""
+    """A saturated sample with a long reused run (lower bound first), as the paper's Fig. 2."""
     t = trajectories[(trajectories["scenario"] == "nominal") & (trajectories["status"] == "ok")]
     ok_ids = set(t.groupby("sample_id").size().loc[lambda s: s == 2].index)
     cand = samples[(samples["bound"] == "lower") & samples["sample_id"].isin(ok_ids)]
+    if cand.empty:
+        cand = samples[(samples["sat_run"] >= 2) & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
         cand = samples[(samples["bound"] != "none") & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
@@ -86,69 +179,86 @@ def default_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> int:
     return int(best["sample_id"])
 
 
-def trajectory(steps: pd.DataFrame, sample_id: int, scenario: str = "nominal") -> Figure:
-    """Fig. 2: input, both states and the NLP marker over k, classic (black) vs reuse (red)."""
+def trajectory(
+    steps: pd.DataFrame, sample_id: int, scenario: str = "nominal", view: View | None = None
+) -> Figure:
+    """Fig. 2: every input, every state and the NLP marker over k, classic vs reuse."""
     s = steps[(steps["sample_id"] == sample_id) & (steps["scenario"] == scenario)]
     if s.empty:
         raise UserError(f"sample {sample_id}: no {scenario} trajectory in this run")
-    fig, axes = plt.subplots(4, 1, figsize=(COLUMN[0], 4.6), sharex=True, layout="constrained")
+    first = s.iloc[0]
+    n = len(first["x"])
+    m = len(next(v for v in s["u"] if v is not None))
+    names = view.names if view is not None else tuple(f"x{i + 1}" for i in range(n))
+    rows = m + n + 1
+    fig, axes = plt.subplots(
+        rows, 1, figsize=(COLUMN[0], 1.15 * rows + 0.3), sharex=True, layout="constrained"
+    )
     for ctrl, colour, style in (("classic", "black", "-"), ("reuse", "tab:red", "--")):
         t = s[s["controller"] == ctrl].sort_values("k")
         k = t["k"].to_numpy()
         x = np.array(t["x"].tolist())
-        u = np.array([v[0] if v is not None else np.nan for v in t["u"]])
+        u = np.array([v if v is not None else [np.nan] * m for v in t["u"]])
         label = "classic NMPC" if ctrl == "classic" else "reuse (Algorithm 1)"
-        axes[0].step(k, u, where="post", color=colour, ls=style, label=label)
-        axes[1].plot(k, x[:, 0], color=colour, ls=style, marker=".", ms=3)
-        axes[2].plot(k, x[:, 1], color=colour, ls=style, marker=".", ms=3)
+        for a in range(m):
+            axes[a].step(k, u[:, a], where="post", color=colour, ls=style,
+                         label=label if a == 0 else None)  # fmt: skip
+        for b in range(n):
+            axes[m + b].plot(k, x[:, b], color=colour, ls=style, marker=".", ms=3)
         nlp = t["nlp"].to_numpy(dtype=float)[:-1]
-        axes[3].step(k[:-1], nlp, where="post", color=colour, ls=style)
-    axes[0].set_ylabel("$u$")
-    axes[1].set_ylabel("$x_1$")
-    axes[2].set_ylabel("$x_2$")
-    axes[3].set_ylabel("NLP solved")
-    axes[3].set_yticks([0, 1])
-    axes[3].set_xlabel("time step $k$")
+        axes[-1].step(k[:-1], nlp, where="post", color=colour, ls=style)
+    for a in range(m):
+        axes[a].set_ylabel(f"$u_{a + 1}$" if m > 1 else "$u$")
+    for b in range(n):
+        axes[m + b].set_ylabel(view.label(b) if view is not None else names[b])
+    axes[-1].set_ylabel("NLP solved")
+    axes[-1].set_yticks([0, 1])
+    axes[-1].set_xlabel("time step $k$")
     axes[0].legend(fontsize=6)
     axes[0].set_title(f"Sample {sample_id} ({scenario})", fontsize=9)
     return fig
 
 
 def trajectories_over_set(
-    samples: pd.DataFrame, steps: pd.DataFrame, config: dict[str, Any], n: int = 8
+    samples: pd.DataFrame, steps: pd.DataFrame, view: View, n: int = 8
 ) -> Figure:
     """Fig. 3: a handful of state trajectories of both controllers over the feasible set."""
     fig, ax = plt.subplots(figsize=(COLUMN[0], COLUMN[0]), layout="constrained")
     ok = samples[samples["status"] == "ok"]
-    pts = np.array(ok["x0"].tolist()).reshape(-1, 2)
-    ax.scatter(pts[:, 0], pts[:, 1], s=1, color="0.85", lw=0, rasterized=True, label="feasible x0")
-    sat = ok[ok["bound"] != "none"].sort_values("sample_id")
+    i, j = view.pair
+    pts = np.array(ok["x0"].tolist()).reshape(-1, len(view.names))
+    ax.scatter(pts[:, i], pts[:, j], s=1, color="0.85", lw=0, rasterized=True, label="feasible x0")
+    sat = ok[ok["sat_run"] >= 1].sort_values("sample_id")
     ids = sat["sample_id"].to_numpy()[np.linspace(0, len(sat) - 1, min(n, len(sat))).astype(int)]
     nominal = steps[steps["scenario"] == "nominal"]
-    for i, sid in enumerate(ids):
+    for c, sid in enumerate(ids):
         for ctrl, colour, style in (("classic", "black", "-"), ("reuse", "tab:red", "--")):
             t = nominal[(nominal["sample_id"] == sid) & (nominal["controller"] == ctrl)]
             x = np.array(t.sort_values("k")["x"].tolist())
-            lab = ("classic NMPC" if ctrl == "classic" else "reuse") if i == 0 else None
-            ax.plot(x[:, 0], x[:, 1], color=colour, ls=style, lw=0.8, label=lab)
-    _frame(ax, config)
+            lab = ("classic NMPC" if ctrl == "classic" else "reuse") if c == 0 else None
+            ax.plot(x[:, i], x[:, j], color=colour, ls=style, lw=0.8, label=lab)
+    _frame(ax, view)
     ax.legend(fontsize=6, loc="upper right")
     ax.set_title("State trajectories", fontsize=9)
     return fig
 
 
-def plot_run(run_dir: Path, out: Path, sample: int | None = None) -> list[Path]:
-    """Write Fig. 1-3 of a run as PNG and PDF into ``out``; returns the files written."""
+def plot_run(
+    run_dir: Path, out: Path, sample: int | None = None, states: Sequence[str] | None = None
+) -> list[Path]:
+    """Write Fig. 1-3 of a run as PNG and PDF into ``out``; returns the files written.
+
+    ``states`` names the two states Fig. 1 and 3 show (names or 1-based numbers;
+    default the first two); Fig. 2 shows every input and state.
+    """
     r = read_run(run_dir)
-    config = r.manifest["config"]
-    if len(config["constraints"]["x_min"]) != 2:
-        raise UserError(f"{run_dir}: figures need a system with 2 states")
+    view = view_of(r.manifest, states)
     steps = r.steps()
     sid = sample if sample is not None else default_sample(r.samples, r.trajectories)
     figs = {
-        "fig1-feasible-set": feasible_set(r.samples, config),
-        "fig2-trajectory": trajectory(steps, sid),
-        "fig3-trajectories": trajectories_over_set(r.samples, steps, config),
+        "fig1-feasible-set": feasible_set(r.samples, view),
+        "fig2-trajectory": trajectory(steps, sid, view=view),
+        "fig3-trajectories": trajectories_over_set(r.samples, steps, view),
     }
     out.mkdir(parents=True, exist_ok=True)
     written = []

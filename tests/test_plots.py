@@ -8,7 +8,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from satmpc_bench.plots import default_sample, feasible_set, plot_run, trajectory
+from satmpc_bench.plots import default_sample, feasible_set, plot_run, trajectory, view_of
 from satmpc_bench.results import read_run
 
 matplotlib.use("Agg")
@@ -27,7 +27,7 @@ def test_plot_run_writes_every_figure(tmp_path: Path) -> None:
 
 def test_fig1_points_are_the_samples_by_class() -> None:
     r = read_run(FIXTURE)
-    fig = feasible_set(r.samples, r.manifest["config"])
+    fig = feasible_set(r.samples, view_of(r.manifest))
     ax = fig.axes[0]
     plotted = {c.get_label().split(" (")[0]: c.get_offsets() for c in ax.collections[:3]}
     for bound, label in (("none", "unsaturated"), ("lower", "u(0) at lower bound"),

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import Experiment, apply_overrides, load_config, parse_config
-from .errors import UserError
+from .errors import ConfigError, UserError
 from .report import build_report, render
 from .results import Run, newest_run, read_run, recorded_config
 from .runner import run_experiment
@@ -50,10 +50,12 @@ def run(
         raise UserError("--force and --resume exclude each other")
     if resume and out is None:
         raise UserError("--resume needs --out DIR (the interrupted run)")
+    source: Path
     if config is not None:
-        base = load_config(config)
+        base, source = load_config(config), config
     elif resume and out is not None:
-        base = parse_config(*recorded_config(out))
+        data, source = recorded_config(out)
+        base = parse_config(data, source)
     else:
         raise UserError("run needs a CONFIG file (or --out DIR --resume to finish a run)")
     exp = apply_overrides(
@@ -67,6 +69,8 @@ def run(
         run_experiment(exp, out, force=force, resume=resume, progress=progress, command=sys.argv)
     except KeyboardInterrupt:
         raise InterruptedRunError(out) from None
+    except ConfigError as err:  # found while preparing the run (terminal ingredients)
+        raise ConfigError(f"{source}: {err}") from None
     finally:
         signal.signal(signal.SIGTERM, previous)
     return out

@@ -173,8 +173,10 @@ def default_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> int:
         cand = samples[(samples["sat_run"] >= 2) & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
         cand = samples[(samples["bound"] != "none") & samples["sample_id"].isin(ok_ids)]
+    if cand.empty:  # nothing saturated (a small run): any sample whose loops both reached T
+        cand = samples[samples["sample_id"].isin(ok_ids)]
     if cand.empty:
-        raise UserError("no saturated sample with ok trajectories to plot (give --sample)")
+        raise UserError("no sample with ok trajectories to plot (give --sample)")
     best = cand.sort_values(["sat_run", "sample_id"], ascending=[False, True]).iloc[0]
     return int(best["sample_id"])
 

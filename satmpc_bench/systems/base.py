@@ -176,7 +176,10 @@ def equilibrium(
         try:
             dx = np.linalg.solve(jac, -r)
         except np.linalg.LinAlgError:
-            raise EquilibriumError("the Jacobian is singular at the operating point") from None
+            raise EquilibriumError(
+                f"x = {list(x_guess)} is not an equilibrium for u = {list(u_eq)}: the residual "
+                f"there is {np.round(r0, 6).tolist()} and the Jacobian is singular"
+            ) from None
         # Damped: never move more than the guess's scale in one step.
         t = min(1.0, float(np.min(scale / np.maximum(np.abs(dx), 1e-300))))
         x = x + t * dx

@@ -1,0 +1,52 @@
+"""Every library system end to end on its smoke config: run, report (every format), plot."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from satmpc_bench import api
+from satmpc_bench.config import load_config
+from satmpc_bench.report import FORMATS
+from satmpc_bench.results import read_run
+from satmpc_bench.runner import run_experiment
+
+from .conftest import CONFIGS
+
+SMOKE = sorted(p.stem for p in (CONFIGS / "smoke").glob("*.yaml"))
+
+
+def test_every_system_has_a_config_and_a_smoke_config() -> None:
+    systems = {p.stem for p in (CONFIGS / "systems").glob("*.yaml")}
+    assert systems == set(SMOKE)
+    assert {"chen_allgower", "cstr", "cart_pendulum", "quadruple_tank"} <= systems
+
+
+@pytest.mark.parametrize("name", SMOKE)
+def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
+    exp = load_config(CONFIGS / "smoke" / f"{name}.yaml")
+    out = tmp_path / name
+    manifest = run_experiment(exp, out, progress=False)
+    r = read_run(out)
+    assert len(r.samples) == exp.sampling.n_samples
+    assert set(r.samples["status"]) == {"ok"}  # every sample found a feasible state
+    # Every trajectory ended with a status, and the nominal ones of this box reach T.
+    nominal = r.trajectories[r.trajectories["scenario"] == "nominal"]
+    assert len(nominal) == 2 * exp.sampling.n_samples
+    assert (nominal["status"] == "ok").mean() >= 0.5
+    prob = manifest["problem"]
+    assert prob["system"] == exp.system.name and prob["alpha"] > 0
+    if exp.cost.terminal.method == "auto":
+        assert prob["terminal"]["bound_by"] in ("input bounds", "state box", "decrease condition")
+    # Every sample's u(0) class has the system's number of inputs.
+    m = len(exp.constraints.u_min)
+    assert all(len(str(b).split(",")) in ({1} if m == 1 else {m}) for b in r.samples["bound"])
+    for fmt in FORMATS:
+        text = api.report(out, fmt)
+        assert text.strip()
+    rep = json.loads(api.report(out, "json"))
+    assert (rep["paper"] is not None) == (exp.system.name == "chen_allgower")
+    files = api.plot(out, tmp_path / "fig", states=None)
+    assert len(files) == 6 and all(f.stat().st_size > 5000 for f in files)

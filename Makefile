@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench
 
 bench: $(STAMP)
-	$(BIN)/python -m satmpc_bench.bench --samples $(BENCH_SAMPLES)
+	$(BIN)/python -m satmpc_bench.bench --samples $(BENCH_SAMPLES) $(if $(SYSTEM),--system $(SYSTEM))
 
 bench-dask: $(STAMP)
 	$(BIN)/python -m satmpc_bench.bench --dask --samples $(BENCH_SAMPLES)

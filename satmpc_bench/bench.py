@@ -1,8 +1,10 @@
 """``make bench``: the fast setup against the IPOPT baseline, same samples, same process tree.
 
 Both setups run the same experiment (configs/paper.yaml vs configs/paper-baseline.yaml,
-``--samples`` of them), one after the other in this process tree, and the figures are
-ratios measured in the same run (the machines are noisy). Writes results/bench/*.json.
+``--samples`` of them; with ``--system NAME`` configs/systems/NAME.yaml against the same
+config with IPOPT for every NLP, cold starts and plain rejection sampling), one after
+the other in this process tree, and the figures are ratios measured in the same run
+(the machines are noisy). Writes results/bench/*.json.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .config import apply_overrides, load_config
-from .report import TABLE_KEYS, build_report
+from .config import Experiment, apply_overrides, load_config
+from .report import build_report
 from .results import read_run
 from .runner import run_experiment
 
@@ -105,6 +107,11 @@ def _agreement(fast: Path, base: Path) -> dict[str, Any]:
     a, b = read_run(fast), read_run(base)
     sa, sb = a.samples.set_index("sample_id"), b.samples.set_index("sample_id")
     same_x0 = bool(all(np.array_equal(x, y) for x, y in zip(sa["x0"], sb["x0"], strict=True)))
+    # A sample's draws were decided alike exactly when it took as many draws to the same x0.
+    same_draws = [
+        bool(np.array_equal(x, y)) and da == db
+        for x, y, da, db in zip(sa["x0"], sb["x0"], sa["n_draws"], sb["n_draws"], strict=True)
+    ]
     same_class = float(((sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])).mean())
     keys = ["sample_id", "controller", "scenario"]
     m = pd.merge(a.trajectories, b.trajectories, on=keys, suffixes=("_f", "_b"), how="outer")
@@ -112,20 +119,40 @@ def _agreement(fast: Path, base: Path) -> dict[str, Any]:
     same = (m["status_f"] == m["status_b"]) & (m["n_nlp_f"] == m["n_nlp_b"]) & cost_ok
     ra, rb = build_report(a.samples, a.trajectories), build_report(b.samples, b.trajectories)
     pp = 0.0
-    for key in TABLE_KEYS:
+    for key in sorted(set(ra["tables"]) | set(rb["tables"])):
+        if key not in ra["tables"] or key not in rb["tables"]:
+            pp = float("inf")  # a class in one run only
+            continue
         for f in ("cost_change_pct", "nlp_saving_pct"):
             x, y = ra["tables"][key][f], rb["tables"][key][f]
             if x is not None and y is not None:
                 pp = max(pp, abs(x - y))
-    for f in ("lower_pct", "upper_pct", "other_pct"):
-        pp = max(pp, abs(ra["distribution"][f] - rb["distribution"][f]))
+    for f in ra["distribution"]:
+        x, y = ra["distribution"][f], rb["distribution"].get(f)
+        if f.endswith("_pct") and isinstance(x, float) and isinstance(y, float):
+            pp = max(pp, abs(x - y))
     return {
         "same_samples": same_x0,
+        "samples_with_all_decisions_agreeing_share": float(np.mean(same_draws)),
+        "draws": [int(sa["n_draws"].sum()), int(sb["n_draws"].sum())],
         "same_class_share": same_class,
         "trajectories_agreeing_share": float(same.mean()),
         "trajectories_compared": len(m),
         "max_table_difference_pp": pp,
     }
+
+
+def baseline_of(exp: Experiment) -> Experiment:
+    """The same experiment with IPOPT for every NLP, cold starts, plain rejection sampling."""
+    data = exp.model_dump(mode="json")
+    data["solver"] = {
+        **data["solver"],
+        "feasibility": {**data["solver"]["feasibility"], "method": "ipopt", "grid": 0},
+        "first": "ipopt",
+        "closed_loop": "ipopt",
+        "warm_start": False,
+    }
+    return Experiment.model_validate(data)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -137,11 +164,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--dask", action="store_true", help="compare loky with a 2-worker Dask LocalCluster"
     )
+    ap.add_argument("--system", help="a library system: configs/systems/SYSTEM.yaml")
     args = ap.parse_args(argv)
     # (name, config file, backend): the fast setup against the baseline, or the fast
     # setup on loky against the same on Dask.
     if args.dask:
         setups = [("loky", "paper.yaml", "loky"), ("dask", "paper.yaml", "dask")]
+    elif args.system:
+        file = f"systems/{args.system}.yaml"
+        setups = [("fast", file, "loky"), ("baseline", f"{file}#baseline", "loky")]
     else:
         setups = [("fast", "paper.yaml", "loky"), ("baseline", "paper-baseline.yaml", "loky")]
     a_name, b_name = setups[0][0], setups[1][0]
@@ -149,8 +180,10 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dirs = {}
         for name, file, backend in setups:
+            path, _, variant = file.partition("#")
+            base = load_config(args.configs / path)
             exp = apply_overrides(
-                load_config(args.configs / file),
+                baseline_of(base) if variant == "baseline" else base,
                 samples=args.samples,
                 jobs=args.jobs,
                 backend=backend,
@@ -171,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
         "agreement": agreement,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    kind = "dask" if args.dask else "bench"
+    kind = "dask" if args.dask else f"bench-{args.system}" if args.system else "bench"
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     path = args.out / f"{kind}-{args.samples}-{stamp}.json"
     path.write_text(json.dumps(out, indent=2) + "\n")

@@ -95,57 +95,59 @@ def closed_loop(
     lo = (problem.x_min - state_tol).tolist()
     hi = (problem.x_max + state_tol).tolist()
     u_lo, u_hi = problem.u_min, problem.u_max
-    while True:
-        xl = x.tolist()
-        if any(v < a or v > b for v, a, b in zip(xl, lo, hi, strict=True)):
-            status = "state_violation"
-            break
-        if not all(math.isfinite(v) for v in xl):  # a model that overflowed or hit NaN
-            status = "nonfinite"
-            detail = detail or "the simulated state is not finite"
-            break
-        if problem.in_terminal_set(x):
-            break
-        if k >= max_steps:
-            status = "max_steps"
-            break
-        if queue:
-            u = queue.pop(0)
-            solved = False
-            if warm_start and prev is not None:
-                # Keep the warm start aligned with the open-loop plan being applied.
-                prev = shifted_guess(problem, prev, x)
-        else:
-            if k == 0 and first is not None:
-                sol = first
-            else:
-                guess = shifted_guess(problem, prev, x) if (warm_start and prev) else None
-                sol = solver.solve(x, guess)
-            secs.append(sol.seconds)
-            iters.append(sol.iterations)
-            names.append(sol.solver)
-            if not sol.success:
-                status = "infeasible"
-                detail = sol.status
+    # A model may overflow: that is a status (nonfinite), not a warning per step.
+    with np.errstate(over="ignore", invalid="ignore"):
+        while True:
+            xl = x.tolist()
+            if any(v < a or v > b for v, a, b in zip(xl, lo, hi, strict=True)):
+                status = "state_violation"
                 break
-            prev = sol
-            u = sol.u[0]
-            solved = True
-            if controller == "reuse" and (reuse_rule == "every" or len(secs) == 1):
-                queue = list(reused_inputs(sol.u, problem.u_min, problem.u_max, sat_tol))
-        u = np.minimum(np.maximum(u, u_lo), u_hi)
-        cost += problem.stage_cost(x, u)
-        try:
-            x = problem.step(x, u)
-        except (OverflowError, ValueError, ZeroDivisionError) as err:  # math domain errors
-            x = np.full(n, np.nan)
-            detail = f"the model raised {type(err).__name__}: {err}"
-        if disturbance is not None:
-            x = x + disturbance[k]
-        xs.append(x)
-        us.append(u)
-        flags.append(solved)
-        k += 1
+            if not all(math.isfinite(v) for v in xl):  # a model that overflowed or hit NaN
+                status = "nonfinite"
+                detail = detail or "the simulated state is not finite"
+                break
+            if problem.in_terminal_set(x):
+                break
+            if k >= max_steps:
+                status = "max_steps"
+                break
+            if queue:
+                u = queue.pop(0)
+                solved = False
+                if warm_start and prev is not None:
+                    # Keep the warm start aligned with the open-loop plan being applied.
+                    prev = shifted_guess(problem, prev, x)
+            else:
+                if k == 0 and first is not None:
+                    sol = first
+                else:
+                    guess = shifted_guess(problem, prev, x) if (warm_start and prev) else None
+                    sol = solver.solve(x, guess)
+                secs.append(sol.seconds)
+                iters.append(sol.iterations)
+                names.append(sol.solver)
+                if not sol.success:
+                    status = "infeasible"
+                    detail = sol.status
+                    break
+                prev = sol
+                u = sol.u[0]
+                solved = True
+                if controller == "reuse" and (reuse_rule == "every" or len(secs) == 1):
+                    queue = list(reused_inputs(sol.u, problem.u_min, problem.u_max, sat_tol))
+            u = np.minimum(np.maximum(u, u_lo), u_hi)
+            cost += problem.stage_cost(x, u)
+            try:
+                x = problem.step(x, u)
+            except (OverflowError, ValueError, ZeroDivisionError) as err:  # math domain errors
+                x = np.full(n, np.nan)
+                detail = f"the model raised {type(err).__name__}: {err}"
+            if disturbance is not None:
+                x = x + disturbance[k]
+            xs.append(x)
+            us.append(u)
+            flags.append(solved)
+            k += 1
     return Trajectory(
         status=status,
         n_nlp=len(secs),

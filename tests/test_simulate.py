@@ -116,3 +116,22 @@ def test_paper_point_closed_loop(problem: Problem, ipopt: IpoptSolver) -> None:
         assert t.cost == pytest.approx(manual, rel=1e-12)
         assert problem.in_terminal_set(t.x[-1])
         assert not problem.in_terminal_set(t.x[-2])
+
+
+def test_a_model_that_goes_nonfinite_ends_the_trajectory_with_a_status(problem: Problem) -> None:
+    """NaN or a math domain error mid-run is a status for that trajectory, never a crash."""
+    from dataclasses import replace
+
+    from satmpc_bench.systems import Model
+    from satmpc_bench.systems.user import user_system
+
+    from .test_properties import Replay
+
+    s = user_system("blowup", ["x1", "x2"], ["u"], {}, ["x1 * 1e200", "sqrt(x2) - 2"], "discrete")
+    broken = replace(problem, model=Model(s, {}), x_min=np.full(2, -np.inf),
+                     x_max=np.full(2, np.inf))  # fmt: skip
+    plan = np.zeros((problem.horizon, 1))
+    t = closed_loop(broken, Replay(plan), np.array([1e150, 9.0]), "classic", max_steps=10)
+    assert t.status == "nonfinite" and t.n_steps == 1  # x1 overflowed to inf after one step
+    t = closed_loop(broken, Replay(plan), np.array([1.0, 1.0]), "classic", max_steps=10)
+    assert t.status == "nonfinite" and "ValueError" in t.detail  # sqrt(-1) at step 2

@@ -20,6 +20,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from .policies import all_saturated
+
 BOUNDS = ("lower", "upper")
 SCENARIOS = ("nominal", "disturbed")
 TABLE_KEYS = tuple(f"{b}/{s}" for s in SCENARIOS for b in BOUNDS)
@@ -326,14 +328,32 @@ def overall(
     c = np.where(ok, w["n_nlp_classic"].to_numpy(dtype=float), 0.0)
     r = np.where(ok, w["n_nlp_reuse"].to_numpy(dtype=float), 0.0)
     total_c, total_r = float(c.sum()), float(r.sum())
+    # The same over all feasible samples for seconds and cost: what a user pays and loses.
+    tc = np.where(ok, w["time_classic"].to_numpy(dtype=float), 0.0)
+    tr = np.where(ok, w["time_reuse"].to_numpy(dtype=float), 0.0)
+    jc = np.where(ok, w["cost_classic"].to_numpy(dtype=float), 0.0)
+    jr = np.where(ok, w["cost_reuse"].to_numpy(dtype=float), 0.0)
+    sat = feasible["bound"].astype(str).map(all_saturated).to_numpy(dtype=float)
     out: dict[str, Any] = {
         "nlp_saving_pct": weighted,
         "nlp_saving_total_pct": _pct(total_c - total_r, total_c),
         "nlp_saving_pct_ci": None,
         "nlp_saving_total_pct_ci": None,
+        "saturated_pct": _pct(float(sat.sum()), len(sat)),
+        "saturated_pct_ci": None,
+        "time_saving_total_pct": _pct(float(tc.sum() - tr.sum()), float(tc.sum())),
+        "time_saving_total_pct_ci": None,
+        "cost_change_total_pct": _pct(float(jr.sum() - jc.sum()), float(jc.sum())),
+        "cost_change_total_pct_ci": None,
     }
     if len(feasible) == 0:
         return out
+    boot = _resample(len(feasible), salt=3)
+    out["saturated_pct_ci"] = _interval(100.0 * sat[boot].mean(axis=1))
+    out["time_saving_total_pct_ci"] = _interval(
+        -_change(tr[boot].sum(axis=1), tc[boot].sum(axis=1))
+    )
+    out["cost_change_total_pct_ci"] = _interval(_change(jr[boot].sum(axis=1), jc[boot].sum(axis=1)))
     # Bootstrap over all feasible samples: shares and savings move together.
     idx = _resample(len(feasible), salt=2)
     cb, rb = c[idx], r[idx]
@@ -499,7 +519,7 @@ def sections(rep: dict[str, Any]) -> list[Section]:
     po = paper["overall"] if paper else {}
     out.append(
         Section(
-            "NLP saving over all feasible samples, nominal (%)",
+            "Over all feasible samples, nominal (%)",
             ("ours", "95% CI", *theirs),
             tuple(
                 (
@@ -513,6 +533,9 @@ def sections(rep: dict[str, Any]) -> list[Section]:
                 for label, f in (
                     ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
                     ("nlp_saving_total_pct (plain ratio)", "nlp_saving_total_pct"),
+                    ("saturated_pct (all inputs at a bound)", "saturated_pct"),
+                    ("time_saving_total_pct (solver time)", "time_saving_total_pct"),
+                    ("cost_change_total_pct", "cost_change_total_pct"),
                 )
             ),
         )

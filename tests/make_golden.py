@@ -28,6 +28,7 @@ def smoke_numbers(run_dir: Path) -> dict[str, object]:
         key: {f: v for f, v in t.items() if not f.startswith("time_")}
         for key, t in rep["tables"].items()
     }
+    out["overall"] = {f: v for f, v in rep["overall"].items() if not f.startswith("time_")}
     return out
 
 

@@ -136,7 +136,12 @@ class _Decrease:
         level = ca.SX.sym("alpha")
         nlp = {"x": x, "p": level, "f": -phi, "g": ca.bilin(Pd, x, x) - level}
         ipopt = {"print_level": 0, "sb": "yes", "tol": 1e-10, "max_iter": 200}
-        opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "ipopt": ipopt}
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "error_on_fail": False,
+            "show_eval_warnings": False,  # a start outside the model's domain just fails
+            "ipopt": ipopt,
+        }
         self.solver = ca.nlpsol("decrease", "ipopt", nlp, opts)
         self.L_inv_T = np.linalg.inv(np.linalg.cholesky(P)).T  # maps the unit ball onto x'Px<=1
 

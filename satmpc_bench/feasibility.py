@@ -180,20 +180,29 @@ class Phase1:
         self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
         self._u0 = np.zeros((N, m))
 
-    def violation(self, x0: FloatArray) -> float:
-        """The smallest total violation found for x0 (0 when feasible)."""
+    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> float:
         pb = self.problem
-        xs = rollout(pb, x0, self._u0)
-        xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
-        w0 = join_w(self._u0, xs)
         over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
         s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
-        res = self._solver(x0=np.r_[w0, s0], p=x0, lbx=self._lbx, ubx=self._ubx,
+        res = self._solver(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
                            lbg=self._lbg, ubg=self._ubg)  # fmt: skip
         value = float(res["f"])
-        if not np.isfinite(value):
-            return float("inf")
-        return value
+        return value if np.isfinite(value) else float("inf")
+
+    def violation(self, x0: FloatArray) -> float:
+        """The smallest total violation found for x0 (0 when feasible).
+
+        Two starts: IPOPT's own cold start for the OCP (zero inputs, every state at x0),
+        so that the local minimum found is the one IPOPT's verdict rests on; and, if
+        that one leaves a violation, the rollout of zero inputs. The smaller counts.
+        """
+        pb = self.problem
+        best = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
+        if best > self.infeasible_above:
+            xs = rollout(pb, x0, self._u0)
+            xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
+            best = min(best, self._solve(x0, xs, self._u0))
+        return best
 
 
 @dataclass(frozen=True)
@@ -225,8 +234,12 @@ class Decider:
         first: OCPSolver,
         quick: SqpFeasibility | None,
         phase1: Phase1 | None,
+        warm_first: bool = True,
     ) -> None:
         self.problem = problem
+        # Start the first NLP from the certificate (SQP), or cold as the baseline does
+        # (IPOPT: with several local optima the start decides which one is found).
+        self.warm_first = warm_first
         self.reference = reference
         self.first = first
         self.quick = quick
@@ -269,7 +282,7 @@ class Decider:
         verdict, guess, _ = self.quick.test(x0)
         if verdict == "feasible":
             spent = time.perf_counter() - t0
-            sol = self.first.solve(x0, guess)
+            sol = self.first.solve(x0, guess if self.warm_first else None)
             return Decision(sol.success, spent, sol if sol.success else None, "certificate")
         if self.grid is not None:
             if verdict == "infeasible" and trusted is None:

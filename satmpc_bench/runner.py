@@ -89,7 +89,9 @@ class Worker:
             self.first_solver = FallbackSolver(
                 sqp, self.reference, weak_bounds_of=(self.problem, exp.saturation.tol)
             )
-        self.decide = Decider(self.problem, self.reference, self.first_solver, quick, phase1)
+        self.decide = Decider(
+            self.problem, self.reference, self.first_solver, quick, phase1, s.first == "sqp"
+        )
 
     def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
         _maybe_die(index)

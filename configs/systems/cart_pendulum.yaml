@@ -27,7 +27,7 @@ saturation: {tol: 1.0e-6}
 solver:
   reference: {tol: 1.0e-10, max_iter: 200}
   feasibility: {method: sqp, max_iter: 15, tol: 1.0e-8, confirm: phase1}
-  first: sqp
+  first: ipopt             # several local optima: classify with IPOPT's (cold start)
   closed_loop: sqp
   sqp: {tol: 1.0e-10, max_iter: 50}
 parallel: {jobs: 2, chunk_size: 50}

@@ -155,7 +155,7 @@ class Phase1:
         w, p, g = nlp["x"], nlp["p"], nlp["g"]
         s = ca.SX.sym("s", n * N + 1)
         m = problem.m
-        states = ca.vertcat(*[w[k * (m + n) + m : (k + 1) * (m + n)] for k in range(N)])
+        states = ca.vertcat(*[w[int(i)] for i in problem.layout.x_index()])
         x_lo = np.tile(problem.x_min, N)
         x_hi = np.tile(problem.x_max, N)
         box = ca.vertcat(states + s[:-1], states - s[:-1])

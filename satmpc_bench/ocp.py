@@ -16,8 +16,6 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import Experiment
-from .errors import ConfigError
 from .systems import Model
 
 FloatArray = NDArray[np.float64]
@@ -44,32 +42,6 @@ class Problem:
     box_min: FloatArray  # the box initial states are drawn from (default X)
     box_max: FloatArray
 
-    @classmethod
-    def from_experiment(cls, exp: Experiment) -> Problem:
-        """The problem of an experiment whose terminal ingredients are known (P, alpha)."""
-        if exp.cost.P is None or exp.cost.alpha is None:
-            raise ValueError("terminal ingredients not resolved: call resolve_terminal first")
-        model = exp.system.model()
-        c = exp.constraints
-        box = exp.sampling.box
-        x_eq, u_eq = np.array(model.x_eq), np.array(model.u_eq)
-        shift_x = x_eq if model.shifted else 0.0
-        shift_u = u_eq if model.shifted else 0.0
-        return cls(
-            model=model,
-            x_min=np.array(c.x_min, dtype=float) - shift_x,
-            x_max=np.array(c.x_max, dtype=float) - shift_x,
-            u_min=np.array(c.u_min, dtype=float) - shift_u,
-            u_max=np.array(c.u_max, dtype=float) - shift_u,
-            Q=np.array(exp.cost.Q, dtype=float),
-            R=np.array(exp.cost.R, dtype=float),
-            P=np.array(exp.cost.P, dtype=float),
-            alpha=float(exp.cost.alpha or 0.0),
-            horizon=int(exp.horizon),
-            box_min=np.array(box.x_min if box else c.x_min, dtype=float) - shift_x,
-            box_max=np.array(box.x_max if box else c.x_max, dtype=float) - shift_x,
-        )
-
     @property
     def n(self) -> int:
         return self.model.system.n_states
@@ -77,6 +49,10 @@ class Problem:
     @property
     def m(self) -> int:
         return self.model.system.n_inputs
+
+    @property
+    def layout(self) -> Layout:
+        return Layout(self.n, self.m, self.horizon)
 
     def step(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """Nominal dynamics f(x, u) on floats."""
@@ -87,41 +63,6 @@ class Problem:
 
     def stage_cost(self, x: FloatArray, u: FloatArray) -> float:
         return float(x @ self.Q @ x + u @ self.R @ u)
-
-
-def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None]:
-    """The experiment with P and alpha filled in (computed when ``terminal: auto``).
-
-    Computed once, in the driver; workers receive the resolved experiment as plain data.
-    Returns the experiment and the record of the computation (None when given).
-    """
-    if exp.cost.terminal.method == "given":
-        return exp, None
-    from .systems.terminal import TerminalError, terminal_ingredients
-
-    model = exp.system.model()
-    c = exp.constraints
-    shift_x = np.array(model.x_eq) if model.shifted else 0.0
-    shift_u = np.array(model.u_eq) if model.shifted else 0.0
-    K = exp.cost.terminal.K
-    try:
-        t = terminal_ingredients(
-            model,
-            np.array(exp.cost.Q, dtype=float),
-            np.array(exp.cost.R, dtype=float),
-            np.array(c.x_min, dtype=float) - shift_x,
-            np.array(c.x_max, dtype=float) - shift_x,
-            np.array(c.u_min, dtype=float) - shift_u,
-            np.array(c.u_max, dtype=float) - shift_u,
-            kappa=exp.cost.terminal.kappa,
-            K=None if K is None else np.array(K, dtype=float),
-        )
-    except TerminalError as err:
-        raise ConfigError(f"cost.terminal: {err}") from None
-    data = exp.model_dump(mode="json")
-    data["cost"] = {**data["cost"], "P": t.P.tolist(), "alpha": t.alpha,
-                    "terminal": {**data["cost"]["terminal"], "method": "given"}}  # fmt: skip
-    return Experiment.model_validate(data), t.record()
 
 
 @dataclass(frozen=True)
@@ -174,16 +115,58 @@ def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]
     return nlp, {"lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg}
 
 
+@dataclass(frozen=True)
+class Layout:
+    """The decision vector w = [u(0), x(1), u(1), x(2), ..., u(N-1), x(N)], defined once.
+
+    Block k holds u(k) and x(k+1); x(0) is the NLP's parameter, not part of w. Every
+    piece of code that indexes w (the NLP, the warm start shift, the SQP multipliers,
+    the phase-1 problem) asks this class.
+    """
+
+    n: int
+    m: int
+    N: int
+
+    @property
+    def block(self) -> int:
+        return self.m + self.n
+
+    def u_index(self) -> NDArray[np.intp]:
+        """Positions of u(0..N-1) in w, input-major within a block."""
+        return np.concatenate([np.arange(self.m) + k * self.block for k in range(self.N)])
+
+    def x_index(self) -> NDArray[np.intp]:
+        """Positions of x(1..N) in w."""
+        return np.concatenate([np.arange(self.n) + k * self.block + self.m for k in range(self.N)])
+
+    def split(self, w: FloatArray, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """w -> (inputs (N, m), states (N+1, n) with x(0) = x0)."""
+        blocks = w.reshape(self.N, self.block)
+        return blocks[:, : self.m].copy(), np.concatenate((x0[None, :], blocks[:, self.m :]))
+
+    @staticmethod
+    def join(u: FloatArray, x: FloatArray) -> FloatArray:
+        """(inputs (N, m), states (N+1, n)) -> w."""
+        return np.hstack([u, x[1:]]).ravel()
+
+    def shift(self, w: FloatArray, step: Any) -> FloatArray:
+        """w one step later: drop block 0, repeat the last input, step the last state."""
+        b, n = self.block, self.n
+        out = np.empty_like(w)
+        out[:-b] = w[b:]
+        u_last, x_last = w[-b:-n], w[-n:]
+        out[-b:-n] = u_last
+        out[-n:] = step(x_last, u_last)
+        return out
+
+
 def split_w(problem: Problem, w: FloatArray, x0: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Decision vector -> (inputs (N, m), states (N+1, n))."""
-    n, m, N = problem.n, problem.m, problem.horizon
-    blocks = w.reshape(N, m + n)
-    return blocks[:, :m].copy(), np.concatenate((x0[None, :], blocks[:, m:]))
+    return problem.layout.split(w, x0)
 
 
-def join_w(u: FloatArray, x: FloatArray) -> FloatArray:
-    """(inputs (N, m), states (N+1, n)) -> decision vector."""
-    return np.hstack([u, x[1:]]).ravel()
+join_w = Layout.join
 
 
 def guess_vector(guess: Solution) -> FloatArray:
@@ -351,8 +334,7 @@ class SqpSolver:
     def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
         self.problem = problem
         self.name = "sqp"
-        m, n = problem.m, problem.n
-        self._u_idx = np.concatenate([np.arange(m) + k * (m + n) for k in range(problem.horizon)])
+        self._u_idx = problem.layout.u_index()
         self._sqp = _BufferedSqp(
             problem,
             "ocp_sqp",

@@ -29,12 +29,11 @@ from .ocp import (
     FallbackSolver,
     IpoptSolver,
     OCPSolver,
-    Problem,
     Solution,
     SqpSolver,
-    resolve_terminal,
 )
 from .policies import CONTROLLERS, all_saturated, saturation
+from .problems import problem_of, resolve_terminal
 from .results import RunWriter, new_meta
 from .sampling import (
     disturbance_sequence,
@@ -60,7 +59,7 @@ class Worker:
 
     def __init__(self, exp: Experiment) -> None:
         self.exp = exp
-        self.problem = Problem.from_experiment(exp)
+        self.problem = problem_of(exp)
         s = exp.solver
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
@@ -328,7 +327,7 @@ def _decide_grid(
     to the grid, the quick test decides there instead. Returns (values, failed rows).
     """
     points = exp.solver.feasibility.grid
-    pb = Problem.from_experiment(exp)
+    pb = problem_of(exp)
     lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
     tasks = [
         Task(n, grid_row, (exp_data, n, lattice[i : i + points]))
@@ -426,7 +425,7 @@ def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str
     States, bounds and the terminal set are in the NLP's variables: deviation variables
     about (x_eq, u_eq) when ``deviation_variables`` is true.
     """
-    pb = Problem.from_experiment(exp)
+    pb = problem_of(exp)
     return {
         **pb.model.record(),
         "x_min": pb.x_min.tolist(),

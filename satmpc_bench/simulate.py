@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from .ocp import OCPSolver, Problem, Solution, join_w, split_w
+from .ocp import OCPSolver, Problem, Solution
 from .policies import Controller, reused_inputs
 
 FloatArray = NDArray[np.float64]
@@ -45,14 +45,10 @@ def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Soluti
     Done on the decision vector [u(0), x(1), ..., u(N-1), x(N)]; x_next is the NLP's
     parameter, not part of it.
     """
-    m, n = problem.m, problem.n
-    old = sol.w if sol.w is not None else join_w(sol.u, sol.x)
-    w = np.empty_like(old)
-    w[: -(m + n)] = old[m + n :]
-    u_last, x_last = old[-(m + n) : -n], old[-n:]
-    w[-(m + n) : -n] = u_last
-    w[-n:] = problem.step(x_last, u_last)
-    u, x = split_w(problem, w, x_next)
+    layout = problem.layout
+    old = sol.w if sol.w is not None else layout.join(sol.u, sol.x)
+    w = layout.shift(old, problem.step)
+    u, x = layout.split(w, x_next)
     return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w)
 
 

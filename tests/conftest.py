@@ -8,6 +8,7 @@ import pytest
 
 from satmpc_bench.config import Experiment, load_config
 from satmpc_bench.ocp import IpoptSolver, Problem
+from satmpc_bench.problems import problem_of
 from satmpc_bench.runner import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,7 +22,7 @@ def paper_exp() -> Experiment:
 
 @pytest.fixture(scope="session")
 def problem(paper_exp: Experiment) -> Problem:
-    return Problem.from_experiment(paper_exp)
+    return problem_of(paper_exp)
 
 
 @pytest.fixture(scope="session")

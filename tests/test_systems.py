@@ -55,10 +55,10 @@ def test_unknown_system_lists_known() -> None:
 
 
 def _problem(name: str) -> Problem:
-    from satmpc_bench.ocp import resolve_terminal
+    from satmpc_bench.problems import problem_of, resolve_terminal
 
     exp, _ = resolve_terminal(load_config(CONFIGS / "smoke" / f"{name}.yaml"))
-    return Problem.from_experiment(exp)
+    return problem_of(exp)
 
 
 def test_cstr_euler_step_by_hand() -> None:

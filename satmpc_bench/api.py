@@ -133,6 +133,13 @@ def finished(run_dir: Path) -> str:
     return _render(r, "text") + _summary(r)
 
 
+def _rounded(values: Any, digits: int = 6) -> Any:
+    """Nested lists of floats to ``digits`` significant digits, for printing."""
+    if isinstance(values, list):
+        return [_rounded(v, digits) for v in values]
+    return float(f"{values:.{digits}g}")
+
+
 def _summary(r: Run) -> str:
     run_dir = r.path
     s, t = r.samples, r.trajectories
@@ -141,14 +148,25 @@ def _summary(r: Run) -> str:
     wall = r.manifest.get("wall_seconds")
     wall_s = f"{wall:.1f} s" if isinstance(wall, int | float) else "?"
     failed = int((s["status"] == "worker_failed").sum())
-    retry = (
-        f"\n{failed} samples lost with their workers; retry them with: {resume_command(run_dir)}"
-        if failed
-        else ""
-    )
+    more = ""
+    if failed:
+        more += f"\n{failed} samples lost with their workers; retry them with: "
+        more += resume_command(run_dir)
+    prob = r.manifest.get("problem") or {}
+    term = prob.get("terminal") or {}
+    if term.get("method") == "auto":
+        more += (
+            f"\nterminal set computed (kappa {term['kappa']:g}): alpha = {term['alpha']:.6g}, "
+            f"bound by the {term['bound_by']}; K = {_rounded(term['K'])}; P = {_rounded(term['P'])}"
+        )
+    if prob.get("deviation_variables"):
+        more += (
+            f"\ndeviation variables about x_eq = {_rounded(prob['x_eq'])}, "
+            f"u_eq = {_rounded(prob['u_eq'])}"
+        )
     return (
         f"{len(s)} samples ({sample_st}) from {int(s['n_draws'].sum())} draws; "
         f"{len(t)} trajectories ({traj_st}); wall {wall_s}\n"
         f"results: {run_dir} (report: satmpc-bench report {run_dir}; "
-        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures){retry}"
+        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures){more}"
     )

@@ -174,6 +174,7 @@ class Phase1:
         prob = {"x": ca.vertcat(w, s), "p": p, "f": ca.sum1(s), "g": ca.vertcat(dyn, box, terminal)}
         opts: dict[str, Any] = {
             "print_time": False,
+            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
             "error_on_fail": False,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200},
         }

@@ -194,6 +194,7 @@ class IpoptSolver:
         nlp, self._bounds = build_nlp(problem)
         opts: dict[str, Any] = {
             "print_time": False,
+            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
             "error_on_fail": False,
             "ipopt": {
                 "tol": tol,
@@ -257,6 +258,7 @@ class _BufferedSqp:
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
             "print_time": False,
+            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
             "print_header": False,
             "print_iteration": False,
             "print_status": False,

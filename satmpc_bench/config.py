@@ -239,6 +239,9 @@ class ClosedLoopConfig(_Model):
     max_steps: PosInt = 200
     state_tol: Annotated[float, Field(ge=0.0)] = 1e-6
     reuse_rule: Literal["first", "every"] = "first"
+    # Variants beyond the paper; the defaults are its Algorithm 1.
+    min_run: Annotated[int, Field(ge=2)] = 2  # reuse only when >= min_run inputs are saturated
+    max_reuse: Annotated[int, Field(ge=0)] | None = None  # at most this many inputs open loop
 
 
 class SaturationConfig(_Model):

@@ -70,10 +70,23 @@ def all_saturated(label: BoundLabel) -> bool:
     return "none" not in label.split(",")
 
 
-def reused_inputs(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) -> FloatArray:
+def reused_inputs(
+    u: FloatArray,
+    u_min: FloatArray,
+    u_max: FloatArray,
+    tol: float,
+    min_run: int = 2,
+    max_reuse: int | None = None,
+) -> FloatArray:
     """The inputs u(1..k) Algorithm 1 applies without solving after an NLP gave ``u``.
 
     Empty (shape (0, m)) when u(0) is not saturated or u(1) already left the bound.
+    Variants beyond the paper (its Algorithm 1 is the default): reuse only when the
+    saturated run u(0..r-1) has r >= ``min_run``, and apply at most ``max_reuse``
+    inputs open loop before solving again.
     """
     sat = saturation(u, u_min, u_max, tol)
-    return u[1 : max(sat.run, 1)]
+    if sat.run < max(min_run, 2):
+        return u[1:1]
+    stop = sat.run if max_reuse is None else min(sat.run, 1 + max_reuse)
+    return u[1:stop]

@@ -117,7 +117,9 @@ class Worker:
             classic = self._loop(draw.x0, "classic", dist, first)
             # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
             # bound; otherwise the reuse trajectory is the classic one, row for row.
-            reuse = self._loop(draw.x0, "reuse", dist, first) if sat.run >= 2 else classic
+            reuse = (
+                self._loop(draw.x0, "reuse", dist, first) if self._may_reuse(sat.run) else classic
+            )
             for ctrl, traj in zip(CONTROLLERS, (classic, reuse), strict=True):
                 _append(
                     trows,
@@ -128,6 +130,16 @@ class Worker:
                 _extend(steps, _step_rows(index, ctrl, scenario, traj))
         return srow, trows, steps
 
+    def _may_reuse(self, run: int) -> bool:
+        """Can the reuse loop differ from the classic one? (Else it is copied, row for row.)
+
+        With ``reuse_rule: every`` a later NLP may saturate even when the first did not.
+        """
+        cl = self.exp.closed_loop
+        if cl.max_reuse == 0:
+            return False
+        return cl.reuse_rule == "every" or run >= cl.min_run
+
     def _loop(self, x0: np.ndarray, ctrl: str, w: np.ndarray | None, first: Solution) -> Trajectory:
         cl = self.exp.closed_loop
         return closed_loop(
@@ -136,6 +148,8 @@ class Worker:
             x0,
             "reuse" if ctrl == "reuse" else "classic",
             reuse_rule=cl.reuse_rule,
+            min_run=cl.min_run,
+            max_reuse=cl.max_reuse,
             sat_tol=self.exp.saturation.tol,
             max_steps=cl.max_steps,
             state_tol=cl.state_tol,

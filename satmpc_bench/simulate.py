@@ -59,6 +59,8 @@ def closed_loop(
     controller: Controller,
     *,
     reuse_rule: Literal["first", "every"] = "first",
+    min_run: int = 2,
+    max_reuse: int | None = None,
     sat_tol: float = 1e-6,
     max_steps: int = 200,
     state_tol: float = 1e-6,
@@ -130,7 +132,11 @@ def closed_loop(
                 u = sol.u[0]
                 solved = True
                 if controller == "reuse" and (reuse_rule == "every" or len(secs) == 1):
-                    queue = list(reused_inputs(sol.u, problem.u_min, problem.u_max, sat_tol))
+                    queue = list(
+                        reused_inputs(
+                            sol.u, problem.u_min, problem.u_max, sat_tol, min_run, max_reuse
+                        )
+                    )
             u = np.minimum(np.maximum(u, u_lo), u_hi)
             cost += problem.stage_cost(x, u)
             try:

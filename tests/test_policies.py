@@ -55,3 +55,14 @@ def test_several_inputs_need_all_saturated_and_take_the_shortest_run() -> None:
     assert saturation(both_low, lo, hi, 1e-9).run == 2
     one_free = np.array([[-1.0, 0.0], [-1.0, -2.0]])
     assert saturation(one_free, lo, hi, 1e-9) == Saturation("lower,none", 0)
+
+
+def test_min_run_and_max_reuse_variants() -> None:
+    u = seq(-0.5, -0.5, -0.5, -0.5, 0.2)  # a saturated run of 4
+    np.testing.assert_array_equal(reused_inputs(u, LO, HI, 1e-6), seq(-0.5, -0.5, -0.5))
+    # The defaults are the paper's Algorithm 1; min_run raises the bar, max_reuse caps.
+    assert reused_inputs(u, LO, HI, 1e-6, min_run=4).shape == (3, 1)
+    assert reused_inputs(u, LO, HI, 1e-6, min_run=5).shape == (0, 1)
+    np.testing.assert_array_equal(reused_inputs(u, LO, HI, 1e-6, max_reuse=1), seq(-0.5))
+    assert reused_inputs(u, LO, HI, 1e-6, max_reuse=0).shape == (0, 1)
+    assert reused_inputs(u, LO, HI, 1e-6, max_reuse=10).shape == (3, 1)

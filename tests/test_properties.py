@@ -78,3 +78,21 @@ def test_algorithm1_properties(problem: Problem, u: np.ndarray, x0: np.ndarray, 
         # The reuse trajectory applies the first NLP's saturated inputs, without solving.
         np.testing.assert_array_equal(r.u[:k], np.clip(u[:k], LO, HI))
         assert r.nlp[:k].tolist() == [True] + [False] * (k - 1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(plan, states, st.integers(0, 14), st.integers(2, 14))
+def test_max_reuse_and_min_run_bound_the_open_loop_runs(
+    problem: Problem, u: np.ndarray, x0: np.ndarray, cap: int, min_run: int
+) -> None:
+    solver = Replay(u)
+    c = closed_loop(problem, solver, x0, "classic", max_steps=15)
+    zero = closed_loop(problem, solver, x0, "reuse", max_steps=15, max_reuse=0)
+    np.testing.assert_array_equal(zero.x, c.x)  # nothing reused: classic NMPC
+    assert (zero.n_nlp, zero.cost) == (c.n_nlp, c.cost)
+    r = closed_loop(problem, solver, x0, "reuse", max_steps=15, max_reuse=cap, min_run=min_run)
+    # No open-loop stretch longer than the cap (an NLP at least every cap + 1 steps).
+    gaps = np.diff(np.flatnonzero(np.r_[r.nlp, True]))
+    assert (gaps <= cap + 1).all()
+    if saturation(u, LO, HI, TOL).run < min_run:
+        np.testing.assert_array_equal(r.x, c.x)

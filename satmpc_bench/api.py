@@ -9,18 +9,23 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .config import Experiment, apply_overrides, load_config, parse_config
+from .config import apply_overrides, load_config, parse_config, read_yaml
 from .errors import ConfigError, UserError
-from .report import build_report, render
+from .report import build_report, render, render_sweep, sweep_rows
 from .results import Run, newest_run, read_run, recorded_config
 from .runner import run_experiment
+from .sweeps import expand, is_sweep, read_sweep, run_sweep
 
 DEFAULT_RESULTS = Path("results")
 
 
-def validate(config: Path) -> Experiment:
-    """Load and validate a config without running anything."""
-    return load_config(config)
+def validate(config: Path) -> str:
+    """Load and validate a config (every point of a sweep) without running anything."""
+    if _is_sweep_config(config):
+        sweep, points = expand(read_yaml(config), config)
+        return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
+    exp = load_config(config)
+    return f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
 
 
 def run(
@@ -35,8 +40,11 @@ def run(
     progress: bool = True,
     backend: str | None = None,
     scheduler: str | None = None,
+    yes: bool = False,
 ) -> Path:
     """Run an experiment into a new run directory (or finish one) and return its path.
+
+    A config with a ``sweep:`` block runs every point (see :mod:`satmpc_bench.sweeps`).
 
     With ``resume`` the config is optional: the run directory recorded its resolved
     config (CLI overrides included), and that is what is finished. A config given anyway
@@ -51,6 +59,10 @@ def run(
     if resume and out is None:
         raise UserError("--resume needs --out DIR (the interrupted run)")
     source: Path
+    if config is not None and _is_sweep_config(config):
+        return _run_sweep(config, out, samples=samples, seed=seed, jobs=jobs, force=force,
+                          resume=resume, progress=progress, backend=backend,
+                          scheduler=scheduler, yes=yes)  # fmt: skip
     if config is not None:
         base, source = load_config(config), config
     elif resume and out is not None:
@@ -76,6 +88,35 @@ def run(
     return out
 
 
+def _is_sweep_config(config: Path) -> bool:
+    data = read_yaml(config)
+    return isinstance(data, dict) and "sweep" in data
+
+
+def _run_sweep(config: Path, out: Path | None, *, force: bool, resume: bool, progress: bool,
+               yes: bool, **overrides: Any) -> Path:  # fmt: skip
+    if overrides.get("scheduler") is not None and overrides.get("backend") is None:
+        overrides["backend"] = "dask"
+    if force and resume:
+        raise UserError("--force and --resume exclude each other")
+    sweep, points = expand(read_yaml(config), config, **overrides)
+    if out is None:
+        if resume:
+            raise UserError("--resume needs --out DIR (the interrupted sweep)")
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        out = DEFAULT_RESULTS / f"{config.stem}-sweep-{stamp}"
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        run_sweep(sweep, points, out, source=config, force=force, resume=resume, yes=yes,
+                  progress=progress, command=sys.argv)  # fmt: skip
+    except KeyboardInterrupt:
+        raise InterruptedRunError(out, f"satmpc-bench run {shlex.quote(str(config))} "
+                                  f"--out {shlex.quote(str(out))} --resume") from None  # fmt: skip
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return out
+
+
 def resume_command(out: Path) -> str:
     """The shell command that finishes (or retries the failed chunks of) the run in ``out``."""
     return f"satmpc-bench run --out {shlex.quote(str(out))} --resume"
@@ -84,10 +125,10 @@ def resume_command(out: Path) -> str:
 class InterruptedRunError(Exception):
     """A run stopped by SIGINT or SIGTERM; its finished chunks are on disk."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, command: str | None = None) -> None:
         super().__init__(
             f"interrupted: the finished chunks are saved in {out}; "
-            f"finish with: {resume_command(out)}"
+            f"finish with: {command or resume_command(out)}"
         )
 
 
@@ -96,9 +137,23 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 
 def report(run_dir: Path | None = None, fmt: str = "text") -> str:
-    """Render the report of a run directory (default: the newest under results/)."""
+    """Render the report of a run or sweep directory (default: the newest run)."""
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    if is_sweep(path):
+        return sweep_report(path, fmt)
     return _render(read_run(path), fmt)
+
+
+def sweep_report(path: Path, fmt: str = "text") -> str:
+    """One tidy table: swept values x key numbers with 95 % intervals, point by point."""
+    manifest = read_sweep(path)
+    points = []
+    for p in manifest["points"]:
+        r = read_run(path / "points" / p["slug"])
+        points.append(
+            (p["values"], build_report(r.samples, r.trajectories, {"config": r.manifest["config"]}))
+        )
+    return render_sweep(sweep_rows(points), list(manifest["axes"]), fmt)
 
 
 def _render(r: Run, fmt: str) -> str:
@@ -129,6 +184,11 @@ def plot(
 
 def finished(run_dir: Path) -> str:
     """What ``run`` prints at the end: the report, then what was done and where it is."""
+    if is_sweep(run_dir):
+        return sweep_report(run_dir) + (
+            f"sweep: {run_dir} (each point is a run under {run_dir}/points; "
+            f"report: satmpc-bench report {run_dir})"
+        )
     r = read_run(run_dir)
     return _render(r, "text") + _summary(r)
 

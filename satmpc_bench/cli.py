@@ -67,8 +67,13 @@ def run(
         typer.Option(help="Finish an interrupted run in --out, or retry its failed chunks."),
     ] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    yes: Annotated[
+        bool, typer.Option(help="Run a sweep with more points than its sweep.max_points.")
+    ] = False,
 ) -> None:
     """Run an experiment: sample feasible states, simulate classic and reuse NMPC.
+
+    A config with a sweep: block runs every point into DIR/points/<slug>/.
 
     Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
 
@@ -89,6 +94,7 @@ def run(
             progress=not quiet,
             backend=backend,
             scheduler=scheduler,
+            yes=yes,
         )
         typer.echo(api.finished(path))
     except UserError as err:
@@ -155,10 +161,9 @@ def validate(
     Example: satmpc-bench validate configs/paper.yaml
     """
     try:
-        exp = api.validate(config)
+        typer.echo(api.validate(config))
     except UserError as err:
         raise _fail(err) from None
-    typer.echo(f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})")
 
 
 def main() -> None:

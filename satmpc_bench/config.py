@@ -423,6 +423,14 @@ def parse_config(data: Any, source: Path) -> Experiment:
 
 def load_config(path: Path) -> Experiment:
     """Read and validate a YAML experiment (``yaml.safe_load`` only: nothing is executed)."""
+    data = read_yaml(path)
+    if isinstance(data, dict) and "sweep" in data:
+        raise ConfigError(f"{path}: sweep: a sweep config runs with satmpc-bench run, not here")
+    return parse_config(data, path)
+
+
+def read_yaml(path: Path) -> Any:
+    """The parsed YAML of a config file, or a ConfigError naming the file and the place."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -436,7 +444,7 @@ def load_config(path: Path) -> Experiment:
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         raise ConfigError(f"{path}: malformed YAML: {where}{problem}") from None
-    return parse_config(data, path)
+    return data
 
 
 def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:

@@ -722,3 +722,79 @@ RENDERERS = {
 def render(rep: dict[str, Any], fmt: str) -> str:
     """Render the report in one of FORMATS."""
     return RENDERERS[fmt](rep)
+
+
+# ---------------------------------------------------------------- sweeps
+
+SWEEP_NUMBERS = (
+    ("saturated %", "saturated_pct"),
+    ("NLP saving %", "nlp_saving_total_pct"),
+    ("solver-time saving %", "time_saving_total_pct"),
+    ("cost change %", "cost_change_total_pct"),
+)
+
+
+def sweep_rows(points: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One tidy row per sweep point: the swept values, then the key numbers and intervals.
+
+    ``points`` pairs each point's axis values with its report (:func:`build_report`).
+    """
+    rows = []
+    for values, rep in points:
+        o = rep["overall"]
+        disturbed = [t for k, t in rep["tables"].items() if k.endswith("disturbed")]
+        removed = sum(t["n_removed"] for t in disturbed)
+        row: dict[str, Any] = dict(values)
+        row["n_feasible"] = rep["distribution"]["n_feasible"]
+        for _, f in SWEEP_NUMBERS:
+            row[f] = o.get(f)
+            row[f"{f}_ci"] = o.get(f"{f}_ci")
+        row["disturbed_removed"] = removed
+        row["disturbed_pairs"] = removed + sum(t["n"] for t in disturbed)
+        rows.append(row)
+    return rows
+
+
+def render_sweep(rows: list[dict[str, Any]], axes: list[str], fmt: str) -> str:
+    """The sweep table in one of FORMATS (json: the rows as they are)."""
+    if fmt == "json":
+        return json.dumps({"points": rows}, indent=2) + "\n"
+    header = [*(a.split(".")[-1] for a in axes), "n"]
+    header += [label for label, _ in SWEEP_NUMBERS] + ["removed (disturbed)"]
+
+    def cells(row: dict[str, Any]) -> list[str]:
+        out = [str(row[a]) for a in axes] + [str(row["n_feasible"])]
+        for _, f in SWEEP_NUMBERS:
+            v, ci = row[f], row[f"{f}_ci"]
+            out.append("-" if v is None else f"{v:.2f} {_ci(ci, 2)}")
+        out.append(f"{row['disturbed_removed']} of {row['disturbed_pairs']}")
+        return out
+
+    body = [cells(r) for r in rows]
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        flat = [*axes, "n_feasible"]
+        for _, f in SWEEP_NUMBERS:
+            flat += [f, f"{f}_lo", f"{f}_hi"]
+        w.writerow([*flat, "disturbed_removed", "disturbed_pairs"])
+        for r in rows:
+            line = [r[a] for a in axes] + [r["n_feasible"]]
+            for _, f in SWEEP_NUMBERS:
+                ci = r[f"{f}_ci"] or [None, None]
+                line += [r[f], ci[0], ci[1]]
+            w.writerow([*line, r["disturbed_removed"], r["disturbed_pairs"]])
+        return buf.getvalue()
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(c) + " |" for c in body]
+        return "\n".join(lines) + "\n"
+    if fmt == "latex":
+        cols = "l" * len(axes) + "r" * (len(header) - len(axes))
+        lines = [f"\\begin{{tabular}}{{{cols}}}", " & ".join(header) + r" \\ \hline"]
+        lines += [" & ".join(c).replace("%", r"\%") + r" \\" for c in body]
+        return "\n".join([*lines, r"\end{tabular}"]) + "\n"
+    widths = [max(len(h), *(len(c[i]) for c in body)) for i, h in enumerate(header)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(cs, widths, strict=True)) for cs in body]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,97 @@
+"""Sweeps: expansion and validation, runs into point directories, the tidy report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from satmpc_bench import api
+from satmpc_bench.cli import app
+from satmpc_bench.results import read_run
+
+from .conftest import CONFIGS
+
+runner = CliRunner()
+
+
+def _sweep(tmp_path: Path, sweep: dict[str, Any], **changes: Any) -> Path:
+    data: dict[str, Any] = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data["sweep"] = sweep
+    data["parallel"] = {"jobs": 1, "chunk_size": 5}
+    data["solver"]["feasibility"]["grid"] = 0
+    data.update(changes)
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))  # axes keep their order
+    return path
+
+
+def test_sweep_runs_every_point_and_reports_them(tmp_path: Path) -> None:
+    path = _sweep(tmp_path, {"axes": {"closed_loop.max_reuse": [0, 12], "horizon": [12]}})
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "10", "--quiet"])
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((out / "sweep.json").read_text())
+    assert manifest["complete"] and [p["values"] for p in manifest["points"]] == [
+        {"closed_loop.max_reuse": 0, "horizon": 12},
+        {"closed_loop.max_reuse": 12, "horizon": 12},
+    ]
+    runs = [read_run(out / "points" / p["slug"]) for p in manifest["points"]]
+    # Common random numbers: both points drew the same samples.
+    assert [list(x) for x in runs[0].samples["x0"]] == [list(x) for x in runs[1].samples["x0"]]
+    rows = json.loads(api.report(out, "json"))["points"]
+    assert rows[0]["nlp_saving_total_pct"] == 0.0  # nothing reused: exactly classic NMPC
+    assert rows[1]["nlp_saving_total_pct"] > 0.0
+    # Each point is an ordinary run directory, and the sweep renders in every format.
+    assert "Table 2" in api.report(out / "points" / manifest["points"][1]["slug"])
+    for fmt in ("text", "markdown", "csv", "latex"):
+        assert "max_reuse" in api.report(out, fmt)
+    # Resume at point level: a complete sweep resumes to the same place.
+    r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "10", "--resume",
+                            "--quiet"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+
+
+@pytest.mark.parametrize(
+    ("sweep", "message"),
+    [
+        ({"axes": {"closed_loop.nope": [1]}}, r"sweep\.axes: axis 'closed_loop\.nope': no such"),
+        ({"axes": {"horizon": ["twelve"]}}, r"sweep point horizon = 'twelve': horizon: Input"),
+        ({"axes": {"horizon": []}}, r"sweep\.axes\.horizon: the axis has no values"),
+        (
+            {"combine": "zip", "axes": {"horizon": [4, 6], "closed_loop.max_reuse": [1]}},
+            r"zip axes differ in length \(horizon 2, closed_loop\.max_reuse 1\)",
+        ),
+        ({"axes": {}}, r"sweep\.axes: give at least one axis"),
+        ({"axes": {"horizon": [4, 6, 8]}, "max_points": 2}, r"sweep has 3 points, more than"),
+        ({"axes": {"horizon": [4]}, "bogus": 1}, r"sweep\.bogus: Extra inputs"),
+    ],
+)
+def test_bad_sweeps_are_one_line_exit_2(
+    tmp_path: Path, sweep: dict[str, Any], message: str
+) -> None:
+    import re
+
+    path = _sweep(tmp_path, sweep)
+    r = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "out"), "--quiet"])
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert "\n" not in line and line.startswith(f"error: {path}: "), line
+    assert re.search(message, line), line
+    assert not (tmp_path / "out" / "points").exists()
+
+
+def test_report_of_a_partial_sweep_names_the_point(tmp_path: Path) -> None:
+    path = _sweep(tmp_path, {"axes": {"horizon": [10, 12]}})
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "4", "--quiet"])
+    assert r.exit_code == 0, r.output
+    import shutil
+
+    shutil.rmtree(out / "points" / "horizon=10")
+    r = runner.invoke(app, ["report", str(out)])
+    assert r.exit_code == 2 and "point horizon=10 is missing" in r.output

@@ -168,6 +168,27 @@ def _render(r: Run, fmt: str) -> str:
     return render(build_report(r.samples, r.trajectories, meta), fmt)
 
 
+def compare(run_a: Path, run_b: Path, fmt: str = "text") -> str:
+    """Run B minus run A for every compared number, paired when they share samples."""
+    from .report import compare as compare_frames
+    from .report import per_sample, render_compare
+
+    runs = []
+    for path in (run_a, run_b):
+        if is_sweep(path):
+            raise UserError(f"{path}: a sweep directory: compare two of its points/<slug> runs")
+        runs.append(read_run(path))
+    systems = [(r.manifest.get("config") or {}).get("system", {}).get("name") for r in runs]
+    if systems[0] != systems[1]:
+        raise UserError(
+            f"compare: {run_a} is system {systems[0]!r}, {run_b} is {systems[1]!r}: "
+            "numbers of different systems are not comparable"
+        )
+    frames = [per_sample(r.samples, r.trajectories) for r in runs]
+    result = compare_frames(frames[0], frames[1])
+    return render_compare(result, (str(run_a), str(run_b)), fmt)
+
+
 def plot(
     run_dir: Path | None, out: Path, sample: int | None = None, states: str | None = None
 ) -> list[Path]:

@@ -153,6 +153,28 @@ def plot(
 
 
 @app.command()
+def compare(
+    run_a: Annotated[Path, typer.Argument(help="Run directory A.")],
+    run_b: Annotated[Path, typer.Argument(help="Run directory B.")],
+    format: Annotated[
+        str, typer.Option("--format", "-f", help="One of text, markdown, csv, json.")
+    ] = "text",
+) -> None:
+    """Difference of every key number between two runs (B - A), with intervals and a verdict.
+
+    Paired (bootstrap over the common samples) when the runs share samples, as two
+    points of a sweep do. Example: satmpc-bench compare results/a results/b
+    """
+    if format not in ("text", "markdown", "csv", "json"):
+        typer.echo(f"error: --format: {format!r} is not one of text, markdown, csv, json", err=True)
+        raise typer.Exit(code=2)
+    try:
+        typer.echo(api.compare(run_a, run_b, format), nl=False)
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
 def validate(
     config: Annotated[Path, typer.Argument(help="Experiment YAML to check.")],
 ) -> None:

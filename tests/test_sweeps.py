@@ -50,6 +50,25 @@ def test_sweep_runs_every_point_and_reports_them(tmp_path: Path) -> None:
     assert "Table 2" in api.report(out / "points" / manifest["points"][1]["slug"])
     for fmt in ("text", "markdown", "csv", "latex"):
         assert "max_reuse" in api.report(out, fmt)
+    # compare: two points share their samples, so the comparison is paired.
+    a, b = (out / "points" / p["slug"] for p in manifest["points"])
+    cmp = json.loads(api.compare(a, b, "json"))
+    assert cmp["paired"] and cmp["n_common"] == 10
+    saving = next(r for r in cmp["numbers"] if r["number"] == "nlp_saving_total_pct")
+    assert saving["a"] == 0.0 and saving["difference"] == pytest.approx(
+        rows[1]["nlp_saving_total_pct"]
+    )
+    lo, hi = saving["difference_ci"]
+    assert lo <= saving["difference"] <= hi and hi > 0  # reuse can only save NLPs here
+    assert saving["verdict"] == ("differs" if lo > 0 else "does not differ")
+    same = next(r for r in cmp["numbers"] if r["number"] == "saturated_pct")
+    assert same["difference"] == 0.0 and same["verdict"] == "does not differ"
+    text = runner.invoke(app, ["compare", str(a), str(b)])
+    assert text.exit_code == 0 and "paired over 10 common samples" in " ".join(text.output.split())
+    other = runner.invoke(
+        app, ["compare", str(a), str(CONFIGS.parent / "results" / "systems" / "cstr")]
+    )
+    assert other.exit_code == 2 and "not comparable" in other.output
     # Resume at point level: a complete sweep resumes to the same place.
     r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "10", "--resume",
                             "--quiet"])  # fmt: skip

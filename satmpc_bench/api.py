@@ -144,16 +144,20 @@ def report(run_dir: Path | None = None, fmt: str = "text") -> str:
     return _render(read_run(path), fmt)
 
 
-def sweep_report(path: Path, fmt: str = "text") -> str:
-    """One tidy table: swept values x key numbers with 95 % intervals, point by point."""
+def _sweep_rows(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     manifest = read_sweep(path)
     points = []
     for p in manifest["points"]:
         r = read_run(path / "points" / p["slug"])
-        points.append(
-            (p["values"], build_report(r.samples, r.trajectories, {"config": r.manifest["config"]}))
-        )
-    return render_sweep(sweep_rows(points), list(manifest["axes"]), fmt)
+        meta = {"config": r.manifest["config"]}
+        points.append((p["values"], build_report(r.samples, r.trajectories, meta)))
+    return manifest, sweep_rows(points)
+
+
+def sweep_report(path: Path, fmt: str = "text") -> str:
+    """One tidy table: swept values x key numbers with 95 % intervals, point by point."""
+    manifest, rows = _sweep_rows(path)
+    return render_sweep(rows, list(manifest["axes"]), fmt)
 
 
 def _render(r: Run, fmt: str) -> str:
@@ -199,6 +203,11 @@ def plot(
     from .plots import plot_run  # matplotlib only when figures are asked for
 
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    if is_sweep(path):
+        from .plots import plot_sweep
+
+        manifest, rows = _sweep_rows(path)
+        return plot_sweep(rows, list(manifest["axes"]), out)
     pair = None if states is None else [s.strip() for s in states.split(",")]
     return plot_run(path, out, sample, pair)
 

@@ -271,3 +271,61 @@ def plot_run(
             written.append(path)
         plt.close(fig)
     return written
+
+
+def sweep_figure(rows: list[dict[str, Any]], axes: list[str]) -> Figure:
+    """Saving and cost change against the first swept parameter, 95 % bands.
+
+    One line per combination of the other axes; a non-numeric axis is drawn on evenly
+    spaced positions with its values as tick labels.
+    """
+    first, others = axes[0], axes[1:]
+    xs_all = [r[first] for r in rows]
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in xs_all)
+    labels = list(dict.fromkeys(map(str, xs_all)))
+    fig, (top, bottom) = plt.subplots(
+        2, 1, figsize=(COLUMN[0] * 1.3, 4.6), sharex=True, layout="constrained"
+    )
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        key = ", ".join(f"{a.split('.')[-1]}={r[a]}" for a in others)
+        groups.setdefault(key, []).append(r)
+    for key, members in groups.items():
+        x = np.array([m[first] if numeric else labels.index(str(m[first])) for m in members],
+                     dtype=float)  # fmt: skip
+        order = np.argsort(x)
+        for ax, field, name in (
+            (top, "nlp_saving_total_pct", "NLP saving"),
+            (top, "time_saving_total_pct", "solver-time saving"),
+            (bottom, "cost_change_total_pct", "cost change"),
+        ):
+            y = np.array([np.nan if m[field] is None else m[field] for m in members])[order]
+            ci = [m[f"{field}_ci"] or [np.nan, np.nan] for m in members]
+            lo = np.array([c[0] for c in ci])[order]
+            hi = np.array([c[1] for c in ci])[order]
+            label = f"{name} ({key})" if key else name
+            style = "--" if field.startswith("time") else "-"
+            (line,) = ax.plot(x[order], y, style, marker=".", label=label)
+            ax.fill_between(x[order], lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+    top.set_ylabel("saving %")
+    bottom.set_ylabel("cost change %")
+    bottom.set_xlabel(first)
+    if not numeric:
+        bottom.set_xticks(range(len(labels)), labels)
+    top.legend(fontsize=6)
+    bottom.legend(fontsize=6)
+    top.set_title("Sweep: over all feasible samples, nominal (95 % bands)", fontsize=9)
+    return fig
+
+
+def plot_sweep(rows: list[dict[str, Any]], axes: list[str], out: Path) -> list[Path]:
+    """Write the sweep figure as PNG and PDF into ``out``."""
+    fig = sweep_figure(rows, axes)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for ext in ("png", "pdf"):
+        path = out / f"sweep.{ext}"
+        fig.savefig(path, dpi=200)
+        written.append(path)
+    plt.close(fig)
+    return written

@@ -69,6 +69,9 @@ def test_sweep_runs_every_point_and_reports_them(tmp_path: Path) -> None:
         app, ["compare", str(a), str(CONFIGS.parent / "results" / "systems" / "cstr")]
     )
     assert other.exit_code == 2 and "not comparable" in other.output
+    files = api.plot(out, tmp_path / "figs")
+    assert [f.name for f in files] == ["sweep.png", "sweep.pdf"]
+    assert all(f.stat().st_size > 5000 for f in files)
     # Resume at point level: a complete sweep resumes to the same place.
     r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "10", "--resume",
                             "--quiet"])  # fmt: skip

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import shlex
 import signal
 import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+import pandas as pd
 
 from .config import apply_overrides, load_config, parse_config, read_yaml
 from .errors import ConfigError, UserError
@@ -260,3 +265,126 @@ def _summary(r: Run) -> str:
         f"results: {run_dir} (report: satmpc-bench report {run_dir}; "
         f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures){more}"
     )
+
+
+# ---------------------------------------------------------------- for notebooks
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run directory, opened: its tables as DataFrames, its report, figures."""
+
+    path: Path
+    manifest: dict[str, Any]
+    samples: pd.DataFrame
+    trajectories: pd.DataFrame
+
+    def steps(self) -> pd.DataFrame:
+        """Every simulated step (the largest table, read on demand)."""
+        return read_run(self.path).steps()
+
+    def report(self) -> dict[str, Any]:
+        """The report as a dict: the JSON format (a contract), numbers and intervals."""
+        data: dict[str, Any] = json.loads(report(self.path, "json"))
+        return data
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        """Each report table as a DataFrame: rows are its numbers, ``*_ci`` as two columns."""
+        rep = self.report()
+        parts = {"distribution": rep["distribution"], "overall": rep["overall"], **rep["tables"]}
+        return {name: _frame(values) for name, values in parts.items()}
+
+    def figures(
+        self, out: Path | str, states: str | None = None, sample: int | None = None
+    ) -> list[Path]:
+        """Write Fig. 1-3 (PNG and PDF) into ``out``; ``states`` e.g. "x1,x3"."""
+        return plot(self.path, Path(out), sample, states)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A finished sweep directory, opened: its points as runs, its tidy table, its figure."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    def points(self) -> dict[str, RunResult]:
+        """Every point by its slug, as an opened run."""
+        return {
+            p["slug"]: _open_run(self.path / "points" / p["slug"]) for p in self.manifest["points"]
+        }
+
+    def table(self) -> pd.DataFrame:
+        """One row per point: swept values, key numbers, their intervals (lo/hi columns)."""
+        _, rows = _sweep_rows(self.path)
+        return pd.DataFrame([_flat(r) for r in rows])
+
+    def figures(self, out: Path | str) -> list[Path]:
+        """Saving and cost change against the swept parameter (PNG and PDF)."""
+        return plot(self.path, Path(out))
+
+
+def _flat(values: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        if k.endswith("_ci"):
+            lo, hi = v if v is not None else (None, None)
+            out[f"{k[:-3]}_lo"], out[f"{k[:-3]}_hi"] = lo, hi
+        elif not isinstance(v, dict):
+            out[k] = v
+    return out
+
+
+def _frame(values: dict[str, Any]) -> pd.DataFrame:
+    flat = _flat(values)
+    return pd.DataFrame({"value": pd.Series(flat, dtype=object)})
+
+
+def _open_run(path: Path) -> RunResult:
+    r = read_run(path)
+    return RunResult(r.path, r.manifest, r.samples, r.trajectories)
+
+
+def open_results(path: Path | str) -> RunResult | SweepResult:
+    """Open a run or sweep directory (same errors as ``satmpc-bench report``)."""
+    p = Path(path)
+    if is_sweep(p):
+        return SweepResult(p, read_sweep(p))
+    return _open_run(p)
+
+
+def run_study(
+    config: Path | str | Mapping[str, Any],
+    out: Path | str | None = None,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    jobs: int | None = None,
+    force: bool = False,
+    progress: bool = False,
+) -> RunResult | SweepResult:
+    """Run a config (a YAML path, or the same data as a dict) or a sweep, and open it.
+
+    The same validation and errors as the CLI (:class:`~satmpc_bench.errors.UserError`
+    with a one-line message); a dict is reported as ``<dict>`` in errors.
+    """
+    if not isinstance(config, Mapping):
+        path = run(Path(config), out=None if out is None else Path(out), samples=samples,
+                   seed=seed, jobs=jobs, force=force, progress=progress)  # fmt: skip
+        return open_results(path)
+    source = Path("<dict>")
+    data = dict(config)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    target = (
+        Path(out) if out is not None else DEFAULT_RESULTS / f"{data.get('name', 'run')}-{stamp}"
+    )
+    if "sweep" in data:
+        sweep, points = expand(data, source, samples=samples, seed=seed, jobs=jobs)
+        run_sweep(sweep, points, target, source=source, force=force, progress=progress)
+    else:
+        exp = apply_overrides(parse_config(data, source), samples=samples, seed=seed, jobs=jobs)
+        try:
+            run_experiment(exp, target, force=force, progress=progress)
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
+    return open_results(target)

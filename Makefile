@@ -20,7 +20,7 @@ test: $(STAMP)
 	$(BIN)/pytest -m "not slow"
 
 test-slow: $(STAMP)
-	$(BIN)/pytest -m slow
+	command -v chromium > /dev/null || (apt-get update -q && apt-get install -y -q chromium) && $(BIN)/pytest -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench

@@ -146,7 +146,30 @@ def report(run_dir: Path | None = None, fmt: str = "text") -> str:
     path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
     if is_sweep(path):
         return sweep_report(path, fmt)
+    if fmt == "html":
+        return _html_run(read_run(path))
     return _render(read_run(path), fmt)
+
+
+def _pngs(make: Any) -> dict[str, bytes]:
+    """Figures drawn into a temporary folder by ``make(folder)``, as PNG bytes by name."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        files = make(Path(tmp))
+        return {f.stem: f.read_bytes() for f in files if f.suffix == ".png"}
+
+
+def _html_run(r: Run) -> str:
+    from .html import run_page
+    from .plots import plot_run
+
+    rep = build_report(r.samples, r.trajectories, _meta(r))
+    try:
+        figures = _pngs(lambda d: plot_run(r.path, d))
+    except UserError:  # e.g. no sample with ok trajectories: the page has no figures
+        figures = {}
+    return run_page(rep, figures, r.manifest)
 
 
 def _sweep_rows(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -162,19 +185,29 @@ def _sweep_rows(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
 def sweep_report(path: Path, fmt: str = "text") -> str:
     """One tidy table: swept values x key numbers with 95 % intervals, point by point."""
     manifest, rows = _sweep_rows(path)
+    if fmt == "html":
+        from .html import sweep_page
+        from .plots import plot_sweep
+        from .report import sweep_cells
+
+        header, body = sweep_cells(rows, list(manifest["axes"]))
+        figures = _pngs(lambda d: plot_sweep(rows, list(manifest["axes"]), d))
+        return sweep_page(header, body, figures, manifest, f"satmpc-bench sweep: {path}")
     return render_sweep(rows, list(manifest["axes"]), fmt)
 
 
-def _render(r: Run, fmt: str) -> str:
-    path = r.path
-    meta: dict[str, Any] = {
-        "path": str(path),
+def _meta(r: Run) -> dict[str, Any]:
+    return {
+        "path": str(r.path),
         "config": r.manifest.get("config", {}),
         "wall_seconds": r.manifest.get("wall_seconds"),
         "git_commit": r.manifest.get("git_commit"),
         "versions": r.manifest.get("versions"),
     }
-    return render(build_report(r.samples, r.trajectories, meta), fmt)
+
+
+def _render(r: Run, fmt: str) -> str:
+    return render(build_report(r.samples, r.trajectories, _meta(r)), fmt)
 
 
 def compare(run_a: Path, run_b: Path, fmt: str = "text") -> str:

@@ -50,7 +50,7 @@ PAIR_NUMBERS = (
     "time_classic",
     "time_reuse",
 )
-FORMATS = ("text", "markdown", "latex", "csv", "json")
+FORMATS = ("text", "markdown", "latex", "csv", "json", "html")
 
 
 def _paper_table(
@@ -719,6 +719,16 @@ RENDERERS = {
 }
 
 
+def render_html(rep: dict[str, Any]) -> str:
+    """The self-contained page without figures (``satmpc-bench report`` adds them)."""
+    from .html import run_page
+
+    return run_page(rep, {}, {})
+
+
+RENDERERS["html"] = render_html
+
+
 def render(rep: dict[str, Any], fmt: str) -> str:
     """Render the report in one of FORMATS."""
     return RENDERERS[fmt](rep)
@@ -755,10 +765,8 @@ def sweep_rows(points: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict
     return rows
 
 
-def render_sweep(rows: list[dict[str, Any]], axes: list[str], fmt: str) -> str:
-    """The sweep table in one of FORMATS (json: the rows as they are)."""
-    if fmt == "json":
-        return json.dumps({"points": rows}, indent=2) + "\n"
+def sweep_cells(rows: list[dict[str, Any]], axes: list[str]) -> tuple[list[str], list[list[str]]]:
+    """(header, body) of the sweep table as text cells."""
     header = [*(a.split(".")[-1] for a in axes), "n"]
     header += [label for label, _ in SWEEP_NUMBERS] + ["removed (disturbed)"]
 
@@ -770,7 +778,14 @@ def render_sweep(rows: list[dict[str, Any]], axes: list[str], fmt: str) -> str:
         out.append(f"{row['disturbed_removed']} of {row['disturbed_pairs']}")
         return out
 
-    body = [cells(r) for r in rows]
+    return header, [cells(r) for r in rows]
+
+
+def render_sweep(rows: list[dict[str, Any]], axes: list[str], fmt: str) -> str:
+    """The sweep table in one of FORMATS but html (json: the rows as they are)."""
+    if fmt == "json":
+        return json.dumps({"points": rows}, indent=2) + "\n"
+    header, body = sweep_cells(rows, axes)
     if fmt == "csv":
         buf = io.StringIO()
         w = csv.writer(buf)

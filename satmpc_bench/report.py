@@ -346,6 +346,18 @@ def overall(
         "cost_change_total_pct": _pct(float(jr.sum() - jc.sum()), float(jc.sum())),
         "cost_change_total_pct_ci": None,
     }
+    # The disturbed scenario (the samples it was run for): NLP saving over its pairs.
+    wd = paired(trajectories, "disturbed", None)
+    okd = wd["ok"].to_numpy(dtype=bool) if len(wd) else np.zeros(0, dtype=bool)
+    cd = np.where(okd, wd["n_nlp_classic"].to_numpy(dtype=float), 0.0) if len(wd) else okd * 0.0
+    rd = np.where(okd, wd["n_nlp_reuse"].to_numpy(dtype=float), 0.0) if len(wd) else okd * 0.0
+    out["disturbed_nlp_saving_pct"] = _pct(float(cd.sum() - rd.sum()), float(cd.sum()))
+    out["disturbed_nlp_saving_pct_ci"] = None
+    if len(wd):
+        bd = _resample(len(wd), salt=7)
+        out["disturbed_nlp_saving_pct_ci"] = _interval(
+            -_change(rd[bd].sum(axis=1), cd[bd].sum(axis=1))
+        )
     if len(feasible) == 0:
         return out
     boot = _resample(len(feasible), salt=3)
@@ -536,6 +548,7 @@ def sections(rep: dict[str, Any]) -> list[Section]:
                     ("saturated_pct (all inputs at a bound)", "saturated_pct"),
                     ("time_saving_total_pct (solver time)", "time_saving_total_pct"),
                     ("cost_change_total_pct", "cost_change_total_pct"),
+                    ("disturbed_nlp_saving_pct (disturbed pairs)", "disturbed_nlp_saving_pct"),
                 )
             ),
         )
@@ -739,8 +752,9 @@ def render(rep: dict[str, Any], fmt: str) -> str:
 SWEEP_NUMBERS = (
     ("saturated %", "saturated_pct"),
     ("NLP saving %", "nlp_saving_total_pct"),
-    ("solver-time saving %", "time_saving_total_pct"),
+    ("time saving %", "time_saving_total_pct"),
     ("cost change %", "cost_change_total_pct"),
+    ("disturbed saving %", "disturbed_nlp_saving_pct"),
 )
 
 
@@ -768,7 +782,7 @@ def sweep_rows(points: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict
 def sweep_cells(rows: list[dict[str, Any]], axes: list[str]) -> tuple[list[str], list[list[str]]]:
     """(header, body) of the sweep table as text cells."""
     header = [*(a.split(".")[-1] for a in axes), "n"]
-    header += [label for label, _ in SWEEP_NUMBERS] + ["removed (disturbed)"]
+    header += [label for label, _ in SWEEP_NUMBERS] + ["removed"]
 
     def cells(row: dict[str, Any]) -> list[str]:
         out = [str(row[a]) for a in axes] + [str(row["n_feasible"])]
@@ -809,10 +823,18 @@ def render_sweep(rows: list[dict[str, Any]], axes: list[str], fmt: str) -> str:
         lines = [f"\\begin{{tabular}}{{{cols}}}", " & ".join(header) + r" \\ \hline"]
         lines += [" & ".join(c).replace("%", r"\%") + r" \\" for c in body]
         return "\n".join([*lines, r"\end{tabular}"]) + "\n"
-    widths = [max(len(h), *(len(c[i]) for c in body)) for i, h in enumerate(header)]
+    # Text: each interval on the row below its value, so the table fits 100 columns.
+    k = len(axes) + 1
+    folded: list[list[str]] = []
+    for cs in body:
+        values = [c.split(" [")[0] for c in cs[k:-1]]
+        cis = ["[" + c.split(" [", 1)[1] if " [" in c else "" for c in cs[k:-1]]
+        folded.append([*cs[:k], *values, cs[-1]])
+        folded.append(["  95% CI", *[""] * (k - 1), *cis, ""])
+    widths = [max(len(h), *(len(c[i]) for c in folded)) for i, h in enumerate(header)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True))]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(cs, widths, strict=True)) for cs in body]
-    return "\n".join(lines) + "\n"
+    lines += ["  ".join(c.rjust(w) for c, w in zip(cs, widths, strict=True)) for cs in folded]
+    return "\n".join(line.rstrip() for line in lines) + "\n"
 
 
 # ---------------------------------------------------------------- comparing two runs

@@ -1,8 +1,9 @@
-"""The Monte-Carlo study: work list, chunks, joblib workers, progress, streaming results.
+"""The Monte-Carlo study: work list, chunks, workers, progress, streaming results.
 
-Workers receive plain data (the experiment as a dict and a list of sample indices) and
-build their CasADi solvers once per process, in a worker-local cache. Every outcome,
-a failed NLP included, comes back as table rows; nothing a worker computes raises.
+Workers (see :mod:`satmpc_bench.execution` for where they run) receive plain data (the
+experiment as a dict and a list of sample indices) and build their CasADi solvers once
+per thread, in a worker-local cache. Every outcome, a failed NLP included, comes back as
+table rows; nothing a worker computes raises.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ table rows; nothing a worker computes raises.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -393,8 +394,12 @@ def iter_chunks(
     chunks: Mapping[int, Sequence[int]],
     progress: bool = True,
     timings: dict[str, Any] | None = None,
+    bar: Any = None,
 ) -> Iterator[tuple[int, ChunkResult]]:
     """Run chunks on the configured workers and yield (chunk number, result) as they complete.
+
+    ``bar`` is a progress bar to advance (a sweep's, over all its points); without one,
+    the run has its own.
 
     With a feasibility grid configured, the workers first decide the lattice and every
     chunk receives it as plain data. A chunk that kills its workers (segfault, OOM kill)
@@ -403,18 +408,13 @@ def iter_chunks(
     """
     exp_data = exp.model_dump(mode="json")
     clock = timings if timings is not None else {}
-    bar = tqdm(
-        total=sum(len(c) for c in chunks.values()),
-        unit="sample",
-        file=sys.stderr,
-        disable=None if progress else True,  # None: quiet when stderr is no terminal
-        desc=exp.name,
-        smoothing=0.05,
-    )
+    own = bar is None
+    if own:
+        bar = progress_bar(sum(len(c) for c in chunks.values()), exp.name, progress)
     t0 = time.perf_counter()
     executor = _executor_for(exp)
     try:
-        with bar:
+        with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
             if exp.solver.feasibility.grid and chunks:
                 grid, failed_rows = _decide_grid(exp, exp_data, executor)
@@ -432,6 +432,18 @@ def iter_chunks(
             clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
     finally:
         executor.close()
+
+
+def progress_bar(total: int, name: str, progress: bool) -> Any:
+    """The progress bar on stderr (rate, ETA), quiet when stderr is no terminal."""
+    return tqdm(
+        total=total,
+        unit="sample",
+        file=sys.stderr,
+        disable=None if progress else True,  # None: quiet when stderr is no terminal
+        desc=name,
+        smoothing=0.05,
+    )
 
 
 def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:
@@ -461,6 +473,7 @@ def run_experiment(
     resume: bool = False,
     progress: bool = True,
     command: list[str] | None = None,
+    bar: Any = None,
 ) -> dict[str, Any]:
     """Run the whole study into the run directory ``out``; returns its manifest.
 
@@ -479,7 +492,9 @@ def run_experiment(
     done = writer.done_chunks()
     todo = {n: c for n, c in enumerate(chunks) if n not in done}
     phases: dict[str, Any] = {"terminal_seconds": terminal_seconds}
-    for number, result in iter_chunks(resolved, todo, progress=progress, timings=phases):
+    if bar is not None:  # a sweep's bar: this point's finished chunks are done already
+        bar.update(sum(len(chunks[n]) for n in done if n < len(chunks)))
+    for number, result in iter_chunks(resolved, todo, progress=progress, timings=phases, bar=bar):
         writer.write_chunk(
             number,
             {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},

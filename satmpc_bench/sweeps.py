@@ -160,7 +160,7 @@ def run_sweep(
     interrupted point, at chunk level.
     """
     from .results import MANIFEST, RUN_START
-    from .runner import run_experiment
+    from .runner import progress_bar, run_experiment
 
     if len(points) > sweep.max_points and not yes:
         raise UserError(
@@ -197,16 +197,16 @@ def run_sweep(
     (out / "points").mkdir(parents=True, exist_ok=True)
     _write_json(file, manifest)
     walls: dict[str, float] = {}
-    for i, p in enumerate(points, 1):
-        d = out / "points" / p.slug
-        if (d / MANIFEST).is_file():
-            continue
-        partial = (d / RUN_START).is_file()
-        if progress:
-            print(f"[{i}/{len(points)}] {p.slug}", flush=True)
-        m = run_experiment(p.exp, d, force=not partial, resume=partial, progress=progress,
-                           command=command)  # fmt: skip
-        walls[p.slug] = float(m.get("wall_seconds", 0.0))
+    todo = [p for p in points if not (out / "points" / p.slug / MANIFEST).is_file()]
+    # One bar over the whole sweep: every point's samples, points already done excluded.
+    with progress_bar(sum(p.exp.sampling.n_samples for p in todo), "sweep", progress) as bar:
+        for p in todo:
+            d = out / "points" / p.slug
+            partial = (d / RUN_START).is_file()
+            bar.set_description(p.slug[:40])
+            m = run_experiment(p.exp, d, force=not partial, resume=partial, progress=progress,
+                               command=command, bar=bar)  # fmt: skip
+            walls[p.slug] = float(m.get("wall_seconds", 0.0))
     manifest["complete"] = True
     manifest["wall_seconds"] = walls
     _write_json(file, manifest)

@@ -42,7 +42,7 @@ SYSTEMS := chen_allgower cstr cart_pendulum quadruple_tank van_de_vusse
 systems: $(STAMP)
 	for s in $(SYSTEMS); do $(BIN)/satmpc-bench run configs/systems/$$s.yaml --out results/systems/$$s --force --quiet > /dev/null && $(BIN)/satmpc-bench report results/systems/$$s --format markdown > results/systems/$$s/report.md && $(BIN)/satmpc-bench report results/systems/$$s --format html > results/systems/$$s/report.html && $(BIN)/satmpc-bench plot results/systems/$$s --out results/systems/$$s/figures > /dev/null || exit 1; done
 
-SWEEPS := max-reuse horizon saturation-tol reference-tol disturbance terminal-alpha
+SWEEPS := max-reuse horizon saturation-tol reference-tol disturbance terminal-alpha reuse-rule
 
 sweeps: $(STAMP)
 	for s in $(SWEEPS); do $(BIN)/satmpc-bench run configs/sweeps/$$s.yaml --out results/sweeps/$$s --force --quiet > /dev/null && $(BIN)/satmpc-bench report results/sweeps/$$s --format markdown > results/sweeps/$$s/report.md && $(BIN)/satmpc-bench report results/sweeps/$$s --format html > results/sweeps/$$s/report.html && $(BIN)/satmpc-bench plot results/sweeps/$$s --out results/sweeps/$$s/figures > /dev/null || exit 1; done

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from .config import Experiment
+from .config import ClosedLoopConfig, Experiment
 from .execution import Executor, Task, TaskFailed, make_executor
 from .feasibility import Decider, FeasibilityGrid, Phase1, SqpFeasibility
 from .ocp import (
@@ -34,7 +34,7 @@ from .ocp import (
     Solution,
     SqpSolver,
 )
-from .policies import CONTROLLERS, all_saturated, saturation
+from .policies import all_saturated, saturation
 from .problems import problem_of, resolve_terminal
 from .results import RunWriter, new_meta
 from .sampling import (
@@ -94,56 +94,68 @@ class Worker:
             self.problem, self.reference, self.first_solver, quick, phase1, s.first == "sqp"
         )
 
-    def run_sample(self, index: int) -> tuple[Rows, Rows, Rows]:
+    def run_sample(
+        self, index: int, variants: Sequence[ClosedLoopConfig] | None = None
+    ) -> list[tuple[Rows, Rows, Rows]]:
+        """Rows of one sample, once per closed-loop variant (default: the experiment's).
+
+        The draw, the first NLP and the classic trajectories do not depend on the reuse
+        options, so they are computed once and shared by every variant (a sweep over
+        ``reuse_rule``, ``min_run`` or ``max_reuse``); only the reuse loops differ.
+        """
         _maybe_die(index)
         exp, pb = self.exp, self.problem
+        loops = list(variants) if variants is not None else [exp.closed_loop]
         rng_x, rng_w = sample_rngs(exp.sampling.seed, index)
         draw = draw_feasible(rng_x, pb.box_min, pb.box_max, self.decide, exp.sampling.max_draws)
-        srow: Rows = {k: [] for k in SAMPLE_COLUMNS}
-        trows: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
-        steps: Rows = {k: [] for k in STEP_COLUMNS}
+        out: list[tuple[Rows, Rows, Rows]] = [_empty_rows() for _ in loops]
         if draw.x0 is None or draw.solution is None:
-            _append(srow, _sample_row(index, "no_feasible_draw", None, None, draw, pb.horizon))
-            return srow, trows, steps
+            row = _sample_row(index, "no_feasible_draw", None, None, draw, pb.horizon)
+            for srow, _, _ in out:
+                _append(srow, row)
+            return out
         first = draw.solution
         sat = saturation(first.u, pb.u_min, pb.u_max, exp.saturation.tol)
-        _append(
-            srow, _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run)
-        )
+        row = _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run)
+        for srow, _, _ in out:
+            _append(srow, row)
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
         if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
         for scenario, dist in scenarios:
-            classic = self._loop(draw.x0, "classic", dist, first)
-            # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
-            # bound; otherwise the reuse trajectory is the classic one, row for row.
-            reuse = (
-                self._loop(draw.x0, "reuse", dist, first) if self._may_reuse(sat.run) else classic
-            )
-            for ctrl, traj in zip(CONTROLLERS, (classic, reuse), strict=True):
-                _append(
-                    trows,
-                    _trajectory_row(
-                        index, ctrl, scenario, traj, traj is classic and ctrl == "reuse"
-                    ),
-                )
-                _extend(steps, _step_rows(index, ctrl, scenario, traj))
-        return srow, trows, steps
+            classic = self._loop(draw.x0, "classic", dist, first, exp.closed_loop)
+            classic_rows = _step_rows(index, "classic", scenario, classic)
+            for cl, (_, trows, steps) in zip(loops, out, strict=True):
+                # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
+                # bound; otherwise the reuse trajectory is the classic one, row for row.
+                may = self._may_reuse(sat.run, cl)
+                reuse = self._loop(draw.x0, "reuse", dist, first, cl) if may else classic
+                _append(trows, _trajectory_row(index, "classic", scenario, classic, False))
+                _extend(steps, classic_rows)
+                _append(trows, _trajectory_row(index, "reuse", scenario, reuse, reuse is classic))
+                _extend(steps, _step_rows(index, "reuse", scenario, reuse))
+        return out
 
-    def _may_reuse(self, run: int) -> bool:
+    @staticmethod
+    def _may_reuse(run: int, cl: ClosedLoopConfig) -> bool:
         """Can the reuse loop differ from the classic one? (Else it is copied, row for row.)
 
         With ``reuse_rule: every`` a later NLP may saturate even when the first did not.
         """
-        cl = self.exp.closed_loop
         if cl.max_reuse == 0:
             return False
         return cl.reuse_rule == "every" or run >= cl.min_run
 
-    def _loop(self, x0: np.ndarray, ctrl: str, w: np.ndarray | None, first: Solution) -> Trajectory:
-        cl = self.exp.closed_loop
+    def _loop(
+        self,
+        x0: np.ndarray,
+        ctrl: str,
+        w: np.ndarray | None,
+        first: Solution,
+        cl: ClosedLoopConfig,
+    ) -> Trajectory:
         return closed_loop(
             self.problem,
             self.closed_loop_solver,
@@ -190,6 +202,15 @@ TRAJECTORY_COLUMNS = (
     "copied",
 )
 STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
+
+
+def _empty_rows() -> tuple[Rows, Rows, Rows]:
+    """Empty (samples, trajectories, steps) columns."""
+    return (
+        {k: [] for k in SAMPLE_COLUMNS},
+        {k: [] for k in TRAJECTORY_COLUMNS},
+        {k: [] for k in STEP_COLUMNS},
+    )
 
 
 def _append(rows: Rows, row: dict[str, Any]) -> None:
@@ -310,17 +331,27 @@ def run_chunk(
     exp_data: dict[str, Any], indices: Sequence[int], grid: GridValues | None = None
 ) -> ChunkResult:
     """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
+    return run_chunk_variants(exp_data, None, indices, grid)[0]
+
+
+def run_chunk_variants(
+    exp_data: dict[str, Any],
+    variants: Sequence[dict[str, Any]] | None,
+    indices: Sequence[int],
+    grid: GridValues | None = None,
+) -> list[ChunkResult]:
+    """A chunk once per closed-loop variant (plain dicts), sharing samples and classic loops."""
     worker = _worker_for(exp_data)
     worker.decide.use_grid(grid)
-    s: Rows = {k: [] for k in SAMPLE_COLUMNS}
-    t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
-    st: Rows = {k: [] for k in STEP_COLUMNS}
+    loops = None if variants is None else [ClosedLoopConfig.model_validate(v) for v in variants]
+    n = 1 if loops is None else len(loops)
+    acc = [_empty_rows() for _ in range(n)]
     for i in indices:
-        a, b, c = worker.run_sample(int(i))
-        _extend(s, a)
-        _extend(t, b)
-        _extend(st, c)
-    return ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st))
+        for (s, t, st), (a, b, c) in zip(acc, worker.run_sample(int(i), loops), strict=True):
+            _extend(s, a)
+            _extend(t, b)
+            _extend(st, c)
+    return [ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st)) for s, t, st in acc]
 
 
 def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
@@ -395,8 +426,12 @@ def iter_chunks(
     progress: bool = True,
     timings: dict[str, Any] | None = None,
     bar: Any = None,
-) -> Iterator[tuple[int, ChunkResult]]:
-    """Run chunks on the configured workers and yield (chunk number, result) as they complete.
+    variants: Sequence[dict[str, Any]] | None = None,
+) -> Iterator[tuple[int, list[ChunkResult]]]:
+    """Run chunks on the configured workers and yield (chunk number, results) as they complete.
+
+    One result per closed-loop variant (``variants``: closed_loop blocks as dicts; by
+    default the experiment's own, one result).
 
     ``bar`` is a progress bar to advance (a sweep's, over all its points); without one,
     the run has its own.
@@ -409,8 +444,9 @@ def iter_chunks(
     exp_data = exp.model_dump(mode="json")
     clock = timings if timings is not None else {}
     own = bar is None
+    copies = 1 if variants is None else len(variants)  # runs advanced by each chunk
     if own:
-        bar = progress_bar(sum(len(c) for c in chunks.values()), exp.name, progress)
+        bar = progress_bar(sum(len(c) for c in chunks.values()) * copies, exp.name, progress)
     t0 = time.perf_counter()
     executor = _executor_for(exp)
     try:
@@ -421,13 +457,16 @@ def iter_chunks(
                 if failed_rows:
                     clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0
-            tasks = [Task(n, run_chunk, (exp_data, c, grid)) for n, c in chunks.items()]
+            tasks = [
+                Task(n, run_chunk_variants, (exp_data, variants, c, grid))
+                for n, c in chunks.items()
+            ]
             for key, result in executor.run(tasks):
                 number = int(cast(int, key))
                 indices = chunks[number]
                 if isinstance(result, TaskFailed):
-                    result = failed_chunk(indices, result.reason)
-                bar.update(len(indices))
+                    result = [failed_chunk(indices, result.reason)] * copies
+                bar.update(len(indices) * copies)
                 yield number, result
             clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
     finally:
@@ -481,27 +520,84 @@ def run_experiment(
     flight; ``resume`` computes only the chunks not yet on disk. A chunk's results
     depend only on (seed, sample index), so a resumed run equals an uninterrupted one.
     """
+    return run_shared([exp], [out], force=force, resume=[resume], progress=progress,
+                      command=command, bar=bar)[0]  # fmt: skip
+
+
+SHARED_AXES = ("reuse_rule", "min_run", "max_reuse")  # closed_loop fields of reuse only
+
+
+def share_key(exp: Experiment) -> str:
+    """Experiments with the same key differ at most in the reuse controller's options:
+    their samples, first NLPs and classic trajectories are the same, computed once."""
+    data = exp.model_dump(mode="json")
+    data["closed_loop"] = {k: v for k, v in data["closed_loop"].items() if k not in SHARED_AXES}
+    data["name"] = ""
+    return json.dumps(data, sort_keys=True)
+
+
+def run_shared(
+    exps: Sequence[Experiment],
+    outs: Sequence[Path],
+    *,
+    force: bool = False,
+    resume: Sequence[bool] | None = None,
+    progress: bool = True,
+    command: list[str] | None = None,
+    bar: Any = None,
+) -> list[dict[str, Any]]:
+    """Run experiments that differ only in the reuse options in one pass, one run each.
+
+    Each run directory is exactly what a run of its own would give (tested); the
+    draws, first NLPs and classic loops are computed once for all of them.
+    """
+    if len({share_key(e) for e in exps}) != 1:
+        raise ValueError("run_shared: the experiments differ beyond the reuse options")
     t0 = time.perf_counter()
-    meta = new_meta(exp.model_dump(mode="json"), command or [])
-    resolved, terminal = resolve_terminal(exp)
-    meta["problem"] = problem_record(resolved, terminal)
-    terminal_seconds = time.perf_counter() - t0
-    writer = RunWriter(out, meta, force=force, resume=resume)
-    meta = writer.meta
+    writers, metas = [], []
+    resolved = None
+    terminal_seconds = 0.0
+    for i, (exp, out) in enumerate(zip(exps, outs, strict=True)):
+        meta = new_meta(exp.model_dump(mode="json"), command or [])
+        if resolved is None:
+            resolved, terminal = resolve_terminal(exp)
+            problem = problem_record(resolved, terminal)
+            terminal_seconds = time.perf_counter() - t0
+        meta["problem"] = problem
+        if len(exps) > 1:
+            meta["shared_with"] = [str(o) for o in outs if o != out]
+        writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))
+        writers.append(writer)
+        metas.append(writer.meta)
+    assert resolved is not None
+    exp = exps[0]
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
-    done = writer.done_chunks()
+    done = set.intersection(*(w.done_chunks() for w in writers))
     todo = {n: c for n, c in enumerate(chunks) if n not in done}
     phases: dict[str, Any] = {"terminal_seconds": terminal_seconds}
     if bar is not None:  # a sweep's bar: this point's finished chunks are done already
-        bar.update(sum(len(chunks[n]) for n in done if n < len(chunks)))
-    for number, result in iter_chunks(resolved, todo, progress=progress, timings=phases, bar=bar):
-        writer.write_chunk(
-            number,
-            {"samples": result.samples, "trajectories": result.trajectories, "steps": result.steps},
-        )
-    meta["wall_seconds"] = time.perf_counter() - t0
-    if "grid_failed_rows" in phases:  # lattice rows lost with their workers (not trusted)
-        meta["grid_failed_rows"] = phases.pop("grid_failed_rows")
-    meta["phases"] = phases
-    meta["chunks_resumed"] = len(done)
-    return writer.finalize(meta)
+        bar.update(sum(len(chunks[n]) for n in done if n < len(chunks)) * len(exps))
+    variants = None if len(exps) == 1 else [e.closed_loop.model_dump(mode="json") for e in exps]
+    base = resolved
+    if variants is not None:  # the worker's own closed loop is the first variant's
+        base = resolved.model_copy(update={"closed_loop": exps[0].closed_loop})
+    for number, results in iter_chunks(
+        base, todo, progress=progress, timings=phases, bar=bar, variants=variants
+    ):
+        for writer, result in zip(writers, results, strict=True):
+            writer.write_chunk(
+                number,
+                {"samples": result.samples, "trajectories": result.trajectories,
+                 "steps": result.steps},
+            )  # fmt: skip
+    wall = time.perf_counter() - t0
+    manifests = []
+    for writer, meta in zip(writers, metas, strict=True):
+        meta["wall_seconds"] = wall
+        extra = dict(phases)
+        if "grid_failed_rows" in extra:  # lattice rows lost with their workers
+            meta["grid_failed_rows"] = extra.pop("grid_failed_rows")
+        meta["phases"] = extra
+        meta["chunks_resumed"] = len(done)
+        manifests.append(writer.finalize(meta))
+    return manifests

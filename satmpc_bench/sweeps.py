@@ -136,6 +136,16 @@ def expand(data: dict[str, Any], source: Path, **overrides: Any) -> tuple[SweepC
     return sweep, points
 
 
+def _groups(points: list[Point]) -> list[list[str]]:
+    """Slugs of the points computed in one shared pass (the reuse options differ only)."""
+    from .runner import share_key
+
+    groups: dict[str, list[str]] = {}
+    for p in points:
+        groups.setdefault(share_key(p.exp), []).append(p.slug)
+    return [g for g in groups.values() if len(g) > 1]
+
+
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
@@ -160,7 +170,7 @@ def run_sweep(
     interrupted point, at chunk level.
     """
     from .results import MANIFEST, RUN_START
-    from .runner import progress_bar, run_experiment
+    from .runner import progress_bar, run_shared, share_key
 
     if len(points) > sweep.max_points and not yes:
         raise UserError(
@@ -185,7 +195,7 @@ def run_sweep(
         "combine": sweep.combine,
         "axes": sweep.axes,
         "points": [{"slug": p.slug, "values": p.values} for p in points],
-        "shared_work": "none: every point computes its own samples (common random numbers)",
+        "shared_work": _groups(points),
         "complete": False,
     }
     if resume:
@@ -198,15 +208,21 @@ def run_sweep(
     _write_json(file, manifest)
     walls: dict[str, float] = {}
     todo = [p for p in points if not (out / "points" / p.slug / MANIFEST).is_file()]
+    # Points that differ only in the reuse options share one pass (samples, first NLPs
+    # and classic loops computed once); each still gets its own run directory.
+    groups: dict[str, list[Point]] = {}
+    for p in todo:
+        groups.setdefault(share_key(p.exp), []).append(p)
     # One bar over the whole sweep: every point's samples, points already done excluded.
     with progress_bar(sum(p.exp.sampling.n_samples for p in todo), "sweep", progress) as bar:
-        for p in todo:
-            d = out / "points" / p.slug
-            partial = (d / RUN_START).is_file()
-            bar.set_description(p.slug[:40])
-            m = run_experiment(p.exp, d, force=not partial, resume=partial, progress=progress,
-                               command=command, bar=bar)  # fmt: skip
-            walls[p.slug] = float(m.get("wall_seconds", 0.0))
+        for group in groups.values():
+            dirs = [out / "points" / p.slug for p in group]
+            partial = [(d / RUN_START).is_file() for d in dirs]
+            bar.set_description(group[0].slug[:40] + (" +" if len(group) > 1 else ""))
+            ms = run_shared([p.exp for p in group], dirs, force=True, resume=partial,
+                            progress=progress, command=command, bar=bar)  # fmt: skip
+            for p, m in zip(group, ms, strict=True):
+                walls[p.slug] = float(m.get("wall_seconds", 0.0))
     manifest["complete"] = True
     manifest["wall_seconds"] = walls
     _write_json(file, manifest)

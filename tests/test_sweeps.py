@@ -117,3 +117,30 @@ def test_report_of_a_partial_sweep_names_the_point(tmp_path: Path) -> None:
     shutil.rmtree(out / "points" / "horizon=10")
     r = runner.invoke(app, ["report", str(out)])
     assert r.exit_code == 2 and "point horizon=10 is missing" in r.output
+
+
+def test_points_that_differ_only_in_reuse_options_share_one_pass(tmp_path: Path) -> None:
+    """Shared work: the same run directories as separate runs, samples computed once."""
+    from satmpc_bench.config import apply_overrides
+    from satmpc_bench.runner import run_experiment
+    from satmpc_bench.sweeps import expand
+
+    from .test_robustness import assert_same_results
+
+    axes = {"closed_loop.reuse_rule": ["first", "every"], "closed_loop.max_reuse": [0, 3]}
+    path = _sweep(tmp_path, {"axes": axes})
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["run", str(path), "--out", str(out), "--samples", "12", "--quiet"])
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((out / "sweep.json").read_text())
+    assert [sorted(g) for g in manifest["shared_work"]] == [
+        sorted(p["slug"] for p in manifest["points"])
+    ]
+    _, points = expand(yaml.safe_load(path.read_text()), path, samples=12)
+    for p in points:
+        alone = tmp_path / "alone" / p.slug
+        run_experiment(apply_overrides(p.exp), alone, progress=False)
+        assert_same_results(out / "points" / p.slug, alone)
+        m = json.loads((out / "points" / p.slug / "manifest.json").read_text())
+        assert m["config"]["closed_loop"] == p.exp.closed_loop.model_dump(mode="json")
+        assert len(m["shared_with"]) == 3

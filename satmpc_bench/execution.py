@@ -67,6 +67,20 @@ class InProcess:
         pass
 
 
+def _has_live_workers(pool: Any) -> bool:
+    """Is the executor still working: its manager thread and a worker process alive?
+
+    True when it cannot tell (these are loky's private attributes).
+    """
+    try:
+        manager = pool._executor_manager_thread
+        if manager is not None and not manager.is_alive():
+            return False
+        return any(p.is_alive() for p in pool._processes.values())
+    except Exception:  # never let the check itself fail
+        return True
+
+
 def _ignore_sigint() -> None:
     # Ctrl-C in a terminal reaches the whole foreground process group, workers included;
     # the driver decides what an interrupt means and stops the workers itself.
@@ -83,7 +97,9 @@ class LokyExecutor:
     """
 
     #: Idle workers stay this many seconds, so runs in one process reuse them.
-    IDLE_SECONDS = 60
+    IDLE_SECONDS = 300
+    #: With tasks in flight and nothing finished for this long, check the workers live.
+    WATCHDOG_SECONDS = 10.0
 
     def __init__(self, jobs: int) -> None:
         self.jobs = jobs
@@ -104,7 +120,15 @@ class LokyExecutor:
             while queue or inflight:
                 pool = self._executor()
                 self._fill(pool, queue, inflight, strikes)
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                done, _ = wait(inflight, timeout=self.WATCHDOG_SECONDS, return_when=FIRST_COMPLETED)
+                if not done:
+                    if not _has_live_workers(pool):
+                        # Workers gone without breaking the pool (seen when idle workers
+                        # time out as tasks arrive): start a fresh pool, no strikes.
+                        self._shutdown()
+                        queue.extendleft(reversed(list(inflight.values())))
+                        inflight.clear()
+                    continue
                 broken: list[tuple[Task, BaseException]] = []
                 for fut in done:
                     task = inflight.pop(fut)

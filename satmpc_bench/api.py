@@ -6,7 +6,8 @@ import json
 import shlex
 import signal
 import sys
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -14,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from .config import apply_overrides, load_config, parse_config, read_yaml
+from .config import apply_overrides, parse_config, read_yaml
 from .errors import ConfigError, UserError
 from .report import build_report, render, render_sweep, sweep_rows
 from .results import Run, newest_run, read_run, recorded_config
@@ -26,10 +27,11 @@ DEFAULT_RESULTS = Path("results")
 
 def validate(config: Path) -> str:
     """Load and validate a config (every point of a sweep) without running anything."""
-    if _is_sweep_config(config):
-        sweep, points = expand(read_yaml(config), config)
+    data = read_yaml(config)
+    if isinstance(data, dict) and "sweep" in data:
+        sweep, points = expand(data, config)
         return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
-    exp = load_config(config)
+    exp = parse_config(data, config)
     return f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
 
 
@@ -64,76 +66,66 @@ def run(
     if resume and out is None:
         raise UserError("--resume needs --out DIR (the interrupted run)")
     source: Path
-    if config is not None and _is_sweep_config(config):
-        return _run_sweep(config, out, samples=samples, seed=seed, jobs=jobs, force=force,
-                          resume=resume, progress=progress, backend=backend,
-                          scheduler=scheduler, yes=yes)  # fmt: skip
+    overrides = {"samples": samples, "seed": seed, "jobs": jobs, "backend": backend,
+                 "scheduler": scheduler}  # fmt: skip
     if config is not None:
-        base, source = load_config(config), config
+        data, source = read_yaml(config), config
+        if isinstance(data, dict) and "sweep" in data:
+            sweep, points = expand(data, config, **overrides)
+            out = out or _default_out(f"{config.stem}-sweep")
+            with _interruptible(out, resume_command(out, config)):
+                run_sweep(sweep, points, out, source=config, force=force, resume=resume,
+                          yes=yes, progress=progress, command=sys.argv)  # fmt: skip
+            return out
+        base = parse_config(data, source)
     elif resume and out is not None:
         data, source = recorded_config(out)
         base = parse_config(data, source)
     else:
         raise UserError("run needs a CONFIG file (or --out DIR --resume to finish a run)")
-    exp = apply_overrides(
-        base, samples=samples, seed=seed, jobs=jobs, backend=backend, scheduler=scheduler
-    )
-    if out is None:
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        out = DEFAULT_RESULTS / f"{exp.name}-{stamp}"
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    exp = apply_overrides(base, **overrides)
+    out = out or _default_out(exp.name)
     try:
-        run_experiment(exp, out, force=force, resume=resume, progress=progress, command=sys.argv)
-    except KeyboardInterrupt:
-        raise InterruptedRunError(out) from None
+        with _interruptible(out, resume_command(out)):
+            run_experiment(exp, out, force=force, resume=resume, progress=progress,
+                           command=sys.argv)  # fmt: skip
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
         raise ConfigError(f"{source}: {err}") from None
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     return out
 
 
-def _is_sweep_config(config: Path) -> bool:
-    data = read_yaml(config)
-    return isinstance(data, dict) and "sweep" in data
+def _default_out(name: str) -> Path:
+    """results/<name>-<UTC time>: a new directory for every run."""
+    return DEFAULT_RESULTS / f"{name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
 
 
-def _run_sweep(config: Path, out: Path | None, *, force: bool, resume: bool, progress: bool,
-               yes: bool, **overrides: Any) -> Path:  # fmt: skip
-    if overrides.get("scheduler") is not None and overrides.get("backend") is None:
-        overrides["backend"] = "dask"
-    if force and resume:
-        raise UserError("--force and --resume exclude each other")
-    sweep, points = expand(read_yaml(config), config, **overrides)
-    if out is None:
-        if resume:
-            raise UserError("--resume needs --out DIR (the interrupted sweep)")
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        out = DEFAULT_RESULTS / f"{config.stem}-sweep-{stamp}"
+@contextmanager
+def _interruptible(out: Path, command: str) -> Iterator[None]:
+    """SIGTERM handled like Ctrl-C; either becomes InterruptedRunError naming ``command``."""
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        run_sweep(sweep, points, out, source=config, force=force, resume=resume, yes=yes,
-                  progress=progress, command=sys.argv)  # fmt: skip
+        yield
     except KeyboardInterrupt:
-        raise InterruptedRunError(out, f"satmpc-bench run {shlex.quote(str(config))} "
-                                  f"--out {shlex.quote(str(out))} --resume") from None  # fmt: skip
+        raise InterruptedRunError(out, command) from None
     finally:
         signal.signal(signal.SIGTERM, previous)
-    return out
 
 
-def resume_command(out: Path) -> str:
-    """The shell command that finishes (or retries the failed chunks of) the run in ``out``."""
-    return f"satmpc-bench run --out {shlex.quote(str(out))} --resume"
+def resume_command(out: Path, config: Path | None = None) -> str:
+    """The shell command that finishes (or retries the failed chunks of) the run in ``out``.
+
+    A run needs only its directory; a sweep also needs its config (it holds the axes).
+    """
+    head = "satmpc-bench run " + (f"{shlex.quote(str(config))} " if config else "")
+    return f"{head}--out {shlex.quote(str(out))} --resume"
 
 
 class InterruptedRunError(Exception):
     """A run stopped by SIGINT or SIGTERM; its finished chunks are on disk."""
 
-    def __init__(self, out: Path, command: str | None = None) -> None:
+    def __init__(self, out: Path, command: str) -> None:
         super().__init__(
-            f"interrupted: the finished chunks are saved in {out}; "
-            f"finish with: {command or resume_command(out)}"
+            f"interrupted: the finished chunks are saved in {out}; finish with: {command}"
         )
 
 
@@ -304,17 +296,8 @@ def _summary(r: Run) -> str:
 
 
 @dataclass(frozen=True)
-class RunResult:
+class RunResult(Run):
     """A finished run directory, opened: its tables as DataFrames, its report, figures."""
-
-    path: Path
-    manifest: dict[str, Any]
-    samples: pd.DataFrame
-    trajectories: pd.DataFrame
-
-    def steps(self) -> pd.DataFrame:
-        """Every simulated step (the largest table, read on demand)."""
-        return read_run(self.path).steps()
 
     def report(self) -> dict[str, Any]:
         """The report as a dict: the JSON format (a contract), numbers and intervals."""
@@ -375,7 +358,7 @@ def _frame(values: dict[str, Any]) -> pd.DataFrame:
 
 def _open_run(path: Path) -> RunResult:
     r = read_run(path)
-    return RunResult(r.path, r.manifest, r.samples, r.trajectories)
+    return RunResult(r.path, r.manifest, r.samples, r.trajectories)  # steps() from Run
 
 
 def open_results(path: Path | str) -> RunResult | SweepResult:

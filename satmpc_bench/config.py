@@ -51,6 +51,9 @@ class OperatingPointConfig(_Model):
     x: list[float]
 
 
+_MODELS: dict[str, Model] = {}  # SystemConfig.model(), by the block's JSON
+
+
 class SystemConfig(_Model):
     """A registered (or plugin) system by name, or a user system stated in YAML.
 
@@ -113,7 +116,20 @@ class SystemConfig(_Model):
         )
 
     def model(self) -> Model:
-        """The discrete model, about the exact equilibrium of the operating point."""
+        """The discrete model, about the exact equilibrium of the operating point.
+
+        Built once per distinct block (validation, the experiment's checks, every
+        worker's problem ask for it; the equilibrium is a Newton solve).
+        """
+        key = self.model_dump_json()
+        model = _MODELS.get(key)
+        if model is None:
+            if len(_MODELS) > 64:
+                _MODELS.clear()
+            model = _MODELS[key] = self._build_model()
+        return model
+
+    def _build_model(self) -> Model:
         system = self.resolve()
         params = system.params(self.params)
         d = self.discretization

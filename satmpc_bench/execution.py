@@ -67,6 +67,20 @@ class InProcess:
         pass
 
 
+def _settle(
+    futures: dict[Future[Any], Task], broken: list[tuple[Task, BaseException]]
+) -> Iterator[tuple[Hashable, Any]]:
+    """Yield the results of finished futures; collect those lost with a broken pool."""
+    for fut, task in list(futures.items()):
+        err = fut.exception()
+        if err is None:
+            yield task.key, fut.result()
+        elif isinstance(err, BrokenProcessPool):
+            broken.append((task, err))
+        else:
+            raise err  # a bug in the task: keep its traceback
+
+
 def _has_live_workers(pool: Any) -> bool:
     """Is the executor still working: its manager thread and a worker process alive?
 
@@ -130,28 +144,13 @@ class LokyExecutor:
                         inflight.clear()
                     continue
                 broken: list[tuple[Task, BaseException]] = []
-                for fut in done:
-                    task = inflight.pop(fut)
-                    err = fut.exception()
-                    if err is None:
-                        yield task.key, fut.result()
-                    elif isinstance(err, BrokenProcessPool):
-                        broken.append((task, err))
-                    else:
-                        raise err  # a bug in the task: keep its traceback
+                yield from _settle({f: inflight.pop(f) for f in done}, broken)
                 if not broken:
                     continue
                 # The pool is gone: every task still in flight fails the same way soon.
                 if inflight:
                     wait(inflight)
-                for fut, task in list(inflight.items()):
-                    err = fut.exception()
-                    if err is None:
-                        yield task.key, fut.result()
-                    elif isinstance(err, BrokenProcessPool):
-                        broken.append((task, err))
-                    else:
-                        raise err
+                yield from _settle(inflight, broken)
                 inflight.clear()
                 for task, err in reversed(broken):
                     strikes[task.key] += 1

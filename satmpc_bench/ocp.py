@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Protocol
 
 import casadi as ca
@@ -50,8 +51,9 @@ class Problem:
     def m(self) -> int:
         return self.model.system.n_inputs
 
-    @property
+    @cached_property
     def layout(self) -> Layout:
+        """The decision vector's layout (asked at every closed-loop step: built once)."""
         return Layout(self.n, self.m, self.horizon)
 
     def step(self, x: FloatArray, u: FloatArray) -> FloatArray:

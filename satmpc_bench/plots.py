@@ -262,6 +262,11 @@ def plot_run(
         "fig2-trajectory": trajectory(steps, sid, view=view),
         "fig3-trajectories": trajectories_over_set(r.samples, steps, view),
     }
+    return _save(figs, out)
+
+
+def _save(figs: dict[str, Figure], out: Path) -> list[Path]:
+    """Each figure as PNG and PDF into ``out`` (closed afterwards); the files written."""
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, fig in figs.items():
@@ -320,12 +325,4 @@ def sweep_figure(rows: list[dict[str, Any]], axes: list[str]) -> Figure:
 
 def plot_sweep(rows: list[dict[str, Any]], axes: list[str], out: Path) -> list[Path]:
     """Write the sweep figure as PNG and PDF into ``out``."""
-    fig = sweep_figure(rows, axes)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for ext in ("png", "pdf"):
-        path = out / f"sweep.{ext}"
-        fig.savefig(path, dpi=200)
-        written.append(path)
-    plt.close(fig)
-    return written
+    return _save({"sweep": sweep_figure(rows, axes)}, out)

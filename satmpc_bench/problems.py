@@ -12,10 +12,28 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .config import Experiment
 from .errors import ConfigError
 from .ocp import Problem
+from .systems import Model
+
+FloatArray = NDArray[np.float64]
+
+
+def _shifted_bounds(exp: Experiment, model: Model) -> tuple[FloatArray, ...]:
+    """(x_min, x_max, u_min, u_max, x shift) in the NLP's variables (about the equilibrium)."""
+    c = exp.constraints
+    shift_x = np.array(model.x_eq) if model.shifted else np.zeros(len(c.x_min))
+    shift_u = np.array(model.u_eq) if model.shifted else np.zeros(len(c.u_min))
+    return (
+        np.array(c.x_min, dtype=float) - shift_x,
+        np.array(c.x_max, dtype=float) - shift_x,
+        np.array(c.u_min, dtype=float) - shift_u,
+        np.array(c.u_max, dtype=float) - shift_u,
+        shift_x,
+    )
 
 
 def problem_of(exp: Experiment) -> Problem:
@@ -23,17 +41,14 @@ def problem_of(exp: Experiment) -> Problem:
     if exp.cost.P is None or exp.cost.alpha is None:
         raise ValueError("terminal ingredients not resolved: call resolve_terminal first")
     model = exp.system.model()
-    c = exp.constraints
-    box = exp.sampling.box
-    x_eq, u_eq = np.array(model.x_eq), np.array(model.u_eq)
-    shift_x = x_eq if model.shifted else 0.0
-    shift_u = u_eq if model.shifted else 0.0
+    x_min, x_max, u_min, u_max, shift_x = _shifted_bounds(exp, model)
+    c, box = exp.constraints, exp.sampling.box
     return Problem(
         model=model,
-        x_min=np.array(c.x_min, dtype=float) - shift_x,
-        x_max=np.array(c.x_max, dtype=float) - shift_x,
-        u_min=np.array(c.u_min, dtype=float) - shift_u,
-        u_max=np.array(c.u_max, dtype=float) - shift_u,
+        x_min=x_min,
+        x_max=x_max,
+        u_min=u_min,
+        u_max=u_max,
         Q=np.array(exp.cost.Q, dtype=float),
         R=np.array(exp.cost.R, dtype=float),
         P=np.array(exp.cost.P, dtype=float),
@@ -55,19 +70,17 @@ def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None
     from .systems.terminal import TerminalError, terminal_ingredients
 
     model = exp.system.model()
-    c = exp.constraints
-    shift_x = np.array(model.x_eq) if model.shifted else 0.0
-    shift_u = np.array(model.u_eq) if model.shifted else 0.0
+    x_min, x_max, u_min, u_max, _ = _shifted_bounds(exp, model)
     K = exp.cost.terminal.K
     try:
         t = terminal_ingredients(
             model,
             np.array(exp.cost.Q, dtype=float),
             np.array(exp.cost.R, dtype=float),
-            np.array(c.x_min, dtype=float) - shift_x,
-            np.array(c.x_max, dtype=float) - shift_x,
-            np.array(c.u_min, dtype=float) - shift_u,
-            np.array(c.u_max, dtype=float) - shift_u,
+            x_min,
+            x_max,
+            u_min,
+            u_max,
             kappa=exp.cost.terminal.kappa,
             K=None if K is None else np.array(K, dtype=float),
         )

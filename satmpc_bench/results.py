@@ -278,6 +278,17 @@ class RunWriter:
         return manifest
 
 
+def _json_object(file: Path, error: type[UserError], what: str) -> dict[str, Any]:
+    """A JSON object read from ``file``, or ``error`` saying ``file: what: why``."""
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{file}: {what}: {err}") from None
+    if not isinstance(data, dict):
+        raise error(f"{file}: {what}: not a JSON object")
+    return data
+
+
 def _resumable_meta(path: Path) -> dict[str, Any]:
     """The recorded metadata of a run that ``--resume`` can finish, or why it cannot.
 
@@ -295,12 +306,7 @@ def _resumable_meta(path: Path) -> dict[str, Any]:
         raise UserError(f"{path}: no such run directory")
     if not start.is_file():
         raise UserError(f"{path}: no {RUN_START}: not an interrupted run of this tool")
-    try:
-        old = json.loads(start.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise UserError(f"{start}: corrupt: {err}") from None
-    if not isinstance(old, dict):
-        raise UserError(f"{start}: corrupt: not a JSON object")
+    old = _json_object(start, UserError, "corrupt")
     if old.get("schema_version") != SCHEMA_VERSION:
         raise UserError(
             f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
@@ -369,12 +375,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
     file = path / MANIFEST
     if not file.is_file():
         raise ResultsError(f"{path}: no {MANIFEST}: not a run directory, or the run did not finish")
-    try:
-        manifest = json.loads(file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ResultsError(f"{file}: corrupt manifest: {err}") from None
-    if not isinstance(manifest, dict):
-        raise ResultsError(f"{file}: corrupt manifest: not a JSON object")
+    manifest = _json_object(file, ResultsError, "corrupt manifest")
     version = manifest.get("schema_version")
     if version != SCHEMA_VERSION:
         raise ResultsError(

@@ -554,22 +554,19 @@ def run_shared(
     if len({share_key(e) for e in exps}) != 1:
         raise ValueError("run_shared: the experiments differ beyond the reuse options")
     t0 = time.perf_counter()
+    # The terminal ingredients do not depend on the reuse options: resolved once.
+    resolved, terminal = resolve_terminal(exps[0])
+    problem = problem_record(resolved, terminal)
+    terminal_seconds = time.perf_counter() - t0
     writers, metas = [], []
-    resolved = None
-    terminal_seconds = 0.0
     for i, (exp, out) in enumerate(zip(exps, outs, strict=True)):
         meta = new_meta(exp.model_dump(mode="json"), command or [])
-        if resolved is None:
-            resolved, terminal = resolve_terminal(exp)
-            problem = problem_record(resolved, terminal)
-            terminal_seconds = time.perf_counter() - t0
         meta["problem"] = problem
         if len(exps) > 1:
             meta["shared_with"] = [str(o) for o in outs if o != out]
         writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))
         writers.append(writer)
         metas.append(writer.meta)
-    assert resolved is not None
     exp = exps[0]
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
     done = set.intersection(*(w.done_chunks() for w in writers))

@@ -136,14 +136,14 @@ def expand(data: dict[str, Any], source: Path, **overrides: Any) -> tuple[SweepC
     return sweep, points
 
 
-def _groups(points: list[Point]) -> list[list[str]]:
-    """Slugs of the points computed in one shared pass (the reuse options differ only)."""
+def share_groups(points: list[Point]) -> list[list[Point]]:
+    """Points that differ only in the reuse options, together: each group is one pass."""
     from .runner import share_key
 
-    groups: dict[str, list[str]] = {}
+    groups: dict[str, list[Point]] = {}
     for p in points:
-        groups.setdefault(share_key(p.exp), []).append(p.slug)
-    return [g for g in groups.values() if len(g) > 1]
+        groups.setdefault(share_key(p.exp), []).append(p)
+    return list(groups.values())
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -170,7 +170,7 @@ def run_sweep(
     interrupted point, at chunk level.
     """
     from .results import MANIFEST, RUN_START
-    from .runner import progress_bar, run_shared, share_key
+    from .runner import progress_bar, run_shared
 
     if len(points) > sweep.max_points and not yes:
         raise UserError(
@@ -195,7 +195,7 @@ def run_sweep(
         "combine": sweep.combine,
         "axes": sweep.axes,
         "points": [{"slug": p.slug, "values": p.values} for p in points],
-        "shared_work": _groups(points),
+        "shared_work": [[p.slug for p in g] for g in share_groups(points) if len(g) > 1],
         "complete": False,
     }
     if resume:
@@ -208,14 +208,11 @@ def run_sweep(
     _write_json(file, manifest)
     walls: dict[str, float] = {}
     todo = [p for p in points if not (out / "points" / p.slug / MANIFEST).is_file()]
-    # Points that differ only in the reuse options share one pass (samples, first NLPs
-    # and classic loops computed once); each still gets its own run directory.
-    groups: dict[str, list[Point]] = {}
-    for p in todo:
-        groups.setdefault(share_key(p.exp), []).append(p)
     # One bar over the whole sweep: every point's samples, points already done excluded.
     with progress_bar(sum(p.exp.sampling.n_samples for p in todo), "sweep", progress) as bar:
-        for group in groups.values():
+        # Points that differ only in the reuse options share one pass (samples, first
+        # NLPs and classic loops computed once); each still gets its own run directory.
+        for group in share_groups(todo):
             dirs = [out / "points" / p.slug for p in group]
             partial = [(d / RUN_START).is_file() for d in dirs]
             bar.set_description(group[0].slug[:40] + (" +" if len(group) > 1 else ""))

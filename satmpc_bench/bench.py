@@ -155,6 +155,65 @@ def baseline_of(exp: Experiment) -> Experiment:
     return Experiment.model_validate(data)
 
 
+def _horizons(args: argparse.Namespace) -> dict[str, Any]:
+    """The fast setup on the paper's system at several horizons: how the cost grows."""
+    rows: dict[str, Any] = {}
+    base = load_config(args.configs / "paper.yaml")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.horizons:
+            data = apply_overrides(base, samples=args.samples, jobs=args.jobs).model_dump()
+            exp = Experiment.model_validate({**data, "horizon": n, "name": f"paper-N{n}"})
+            out = Path(tmp) / f"N{n}"
+            with PeakMemory() as mem:
+                t0 = time.perf_counter()
+                manifest = run_experiment(exp, out, progress=True)
+                wall = time.perf_counter() - t0
+            rows[str(n)] = {
+                **_figures(out, wall, mem.peak),
+                "lattice_seconds": manifest["phases"].get("grid_seconds"),
+            }
+    return rows
+
+
+def _memory(args: argparse.Namespace) -> dict[str, Any]:
+    """Peak memory (PSS) of a run and of its report at each size: flat, not growing."""
+    rows: dict[str, Any] = {}
+    base = load_config(args.configs / "paper.yaml")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.memory:
+            exp = apply_overrides(base, samples=n, jobs=args.jobs)
+            out = Path(tmp) / f"S{n}"
+            with PeakMemory() as run_mem:
+                t0 = time.perf_counter()
+                run_experiment(exp, out, progress=True)
+                run_wall = time.perf_counter() - t0
+            with PeakMemory() as report_mem:
+                t0 = time.perf_counter()
+                r = read_run(out)
+                build_report(r.samples, r.trajectories)
+                report_wall = time.perf_counter() - t0
+            rows[str(n)] = {
+                "run_wall_seconds": run_wall,
+                "run_peak_memory_mb": run_mem.peak / 2**20,
+                "report_seconds": report_wall,
+                "report_peak_memory_mb": report_mem.peak / 2**20,
+            }
+            print(f"{n} samples: {rows[str(n)]}")
+    return rows
+
+
+def _write(args: argparse.Namespace, kind: str, out: dict[str, Any]) -> Path:
+    args.out.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    path = Path(args.out) / f"{kind}-{args.samples}-{stamp}.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    return path
+
+
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v.strip()]
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=int, default=300, help="samples per setup (5000: full)")
@@ -165,7 +224,21 @@ def main(argv: list[str] | None = None) -> None:
         "--dask", action="store_true", help="compare loky with a 2-worker Dask LocalCluster"
     )
     ap.add_argument("--system", help="a library system: configs/systems/SYSTEM.yaml")
+    ap.add_argument(
+        "--horizons", type=_ints, help="e.g. 6,12,24,48: the fast setup at each horizon N"
+    )
+    ap.add_argument("--memory", type=_ints, help="e.g. 20000,100000: peak memory of run and report")
     args = ap.parse_args(argv)
+    if args.horizons or args.memory:
+        kind = "horizons" if args.horizons else "memory"
+        rows = _horizons(args) if args.horizons else _memory(args)
+        extra = {"samples": args.samples, "jobs": args.jobs}
+        when = {"date": datetime.now(UTC).isoformat(timespec="seconds")}
+        path = _write(args, kind, {**extra, **when, kind: rows})
+        for key, row in rows.items():
+            print(key, json.dumps({k: round(v, 4) for k, v in row.items()}))
+        print(f"wrote {path}")
+        return
     # (name, config file, backend): the fast setup against the baseline, or the fast
     # setup on loky against the same on Dask.
     if args.dask:
@@ -180,8 +253,8 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dirs = {}
         for name, file, backend in setups:
-            path, _, variant = file.partition("#")
-            base = load_config(args.configs / path)
+            name_of, _, variant = file.partition("#")
+            base = load_config(args.configs / name_of)
             exp = apply_overrides(
                 baseline_of(base) if variant == "baseline" else base,
                 samples=args.samples,
@@ -203,11 +276,8 @@ def main(argv: list[str] | None = None) -> None:
         "speedup": figures[b_name]["wall_seconds"] / figures[a_name]["wall_seconds"],
         "agreement": agreement,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
     kind = "dask" if args.dask else f"bench-{args.system}" if args.system else "bench"
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    path = args.out / f"{kind}-{args.samples}-{stamp}.json"
-    path.write_text(json.dumps(out, indent=2) + "\n")
+    path = _write(args, kind, out)
     print(f"{'':32s}{a_name:>14s}{b_name:>14s}")
     for c in figures[a_name]:
         print(f"{c:32s}{figures[a_name][c]:14.3f}{figures[b_name][c]:14.3f}")

@@ -278,6 +278,9 @@ class SqpConfig(_Model):
 
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
     max_iter: PosInt = 50
+    # auto: the solver as generated C, compiled once per machine (same iterates, no
+    # timers); the library solver where no C compiler is found. off: the library solver.
+    compiled: Literal["auto", "off"] = "auto"
 
 
 class FeasibilityConfig(_Model):

@@ -67,7 +67,12 @@ class SqpFeasibility:
     """
 
     def __init__(
-        self, problem: Problem, max_iter: int = 15, tol: float = 1e-8, unsure_below: float = 1e-3
+        self,
+        problem: Problem,
+        max_iter: int = 15,
+        tol: float = 1e-8,
+        unsure_below: float = 1e-3,
+        compiled: bool = False,
     ) -> None:
         self.problem = problem
         self.tol = tol
@@ -77,6 +82,7 @@ class SqpFeasibility:
         self._sqp = _BufferedSqp(
             problem,
             "ocp_feasibility",
+            compiled=compiled,
             convex_hessian=True,
             tol_pr=tol,
             tol_du=1e-6,

@@ -17,6 +17,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from .compiled import load as compiled_solver
+from .compiled import note as compiled_note
 from .systems import Model
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +82,8 @@ class Solution:
     solver: str
     w: FloatArray | None = None  # the raw decision vector, when the solver has it
     lam_u: FloatArray | None = None  # the inputs' bound multipliers (SQP only), (N, m)
+    lam_w: FloatArray | None = None  # multipliers of w's bounds and of g (SQP only):
+    lam_g: FloatArray | None = None  # a warm start for the next solve's duals
 
 
 class OCPSolver(Protocol):
@@ -151,6 +155,19 @@ class Layout:
     def join(u: FloatArray, x: FloatArray) -> FloatArray:
         """(inputs (N, m), states (N+1, n)) -> w."""
         return np.hstack([u, x[1:]]).ravel()
+
+    def shift_duals(self, lam_w: FloatArray, lam_g: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Multipliers one step later: drop block 0, repeat the last (g: dynamics blocks of
+        n, then the terminal constraint, kept)."""
+        b, n = self.block, self.n
+        w = np.empty_like(lam_w)
+        w[:-b] = lam_w[b:]
+        w[-b:] = lam_w[-b:]
+        g = np.empty_like(lam_g)
+        g[: -n - 1] = lam_g[n:-1]
+        g[-n - 1 : -1] = lam_g[-n - 1 : -1]
+        g[-1] = lam_g[-1]
+        return w, g
 
     def shift(self, w: FloatArray, step: Any) -> FloatArray:
         """w one step later: drop block 0, repeat the last input, step the last state."""
@@ -253,9 +270,15 @@ class _BufferedSqp:
 
     A plain ``solver(x0=..., p=...)`` call spends 100-150 us converting NumPy arguments;
     binding arrays once with ``Function.buffer`` cuts that to a few microseconds.
+
+    ``compiled``: the same solver as generated C (:mod:`satmpc_bench.compiled`; the
+    library solver where no compiler is found). Generated code keeps no statistics, so
+    convergence is then tested here, with the solver's own test on its returned iterate
+    (primal infeasibility < ``tol_pr`` and Lagrangian gradient < ``tol_du``, in the
+    infinity norm), and the iteration count is unknown (-1).
     """
 
-    def __init__(self, problem: Problem, name: str, **options: Any) -> None:
+    def __init__(self, problem: Problem, name: str, compiled: bool = False, **options: Any) -> None:
         nlp, bounds = build_nlp(problem)
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
@@ -272,11 +295,17 @@ class _BufferedSqp:
             opts["hess_lag"] = convex_hessian(nlp)
         opts.update(options)
         self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
+        self.tol_pr = float(opts.get("tol_pr", 1e-6))
+        self.tol_du = float(opts.get("tol_du", 1e-6))
         nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
         self.w0 = np.zeros(nw)
         self.p = np.zeros(problem.n)
         self.w = np.zeros(nw)
+        self.g = np.zeros(ng)
         self.lam_w = np.zeros(nw)
+        self.lam_g = np.zeros(ng)
+        self.lam_w0 = np.zeros(nw)
+        self.lam_g0 = np.zeros(ng)
         args = [
             self.w0,
             self.p,
@@ -284,17 +313,78 @@ class _BufferedSqp:
             bounds["ubx"].copy(),
             bounds["lbg"].copy(),
             bounds["ubg"].copy(),
-            np.zeros(nw),
-            np.zeros(ng),
+            self.lam_w0,
+            self.lam_g0,
         ]
-        res = [self.w, np.zeros(1), np.zeros(ng), self.lam_w, np.zeros(ng), np.zeros(problem.n)]
-        self._keep = (args, res)  # the buffers must outlive every call
-        self._buf, self._trigger = self.solver.buffer()
-        for i, a in enumerate(args):
-            self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type,call-arg]
-        for i, r in enumerate(res):
-            self._buf.set_res(i, memoryview(r))  # type: ignore[arg-type,call-arg]
+        res = [self.w, np.zeros(1), self.g, self.lam_w, self.lam_g, np.zeros(problem.n)]
+        self._kkt = np.zeros(2)  # the compiled solver's (primal, dual) infeasibility
+        self._keep: list[Any] = [args, res]  # the buffers must outlive every call
+        self._buf, self._trigger = bind(self.solver, args, res)
         self._mem = self._find_buffer_memory()
+        self.compiled = False
+        external = compiled_solver(self._with_kkt(nlp, bounds)) if compiled else None
+        if external is not None:
+            c_args = [self.w0, self.p, self.lam_w0, self.lam_g0]
+            c_res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
+            self._keep += [c_args, c_res]
+            library = self._trigger
+            self._c_buf, compiled_trigger = bind(external, c_args, c_res)
+            if self._agrees(problem, library, compiled_trigger):
+                self._trigger, self.compiled = compiled_trigger, True
+            else:
+                compiled_note(
+                    f"the generated solver {external.name()} disagrees with the library "
+                    "solver on this problem"
+                )
+
+    def _agrees(self, problem: Problem, library: Any, compiled: Any) -> bool:
+        """Do both solvers return the same answer from cold starts at a few states?
+
+        CasADi's generated ``sqpmethod`` has been seen to take other paths than the
+        library's on some problems; a worker uses it only where it agrees, here at the
+        centre of the sampling box and at eight seeded random states in it.
+        """
+        rng = np.random.default_rng(0)
+        lo, hi = problem.box_min, problem.box_max
+        states = [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
+        for x0 in states:
+            self.w0[:] = cold_guess(problem, x0)
+            self.p[:] = x0
+            self.lam_w0[:] = 0.0
+            self.lam_g0[:] = 0.0
+            library()
+            ok = bool(self.solver.stats(self._mem)["success"])
+            w = self.w.copy()
+            compiled()
+            ok_c = bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+            if ok != ok_c or (ok and not np.allclose(w, self.w, rtol=1e-8, atol=1e-8)):
+                return False
+        return True
+
+    def _with_kkt(self, nlp: dict[str, ca.SX], bounds: dict[str, FloatArray]) -> ca.Function:
+        """The solver and its own convergence test in one function, for code generation.
+
+        (w0, p, lam_w0, lam_g0) -> (w, g, lam_w, lam_g, [primal, dual infeasibility]) at
+        the returned iterate, computed as sqpmethod does (largest bound violation of
+        (w, g); infinity norm of the Lagrangian's gradient).
+        """
+        w, p = nlp["x"], nlp["p"]
+        nw, ng = w.shape[0], nlp["g"].shape[0]
+        lam_w, lam_g = ca.SX.sym("lam_w", nw), ca.SX.sym("lam_g", ng)
+        grad = ca.gradient(nlp["f"], w) + ca.jtimes(nlp["g"], w, lam_g, True) + lam_w
+        dual = ca.Function("dual_inf", [w, p, lam_w, lam_g], [ca.norm_inf(grad)])
+        W0, P = ca.MX.sym("w0", nw), ca.MX.sym("p", p.shape[0])
+        L0, G0 = ca.MX.sym("lam_w0", nw), ca.MX.sym("lam_g0", ng)
+        sol = self.solver(x0=W0, p=P, lam_x0=L0, lam_g0=G0, **bounds)
+        z = ca.vertcat(sol["x"], sol["g"])
+        lo, hi = np.r_[bounds["lbx"], bounds["lbg"]], np.r_[bounds["ubx"], bounds["ubg"]]
+        primal = ca.fmax(ca.mmax(ca.fmax(ca.DM(lo) - z, z - ca.DM(hi))), 0)
+        kkt = ca.vertcat(primal, dual(sol["x"], P, sol["lam_x"], sol["lam_g"]))
+        return ca.Function(
+            f"{self.solver.name()}_kkt",
+            [W0, P, L0, G0],
+            [sol["x"], sol["g"], sol["lam_x"], sol["lam_g"], kkt],
+        )
 
     def _find_buffer_memory(self) -> int:
         # A buffer evaluates in its own memory slot, so stats() of slot 0 never see it.
@@ -310,20 +400,49 @@ class _BufferedSqp:
             return mem
         raise RuntimeError("sqpmethod buffer evaluation left no statistics")
 
-    def __call__(self, w0: FloatArray, x0: FloatArray) -> tuple[FloatArray, bool, str, int, float]:
-        """Solve from ``w0`` at ``x0``: (w, success, status, iterations, seconds)."""
+    def __call__(
+        self,
+        w0: FloatArray,
+        x0: FloatArray,
+        lam_w0: FloatArray | None = None,
+        lam_g0: FloatArray | None = None,
+    ) -> tuple[FloatArray, bool, str, int, float]:
+        """Solve from ``w0`` (and multipliers, zero if not given) at ``x0``:
+        (w, success, status, iterations, seconds)."""
         self.w0[:] = w0
         self.p[:] = x0
+        if lam_w0 is None or lam_g0 is None:
+            self.lam_w0[:] = 0.0
+            self.lam_g0[:] = 0.0
+        else:
+            self.lam_w0[:] = lam_w0
+            self.lam_g0[:] = lam_g0
         t0 = time.perf_counter()
         self._trigger()
-        seconds = time.perf_counter() - t0
-        stats = self.solver.stats(self._mem)
-        ok = bool(stats["success"])
-        status = str(stats["return_status"])
+        if self.compiled:
+            seconds = time.perf_counter() - t0
+            ok = bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+            status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
+        else:
+            seconds = time.perf_counter() - t0
+            stats = self.solver.stats(self._mem)
+            ok = bool(stats["success"])
+            status = str(stats["return_status"])
+            iters = int(stats.get("iter_count", -1))
         w = self.w.copy()
-        if ok and not np.all(np.isfinite(w)):
+        if ok and not (np.isfinite(w).all() and np.isfinite(self.g).all()):
             ok, status = False, "nan"
-        return w, ok, status, int(stats.get("iter_count", -1)), seconds
+        return w, ok, status, iters, seconds
+
+
+def bind(function: ca.Function, args: list[FloatArray], res: list[FloatArray]) -> tuple[Any, Any]:
+    """A ``Function.buffer`` bound to these arrays: (buffer, trigger)."""
+    buf, trigger = function.buffer()
+    for i, a in enumerate(args):
+        buf.set_arg(i, memoryview(a))  # type: ignore[arg-type,call-arg]
+    for i, r in enumerate(res):
+        buf.set_res(i, memoryview(r))  # type: ignore[arg-type,call-arg]
+    return buf, trigger
 
 
 class SqpSolver:
@@ -335,13 +454,16 @@ class SqpSolver:
     to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
     """
 
-    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 50) -> None:
+    def __init__(
+        self, problem: Problem, tol: float = 1e-10, max_iter: int = 50, compiled: bool = False
+    ) -> None:
         self.problem = problem
         self.name = "sqp"
         self._u_idx = problem.layout.u_index()
         self._sqp = _BufferedSqp(
             problem,
             "ocp_sqp",
+            compiled=compiled,
             hessian_approximation="exact",
             tol_pr=tol,
             tol_du=tol,
@@ -351,10 +473,13 @@ class SqpSolver:
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
-        w, ok, status, iters, seconds = self._sqp(w0, x0)
+        lam = (None, None) if guess is None else (guess.lam_w, guess.lam_g)
+        w, ok, status, iters, seconds = self._sqp(w0, x0, *lam)
         u, x = split_w(self.problem, w, x0)
-        lam_u = self._sqp.lam_w[self._u_idx].reshape(u.shape)
-        return Solution(u, x, ok, status, iters, seconds, self.name, w=w, lam_u=lam_u)
+        sqp = self._sqp
+        lam_u = sqp.lam_w[self._u_idx].reshape(u.shape)
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w, lam_u=lam_u,
+                        lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
 
 
 # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose

@@ -13,6 +13,7 @@ import io
 import json
 import math
 import textwrap
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -168,10 +169,10 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
         shares = {b: (ok["bound"] == b).to_numpy(dtype=float) for b in labels}
         out |= {f"{b}_pct": _pct(float(v.sum()), n) for b, v in shares.items()}
         if n:
-            idx = _resample(n, salt=1)
-            out |= {
-                f"{b}_pct_ci": _interval(100.0 * v[idx].mean(axis=1)) for b, v in shares.items()
-            }
+            boot = _bootstrap(
+                n, 1, lambda idx: {b: 100.0 * v[idx].mean(axis=1) for b, v in shares.items()}
+            )
+            out |= {f"{b}_pct_ci": _interval(boot[b]) for b in shares}
     else:
         is_lower = (ok["bound"] == "lower").to_numpy(dtype=float)
         is_upper = (ok["bound"] == "upper").to_numpy(dtype=float)
@@ -183,8 +184,15 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
         if n == 0:
             out |= {"lower_pct_ci": None, "upper_pct_ci": None, "other_pct_ci": None}
         else:
-            idx = _resample(n, salt=1)
-            lo, up = 100.0 * is_lower[idx].mean(axis=1), 100.0 * is_upper[idx].mean(axis=1)
+            boot = _bootstrap(
+                n,
+                1,
+                lambda idx: {
+                    "lo": 100.0 * is_lower[idx].mean(axis=1),
+                    "up": 100.0 * is_upper[idx].mean(axis=1),
+                },
+            )
+            lo, up = boot["lo"], boot["up"]
             out |= {
                 "lower_pct_ci": _interval(lo),
                 "upper_pct_ci": _interval(up),
@@ -227,9 +235,42 @@ BOOTSTRAP_SEED = 20190612
 LEVEL = 0.95
 
 
-def _resample(n: int, salt: int) -> NDArray[np.intp]:
+# Resamples are drawn and reduced a batch of rows at a time, so a report's memory does not
+# grow with B x n (20,000 samples: 320 MB per index array at once). The generator's stream
+# does not depend on the batching as long as every batch draws an even number of values
+# (numpy draws bounded 32-bit integers in pairs), so the intervals are the same as from
+# one (B, n) draw: tested.
+BATCH_VALUES = 2_000_000
+
+
+def _batch_rows(n: int) -> int:
+    rows = max(2, min(BOOTSTRAP, BATCH_VALUES // max(n, 1)))
+    return rows - rows % 2  # an even number of rows: an even number of values
+
+
+def _resample_batches(n: int, salt: int) -> Iterator[NDArray[np.intp]]:
+    """The B resamples of n indices, in batches of rows (shape (rows, n))."""
     rng = np.random.default_rng([BOOTSTRAP_SEED, salt, n])
-    return rng.integers(0, n, size=(BOOTSTRAP, n))
+    rows = _batch_rows(n)
+    for start in range(0, BOOTSTRAP, rows):
+        yield rng.integers(0, n, size=(min(rows, BOOTSTRAP - start), n))
+
+
+def _resample(n: int, salt: int) -> NDArray[np.intp]:
+    """All B resamples at once (for small n and for the tests of the batching)."""
+    return np.concatenate(list(_resample_batches(n, salt)))
+
+
+Stat = Callable[[NDArray[np.intp]], dict[str, Any]]
+
+
+def _bootstrap(n: int, salt: int, stat: Stat) -> dict[str, NDArray[np.float64]]:
+    """``stat`` of every resample, computed batch by batch: arrays of shape (B,)."""
+    parts: dict[str, list[NDArray[np.float64]]] = {}
+    for idx in _resample_batches(n, salt):
+        for key, value in stat(idx).items():
+            parts.setdefault(key, []).append(np.asarray(value, dtype=float))
+    return {key: np.concatenate(v) for key, v in parts.items()}
 
 
 def _interval(values: NDArray[np.float64]) -> list[float] | None:
@@ -296,8 +337,11 @@ def table(
         return out | {f: None for f in fields} | {f"{f}_ci": None for f in fields}
     cols = {k: ok[k].to_numpy(dtype=float) for k in PAIR_NUMBERS}
     point = _table_numbers(cols)
-    idx = _resample(len(ok), salt=sum(map(ord, f"{bound}/{scenario}")))
-    boot = _table_numbers({k: v[idx] for k, v in cols.items()})
+    boot = _bootstrap(
+        len(ok),
+        sum(map(ord, f"{bound}/{scenario}")),
+        lambda idx: _table_numbers({k: v[idx] for k, v in cols.items()}),
+    )
     for f in fields:
         value = float(point[f])
         out[f] = value if math.isfinite(value) else None
@@ -354,30 +398,38 @@ def overall(
     out["disturbed_nlp_saving_pct"] = _pct(float(cd.sum() - rd.sum()), float(cd.sum()))
     out["disturbed_nlp_saving_pct_ci"] = None
     if len(wd):
-        bd = _resample(len(wd), salt=7)
-        out["disturbed_nlp_saving_pct_ci"] = _interval(
-            -_change(rd[bd].sum(axis=1), cd[bd].sum(axis=1))
-        )
+        bd = _bootstrap(len(wd), 7, lambda i: {"d": -_change(rd[i].sum(axis=1), cd[i].sum(axis=1))})
+        out["disturbed_nlp_saving_pct_ci"] = _interval(bd["d"])
     if len(feasible) == 0:
         return out
-    boot = _resample(len(feasible), salt=3)
-    out["saturated_pct_ci"] = _interval(100.0 * sat[boot].mean(axis=1))
-    out["time_saving_total_pct_ci"] = _interval(
-        -_change(tr[boot].sum(axis=1), tc[boot].sum(axis=1))
+    boot = _bootstrap(
+        len(feasible),
+        3,
+        lambda i: {
+            "sat": 100.0 * sat[i].mean(axis=1),
+            "time": -_change(tr[i].sum(axis=1), tc[i].sum(axis=1)),
+            "cost": _change(jr[i].sum(axis=1), jc[i].sum(axis=1)),
+        },
     )
-    out["cost_change_total_pct_ci"] = _interval(_change(jr[boot].sum(axis=1), jc[boot].sum(axis=1)))
+    out["saturated_pct_ci"] = _interval(boot["sat"])
+    out["time_saving_total_pct_ci"] = _interval(boot["time"])
+    out["cost_change_total_pct_ci"] = _interval(boot["cost"])
     # Bootstrap over all feasible samples: shares and savings move together.
-    idx = _resample(len(feasible), salt=2)
-    cb, rb = c[idx], r[idx]
-    total = -_change(rb.sum(axis=1), cb.sum(axis=1))
-    acc = np.zeros(BOOTSTRAP)
-    for b in bounds:
-        member = (feasible["bound"] == b).to_numpy()[idx]
-        share = 100.0 * member.mean(axis=1)
-        saving = -_change((rb * member).sum(axis=1), (cb * member).sum(axis=1))
-        acc += np.where(share > 0, share / 100.0 * np.nan_to_num(saving), 0.0)
-    out["nlp_saving_total_pct_ci"] = _interval(total)
-    out["nlp_saving_pct_ci"] = _interval(acc) if weighted is not None else None
+    members = [(feasible["bound"] == b).to_numpy() for b in bounds]
+
+    def savings(idx: NDArray[np.intp]) -> dict[str, Any]:
+        cb, rb = c[idx], r[idx]
+        acc = np.zeros(len(idx))
+        for member_of in members:
+            member = member_of[idx]
+            share = 100.0 * member.mean(axis=1)
+            saving = -_change((rb * member).sum(axis=1), (cb * member).sum(axis=1))
+            acc += np.where(share > 0, share / 100.0 * np.nan_to_num(saving), 0.0)
+        return {"total": -_change(rb.sum(axis=1), cb.sum(axis=1)), "weighted": acc}
+
+    sv = _bootstrap(len(feasible), 2, savings)
+    out["nlp_saving_total_pct_ci"] = _interval(sv["total"])
+    out["nlp_saving_pct_ci"] = _interval(sv["weighted"]) if weighted is not None else None
     return out
 
 
@@ -902,12 +954,19 @@ def compare(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, Any]:
     if same_x0:
         a, b = a.loc[common], b.loc[common]
         n = len(common)
-        idx = _resample(n, salt=4)
-        boot_a = _sample_stats(a, idx, classes)
-        boot_b = _sample_stats(b, idx, classes)
+        both = _bootstrap(
+            n,
+            4,
+            lambda idx: {
+                **{f"a:{k}": v for k, v in _sample_stats(a, idx, classes).items()},
+                **{f"b:{k}": v for k, v in _sample_stats(b, idx, classes).items()},
+            },
+        )
+        boot_a = {k[2:]: v for k, v in both.items() if k.startswith("a:")}
+        boot_b = {k[2:]: v for k, v in both.items() if k.startswith("b:")}
     else:
-        boot_a = _sample_stats(a, _resample(len(a), salt=5), classes)
-        boot_b = _sample_stats(b, _resample(len(b), salt=6), classes)
+        boot_a = _bootstrap(len(a), 5, lambda idx: _sample_stats(a, idx, classes))
+        boot_b = _bootstrap(len(b), 6, lambda idx: _sample_stats(b, idx, classes))
     point_a = _sample_stats(a, np.arange(len(a))[None, :], classes)
     point_b = _sample_stats(b, np.arange(len(b))[None, :], classes)
     rows = []

@@ -258,19 +258,32 @@ class RunWriter:
             table = _to_table(name, frames[name], None)
             _write_table(self.chunks / f"{name}-{number:06d}.parquet", table)
 
+    def _assemble(self, name: str, meta: dict[str, Any]) -> int:
+        """Stream one table's chunks into its final file, one chunk in memory at a time.
+
+        Chunks hold consecutive sample ranges and ``sample_id`` leads every sort key, so
+        sorting each chunk and writing them in chunk order is the global sort. Returns
+        the number of rows.
+        """
+        schema = SCHEMAS[name].with_metadata({META_KEY: json.dumps(meta).encode()})
+        order = [(k, "ascending") for k in SORT_KEYS[name]]
+        files = sorted(self.chunks.glob(f"{name}-*.parquet"))  # zero-padded: chunk order
+        target = self.path / f"{name}.parquet"
+        tmp = target.with_name(f".{target.name}.tmp")
+        rows = 0
+        with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+            for f in files:
+                table = pq.read_table(f).sort_by(order)
+                writer.write_table(table.cast(schema))
+                rows += table.num_rows
+            if not files:
+                writer.write_table(schema.empty_table())
+        os.replace(tmp, target)
+        return rows
+
     def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
-        counts: dict[str, int] = {}
-        for name in TABLES:
-            files = sorted(self.chunks.glob(f"{name}-*.parquet"))
-            parts = [pq.read_table(f) for f in files]
-            table = pa.concat_tables(parts) if parts else SCHEMAS[name].empty_table()
-            order = [(k, "ascending") for k in SORT_KEYS[name]]
-            table = table.sort_by(order).replace_schema_metadata(
-                {META_KEY: json.dumps(meta).encode()}
-            )
-            _write_table(self.path / f"{name}.parquet", table)
-            counts[name] = table.num_rows
+        counts = {name: self._assemble(name, meta) for name in TABLES}
         manifest = {**meta, "complete": True, "rows": counts}
         _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)

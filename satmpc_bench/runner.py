@@ -63,12 +63,13 @@ class Worker:
         self.exp = exp
         self.problem = problem_of(exp)
         s = exp.solver
+        compiled = s.sqp.compiled == "auto"
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
         )
         # One SQP solver serves the first and the closed-loop NLPs (same NLP, same options).
         sqp = (
-            SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter, compiled=compiled)
             if "sqp" in (s.first, s.closed_loop)
             else None
         )
@@ -78,7 +79,7 @@ class Worker:
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         f = s.feasibility
         quick = (
-            SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol)
+            SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)
             if f.method == "sqp"
             else None
         )

@@ -40,7 +40,8 @@ class Trajectory:
 
 
 def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Solution:
-    """Warm start for the next step: drop u(0), repeat the last input, restart at x_next.
+    """Warm start for the next step: drop u(0), repeat the last input, restart at x_next;
+    the multipliers shifted alike when the solver returned them.
 
     Done on the decision vector [u(0), x(1), ..., u(N-1), x(N)]; x_next is the NLP's
     parameter, not part of it.
@@ -49,7 +50,10 @@ def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Soluti
     old = sol.w if sol.w is not None else layout.join(sol.u, sol.x)
     w = layout.shift(old, problem.step)
     u, x = layout.split(w, x_next)
-    return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w)
+    lam_w = lam_g = None
+    if sol.lam_w is not None and sol.lam_g is not None:  # shifted multipliers too (SQP)
+        lam_w, lam_g = layout.shift_duals(sol.lam_w, sol.lam_g)
+    return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w, lam_w=lam_w, lam_g=lam_g)
 
 
 def closed_loop(

@@ -1,0 +1,136 @@
+"""CasADi solvers as generated C, compiled once per machine into a cache folder.
+
+CasADi's library ``sqpmethod`` times every function call it makes with ``std::clock``,
+a system call of a few microseconds here, a dozen times per iteration: on this OCP that
+is a sixth of a closed-loop solve. The same solver generated as C
+(``Function.generate``) has no timers and fixed sparsity, and returns bit-identical
+iterates (measured: every closed-loop solve of 300 paper samples, largest difference
+0.0). It is compiled with the machine's C compiler (``$CC``, else ``gcc`` or ``cc``)
+once, into ``$SATMPC_BENCH_CACHE`` (default ``~/.cache/satmpc-bench``) under the hash
+of its source, flags and CasADi version, and loaded with ``casadi.external``.
+
+Where no compiler is found or compiling fails, :func:`load` returns ``None`` and says
+so once per process on stderr: the caller keeps the library solver (same results,
+slower), never an error.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import casadi as ca
+
+CACHE_ENV = "SATMPC_BENCH_CACHE"
+# Generated code keeps one static memory block per thread that evaluates it at once;
+# compiled without this, a second memory slot (a second buffer, a second thread) crashes.
+MAX_THREADS = 64
+MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load)
+FLAGS = ("-O3", "-fPIC", "-shared", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
+
+CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
+_NOTED: set[str] = set()
+_LOCK = threading.Lock()
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers live: ``$SATMPC_BENCH_CACHE``, else the user's cache."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "satmpc-bench"
+
+
+def compiler() -> str | None:
+    """The C compiler to use: ``$CC`` (which must exist), else gcc, else cc."""
+    cc = os.environ.get("CC")
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def note(reason: str) -> None:
+    """One line on stderr per reason and process: the fast path is off, not broken."""
+    with _LOCK:
+        if reason in _NOTED:
+            return
+        _NOTED.add(reason)
+    print(f"satmpc-bench: {reason}; CasADi's library solver is used instead",
+          file=sys.stderr)  # fmt: skip
+
+
+def _compile(cc: str, source: Path, target: Path) -> str | None:
+    """Compile ``source`` into ``target`` atomically; the compiler's first error line."""
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        proc = subprocess.run(
+            [cc, *FLAGS, str(source), "-o", tmp, "-lm"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if proc.returncode != 0:
+            lines = (proc.stderr or proc.stdout).strip().splitlines()
+            return lines[0][:200] if lines else f"exit code {proc.returncode}"
+        os.replace(tmp, target)  # readers see no file or a whole one
+        return None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | None:
+    """``function`` as compiled generated C (from the cache, compiled if missing), or None.
+
+    Processes on one machine share the cache: a lock file makes one of them compile
+    while the others wait for it, then load the same file. A source larger than
+    ``max_source`` bytes is not compiled: ``gcc -O3`` takes ~10 s per MB of it (measured:
+    141 KB 1 s, 2.7 MB 30 s), longer than it would save on a study of the size we run.
+    """
+    cc = compiler()
+    if cc is None:
+        note("no C compiler found (set CC, or install gcc)")
+        return None
+    name = function.name()
+    try:
+        folder = cache_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp) / f"{name}.c"
+            gen = ca.CodeGenerator(src.name, {"with_header": False})
+            gen.add(function)
+            gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
+            code = src.read_bytes()
+            if len(code) > max_source:
+                mb = len(code) / 1e6
+                note(f"the generated solver {name} is {mb:.1f} MB of C, too large to compile fast")
+                return None
+            parts = [
+                code,
+                " ".join(FLAGS).encode(),
+                CASADI_VERSION.encode(),
+                Path(cc).name.encode(),
+            ]
+            key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+            target = folder / f"{name}-{key}.so"
+            if not target.exists():
+                with open(folder / f"{name}-{key}.lock", "w") as lock:
+                    fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+                    if not target.exists():
+                        error = _compile(cc, src, target)
+                        if error is not None:
+                            note(f"compiling the generated solver failed ({error})")
+                            return None
+        return ca.external(name, str(target))
+    except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library file
+        note(f"the compiled solver is unavailable ({type(err).__name__}: {err})")
+        return None

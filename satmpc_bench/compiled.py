@@ -93,8 +93,10 @@ def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | N
 
     Processes on one machine share the cache: a lock file makes one of them compile
     while the others wait for it, then load the same file. A source larger than
-    ``max_source`` bytes is not compiled: ``gcc -O3`` takes ~10 s per MB of it (measured:
-    141 KB 1 s, 2.7 MB 30 s), longer than it would save on a study of the size we run.
+    ``max_source`` bytes is not compiled (silently: the library solver is the designed
+    answer there): ``gcc -O3`` takes ~10 s per MB of it (measured: 141 KB 1 s, 1.5 MB
+    31 s, 2.7 MB 30 s), and on the one large problem we timed it lost: van de Vusse
+    (2.7 MB), cold solves 20 ms compiled against 3.4 ms in the library, on other iterates.
     """
     cc = compiler()
     if cc is None:
@@ -110,9 +112,7 @@ def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | N
             gen.add(function)
             gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
             code = src.read_bytes()
-            if len(code) > max_source:
-                mb = len(code) / 1e6
-                note(f"the generated solver {name} is {mb:.1f} MB of C, too large to compile fast")
+            if len(code) > max_source:  # a choice, not a problem: no note
                 return None
             parts = [
                 code,

@@ -16,6 +16,7 @@ fast path decides with the same verdicts:
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -52,6 +53,12 @@ def violation(problem: Problem, xs: FloatArray) -> float:
 
 Verdict = Literal["feasible", "infeasible", "unsure"]
 
+# The quick test's QPs: from far outside the feasible set their linearisations are
+# infeasible and qrqp spends its iteration limit on them. 20 iterations instead of 200
+# gave the same verdict at every one of the 3721 lattice points of the paper's system
+# (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
+QP_MAX_ITER = int(os.environ.get("SATMPC_QP", "20"))
+
 
 class SqpFeasibility:
     """A quick feasibility test: convex-Hessian SQP, then a rollout as the certificate.
@@ -83,6 +90,7 @@ class SqpFeasibility:
             problem,
             "ocp_feasibility",
             compiled=compiled,
+            qp_max_iter=QP_MAX_ITER,
             convex_hessian=True,
             tol_pr=tol,
             tol_du=1e-6,

@@ -278,7 +278,14 @@ class _BufferedSqp:
     infinity norm), and the iteration count is unknown (-1).
     """
 
-    def __init__(self, problem: Problem, name: str, compiled: bool = False, **options: Any) -> None:
+    def __init__(
+        self,
+        problem: Problem,
+        name: str,
+        compiled: bool = False,
+        qp_max_iter: int = 200,
+        **options: Any,
+    ) -> None:
         nlp, bounds = build_nlp(problem)
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
@@ -289,7 +296,7 @@ class _BufferedSqp:
             "print_status": False,
             "error_on_fail": False,
             "qpsol": "qrqp",
-            "qpsol_options": {**quiet, "error_on_fail": False, "max_iter": 200},
+            "qpsol_options": {**quiet, "error_on_fail": False, "max_iter": qp_max_iter},
         }
         if options.pop("convex_hessian", False):
             opts["hess_lag"] = convex_hessian(nlp)

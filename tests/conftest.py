@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -10,6 +12,10 @@ from satmpc_bench.config import Experiment, load_config
 from satmpc_bench.ocp import IpoptSolver, Problem
 from satmpc_bench.problems import problem_of
 from satmpc_bench.runner import run_experiment
+
+# Compiled solvers go to a cache of this test session, not the user's: every session
+# compiles what it needs, as a fresh machine does (CLI subprocesses inherit it).
+os.environ.setdefault("SATMPC_BENCH_CACHE", tempfile.mkdtemp(prefix="satmpc-bench-cache-"))
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

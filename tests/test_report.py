@@ -155,3 +155,16 @@ def test_text_report_fits_100_columns_and_keeps_every_number() -> None:
     # Every number of the side-by-side markdown tables is in the text report too.
     number = re.compile(r"-?\d+\.\d+\*?|\b\d+\b")
     assert Counter(number.findall(render(rep, "markdown"))) <= Counter(number.findall(text))
+
+
+@pytest.mark.parametrize("n", [1, 7, 2001, 30001])
+def test_batched_resamples_are_the_one_shot_draw(n: int) -> None:
+    """The bootstrap draws its resamples in batches (memory flat in n); the indices, and
+    so every interval, are those of one (B, n) draw from the same seed."""
+    from satmpc_bench.report import BOOTSTRAP, BOOTSTRAP_SEED, _batch_rows, _resample
+
+    assert _batch_rows(n) % 2 == 0
+    if n > 1000:
+        assert _batch_rows(n) < BOOTSTRAP  # several batches
+    one_shot = np.random.default_rng([BOOTSTRAP_SEED, 3, n]).integers(0, n, (BOOTSTRAP, n))
+    np.testing.assert_array_equal(_resample(n, salt=3), one_shot)

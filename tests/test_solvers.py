@@ -24,9 +24,12 @@ STATES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def sqp(problem: Problem) -> SqpSolver:
-    return SqpSolver(problem)
+@pytest.fixture(scope="module", params=[False, True], ids=["library", "compiled"])
+def sqp(problem: Problem, request: pytest.FixtureRequest) -> SqpSolver:
+    """Both solver paths: CasADi's library sqpmethod and the same as compiled C."""
+    solver = SqpSolver(problem, compiled=request.param)
+    assert solver._sqp.compiled == request.param  # gcc is on every machine we test on
+    return solver
 
 
 @pytest.mark.parametrize("x0", STATES)

@@ -1,0 +1,135 @@
+"""The compiled solver path: same answers as the library solver, and every way it can
+be unavailable ends in the library solver with one line on stderr, never an error."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from satmpc_bench import compiled, ocp
+from satmpc_bench.ocp import Problem, SqpSolver
+from satmpc_bench.simulate import closed_loop
+
+from .test_solvers import STATES
+
+
+@pytest.fixture(autouse=True)
+def _fresh_notes() -> None:
+    compiled._NOTED.clear()  # each test sees its own one-line notes
+
+
+def test_compiled_equals_library_on_cold_and_warm_solves(problem: Problem) -> None:
+    lib, gen = SqpSolver(problem), SqpSolver(problem, compiled=True)
+    assert gen._sqp.compiled and not lib._sqp.compiled
+    for x0 in STATES:
+        x = np.array(x0)
+        a, b = lib.solve(x), gen.solve(x)
+        assert a.success and b.success, (a.status, b.status)
+        # The same algorithm on the same data: measured bit-identical; 1e-12 leaves room
+        # for a compiler's reassociation, far below any tolerance of the study.
+        np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-12)  # type: ignore[arg-type]
+        assert b.iterations == -1 and a.iterations > 0  # no statistics in generated code
+        ta = closed_loop(problem, lib, x, "classic", first=a, warm_start=True)
+        tb = closed_loop(problem, gen, x, "classic", first=b, warm_start=True)
+        assert ta.status == tb.status == "ok"
+        assert (ta.n_nlp, ta.n_steps) == (tb.n_nlp, tb.n_steps)
+        np.testing.assert_allclose(tb.u, ta.u, rtol=0, atol=1e-12)
+
+
+def test_a_failed_solve_is_reported_as_failed(problem: Problem) -> None:
+    # One iteration cannot converge from a cold start: the fused convergence test says so.
+    lib, gen = SqpSolver(problem, max_iter=1), SqpSolver(problem, max_iter=1, compiled=True)
+    assert gen._sqp.compiled
+    x = np.array(STATES[0])
+    assert not lib.solve(x).success
+    sol = gen.solve(x)
+    assert not sol.success and sol.status == "not_converged"
+
+
+def test_compiled_once_then_loaded_from_the_cache(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    SqpSolver(problem, compiled=True)
+    files = sorted(tmp_path.glob("*.so"))
+    assert len(files) == 1
+    stamp = files[0].stat().st_mtime_ns
+    assert SqpSolver(problem, compiled=True)._sqp.compiled
+    assert sorted(tmp_path.glob("*.so")) == files and files[0].stat().st_mtime_ns == stamp
+
+
+def test_no_compiler_means_the_library_solver_and_one_note(
+    problem: Problem,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler")
+    a, b = SqpSolver(problem, compiled=True), SqpSolver(problem, compiled=True)
+    assert not a._sqp.compiled and not b._sqp.compiled
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "satmpc-bench: no C compiler found (set CC, or install gcc); "
+        "CasADi's library solver is used instead"
+    ]
+    x = np.array(STATES[1])
+    assert a.solve(x).success
+
+
+def test_a_compiler_error_means_the_library_solver(
+    problem: Problem,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:
+    fake = tmp_path / "cc"
+    fake.write_text("#!/bin/sh\necho 'cc: error: broken toolchain' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(fake))
+    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    err = capsys.readouterr().err
+    assert "compiling the generated solver failed (cc: error: broken toolchain)" in err
+    assert not list((tmp_path / "cache").glob("*.so"))  # nothing half-written is left
+
+
+def test_large_sources_are_not_compiled(
+    problem: Problem, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(compiled, "MAX_SOURCE", 1000)
+    monkeypatch.setattr(compiled.load, "__defaults__", (1000,))
+    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    assert capsys.readouterr().err == ""  # the designed path for large problems: no note
+
+
+def test_a_disagreeing_compiled_solver_is_not_used(
+    problem: Problem, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The generated solver of another problem (a smaller terminal set) stands in for a
+    # code generator that got this one wrong: the self-check must refuse it.
+    other = dataclasses.replace(problem, alpha=problem.alpha / 4)
+    wrong = ocp._BufferedSqp(
+        other,
+        "ocp_sqp",
+        compiled=True,
+        hessian_approximation="exact",
+        tol_pr=1e-10,
+        tol_du=1e-10,
+        min_step_size=1e-20,
+    )
+    assert wrong.compiled
+    real = compiled.load
+
+    def load_other(function: object, *args: object) -> object:
+        fn = wrong._with_kkt(*ocp.build_nlp(other))
+        return real(fn)
+
+    monkeypatch.setattr(ocp, "compiled_solver", load_other)
+    solver = SqpSolver(problem, compiled=True)
+    assert not solver._sqp.compiled
+    assert "disagrees with the library solver" in capsys.readouterr().err
+    assert solver.solve(np.array(STATES[0])).success

@@ -1,0 +1,70 @@
+"""The central claim of the fast setup, on 40 samples of the paper's study: the fast
+solvers (compiled SQP, lattice, warm starts) change nothing but the time.
+
+The full-size check is ``make bench BENCH_SAMPLES=5000`` (speed lives in the bench);
+this guards the identity in every ``make test``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from satmpc_bench.bench import _agreement, baseline_of
+from satmpc_bench.config import Experiment
+from satmpc_bench.results import RunWriter, new_meta, read_run
+from satmpc_bench.runner import run_chunk, run_experiment
+
+
+@pytest.fixture(scope="module")
+def baseline_run(tmp_path_factory: pytest.TempPathFactory, smoke_exp: Experiment) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "baseline"
+    run_experiment(baseline_of(smoke_exp), out, progress=False)
+    return out
+
+
+def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Path) -> None:
+    fast, base = read_run(smoke_run), read_run(baseline_run)
+    assert fast.manifest["config"]["solver"]["sqp"]["compiled"] == "auto"
+    assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
+    agree = _agreement(smoke_run, baseline_run)
+    assert agree["same_samples"]  # the same initial states ...
+    assert agree["samples_with_all_decisions_agreeing_share"] == 1.0  # ... after the same draws
+    assert agree["same_class_share"] == 1.0
+    assert agree["trajectories_compared"] == len(fast.trajectories) == len(base.trajectories)
+    keys = ["sample_id", "controller", "scenario"]
+    m = fast.trajectories.merge(base.trajectories, on=keys, suffixes=("_f", "_b"))
+    assert (m["status_f"] == m["status_b"]).all()
+    assert (m["n_nlp_f"] == m["n_nlp_b"]).all()
+    np.testing.assert_allclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
+    assert agree["trajectories_agreeing_share"] == 1.0
+    # And it was the fast path that ran: compiled solves count -1 iterations each.
+    solved = fast.trajectories[~fast.trajectories["copied"] & (fast.trajectories["n_nlp"] > 0)]
+    assert (solved["iterations"] < 0).mean() > 0.9
+
+
+def test_chunks_finished_out_of_order_give_sorted_tables(
+    smoke_exp: Experiment, tmp_path: Path
+) -> None:
+    """Tables are assembled chunk by chunk (memory flat in the study's size): chunks
+    that arrive in any order still give the sorted tables of one whole run."""
+    data = smoke_exp.model_dump(mode="json")
+    chunks = {0: [0, 1], 1: [2, 3], 2: [4, 5]}
+    results = {n: run_chunk(data, c) for n, c in chunks.items()}
+    writer = RunWriter(tmp_path / "run", new_meta(data, []))
+    for n in (2, 0, 1):
+        r = results[n]
+        writer.write_chunk(
+            n, {"samples": r.samples, "trajectories": r.trajectories, "steps": r.steps}
+        )
+    writer.finalize(writer.meta)
+    run = read_run(tmp_path / "run")
+    assert run.samples["sample_id"].tolist() == list(range(6))
+    t = run.trajectories
+    expected = t.sort_values(["sample_id", "scenario", "controller"]).reset_index(drop=True)
+    pd.testing.assert_frame_equal(t.reset_index(drop=True), expected)
+    whole = pd.concat([results[n].samples for n in range(3)], ignore_index=True)
+    assert run.samples["x0"].map(tuple).tolist() == whole["x0"].map(tuple).tolist()

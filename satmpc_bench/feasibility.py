@@ -16,10 +16,11 @@ fast path decides with the same verdicts:
 
 from __future__ import annotations
 
-import os
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import casadi as ca
@@ -57,7 +58,7 @@ Verdict = Literal["feasible", "infeasible", "unsure"]
 # infeasible and qrqp spends its iteration limit on them. 20 iterations instead of 200
 # gave the same verdict at every one of the 3721 lattice points of the paper's system
 # (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
-QP_MAX_ITER = int(os.environ.get("SATMPC_QP", "20"))
+QP_MAX_ITER = 20
 
 
 class SqpFeasibility:
@@ -137,17 +138,39 @@ class FeasibilityGrid:
         return np.array([(x, y) for x in a for y in b])
 
     def lookup(self, x: FloatArray) -> bool | None:
+        """The trusted answer at ``x``: True / False, or None where the grid is unsure."""
         p = self.values.shape[0]
+        lo, step, trust = self._cells
+        # Plain floats: this runs for every draw, and NumPy on a 2-vector costs more.
+        i = min(max(math.floor((float(x[0]) - lo[0]) / step[0]), 0), p - 2)
+        j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
+        answer: bool | None = trust[i][j]
+        return answer
+
+    @cached_property
+    def _cells(self) -> tuple[list[float], list[float], list[list[bool | None]]]:
+        """Per cell (i, j): the answer its 4 x 4 block of lattice points agrees on, if any.
+
+        The block of cell (i, j) is points i-1..i+2 x j-1..j+2, cut at the lattice's edge.
+        """
+        v = self.values
+        p = v.shape[0]
         step = (self.upper - self.lower) / (p - 1)
-        i, j = np.clip(np.floor((x - self.lower) / step).astype(int), 0, p - 2)
-        block = self.values[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
-        if np.isnan(block).any():
-            return None
-        if (block == 1.0).all():
-            return True
-        if (block == 0.0).all():
-            return False
-        return None
+        trust: list[list[bool | None]] = []
+        for i in range(p - 1):
+            row: list[bool | None] = []
+            for j in range(p - 1):
+                block = v[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
+                if np.isnan(block).any():
+                    row.append(None)
+                elif (block == 1.0).all():
+                    row.append(True)
+                elif (block == 0.0).all():
+                    row.append(False)
+                else:
+                    row.append(None)
+            trust.append(row)
+        return self.lower.tolist(), step.tolist(), trust
 
 
 class Phase1:

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-slow lint bench bench-dask golden paper systems sweeps clean
+.PHONY: install run test test-slow lint bench bench-dask bench-horizons bench-memory golden paper systems sweeps clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -30,6 +30,12 @@ bench: $(STAMP)
 
 bench-dask: $(STAMP)
 	$(BIN)/python -m satmpc_bench.bench --dask --samples $(BENCH_SAMPLES)
+
+bench-horizons: $(STAMP)
+	$(BIN)/python -m satmpc_bench.bench --samples 1000 --horizons 6,12,24,48
+
+bench-memory: $(STAMP)
+	$(BIN)/python -m satmpc_bench.bench --memory 20000,100000
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

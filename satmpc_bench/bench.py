@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -23,9 +25,10 @@ import numpy as np
 import pandas as pd
 
 from .config import Experiment, apply_overrides, load_config
+from .problems import resolve_terminal
 from .report import build_report
 from .results import read_run
-from .runner import run_experiment
+from .runner import Worker, run_experiment
 
 
 def _pss_bytes(pid: int) -> int:
@@ -64,14 +67,15 @@ def _tree_pss_bytes(root: int) -> int:
 class PeakMemory:
     """Polls the memory (PSS) of this process tree in a thread; ``peak`` in bytes."""
 
-    def __init__(self, interval: float = 0.1) -> None:
+    def __init__(self, interval: float = 0.1, root: int | None = None) -> None:
         self.peak = 0
+        self.root = os.getpid() if root is None else root
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
 
     def _poll(self, interval: float) -> None:
         while not self._stop.is_set():
-            self.peak = max(self.peak, _tree_pss_bytes(os.getpid()))
+            self.peak = max(self.peak, _tree_pss_bytes(self.root))
             self._stop.wait(interval)
 
     def __enter__(self) -> PeakMemory:
@@ -164,6 +168,11 @@ def _horizons(args: argparse.Namespace) -> dict[str, Any]:
             data = apply_overrides(base, samples=args.samples, jobs=args.jobs).model_dump()
             exp = Experiment.model_validate({**data, "horizon": n, "name": f"paper-N{n}"})
             out = Path(tmp) / f"N{n}"
+            # Compile this horizon's solvers first (once per machine, cached): the study's
+            # time below is a run on a machine that has them, the compile time its own row.
+            t0 = time.perf_counter()
+            Worker(resolve_terminal(exp)[0])
+            compile_seconds = time.perf_counter() - t0
             with PeakMemory() as mem:
                 t0 = time.perf_counter()
                 manifest = run_experiment(exp, out, progress=True)
@@ -171,12 +180,17 @@ def _horizons(args: argparse.Namespace) -> dict[str, Any]:
             rows[str(n)] = {
                 **_figures(out, wall, mem.peak),
                 "lattice_seconds": manifest["phases"].get("grid_seconds"),
+                "build_and_compile_seconds": compile_seconds,
             }
     return rows
 
 
 def _memory(args: argparse.Namespace) -> dict[str, Any]:
-    """Peak memory (PSS) of a run and of its report at each size: flat, not growing."""
+    """Peak memory (PSS) of a run and of its report at each size: flat, not growing.
+
+    The run's figure is this process and its workers; the report's is a separate
+    ``satmpc-bench report`` process, as a user would run it.
+    """
     rows: dict[str, Any] = {}
     base = load_config(args.configs / "paper.yaml")
     with tempfile.TemporaryDirectory() as tmp:
@@ -187,11 +201,15 @@ def _memory(args: argparse.Namespace) -> dict[str, Any]:
                 t0 = time.perf_counter()
                 run_experiment(exp, out, progress=True)
                 run_wall = time.perf_counter() - t0
-            with PeakMemory() as report_mem:
-                t0 = time.perf_counter()
-                r = read_run(out)
-                build_report(r.samples, r.trajectories)
-                report_wall = time.perf_counter() - t0
+            # The report as a user runs it: its own process (this one still has the
+            # run's idle workers around it), measured from start to exit.
+            t0 = time.perf_counter()
+            cmd = [sys.executable, "-m", "satmpc_bench", "report", str(out), "--format", "json"]
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+            with PeakMemory(interval=0.05, root=proc.pid) as report_mem:
+                if proc.wait() != 0:
+                    raise RuntimeError(f"report of {out} failed")
+            report_wall = time.perf_counter() - t0
             rows[str(n)] = {
                 "run_wall_seconds": run_wall,
                 "run_peak_memory_mb": run_mem.peak / 2**20,
@@ -205,7 +223,8 @@ def _memory(args: argparse.Namespace) -> dict[str, Any]:
 def _write(args: argparse.Namespace, kind: str, out: dict[str, Any]) -> Path:
     args.out.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    path = Path(args.out) / f"{kind}-{args.samples}-{stamp}.json"
+    size = max(args.memory) if kind == "memory" else args.samples
+    path = Path(args.out) / f"{kind}-{size}-{stamp}.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     return path
 
@@ -232,7 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.horizons or args.memory:
         kind = "horizons" if args.horizons else "memory"
         rows = _horizons(args) if args.horizons else _memory(args)
-        extra = {"samples": args.samples, "jobs": args.jobs}
+        extra = {"samples": args.memory or args.samples, "jobs": args.jobs}
         when = {"date": datetime.now(UTC).isoformat(timespec="seconds")}
         path = _write(args, kind, {**extra, **when, kind: rows})
         for key, row in rows.items():

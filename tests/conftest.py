@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -15,7 +16,13 @@ from satmpc_bench.runner import run_experiment
 
 # Compiled solvers go to a cache of this test session, not the user's: every session
 # compiles what it needs, as a fresh machine does (CLI subprocesses inherit it).
-os.environ.setdefault("SATMPC_BENCH_CACHE", tempfile.mkdtemp(prefix="satmpc-bench-cache-"))
+_CACHE = tempfile.mkdtemp(prefix="satmpc-bench-cache-")
+os.environ.setdefault("SATMPC_BENCH_CACHE", _CACHE)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    shutil.rmtree(_CACHE, ignore_errors=True)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

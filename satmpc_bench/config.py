@@ -315,10 +315,10 @@ class SolverConfig(_Model):
 
     IPOPT (``reference``) is the baseline for every NLP. ``first`` solves the NLP at
     x0, which classifies the sample: ``ipopt``, or ``sqp`` warm-started from the
-    feasibility certificate. ``closed_loop`` solves the later NLPs: ``ipopt`` (cold
-    start unless ``warm_start``) or ``sqp``, warm-started from the shifted previous
-    solution (primal only). Every ``sqp`` solve falls back to the reference whenever it
-    does not converge.
+    feasibility certificate (cold where the lattice vouches for the state).
+    ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start unless ``warm_start``)
+    or ``sqp``, warm-started from the shifted previous solution and multipliers. Every
+    ``sqp`` solve falls back to the reference whenever it does not converge.
     """
 
     reference: IpoptConfig = Field(default_factory=IpoptConfig)

@@ -455,8 +455,10 @@ def bind(function: ca.Function, args: list[FloatArray], res: list[FloatArray]) -
 class SqpSolver:
     """``sqpmethod`` + ``qrqp`` with the exact Hessian, converged tightly.
 
-    Warm-started from a shifted previous solution (primal only) it needs a few
-    iterations; an active-set QP puts active inputs exactly on their bounds.
+    Warm-started from a shifted previous solution (primal and, when the guess has them,
+    multipliers: a quarter less solver time) it needs a few iterations; an active-set
+    QP puts active inputs exactly on their bounds. ``compiled``: generated C where it is
+    possible and agrees (see :class:`_BufferedSqp`).
     ``min_step_size`` is tiny so that a start at the solution (zero multipliers) goes on
     to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
     """

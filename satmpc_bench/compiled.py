@@ -122,15 +122,26 @@ def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | N
             ]
             key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
             target = folder / f"{name}-{key}.so"
-            if not target.exists():
-                with open(folder / f"{name}-{key}.lock", "w") as lock:
-                    fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-                    if not target.exists():
-                        error = _compile(cc, src, target)
-                        if error is not None:
-                            note(f"compiling the generated solver failed ({error})")
-                            return None
-        return ca.external(name, str(target))
+            lock_file = folder / f"{name}-{key}.lock"
+            for attempt in range(2):
+                if not target.exists():
+                    with open(lock_file, "w") as lock:
+                        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+                        if not target.exists():
+                            error = _compile(cc, src, target)
+                            if error is not None:
+                                note(f"compiling the generated solver failed ({error})")
+                                return None
+                try:
+                    return ca.external(name, str(target))
+                except RuntimeError:
+                    if attempt == 1:
+                        raise
+                    # A damaged file in the cache (a disk full, a killed copy): compile anew.
+                    with open(lock_file, "w") as lock:
+                        fcntl.flock(lock, fcntl.LOCK_EX)
+                        target.unlink(missing_ok=True)
+        return None  # not reached: the second attempt returns or raises
     except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library file
         note(f"the compiled solver is unavailable ({type(err).__name__}: {err})")
         return None

@@ -133,3 +133,30 @@ def test_a_disagreeing_compiled_solver_is_not_used(
     assert not solver._sqp.compiled
     assert "disagrees with the library solver" in capsys.readouterr().err
     assert solver.solve(np.array(STATES[0])).success
+
+
+def test_a_damaged_cache_file_is_compiled_anew(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    SqpSolver(problem, compiled=True)
+    (so,) = tmp_path.glob("*.so")
+    damaged = tmp_path / "damaged"
+    damaged.write_bytes(b"not a shared library")
+    damaged.replace(so)  # a new file (inode): this process may still map the old one
+    assert SqpSolver(problem, compiled=True)._sqp.compiled
+    assert so.stat().st_size > 1000  # replaced by a real library
+
+
+def test_an_unwritable_cache_means_the_library_solver(
+    problem: Problem,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the cache folder should be")
+    monkeypatch.setenv(compiled.CACHE_ENV, str(blocker / "cache"))
+    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the compiled solver is unavailable" in err[0]

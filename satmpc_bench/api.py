@@ -272,6 +272,11 @@ def _summary(r: Run) -> str:
     if failed:
         more += f"\n{failed} samples lost with their workers; retry them with: "
         more += resume_command(run_dir)
+    solvers = r.manifest.get("solvers") or {}
+    if solvers:
+        more += "\nsolvers: " + ", ".join(
+            f"{kind.replace('_', ' ')} {' / '.join(names)}" for kind, names in solvers.items()
+        )
     prob = r.manifest.get("problem") or {}
     term = prob.get("terminal") or {}
     if term.get("method") == "auto":

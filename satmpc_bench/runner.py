@@ -54,6 +54,7 @@ class ChunkResult:
     samples: pd.DataFrame
     trajectories: pd.DataFrame
     steps: pd.DataFrame
+    solvers: dict[str, str] | None = None  # which solver ran each kind of NLP (Worker.solvers)
 
 
 class Worker:
@@ -94,6 +95,18 @@ class Worker:
         self.decide = Decider(
             self.problem, self.reference, self.first_solver, quick, phase1, s.first == "sqp"
         )
+
+        def path(kind: str, fast: SqpSolver | SqpFeasibility | None) -> str:
+            if kind == "ipopt" or fast is None:
+                return "ipopt"
+            return "sqp (compiled C)" if fast._sqp.compiled else "sqp (CasADi library)"
+
+        # Recorded in the manifest: the compiled path is chosen per machine and problem.
+        self.solvers = {
+            "feasibility": path(f.method, quick),
+            "first": path(s.first, sqp),
+            "closed_loop": path(s.closed_loop, sqp),
+        }
 
     def run_sample(
         self, index: int, variants: Sequence[ClosedLoopConfig] | None = None
@@ -352,7 +365,10 @@ def run_chunk_variants(
             _extend(s, a)
             _extend(t, b)
             _extend(st, c)
-    return [ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st)) for s, t, st in acc]
+    return [
+        ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st), dict(worker.solvers))
+        for s, t, st in acc
+    ]
 
 
 def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
@@ -467,6 +483,9 @@ def iter_chunks(
                 indices = chunks[number]
                 if isinstance(result, TaskFailed):
                     result = [failed_chunk(indices, result.reason)] * copies
+                seen = clock.setdefault("solvers", {})
+                for kind, name in (result[0].solvers or {}).items():
+                    seen.setdefault(kind, set()).add(name)
                 bar.update(len(indices) * copies)
                 yield number, result
             clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
@@ -595,6 +614,8 @@ def run_shared(
         extra = dict(phases)
         if "grid_failed_rows" in extra:  # lattice rows lost with their workers
             meta["grid_failed_rows"] = extra.pop("grid_failed_rows")
+        # Each kind of NLP and the solver(s) that answered it in this run's workers.
+        meta["solvers"] = {k: sorted(v) for k, v in extra.pop("solvers", {}).items()}
         meta["phases"] = extra
         meta["chunks_resumed"] = len(done)
         manifests.append(writer.finalize(meta))

@@ -30,6 +30,12 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     fast, base = read_run(smoke_run), read_run(baseline_run)
     assert fast.manifest["config"]["solver"]["sqp"]["compiled"] == "auto"
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
+    # The manifest says which solver answered each kind of NLP in the workers.
+    compiled = ["sqp (compiled C)"]
+    assert fast.manifest["solvers"] == {"feasibility": compiled, "first": compiled,
+                                        "closed_loop": compiled}  # fmt: skip
+    assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
+                                                               "closed_loop")}  # fmt: skip
     agree = _agreement(smoke_run, baseline_run)
     assert agree["same_samples"]  # the same initial states ...
     assert agree["samples_with_all_decisions_agreeing_share"] == 1.0  # ... after the same draws

@@ -344,6 +344,10 @@ class _BufferedSqp:
                     "solver on this problem"
                 )
 
+    def _converged(self) -> bool:
+        """sqpmethod's convergence test on the compiled solver's returned iterate."""
+        return bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+
     def _agrees(self, problem: Problem, library: Any, compiled: Any) -> bool:
         """Do both solvers return the same answer from cold starts at a few states?
 
@@ -363,7 +367,7 @@ class _BufferedSqp:
             ok = bool(self.solver.stats(self._mem)["success"])
             w = self.w.copy()
             compiled()
-            ok_c = bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+            ok_c = self._converged()
             if ok != ok_c or (ok and not np.allclose(w, self.w, rtol=1e-8, atol=1e-8)):
                 return False
         return True
@@ -428,7 +432,7 @@ class _BufferedSqp:
         self._trigger()
         if self.compiled:
             seconds = time.perf_counter() - t0
-            ok = bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+            ok = self._converged()
             status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
         else:
             seconds = time.perf_counter() - t0

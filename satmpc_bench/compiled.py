@@ -88,6 +88,22 @@ def _compile(cc: str, source: Path, target: Path) -> str | None:
             os.unlink(tmp)
 
 
+def _ensure(cc: str, src: Path, target: Path, lock_file: Path, replace: bool = False) -> bool:
+    """``target`` compiled from ``src`` (anew with ``replace``), by one process at a time;
+    False, with a note, when the compiler fails."""
+    with open(lock_file, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if replace:
+            target.unlink(missing_ok=True)
+        if target.exists():
+            return True
+        error = _compile(cc, src, target)
+    if error is not None:
+        note(f"compiling the generated solver failed ({error})")
+        return False
+    return True
+
+
 def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | None:
     """``function`` as compiled generated C (from the cache, compiled if missing), or None.
 
@@ -123,25 +139,15 @@ def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | N
             key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
             target = folder / f"{name}-{key}.so"
             lock_file = folder / f"{name}-{key}.lock"
-            for attempt in range(2):
-                if not target.exists():
-                    with open(lock_file, "w") as lock:
-                        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-                        if not target.exists():
-                            error = _compile(cc, src, target)
-                            if error is not None:
-                                note(f"compiling the generated solver failed ({error})")
-                                return None
-                try:
-                    return ca.external(name, str(target))
-                except RuntimeError:
-                    if attempt == 1:
-                        raise
-                    # A damaged file in the cache (a disk full, a killed copy): compile anew.
-                    with open(lock_file, "w") as lock:
-                        fcntl.flock(lock, fcntl.LOCK_EX)
-                        target.unlink(missing_ok=True)
-        return None  # not reached: the second attempt returns or raises
+            if not _ensure(cc, src, target, lock_file):
+                return None
+            try:
+                return ca.external(name, str(target))
+            except RuntimeError:
+                # A damaged file in the cache (a disk full, a killed copy): compile anew.
+                if not _ensure(cc, src, target, lock_file, replace=True):
+                    return None
+                return ca.external(name, str(target))
     except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library file
         note(f"the compiled solver is unavailable ({type(err).__name__}: {err})")
         return None

@@ -98,6 +98,11 @@ class SqpFeasibility:
             max_iter=max_iter,
         )
 
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._sqp.compiled
+
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""
         t0 = time.perf_counter()
@@ -287,12 +292,16 @@ class Decider:
         self.grid: FeasibilityGrid | None = None
 
     def use_grid(self, values: list[list[bool | None]] | None) -> None:
-        pb = self.problem
-        self.grid = (
-            None
-            if values is None
-            else FeasibilityGrid(pb.x_min, pb.x_max, np.array(values, dtype=float))
-        )
+        """The lattice to trust; every chunk brings it, so an unchanged one is kept (its
+        per-cell answers cost ~20 ms to derive)."""
+        if values is None:
+            self.grid = None
+            return
+        array = np.array(values, dtype=float)
+        old = self.grid
+        if old is not None and np.array_equal(old.values, array, equal_nan=True):
+            return
+        self.grid = FeasibilityGrid(self.problem.x_min, self.problem.x_max, array)
 
     def lattice_row(self, points: Sequence[Sequence[float]]) -> list[bool]:
         """The quick test at lattice points (for the grid), the reference where unsure."""

@@ -81,9 +81,8 @@ class Solution:
     seconds: float
     solver: str
     w: FloatArray | None = None  # the raw decision vector, when the solver has it
-    lam_u: FloatArray | None = None  # the inputs' bound multipliers (SQP only), (N, m)
-    lam_w: FloatArray | None = None  # multipliers of w's bounds and of g (SQP only):
-    lam_g: FloatArray | None = None  # a warm start for the next solve's duals
+    lam_w: FloatArray | None = None  # multipliers of w's bounds and of g (SQP only): the
+    lam_g: FloatArray | None = None  # inputs' activity, and the next solve's warm start
 
 
 class OCPSolver(Protocol):
@@ -138,6 +137,7 @@ class Layout:
     def block(self) -> int:
         return self.m + self.n
 
+    @cached_property
     def u_index(self) -> NDArray[np.intp]:
         """Positions of u(0..N-1) in w, input-major within a block."""
         return np.concatenate([np.arange(self.m) + k * self.block for k in range(self.N)])
@@ -472,7 +472,6 @@ class SqpSolver:
     ) -> None:
         self.problem = problem
         self.name = "sqp"
-        self._u_idx = problem.layout.u_index()
         self._sqp = _BufferedSqp(
             problem,
             "ocp_sqp",
@@ -490,9 +489,13 @@ class SqpSolver:
         w, ok, status, iters, seconds = self._sqp(w0, x0, *lam)
         u, x = split_w(self.problem, w, x0)
         sqp = self._sqp
-        lam_u = sqp.lam_w[self._u_idx].reshape(u.shape)
-        return Solution(u, x, ok, status, iters, seconds, self.name, w=w, lam_u=lam_u,
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w,
                         lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
+
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._sqp.compiled
 
 
 # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose
@@ -504,11 +507,12 @@ WEAK_MULTIPLIER = 1e-4
 
 def weakly_active(problem: Problem, sol: Solution, sat_tol: float) -> bool:
     """An input within ``sat_tol`` of a bound whose multiplier is below WEAK_MULTIPLIER."""
-    if sol.lam_u is None:
+    if sol.lam_w is None:
         return False
+    lam_u = sol.lam_w[problem.layout.u_index].reshape(sol.u.shape)
     u = sol.u
     on_bound = (np.abs(u - problem.u_min) <= sat_tol) | (np.abs(u - problem.u_max) <= sat_tol)
-    return bool(np.any(on_bound & (np.abs(sol.lam_u) < WEAK_MULTIPLIER)))
+    return bool(np.any(on_bound & (np.abs(lam_u) < WEAK_MULTIPLIER)))
 
 
 class FallbackSolver:

@@ -256,11 +256,6 @@ def _resample_batches(n: int, salt: int) -> Iterator[NDArray[np.intp]]:
         yield rng.integers(0, n, size=(min(rows, BOOTSTRAP - start), n))
 
 
-def _resample(n: int, salt: int) -> NDArray[np.intp]:
-    """All B resamples at once (for small n and for the tests of the batching)."""
-    return np.concatenate(list(_resample_batches(n, salt)))
-
-
 Stat = Callable[[NDArray[np.intp]], dict[str, Any]]
 
 

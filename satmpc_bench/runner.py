@@ -99,7 +99,7 @@ class Worker:
         def path(kind: str, fast: SqpSolver | SqpFeasibility | None) -> str:
             if kind == "ipopt" or fast is None:
                 return "ipopt"
-            return "sqp (compiled C)" if fast._sqp.compiled else "sqp (CasADi library)"
+            return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
 
         # Recorded in the manifest: the compiled path is chosen per machine and problem.
         self.solvers = {

@@ -23,7 +23,7 @@ def _fresh_notes() -> None:
 
 def test_compiled_equals_library_on_cold_and_warm_solves(problem: Problem) -> None:
     lib, gen = SqpSolver(problem), SqpSolver(problem, compiled=True)
-    assert gen._sqp.compiled and not lib._sqp.compiled
+    assert gen.compiled and not lib.compiled
     for x0 in STATES:
         x = np.array(x0)
         a, b = lib.solve(x), gen.solve(x)
@@ -42,7 +42,7 @@ def test_compiled_equals_library_on_cold_and_warm_solves(problem: Problem) -> No
 def test_a_failed_solve_is_reported_as_failed(problem: Problem) -> None:
     # One iteration cannot converge from a cold start: the fused convergence test says so.
     lib, gen = SqpSolver(problem, max_iter=1), SqpSolver(problem, max_iter=1, compiled=True)
-    assert gen._sqp.compiled
+    assert gen.compiled
     x = np.array(STATES[0])
     assert not lib.solve(x).success
     sol = gen.solve(x)
@@ -57,7 +57,7 @@ def test_compiled_once_then_loaded_from_the_cache(
     files = sorted(tmp_path.glob("*.so"))
     assert len(files) == 1
     stamp = files[0].stat().st_mtime_ns
-    assert SqpSolver(problem, compiled=True)._sqp.compiled
+    assert SqpSolver(problem, compiled=True).compiled
     assert sorted(tmp_path.glob("*.so")) == files and files[0].stat().st_mtime_ns == stamp
 
 
@@ -70,7 +70,7 @@ def test_no_compiler_means_the_library_solver_and_one_note(
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     monkeypatch.setenv("CC", "no-such-compiler")
     a, b = SqpSolver(problem, compiled=True), SqpSolver(problem, compiled=True)
-    assert not a._sqp.compiled and not b._sqp.compiled
+    assert not a.compiled and not b.compiled
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
         "satmpc-bench: no C compiler found (set CC, or install gcc); "
@@ -91,7 +91,7 @@ def test_a_compiler_error_means_the_library_solver(
     fake.chmod(0o755)
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
     monkeypatch.setenv("CC", str(fake))
-    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    assert not SqpSolver(problem, compiled=True).compiled
     err = capsys.readouterr().err
     assert "compiling the generated solver failed (cc: error: broken toolchain)" in err
     assert not list((tmp_path / "cache").glob("*.so"))  # nothing half-written is left
@@ -102,7 +102,7 @@ def test_large_sources_are_not_compiled(
 ) -> None:
     monkeypatch.setattr(compiled, "MAX_SOURCE", 1000)
     monkeypatch.setattr(compiled.load, "__defaults__", (1000,))
-    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    assert not SqpSolver(problem, compiled=True).compiled
     assert capsys.readouterr().err == ""  # the designed path for large problems: no note
 
 
@@ -130,7 +130,7 @@ def test_a_disagreeing_compiled_solver_is_not_used(
 
     monkeypatch.setattr(ocp, "compiled_solver", load_other)
     solver = SqpSolver(problem, compiled=True)
-    assert not solver._sqp.compiled
+    assert not solver.compiled
     assert "disagrees with the library solver" in capsys.readouterr().err
     assert solver.solve(np.array(STATES[0])).success
 
@@ -144,7 +144,7 @@ def test_a_damaged_cache_file_is_compiled_anew(
     damaged = tmp_path / "damaged"
     damaged.write_bytes(b"not a shared library")
     damaged.replace(so)  # a new file (inode): this process may still map the old one
-    assert SqpSolver(problem, compiled=True)._sqp.compiled
+    assert SqpSolver(problem, compiled=True).compiled
     assert so.stat().st_size > 1000  # replaced by a real library
 
 
@@ -157,6 +157,6 @@ def test_an_unwritable_cache_means_the_library_solver(
     blocker = tmp_path / "file"
     blocker.write_text("a file where the cache folder should be")
     monkeypatch.setenv(compiled.CACHE_ENV, str(blocker / "cache"))
-    assert not SqpSolver(problem, compiled=True)._sqp.compiled
+    assert not SqpSolver(problem, compiled=True).compiled
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the compiled solver is unavailable" in err[0]

@@ -161,10 +161,11 @@ def test_text_report_fits_100_columns_and_keeps_every_number() -> None:
 def test_batched_resamples_are_the_one_shot_draw(n: int) -> None:
     """The bootstrap draws its resamples in batches (memory flat in n); the indices, and
     so every interval, are those of one (B, n) draw from the same seed."""
-    from satmpc_bench.report import BOOTSTRAP, BOOTSTRAP_SEED, _batch_rows, _resample
+    from satmpc_bench.report import BOOTSTRAP, BOOTSTRAP_SEED, _batch_rows, _resample_batches
 
     assert _batch_rows(n) % 2 == 0
     if n > 1000:
         assert _batch_rows(n) < BOOTSTRAP  # several batches
     one_shot = np.random.default_rng([BOOTSTRAP_SEED, 3, n]).integers(0, n, (BOOTSTRAP, n))
-    np.testing.assert_array_equal(_resample(n, salt=3), one_shot)
+    batched = np.concatenate(list(_resample_batches(n, salt=3)))
+    np.testing.assert_array_equal(batched, one_shot)

@@ -28,7 +28,7 @@ STATES = [
 def sqp(problem: Problem, request: pytest.FixtureRequest) -> SqpSolver:
     """Both solver paths: CasADi's library sqpmethod and the same as compiled C."""
     solver = SqpSolver(problem, compiled=request.param)
-    assert solver._sqp.compiled == request.param  # gcc is on every machine we test on
+    assert solver.compiled == request.param  # gcc is on every machine we test on
     return solver
 
 

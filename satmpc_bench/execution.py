@@ -15,6 +15,7 @@ Tasks are plain functions with plain-data arguments (importable by name in a wor
 from __future__ import annotations
 
 import signal
+import threading
 from collections import Counter, deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
@@ -114,6 +115,8 @@ class LokyExecutor:
     IDLE_SECONDS = 300
     #: With tasks in flight and nothing finished for this long, check the workers live.
     WATCHDOG_SECONDS = 10.0
+    #: On an interrupt, running tasks get this long to finish before workers are killed.
+    GRACE_SECONDS = 2.0
 
     def __init__(self, jobs: int) -> None:
         self.jobs = jobs
@@ -159,9 +162,16 @@ class LokyExecutor:
                     else:
                         queue.appendleft(task)
         except KeyboardInterrupt:
-            # Hand over what has arrived, then stop the workers cleanly.
-            finished = [(t, f) for f, t in inflight.items() if f.done() and not f.cancelled()]
-            self._shutdown()
+            # Hand over what has arrived, then stop the workers cleanly: tasks that are
+            # about to finish get a moment (their results are saved too, and workers that
+            # are idle when stopped leave no locks behind); the rest are killed.
+            for fut in inflight:
+                fut.cancel()  # not started yet: never starts
+            try:
+                wait(inflight, timeout=self.GRACE_SECONDS)
+            finally:
+                finished = [(t, f) for f, t in inflight.items() if f.done() and not f.cancelled()]
+                self._shutdown(kill=not all(f.done() for f in inflight))
             for task, fut in finished:
                 if fut.exception() is None:
                     yield task.key, fut.result()
@@ -185,10 +195,25 @@ class LokyExecutor:
             task = queue.popleft()
             inflight[pool.submit(task.fn, *task.args)] = task
 
-    def _shutdown(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, kill_workers=True)
-            self._pool = None
+    def _shutdown(self, kill: bool = True) -> None:
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        # Killing workers mid-task races with loky's manager thread, which can then print
+        # a traceback (KeyError on a work item it has just dropped) for a shutdown that
+        # is ours and complete: not an error the user should see.
+        hook = threading.excepthook
+
+        def quiet(args: threading.ExceptHookArgs) -> None:
+            if args.thread is not None and args.thread.name == "ExecutorManagerThread":
+                return
+            hook(args)
+
+        threading.excepthook = quiet
+        try:
+            pool.shutdown(wait=True, kill_workers=kill)
+        finally:
+            threading.excepthook = hook
 
     def close(self) -> None:
         """Nothing to do: idle workers are kept for the next run and time out by themselves."""

@@ -15,6 +15,7 @@ Tasks are plain functions with plain-data arguments (importable by name in a wor
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections import Counter, deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
@@ -102,6 +103,19 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+#: loky's resource tracker (its own process, started with this interpreter's ``-W``
+#: options) warns at exit about locks a worker killed mid-task left registered, which
+#: it then removes itself (or finds already gone): noise after an interrupt, not a leak.
+_TRACKER_FILTER = "ignore::UserWarning:joblib.externals.loky.backend.resource_tracker"
+
+
+def _quiet_resource_tracker() -> None:
+    # Effective for a tracker not started yet (the first pool of a process): the tracker
+    # is launched with ``sys.warnoptions`` as ``-W`` flags; workers get it too, harmlessly.
+    if _TRACKER_FILTER not in sys.warnoptions:
+        sys.warnoptions.append(_TRACKER_FILTER)
+
+
 class LokyExecutor:
     """``jobs`` loky worker processes on this machine, kept across runs of one process.
 
@@ -123,6 +137,7 @@ class LokyExecutor:
         self._pool: Any = None
 
     def _executor(self) -> Any:
+        _quiet_resource_tracker()
         # A broken executor is replaced by a fresh one on the next call.
         self._pool = get_reusable_executor(
             max_workers=self.jobs, timeout=self.IDLE_SECONDS, initializer=_ignore_sigint

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from concurrent.futures import Future
 from typing import Any
 
@@ -45,3 +47,26 @@ def test_a_pool_that_stopped_working_is_replaced(monkeypatch: pytest.MonkeyPatch
 def test_a_bug_in_a_task_keeps_its_traceback() -> None:
     with pytest.raises(ZeroDivisionError):
         dict(LokyExecutor(2).run([Task(0, divmod, (1, 0))]))
+
+
+_LEFT_REGISTERED = """
+import os
+from joblib.externals.loky.backend import resource_tracker
+from satmpc_bench.execution import LokyExecutor, Task
+
+ex = LokyExecutor(1)
+print(list(ex.run([Task(0, os.getpid, ())]))[0][0])
+# What a worker killed mid-task can leave behind: a lock still registered at exit.
+resource_tracker.register("/loky-left-registered-by-a-test", "semlock")
+"""
+
+
+def test_the_resource_trackers_exit_notice_is_not_shown() -> None:
+    """An interrupt that kills workers must still end in one line (seen once in CI)."""
+    r = subprocess.run(
+        [sys.executable, "-c", _LEFT_REGISTERED], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "0"
+    # The tracker (its own process) holds our stderr pipe: run() read it to its exit.
+    assert r.stderr == "", r.stderr

@@ -7,6 +7,7 @@ silently ignored setting. Precedence: CLI option > YAML > default (see
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -15,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError
+from .policies import Policy, policy_class
 from .systems import (
     SYSTEMS,
     EquilibriumError,
@@ -260,6 +262,72 @@ class ClosedLoopConfig(_Model):
     max_reuse: Annotated[int, Field(ge=0)] | None = None  # at most this many inputs open loop
 
 
+_LABEL = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+class ControllerConfig(_Model):
+    """One controller a run compares: a policy by name (built in or plugin), its options.
+
+    YAML: a name (``- reuse``) or a mapping with ``policy``, an optional ``name`` (the
+    label in the tables, to compare one policy with several option sets) and the
+    policy's options inline (``- {policy: event, threshold: 0.01}``).
+    """
+
+    policy: str
+    name: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inline(cls, data: Any) -> Any:
+        if isinstance(data, str):
+            return {"policy": data}
+        if isinstance(data, dict) and "options" not in data:
+            rest = {k: v for k, v in data.items() if k not in ("policy", "name")}
+            return {k: v for k, v in data.items() if k in ("policy", "name")} | {"options": rest}
+        return data
+
+    @model_validator(mode="after")
+    def _known(self) -> ControllerConfig:
+        cls = policy_class_or_error(self.policy)
+        check_options(self.policy, cls, self.options)
+        if not _LABEL.match(self.label):
+            raise ValueError(
+                f"name {self.label!r}: use letters, digits and _ . + - only (it labels tables)"
+            )
+        return self
+
+    @property
+    def label(self) -> str:
+        """The controller's name in every table (the policy's name unless given)."""
+        return self.name or self.policy
+
+
+def policy_class_or_error(name: str) -> type[Policy]:
+    """The policy class, or a ValueError naming the known policies (plugins included)."""
+    try:
+        return policy_class(name)
+    except KeyError as err:
+        raise ValueError(str(err.args[0])) from None
+
+
+def check_options(name: str, cls: type[Policy], options: dict[str, Any]) -> BaseModel:
+    """The policy's options validated, or a ValueError naming the option and the reason."""
+    try:
+        return cls.Options.model_validate(options)
+    except ValidationError as err:
+        first = err.errors()[0]
+        key = ".".join(str(p) for p in first["loc"])
+        fields = ", ".join(cls.Options.model_fields) or "none"
+        if first["type"] == "extra_forbidden":
+            raise ValueError(
+                f"policy {name!r} takes no option {key!r} (its options: {fields})"
+            ) from None
+        msg = first["msg"].removeprefix("Value error, ")
+        where = f" option {key!r}" if key else ""
+        raise ValueError(f"policy {name!r}{where}: {msg}") from None
+
+
 class SaturationConfig(_Model):
     """An input is at a bound when it lies within ``tol`` of it."""
 
@@ -363,6 +431,8 @@ class Experiment(_Model):
     sampling: SamplingConfig = Field(default_factory=SamplingConfig)
     disturbance: DisturbanceConfig
     closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
+    # None: the paper's pair, classic NMPC and Algorithm 1 (closed_loop's reuse options).
+    controllers: list[ControllerConfig] | None = None
     saturation: SaturationConfig = Field(default_factory=SaturationConfig)
     solver: SolverConfig = Field(default_factory=SolverConfig)
     parallel: ParallelConfig = Field(default_factory=ParallelConfig)
@@ -418,7 +488,37 @@ class Experiment(_Model):
             raise ValueError(
                 f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"
             )
+        labels = [c.label for c in self.controllers or []]
+        for label in labels:
+            if labels.count(label) > 1:
+                raise ValueError(
+                    f"controllers: two controllers are named {label!r}; give one a name:"
+                )
         return self
+
+    def controller_list(self) -> list[ControllerConfig]:
+        """The controllers this run compares, classic NMPC first (always included).
+
+        Algorithm 1's options not set in its entry come from the ``closed_loop`` block
+        (where the paper's configs and the sweeps set them).
+        """
+        cl = self.closed_loop
+        reuse_defaults = {
+            "reuse_rule": cl.reuse_rule, "min_run": cl.min_run, "max_reuse": cl.max_reuse
+        }  # fmt: skip
+        given = self.controllers
+        if given is None:
+            given = [ControllerConfig(policy="reuse")]
+        out = [ControllerConfig(policy="classic")]
+        for c in given:
+            if c.policy == "classic" and c.label == "classic":
+                continue
+            if c.policy in ("reuse", "reuse+event"):
+                c = ControllerConfig(
+                    policy=c.policy, name=c.name, options=reuse_defaults | c.options
+                )
+            out.append(c)
+        return out
 
 
 def _format_error(path: Path, err: ValidationError) -> str:

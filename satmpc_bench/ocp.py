@@ -284,8 +284,10 @@ class _BufferedSqp:
         name: str,
         compiled: bool = False,
         qp_max_iter: int = 200,
+        iterate_check: bool = False,
         **options: Any,
     ) -> None:
+        self._iterate_check = iterate_check
         nlp, bounds = build_nlp(problem)
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
@@ -353,7 +355,9 @@ class _BufferedSqp:
 
         CasADi's generated ``sqpmethod`` has been seen to take other paths than the
         library's on some problems; a worker uses it only where it agrees, here at the
-        centre of the sampling box and at eight seeded random states in it.
+        centre of the sampling box and at eight seeded random states in it
+        (``iterate_check``: a solver stopped after a fixed number of iterations is
+        compared on its iterates, since neither converges).
         """
         rng = np.random.default_rng(0)
         lo, hi = problem.box_min, problem.box_max
@@ -368,6 +372,8 @@ class _BufferedSqp:
             w = self.w.copy()
             compiled()
             ok_c = self._converged()
+            if self._iterate_check:  # a fixed number of iterations: compare the iterates
+                ok = ok_c = bool(np.isfinite(w).all())
             if ok != ok_c or (ok and not np.allclose(w, self.w, rtol=1e-8, atol=1e-8)):
                 return False
         return True
@@ -490,6 +496,45 @@ class SqpSolver:
         u, x = split_w(self.problem, w, x0)
         sqp = self._sqp
         return Solution(u, x, ok, status, iters, seconds, self.name, w=w,
+                        lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
+
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._sqp.compiled
+
+
+class RtiSolver:
+    """One real-time iteration: a single SQP step (one QP, full step, no line search) from
+    the warm start, with the Gauss-Newton-type Hessian of :func:`convex_hessian` (convex
+    QPs: the standard RTI choice). Not converged by design: the iterate is the answer
+    whenever it is finite ("rti"); the caller falls back to a converged solve otherwise.
+    """
+
+    def __init__(self, problem: Problem, tol: float = 1e-10, compiled: bool = False) -> None:
+        self.problem = problem
+        self.name = "rti"
+        self._sqp = _BufferedSqp(
+            problem,
+            "ocp_rti",
+            compiled=compiled,
+            convex_hessian=True,
+            tol_pr=tol,
+            tol_du=tol,
+            max_iter=1,
+            max_iter_ls=0,
+            min_step_size=1e-20,
+            iterate_check=True,
+        )
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
+        lam = (None, None) if guess is None else (guess.lam_w, guess.lam_g)
+        w, _, _, _, seconds = self._sqp(w0, x0, *lam)
+        sqp = self._sqp
+        ok = bool(np.isfinite(w).all() and np.isfinite(sqp.lam_w).all())
+        u, x = split_w(self.problem, w, x0)
+        return Solution(u, x, ok, "rti" if ok else "nan", 1, seconds, self.name, w=w,
                         lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
 
     @property

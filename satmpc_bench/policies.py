@@ -1,15 +1,21 @@
-"""Saturation analysis and the classic / reuse decision (the paper's Algorithm 1).
+"""Policies: when a closed loop solves an NLP and when it applies predicted inputs.
 
-Pure functions on arrays, so Algorithm 1 can be tested on hand-made input sequences.
+The saturation analysis and the paper's Algorithm 1 are pure functions on arrays, so
+they can be tested on hand-made input sequences; the policies built on them (classic
+NMPC, Algorithm 1, the event, periodic and real-time-iteration comparators, plugins)
+share one small interface, :class:`Policy`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal
+from importlib import metadata
+from typing import Annotated, ClassVar, Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 FloatArray = NDArray[np.float64]
 # One input: "lower" | "upper" | "none". Several: the bound of each input, e.g.
@@ -90,3 +96,275 @@ def reused_inputs(
         return u[1:1]
     stop = sat.run if max_reuse is None else min(sat.run, 1 + max_reuse)
     return u[1:stop]
+
+
+# ---------------------------------------------------------------- the policy interface
+#
+# After each solve a policy decides how many of the predicted inputs the closed loop may
+# apply open loop (``plan``), and, for policies that watch the measured state, whether
+# to go on with the plan at each later step (``keep``). Classic NMPC plans one input;
+# the paper's Algorithm 1 plans the saturated run. A policy instance serves many
+# trajectories of one worker: ``reset`` starts each one, so a trajectory's result never
+# depends on which trajectories ran before it in the same process.
+
+
+@dataclass(slots=True)
+class SolveInfo:
+    """What a policy knows right after an NLP: the measured state and the prediction.
+
+    ``u_pred`` (N, m) and ``x_pred`` (N+1, n; ``x_pred[0] == x``) are the solver's
+    predicted inputs and states; ``n_solves`` counts this trajectory's NLPs, this one
+    included; ``status`` and ``solver`` are the solver's; ``history`` holds the states
+    visited so far (k+1 of them, ``x`` last).
+    """
+
+    k: int
+    x: FloatArray
+    u_pred: FloatArray
+    x_pred: FloatArray
+    n_solves: int
+    status: str
+    solver: str
+    u_min: FloatArray
+    u_max: FloatArray
+    sat_tol: float
+    history: tuple[FloatArray, ...] = ()
+
+
+class NoOptions(BaseModel):
+    """A policy that takes no options."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Policy:
+    """Base class of every policy, built in or plugin (entry-point group
+    ``satmpc_bench.policies``: a subclass of this, with its options as a pydantic model
+    ``Options`` that forbids unknown keys).
+
+    ``solver``: ``"converged"`` (every solve is the closed loop's NLP, solved to its
+    tolerance) or ``"rti"`` (one SQP iteration from the shifted previous solution).
+    ``watches_state``: ``keep`` is called before each planned open-loop input (else the
+    plan is applied whole, and the simulator skips the call).
+    """
+
+    Options: ClassVar[type[BaseModel]] = NoOptions
+    solver: ClassVar[Literal["converged", "rti"]] = "converged"
+    watches_state: ClassVar[bool] = False
+    #: Where the rule comes from, for the README and reports.
+    source: ClassVar[str] = ""
+
+    def __init__(self, options: BaseModel, horizon: int, label: str = "") -> None:
+        self.options = options
+        self.horizon = horizon
+        self.label = label or type(self).__name__.lower()
+
+    def reset(self) -> None:
+        """A new trajectory starts (stateful policies clear their state here)."""
+
+    def plan(self, info: SolveInfo) -> int:
+        """How many predicted inputs, u(0) included, to apply before the next solve at most."""
+        return 1
+
+    def keep(self, j: int, x: FloatArray, info: SolveInfo) -> bool:
+        """Before applying ``info.u_pred[j]`` (j >= 1) at the measured state ``x``: go on?"""
+        return True
+
+
+class Classic(Policy):
+    """Classic NMPC: solve at every step, apply u(0)."""
+
+    source = "the paper's classic NMPC (every step an NLP)"
+
+
+class ReuseOptions(BaseModel):
+    """Algorithm 1's options; unset ones take the ``closed_loop`` block's values."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    reuse_rule: Literal["first", "every"] = "first"
+    min_run: Annotated[int, Field(ge=2)] = 2
+    max_reuse: Annotated[int, Field(ge=0)] | None = None
+
+
+class Reuse(Policy):
+    """The paper's Algorithm 1: after an NLP whose u(0) and u(1) share a bound, apply the
+    saturated run open loop (after the first NLP only, or after every one)."""
+
+    Options = ReuseOptions
+    source = "the paper, Algorithm 1 (reuse_rule: every is its remark after it)"
+
+    def plan(self, info: SolveInfo) -> int:
+        o = cast(ReuseOptions, self.options)
+        if o.reuse_rule == "first" and info.n_solves != 1:
+            return 1
+        reused = reused_inputs(
+            info.u_pred, info.u_min, info.u_max, info.sat_tol, o.min_run, o.max_reuse
+        )
+        return 1 + len(reused)
+
+
+Norm = Literal["inf", "2", "1"]
+
+
+def _finite_or_inf(v: float) -> float:
+    if math.isnan(v):
+        raise ValueError("threshold is not a number")
+    return v
+
+
+class EventOptions(BaseModel):
+    """The event rule: re-solve once ``||x - x_pred(j)|| > threshold``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    threshold: Annotated[float, Field(ge=0.0), AfterValidator(_finite_or_inf)]
+    norm: Norm = "inf"
+
+
+def _norm(v: FloatArray, norm: Norm) -> float:
+    a = np.abs(v)
+    if norm == "inf":
+        return float(a.max())
+    if norm == "1":
+        return float(a.sum())
+    return float(np.sqrt((a * a).sum()))
+
+
+class Event(Policy):
+    """Event-triggered NMPC: apply the prediction open loop while the measured state stays
+    within ``threshold`` of the predicted one; re-solve when it leaves, or when the
+    prediction runs out. Nominally (no disturbance) it solves about once per horizon."""
+
+    Options = EventOptions
+    watches_state = True
+    source = (
+        "event-triggered MPC (threshold on the prediction error), e.g. Eqtami, Dimarogonas,"
+        " Kyriakopoulos, ACC 2011; Brunner, Heemels, Allgower, Automatica 2016"
+    )
+
+    def plan(self, info: SolveInfo) -> int:
+        return self.horizon
+
+    def keep(self, j: int, x: FloatArray, info: SolveInfo) -> bool:
+        o = cast(EventOptions, self.options)
+        return _norm(x - info.x_pred[j], o.norm) <= o.threshold
+
+
+class PeriodicOptions(BaseModel):
+    """Solve every ``every`` steps (1: classic NMPC; N: the whole prediction)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    every: Annotated[int, Field(ge=1)]
+
+
+class Periodic(Policy):
+    """Solve every k steps and apply the predicted inputs in between (multi-step MPC)."""
+
+    Options = PeriodicOptions
+    source = "multi-step / periodic MPC, e.g. Grune, Palma, SCL 2015"
+
+    def plan(self, info: SolveInfo) -> int:
+        return min(cast(PeriodicOptions, self.options).every, self.horizon)
+
+
+class ReuseEventOptions(ReuseOptions):
+    """Algorithm 1's options and the event rule's."""
+
+    threshold: Annotated[float, Field(ge=0.0), AfterValidator(_finite_or_inf)]
+    norm: Norm = "inf"
+
+
+class ReuseEvent(Policy):
+    """Algorithm 1's saturated run open loop, then the event rule for the rest of the
+    prediction (the unsaturated inputs kept while the state follows the prediction)."""
+
+    Options = ReuseEventOptions
+    watches_state = True
+    source = "the paper's Algorithm 1 followed by the event rule (this tool)"
+
+    def reset(self) -> None:
+        self._run = 1
+
+    def plan(self, info: SolveInfo) -> int:
+        o = cast(ReuseEventOptions, self.options)
+        self._run = 1
+        if o.reuse_rule == "every" or info.n_solves == 1:
+            reused = reused_inputs(
+                info.u_pred, info.u_min, info.u_max, info.sat_tol, o.min_run, o.max_reuse
+            )
+            self._run = 1 + len(reused)
+        return self.horizon
+
+    def keep(self, j: int, x: FloatArray, info: SolveInfo) -> bool:
+        if j < self._run:
+            return True  # inside the saturated run: Algorithm 1 applies it regardless
+        o = cast(ReuseEventOptions, self.options)
+        return _norm(x - info.x_pred[j], o.norm) <= o.threshold
+
+
+class RtiOptions(BaseModel):
+    """``suboptimality``: also solve the converged NLP at every step (not timed, not
+    counted) to report how far the applied input is from the converged one."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    suboptimality: bool = True
+
+
+class Rti(Policy):
+    """Real-time iteration: one SQP iteration (one QP, full step, Gauss-Newton-type
+    Hessian) per step from the shifted previous solution; no NLP skipped, each cheap."""
+
+    Options = RtiOptions
+    solver = "rti"
+    source = "Diehl, Bock, Schloder, SIAM J. Control Optim. 2005 (the real-time iteration)"
+
+
+BUILTIN: dict[str, type[Policy]] = {
+    "classic": Classic,
+    "reuse": Reuse,
+    "event": Event,
+    "periodic": Periodic,
+    "reuse+event": ReuseEvent,
+    "rti": Rti,
+}
+ENTRY_POINTS = "satmpc_bench.policies"
+
+
+class PolicyPluginError(ValueError):
+    """A policy plugin that fails to load or does not provide a Policy subclass."""
+
+
+def _plugins() -> dict[str, type[Policy]]:
+    out: dict[str, type[Policy]] = {}
+    for ep in metadata.entry_points(group=ENTRY_POINTS):
+        try:
+            obj = ep.load()
+        except Exception as err:  # a plugin's own bug: name it, do not start the run
+            msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise PolicyPluginError(
+                f"policy plugin {ep.name!r} ({ep.value}) failed to load: "
+                f"{type(err).__name__}: {msg}"
+            ) from None
+        if not (isinstance(obj, type) and issubclass(obj, Policy)):
+            raise PolicyPluginError(
+                f"policy plugin {ep.name!r} ({ep.value}) gives {obj!r}, not a Policy subclass"
+            )
+        if ep.name in BUILTIN:
+            raise PolicyPluginError(f"policy plugin {ep.name!r}: that policy is built in")
+        out[ep.name] = obj
+    return out
+
+
+def available_policies() -> dict[str, type[Policy]]:
+    """Every policy a config can name: the built-in ones and the installed plugins'."""
+    return {**BUILTIN, **_plugins()}
+
+
+def policy_class(name: str) -> type[Policy]:
+    """Look up a policy by name; ``KeyError`` lists the known names, plugins included."""
+    if name in BUILTIN:
+        return BUILTIN[name]
+    known = available_policies()
+    try:
+        return known[name]
+    except KeyError:
+        raise KeyError(f"unknown policy {name!r} (known: {', '.join(sorted(known))})") from None

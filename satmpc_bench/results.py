@@ -22,13 +22,17 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import ResultsError, UserError
 
-SCHEMA_VERSION = 1
+# 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
+# the converged u(0)); version-1 runs are read with those columns empty.
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
 META_KEY = b"satmpc_bench"
@@ -65,6 +69,8 @@ SCHEMAS: dict[str, pa.Schema] = {
             ("iterations", pa.int64()),
             ("n_fallback", pa.int64()),
             ("copied", pa.bool_()),
+            ("u_gap_max", pa.float64()),
+            ("u_gap_mean", pa.float64()),
         ]
     ),
     "steps": pa.schema(
@@ -376,6 +382,9 @@ def _read_table(path: Path, name: str) -> pd.DataFrame:
     except (pa.ArrowInvalid, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
+    for col in SCHEMAS[name].names:  # columns an older schema version did not have
+        if col not in df:
+            df[col] = np.nan
     return df
 
 
@@ -390,10 +399,10 @@ def read_manifest(path: Path) -> dict[str, Any]:
         raise ResultsError(f"{path}: no {MANIFEST}: not a run directory, or the run did not finish")
     manifest = _json_object(file, ResultsError, "corrupt manifest")
     version = manifest.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if version not in READABLE_VERSIONS:
+        readable = ", ".join(map(str, READABLE_VERSIONS))
         raise ResultsError(
-            f"{file}: schema_version {version!r} is not supported "
-            f"(this tool reads {SCHEMA_VERSION})"
+            f"{file}: schema_version {version!r} is not supported (this tool reads {readable})"
         )
     if manifest.get("complete") is not True:
         raise ResultsError(f"{file}: the run is not complete")

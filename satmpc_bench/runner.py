@@ -31,10 +31,20 @@ from .ocp import (
     FallbackSolver,
     IpoptSolver,
     OCPSolver,
+    RtiSolver,
     Solution,
     SqpSolver,
 )
-from .policies import all_saturated, saturation
+from .policies import (
+    Classic,
+    NoOptions,
+    Policy,
+    Reuse,
+    ReuseOptions,
+    all_saturated,
+    policy_class,
+    saturation,
+)
 from .problems import problem_of, resolve_terminal
 from .results import RunWriter, new_meta
 from .sampling import (
@@ -107,6 +117,9 @@ class Worker:
             "first": path(s.first, sqp),
             "closed_loop": path(s.closed_loop, sqp),
         }
+        self.classic: Policy = Classic(NoOptions(), exp.horizon, "classic")
+        self.rti_solver: OCPSolver | None = None  # built when a policy needs it
+        self._policies: dict[str, list[tuple[str, str, Policy]]] = {}
 
     def run_sample(
         self, index: int, variants: Sequence[ClosedLoopConfig] | None = None
@@ -138,52 +151,88 @@ class Worker:
         if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
+        per_loop = [self.policies(cl) for cl in loops]
         for scenario, dist in scenarios:
-            classic = self._loop(draw.x0, "classic", dist, first, exp.closed_loop)
+            classic = self._loop(draw.x0, self.classic, dist, first, exp.closed_loop)
             classic_rows = _step_rows(index, "classic", scenario, classic)
-            for cl, (_, trows, steps) in zip(loops, out, strict=True):
-                # Algorithm 1 only deviates from classic NMPC when u(0) and u(1) share a
-                # bound; otherwise the reuse trajectory is the classic one, row for row.
-                may = self._may_reuse(sat.run, cl)
-                reuse = self._loop(draw.x0, "reuse", dist, first, cl) if may else classic
+            # A policy that does not depend on the reuse options runs once for all variants.
+            shared: dict[str, Trajectory] = {}
+            for cl, policies, (_, trows, steps) in zip(loops, per_loop, out, strict=True):
                 _append(trows, _trajectory_row(index, "classic", scenario, classic, False))
                 _extend(steps, classic_rows)
-                _append(trows, _trajectory_row(index, "reuse", scenario, reuse, reuse is classic))
-                _extend(steps, _step_rows(index, "reuse", scenario, reuse))
+                for label, key, policy in policies:
+                    copied = False
+                    if type(policy) is Reuse:
+                        # Algorithm 1 only deviates from classic NMPC when u(0) and u(1)
+                        # share a bound; otherwise its trajectory is the classic one.
+                        may = self._may_reuse(sat.run, cast(ReuseOptions, policy.options))
+                        t = self._loop(draw.x0, policy, dist, first, cl) if may else classic
+                        copied = t is classic
+                    elif key in shared:
+                        t = shared[key]
+                    else:
+                        t = shared[key] = self._loop(draw.x0, policy, dist, first, cl)
+                    _append(trows, _trajectory_row(index, label, scenario, t, copied))
+                    _extend(steps, _step_rows(index, label, scenario, t))
         return out
 
+    def policies(self, cl: ClosedLoopConfig) -> list[tuple[str, str, Policy]]:
+        """(label, key, policy) of every controller but classic, for this closed-loop
+        variant (Algorithm 1's unset options come from it); built once per variant."""
+        vkey = cl.model_dump_json()
+        got = self._policies.get(vkey)
+        if got is None:
+            exp = self.exp.model_copy(update={"closed_loop": cl})
+            got = []
+            for c in exp.controller_list()[1:]:
+                cls = policy_class(c.policy)
+                policy = cls(cls.Options.model_validate(c.options), exp.horizon, c.label)
+                if cls.solver == "rti" and self.rti_solver is None:
+                    rti = self._make_rti()
+                    self.rti_solver = rti
+                    self.solvers["rti"] = (
+                        "sqp 1 iteration (compiled C)" if rti.compiled
+                        else "sqp 1 iteration (CasADi library)"
+                    )  # fmt: skip
+                got.append((c.label, c.model_dump_json(), policy))
+            self._policies[vkey] = got
+        return got
+
+    def _make_rti(self) -> RtiSolver:
+        s = self.exp.solver
+        return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled == "auto")
+
     @staticmethod
-    def _may_reuse(run: int, cl: ClosedLoopConfig) -> bool:
+    def _may_reuse(run: int, o: ReuseOptions) -> bool:
         """Can the reuse loop differ from the classic one? (Else it is copied, row for row.)
 
         With ``reuse_rule: every`` a later NLP may saturate even when the first did not.
         """
-        if cl.max_reuse == 0:
+        if o.max_reuse == 0:
             return False
-        return cl.reuse_rule == "every" or run >= cl.min_run
+        return o.reuse_rule == "every" or run >= o.min_run
 
     def _loop(
         self,
         x0: np.ndarray,
-        ctrl: str,
+        policy: Policy,
         w: np.ndarray | None,
         first: Solution,
         cl: ClosedLoopConfig,
     ) -> Trajectory:
+        rti = policy.solver == "rti"
         return closed_loop(
             self.problem,
-            self.closed_loop_solver,
+            self.rti_solver if rti and self.rti_solver is not None else self.closed_loop_solver,
             x0,
-            "reuse" if ctrl == "reuse" else "classic",
-            reuse_rule=cl.reuse_rule,
-            min_run=cl.min_run,
-            max_reuse=cl.max_reuse,
+            policy,
             sat_tol=self.exp.saturation.tol,
             max_steps=cl.max_steps,
             state_tol=cl.state_tol,
             disturbance=w,
             first=first,
-            warm_start=self.warm_start,
+            warm_start=self.warm_start or rti,
+            converged=self.closed_loop_solver,
         )
 
 
@@ -214,6 +263,8 @@ TRAJECTORY_COLUMNS = (
     "iterations",
     "n_fallback",
     "copied",
+    "u_gap_max",
+    "u_gap_mean",
 )
 STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
 
@@ -279,6 +330,8 @@ def _trajectory_row(
         "iterations": int(t.iterations.sum()),
         "n_fallback": sum(name.endswith("(fallback)") for name in t.solvers),
         "copied": copied,
+        "u_gap_max": float(t.u_gaps.max()) if t.u_gaps.size else None,
+        "u_gap_mean": float(t.u_gaps.mean()) if t.u_gaps.size else None,
     }
 
 

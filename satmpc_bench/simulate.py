@@ -8,18 +8,29 @@ so a state already in T costs 0 and needs 0 NLPs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .ocp import OCPSolver, Problem, Solution
-from .policies import Controller, reused_inputs
+from .policies import (
+    BUILTIN,
+    Classic,
+    Controller,
+    NoOptions,
+    Policy,
+    Reuse,
+    ReuseOptions,
+    SolveInfo,
+)
 
 FloatArray = NDArray[np.float64]
-Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite"]
-STATUSES: tuple[Status, ...] = ("ok", "infeasible", "max_steps", "state_violation", "nonfinite")
+Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"]
+STATUSES: tuple[Status, ...] = (
+    "ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"
+)  # fmt: skip
 
 
 @dataclass
@@ -37,6 +48,8 @@ class Trajectory:
     iterations: NDArray[np.int64]  # (n_nlp,)
     detail: str = ""  # the failing solver status for "infeasible"
     solvers: list[str] = field(default_factory=list)  # which solver answered each NLP
+    # RTI only: |u_rti(0) - u*(0)|_inf at each step where both were solved.
+    u_gaps: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Solution:
@@ -56,11 +69,54 @@ def shifted_guess(problem: Problem, sol: Solution, x_next: FloatArray) -> Soluti
     return Solution(u, x, True, "guess", 0, 0.0, "shift", w=w, lam_w=lam_w, lam_g=lam_g)
 
 
+def _as_policy(
+    controller: Controller | Policy,
+    reuse_rule: Literal["first", "every"],
+    min_run: int,
+    max_reuse: int | None,
+    horizon: int,
+) -> Policy:
+    """A policy object for the string shorthands "classic" and "reuse"."""
+    if isinstance(controller, Policy):
+        return controller
+    if controller == "classic":
+        return Classic(NoOptions(), horizon)
+    opts = ReuseOptions(reuse_rule=reuse_rule, min_run=min_run, max_reuse=max_reuse)
+    return Reuse(opts, horizon)
+
+
+def _checked_plan(policy: Policy, info: SolveInfo, horizon: int, trusted: bool) -> int | str:
+    """The policy's plan, or (for a plugin) the reason it is not a valid one."""
+    try:
+        p = policy.plan(info)
+    except Exception as err:
+        if trusted:
+            raise  # a built-in policy's bug keeps its traceback
+        return f"plan() raised {type(err).__name__}: {err}"
+    if isinstance(p, bool) or not isinstance(p, int | np.integer) or not 1 <= p <= horizon:
+        return f"plan() returned {p!r}, not an integer in 1..{horizon}"
+    return int(p)
+
+
+def _checked_keep(
+    policy: Policy, j: int, x: FloatArray, info: SolveInfo, trusted: bool
+) -> bool | str:
+    try:
+        keep = policy.keep(j, x, info)
+    except Exception as err:
+        if trusted:
+            raise
+        return f"keep() raised {type(err).__name__}: {err}"
+    if not isinstance(keep, bool | np.bool_):
+        return f"keep() returned {keep!r}, not a bool"
+    return bool(keep)
+
+
 def closed_loop(
     problem: Problem,
     solver: OCPSolver,
     x0: FloatArray,
-    controller: Controller,
+    controller: Controller | Policy,
     *,
     reuse_rule: Literal["first", "every"] = "first",
     min_run: int = 2,
@@ -71,26 +127,44 @@ def closed_loop(
     disturbance: FloatArray | None = None,
     first: Solution | None = None,
     warm_start: bool = False,
+    converged: OCPSolver | None = None,
 ) -> Trajectory:
-    """Simulate classic or saturation-reuse NMPC from ``x0``.
+    """Simulate one policy's closed loop from ``x0`` (``"classic"`` / ``"reuse"``: the
+    paper's two, with the reuse options given here).
 
     ``first`` is the NLP at x0 when the caller already has it (sampling solved it to
-    decide feasibility): both controllers share it, and it is counted as an NLP.
+    decide feasibility): every policy shares it, and it is counted as an NLP.
     ``disturbance`` has shape (max_steps, n); row k is added to f(x(k), u(k)).
     Applied inputs are clipped to the input box (IPOPT may overshoot a bound by ~1e-8).
+
+    A policy with ``solver == "rti"`` gets ``solver`` as its one-iteration solver and
+    ``converged`` as the converged one: its fallback where an iteration is not finite,
+    and (with the ``suboptimality`` option) solved beside it at every step, untimed and
+    uncounted, for the gap between the applied and the converged u(0).
     """
-    n, m = problem.n, problem.m
+    n, m, N = problem.n, problem.m, problem.horizon
+    policy = _as_policy(controller, reuse_rule, min_run, max_reuse, N)
+    trusted = type(policy) in BUILTIN.values()
+    policy.reset()
+    classic = type(policy) is Classic
+    watches = policy.watches_state
+    rti = policy.solver == "rti"
+    gaps: list[float] = []
+    check = converged if rti and getattr(policy.options, "suboptimality", False) else None
     xs = [np.asarray(x0, dtype=float)]
     us: list[FloatArray] = []
     flags: list[bool] = []
     secs: list[float] = []
     iters: list[int] = []
     names: list[str] = []
-    queue: list[FloatArray] = []
     cost = 0.0
     status: Status = "ok"
     detail = ""
     prev: Solution | None = None
+    plan_u: FloatArray | None = None  # the inputs of the current plan
+    plan_len = 0  # how many of them may be applied
+    j = 0  # the next one to apply
+    info: SolveInfo | None = None
     x = xs[0]
     k = 0
     # Plain floats on the hot path: NumPy reductions on 2-vectors cost more than the math.
@@ -113,8 +187,18 @@ def closed_loop(
             if k >= max_steps:
                 status = "max_steps"
                 break
-            if queue:
-                u = queue.pop(0)
+            go_on = j < plan_len
+            if go_on and watches:
+                assert info is not None
+                verdict = _checked_keep(policy, j, x, info, trusted)
+                if isinstance(verdict, str):
+                    status, detail = "policy_error", f"policy {policy.label!r}: {verdict}"
+                    break
+                go_on = verdict
+            if go_on:
+                assert plan_u is not None
+                u = plan_u[j]
+                j += 1
                 solved = False
                 if warm_start and prev is not None:
                     # Keep the warm start aligned with the open-loop plan being applied.
@@ -125,6 +209,8 @@ def closed_loop(
                 else:
                     guess = shifted_guess(problem, prev, x) if (warm_start and prev) else None
                     sol = solver.solve(x, guess)
+                    if rti:
+                        sol = _rti_answer(sol, x, guess, converged, check, gaps)
                 secs.append(sol.seconds)
                 iters.append(sol.iterations)
                 names.append(sol.solver)
@@ -135,12 +221,15 @@ def closed_loop(
                 prev = sol
                 u = sol.u[0]
                 solved = True
-                if controller == "reuse" and (reuse_rule == "every" or len(secs) == 1):
-                    queue = list(
-                        reused_inputs(
-                            sol.u, problem.u_min, problem.u_max, sat_tol, min_run, max_reuse
-                        )
-                    )
+                plan_u, j, plan_len = sol.u, 1, 1
+                if not classic:
+                    info = SolveInfo(k, x, sol.u, sol.x, len(secs), sol.status, sol.solver,
+                                     u_lo, u_hi, sat_tol, tuple(xs))  # fmt: skip
+                    planned = _checked_plan(policy, info, N, trusted)
+                    if isinstance(planned, str):
+                        status, detail = "policy_error", f"policy {policy.label!r}: {planned}"
+                        break
+                    plan_len = planned
             u = np.minimum(np.maximum(u, u_lo), u_hi)
             cost += problem.stage_cost(x, u)
             try:
@@ -166,4 +255,29 @@ def closed_loop(
         iterations=np.array(iters, dtype=np.int64),
         detail=detail,
         solvers=names,
+        u_gaps=np.array(gaps, dtype=float),
+    )
+
+
+def _rti_answer(
+    sol: Solution,
+    x: FloatArray,
+    guess: Solution | None,
+    converged: OCPSolver | None,
+    check: OCPSolver | None,
+    gaps: list[float],
+) -> Solution:
+    """The real-time iteration's answer at ``x``: its own iterate when finite, else the
+    converged solve (a fallback, its time added); the gap to the converged u(0) noted."""
+    ref = check.solve(x, guess) if check is not None else None
+    if sol.success:
+        if ref is not None and ref.success:
+            gaps.append(float(np.abs(sol.u[0] - ref.u[0]).max()))
+        return sol
+    if converged is None:
+        return sol
+    if ref is None:
+        ref = converged.solve(x, guess)
+    return replace(
+        ref, seconds=ref.seconds + sol.seconds, solver=f"{ref.solver.split('(')[0]}(fallback)"
     )

@@ -167,7 +167,9 @@ def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
 def default_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> int:
     """A saturated sample with a long reused run (lower bound first), as the paper's Fig. 2."""
     t = trajectories[(trajectories["scenario"] == "nominal") & (trajectories["status"] == "ok")]
-    ok_ids = set(t.groupby("sample_id").size().loc[lambda s: s == 2].index)
+    pair = [c for c in ("classic", "reuse") if (trajectories["controller"] == c).any()]
+    t = t[t["controller"].isin(pair)]
+    ok_ids = set(t.groupby("sample_id").size().loc[lambda s: s == len(pair)].index)
     cand = samples[(samples["bound"] == "lower") & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
         cand = samples[(samples["sat_run"] >= 2) & samples["sample_id"].isin(ok_ids)]
@@ -198,6 +200,8 @@ def trajectory(
     )
     for ctrl, colour, style in (("classic", "black", "-"), ("reuse", "tab:red", "--")):
         t = s[s["controller"] == ctrl].sort_values("k")
+        if t.empty:  # a run that compares other policies, without Algorithm 1
+            continue
         k = t["k"].to_numpy()
         x = np.array(t["x"].tolist())
         u = np.array([v if v is not None else [np.nan] * m for v in t["u"]])
@@ -236,6 +240,8 @@ def trajectories_over_set(
     for c, sid in enumerate(ids):
         for ctrl, colour, style in (("classic", "black", "-"), ("reuse", "tab:red", "--")):
             t = nominal[(nominal["sample_id"] == sid) & (nominal["controller"] == ctrl)]
+            if t.empty:
+                continue
             x = np.array(t.sort_values("k")["x"].tolist())
             lab = ("classic NMPC" if ctrl == "classic" else "reuse") if c == 0 else None
             ax.plot(x[:, i], x[:, j], color=colour, ls=style, lw=0.8, label=lab)
@@ -262,7 +268,48 @@ def plot_run(
         "fig2-trajectory": trajectory(steps, sid, view=view),
         "fig3-trajectories": trajectories_over_set(r.samples, steps, view),
     }
+    if set(r.trajectories["controller"]) - {"classic", "reuse"}:
+        from .report import build_report
+
+        rep = build_report(r.samples, r.trajectories, r.manifest)
+        figs["policies"] = policy_figure(rep["policies"])
     return _save(figs, out)
+
+
+def policy_figure(pol: dict[str, Any]) -> Figure:
+    """NLP saving against cost change, one point per policy with its 95 % interval bars,
+    one panel per scenario; to the right and down is cheaper and better. An open marker
+    at the same height shows the solver-time saving, since a policy such as RTI saves
+    seconds without skipping NLPs."""
+    scenarios = [s for s in ("nominal", "disturbed") if pol.get(s)]
+    fig, axes = plt.subplots(
+        1, len(scenarios), figsize=(COLUMN[0] * 1.1 * len(scenarios), 3.2),
+        layout="constrained", squeeze=False,
+    )  # fmt: skip
+    for ax, scenario in zip(axes[0], scenarios, strict=True):
+        for i, name in enumerate(pol["order"]):
+            r = pol[scenario][name]
+            x, y = r["nlp_saving_pct"], r["cost_change_pct"]
+            if x is None or y is None:
+                continue
+            xci = r["nlp_saving_pct_ci"] or [x, x]
+            yci = r["cost_change_pct_ci"] or [y, y]
+            ax.errorbar(
+                [x], [y], xerr=[[x - xci[0]], [xci[1] - x]], yerr=[[y - yci[0]], [yci[1] - y]],
+                fmt="o", ms=4, capsize=2, color=f"C{i}", label=name,
+            )  # fmt: skip
+            ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=6)
+            t = r["time_saving_pct"]
+            if t is not None:
+                ax.plot([x, t], [y, y], ":", color=f"C{i}", lw=0.8)
+                ax.plot([t], [y], "o", mfc="none", ms=4, color=f"C{i}")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax.axvline(0.0, color="0.6", lw=0.6)
+        ax.set_xlabel("saving % vs classic: NLPs (filled), solver time (open)", fontsize=7)
+        ax.set_ylabel("closed-loop cost change %")
+        ax.set_title(f"{scenario} (paired, 95 % intervals)", fontsize=9)
+    axes[0][-1].legend(fontsize=6)
+    return fig
 
 
 def _save(figs: dict[str, Figure], out: Path) -> list[Path]:

@@ -458,20 +458,111 @@ def status_counts(samples: pd.DataFrame, trajectories: pd.DataFrame) -> dict[str
     }
 
 
+def controllers_of(trajectories: pd.DataFrame, meta: dict[str, Any] | None) -> list[str]:
+    """The run's controllers in the config's order (classic first), else as found."""
+    found = [str(c) for c in pd.unique(trajectories["controller"])] if len(trajectories) else []
+    order = ["classic", "reuse"]
+    config = (meta or {}).get("config") or {}
+    for c in config.get("controllers") or []:
+        label = c.get("name") or c.get("policy")
+        if label and label not in order:
+            order.append(label)
+    return [c for c in order if c in found] + sorted(c for c in found if c not in order)
+
+
+POLICY_FIELDS = ("nlp_saving_pct", "time_saving_pct", "cost_change_pct")
+
+
+def policy_row(
+    samples: pd.DataFrame, trajectories: pd.DataFrame, policy: str, scenario: str
+) -> dict[str, Any]:
+    """One policy against classic NMPC over every feasible sample of a scenario, paired:
+    the same samples, disturbances and solver; intervals from the paired bootstrap.
+
+    ``n_removed``: pairs left out because either trajectory did not end ``ok``;
+    ``n_not_ok``: the policy's own trajectories that did not (its failures);
+    ``n_fallback``: its NLPs answered by the fallback solver.
+    """
+    t = trajectories[trajectories["controller"].isin(["classic", policy])]
+    t = t.replace({"controller": {policy: "reuse"}}) if policy != "reuse" else t
+    ids = samples.loc[samples["status"] == "ok", "sample_id"]
+    w = paired(t, scenario, ids)
+    mine = trajectories[
+        (trajectories["controller"] == policy) & (trajectories["scenario"] == scenario)
+    ]
+    ok = w[w["ok"]]
+    out: dict[str, Any] = {
+        "n": len(ok),
+        "n_removed": int(len(w) - len(ok)),
+        "n_not_ok": int((mine["status"] != "ok").sum()),
+        "n_fallback": int(mine["n_fallback"].sum()),
+    }
+    gaps = mine["u_gap_max"].to_numpy(dtype=float) if "u_gap_max" in mine else np.zeros(0)
+    if np.isfinite(gaps).any():  # the real-time iteration's distance to the converged u(0)
+        means = mine["u_gap_mean"].to_numpy(dtype=float)
+        out["u_gap_max"] = float(np.nanmax(gaps))
+        out["u_gap_mean"] = float(np.nanmean(means))
+    fields = ("nlp_classic", "nlp_reuse", "cost_classic", "cost_reuse", *POLICY_FIELDS)
+    if len(ok) == 0:
+        return out | {f: None for f in fields} | {f"{f}_ci": None for f in POLICY_FIELDS}
+    cols = {k: ok[k].to_numpy(dtype=float) for k in PAIR_NUMBERS}
+    point = _table_numbers(cols)
+    boot = _bootstrap(
+        len(ok),
+        sum(map(ord, f"{policy}/{scenario}")),
+        lambda idx: {
+            f: v
+            for f, v in _table_numbers({k: c[idx] for k, c in cols.items()}).items()
+            if f in POLICY_FIELDS
+        },
+    )
+    for f in fields:
+        value = float(point[f])
+        out[f] = value if math.isfinite(value) else None
+    for f in POLICY_FIELDS:
+        out[f"{f}_ci"] = _interval(np.asarray(boot[f], dtype=float))
+    return out
+
+
+def policy_comparison(
+    samples: pd.DataFrame, trajectories: pd.DataFrame, controllers: list[str]
+) -> dict[str, Any]:
+    """Every policy against classic NMPC, per scenario (see :func:`policy_row`)."""
+    scenarios = [s for s in SCENARIOS if (trajectories["scenario"] == s).any()]
+    others = [c for c in controllers if c != "classic"]
+    return {
+        "order": others,
+        **{s: {c: policy_row(samples, trajectories, c, s) for c in others} for s in scenarios},
+    }
+
+
 def build_report(
     samples: pd.DataFrame, trajectories: pd.DataFrame, meta: dict[str, Any] | None = None
 ) -> dict[str, Any]:
-    """The whole report as a JSON-ready dict (the JSON format is a contract)."""
+    """The whole report as a JSON-ready dict (the JSON format is a contract).
+
+    The paper's tables compare classic NMPC with Algorithm 1 (``reuse``); a run that
+    compares other policies too gets ``policies``: each against classic, per scenario.
+    """
+    controllers = controllers_of(trajectories, meta)
+    pair = trajectories
+    if set(controllers) - {"classic", "reuse"}:
+        pair = trajectories[trajectories["controller"].isin(["classic", "reuse"])]
+    has_reuse = "reuse" in controllers or not len(trajectories)
     dist = distribution(samples)
-    tables = {k: table(samples, trajectories, *_split(k)) for k in table_keys(samples)}
+    tables = {k: table(samples, pair, *_split(k)) for k in table_keys(samples)} if has_reuse else {}
     rep: dict[str, Any] = {
         "distribution": dist,
         "tables": tables,
-        "overall": overall(dist, tables, samples, trajectories),
-        "paper": PAPER if is_paper_system(meta) and set(tables) == set(TABLE_KEYS) else None,
+        "overall": overall(dist, tables, samples, pair) if has_reuse else None,
+        "paper": PAPER
+        if is_paper_system(meta) and set(tables) == set(TABLE_KEYS) and has_reuse
+        else None,
         "statuses": status_counts(samples, trajectories),
         "run": meta or {},
     }
+    if set(controllers) - {"classic", "reuse"}:
+        rep["policies"] = policy_comparison(samples, trajectories, controllers)
     rep["flags"] = flags(rep)
     return rep
 
@@ -576,30 +667,32 @@ def sections(rep: dict[str, Any]) -> list[Section]:
         out.append(Section(title, columns, tuple(rows)))
     o = rep["overall"]
     po = paper["overall"] if paper else {}
-    out.append(
-        Section(
-            "Over all feasible samples, nominal (%)",
-            ("ours", "95% CI", *theirs),
-            tuple(
-                (
-                    label,
+    if o is not None:
+        out.append(
+            Section(
+                "Over all feasible samples, nominal (%)",
+                ("ours", "95% CI", *theirs),
+                tuple(
                     (
-                        _fmt(o[f], 2),
-                        _ci(o[f"{f}_ci"], 2),
-                        *((_paper(o, po, f, 2),) if paper else ()),
-                    ),
-                )
-                for label, f in (
-                    ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
-                    ("nlp_saving_total_pct (plain ratio)", "nlp_saving_total_pct"),
-                    ("saturated_pct (all inputs at a bound)", "saturated_pct"),
-                    ("time_saving_total_pct (solver time)", "time_saving_total_pct"),
-                    ("cost_change_total_pct", "cost_change_total_pct"),
-                    ("disturbed_nlp_saving_pct (disturbed pairs)", "disturbed_nlp_saving_pct"),
-                )
-            ),
+                        label,
+                        (
+                            _fmt(o[f], 2),
+                            _ci(o[f"{f}_ci"], 2),
+                            *((_paper(o, po, f, 2),) if paper else ()),
+                        ),
+                    )
+                    for label, f in (
+                        ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
+                        ("nlp_saving_total_pct (plain ratio)", "nlp_saving_total_pct"),
+                        ("saturated_pct (all inputs at a bound)", "saturated_pct"),
+                        ("time_saving_total_pct (solver time)", "time_saving_total_pct"),
+                        ("cost_change_total_pct", "cost_change_total_pct"),
+                        ("disturbed_nlp_saving_pct (disturbed pairs)", "disturbed_nlp_saving_pct"),
+                    )
+                ),
+            )
         )
-    )
+    out += policy_sections(rep)
     rows = []
     for group, counts in sorted(rep["statuses"]["trajectories"].items()):
         for st, c in sorted(counts.items()):
@@ -621,6 +714,59 @@ def sections(rep: dict[str, Any]) -> list[Section]:
             tuple(rows),
         )
     )
+    return out
+
+
+def policy_sections(rep: dict[str, Any]) -> list[Section]:
+    """One table per scenario: every policy against classic NMPC on the same samples."""
+    pol = rep.get("policies")
+    if not pol:
+        return []
+    out = []
+    for scenario in SCENARIOS:
+        rows_of = pol.get(scenario)
+        if not rows_of:
+            continue
+        rows: list[tuple[str, tuple[Any, ...]]] = []
+        for name in pol["order"]:
+            r = rows_of[name]
+            rows.append((name, (
+                *(_fmt(r[f], 2) for f in POLICY_FIELDS),
+                _fmt(r["nlp_reuse"], 2), str(r["n"]), str(r["n_removed"]), str(r["n_fallback"]),
+            )))  # fmt: skip
+            rows.append(("  95% CI", (*(_ci(r[f"{f}_ci"], 2) for f in POLICY_FIELDS),
+                                      "", "", "", "")))  # fmt: skip
+        classic = next(iter(rows_of.values()))
+        out.append(
+            Section(
+                f"Policies against classic NMPC, {scenario} (paired; classic "
+                f"{_fmt(classic['nlp_classic'], 2)} NLPs per trajectory)",
+                (
+                    "NLP saving %",
+                    "time saved %",
+                    "cost change %",
+                    "NLPs",
+                    "n",
+                    "removed",
+                    "fallbacks",
+                ),  # fmt: skip
+                tuple(rows),
+            )
+        )
+    gaps = [
+        (f"{name} {scenario}", (_fmt(r["u_gap_mean"], 5), _fmt(r["u_gap_max"], 5)))
+        for scenario in SCENARIOS
+        for name, r in (pol.get(scenario) or {}).items()
+        if "u_gap_max" in r
+    ]
+    if gaps:
+        out.append(
+            Section(
+                "Real-time iteration: |u(0) - converged u(0)| per step (inf-norm)",
+                ("mean", "max"),
+                tuple(gaps),
+            )
+        )
     return out
 
 

@@ -749,7 +749,7 @@ def policy_sections(rep: dict[str, Any]) -> list[Section]:
                     "n",
                     "removed",
                     "fallbacks",
-                ),  # fmt: skip
+                ),
                 tuple(rows),
             )
         )

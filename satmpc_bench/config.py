@@ -7,13 +7,21 @@ silently ignored setting. Precedence: CLI option > YAML > default (see
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_serializer,
+    model_validator,
+)
 
 from .errors import ConfigError
 from .policies import Policy, policy_class
@@ -297,6 +305,15 @@ class ControllerConfig(_Model):
             )
         return self
 
+    @field_serializer("options")
+    def _json_safe(self, options: dict[str, Any]) -> dict[str, Any]:
+        # JSON has no infinity (an event threshold of .inf): written as "inf", which
+        # the policy's options read back as the same float.
+        return {
+            k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in options.items()
+        }
+
     @property
     def label(self) -> str:
         """The controller's name in every table (the policy's name unless given)."""
@@ -316,7 +333,8 @@ def check_options(name: str, cls: type[Policy], options: dict[str, Any]) -> Base
     try:
         return cls.Options.model_validate(options)
     except ValidationError as err:
-        first = err.errors()[0]
+        # A misspelt option first: it explains a "missing" one too.
+        first = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
         key = ".".join(str(p) for p in first["loc"])
         fields = ", ".join(cls.Options.model_fields) or "none"
         if first["type"] == "extra_forbidden":

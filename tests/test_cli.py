@@ -100,11 +100,13 @@ def test_parquet_contract(smoke_run: Path) -> None:
         ("n_nlp", "int64"),
         ("cost", "double"),
         ("n_steps", "int64"),
+        ("u_gap_max", "double"),
+        ("u_gap_mean", "double"),
     ):
         assert str(t.schema.field(col).type) == typ
     assert set(t.column("controller").to_pylist()) == {"classic", "reuse"}
     meta = json.loads(s.schema.metadata[b"satmpc_bench"])
-    assert meta["schema_version"] == 1 and meta["config"]["name"] == "smoke"
+    assert meta["schema_version"] == 2 and meta["config"]["name"] == "smoke"
     assert {"casadi", "numpy", "python"} <= set(meta["versions"])
     manifest = json.loads((smoke_run / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["wall_seconds"] > 0

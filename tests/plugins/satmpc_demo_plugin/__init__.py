@@ -28,3 +28,34 @@ def double_integrator() -> System:
         description="double integrator, explicit Euler (test plugin)",
         source="any control textbook",
     )
+
+
+# ------------------------------------------------------------------ policies
+
+from pydantic import BaseModel, ConfigDict  # noqa: E402
+
+from satmpc_bench.policies import Policy, SolveInfo  # noqa: E402
+
+
+class OneStep(Policy):
+    """Applies one input after every solve: classic NMPC written as a plugin."""
+
+    source = "test plugin"
+
+    def plan(self, info: SolveInfo) -> int:
+        return 1
+
+
+class _WrongOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    after: int = 2  # the NLP after which plan() goes wrong
+
+
+class Wrong(Policy):
+    """Returns a plan of 0 inputs at its ``after``-th solve: an invalid decision."""
+
+    Options = _WrongOptions
+    source = "test plugin"
+
+    def plan(self, info: SolveInfo) -> int:
+        return 0 if info.n_solves >= self.options.after else 1  # type: ignore[attr-defined]

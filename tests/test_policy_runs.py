@@ -124,7 +124,7 @@ def test_nominal_event_with_infinite_threshold_is_periodic_every_n(policy_run: P
 
 
 def test_every_policy_starts_from_the_same_samples_and_first_nlp(policy_run: Path) -> None:
-    t, steps = _loops(policy_run)
+    _, steps = _loops(policy_run)
     first = steps[steps["k"] == 0]
     for (_, scenario), g in first.groupby(["sample_id", "scenario"]):
         assert g["controller"].nunique() == 1 + len(CONTROLLERS), scenario

@@ -155,7 +155,9 @@ def test_resume_a_complete_run_refuses(smoke_run: Path, tmp_path: Path) -> None:
 def test_resume_with_another_config_refuses(tmp_path: Path) -> None:
     out = tmp_path / "run"
     out.mkdir()
-    (out / "run.json").write_text(json.dumps({"schema_version": SCHEMA_VERSION, "config": {"horizon": 11}}))
+    (out / "run.json").write_text(
+        json.dumps({"schema_version": SCHEMA_VERSION, "config": {"horizon": 11}})
+    )
     r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--resume"])
     assert r.exit_code == 2 and "config." in r.output and "differs" in r.output
 

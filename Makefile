@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-slow lint bench bench-dask bench-horizons bench-memory golden paper systems sweeps clean
+.PHONY: install run test test-slow lint bench bench-dask bench-horizons bench-memory golden paper systems sweeps policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -52,6 +52,11 @@ SWEEPS := max-reuse horizon saturation-tol reference-tol disturbance terminal-al
 
 sweeps: $(STAMP)
 	for s in $(SWEEPS); do $(BIN)/satmpc-bench run configs/sweeps/$$s.yaml --out results/sweeps/$$s --force --quiet > /dev/null && $(BIN)/satmpc-bench report results/sweeps/$$s --format markdown > results/sweeps/$$s/report.md && $(BIN)/satmpc-bench report results/sweeps/$$s --format html > results/sweeps/$$s/report.html && $(BIN)/satmpc-bench plot results/sweeps/$$s --out results/sweeps/$$s/figures > /dev/null || exit 1; done
+
+POLICIES := paper cstr quadruple_tank
+
+policies: $(STAMP)
+	for s in $(POLICIES); do $(BIN)/satmpc-bench run configs/policies/$$s.yaml --out results/policies/$$s --force --quiet > /dev/null && $(BIN)/satmpc-bench report results/policies/$$s --format markdown > results/policies/$$s/report.md && $(BIN)/satmpc-bench report results/policies/$$s --format html > results/policies/$$s/report.html && $(BIN)/satmpc-bench plot results/policies/$$s --out results/policies/$$s/figures > /dev/null || exit 1; done
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -328,19 +328,30 @@ def table(
     ok = w[w["ok"]]
     out: dict[str, Any] = {"n": len(ok), "n_removed": int(len(w) - len(ok))}
     fields = (*TABLE_FIELDS[2:], *TIME_FIELDS)
+    return out | _pair_stats(ok, f"{bound}/{scenario}", fields, fields)
+
+
+def _pair_stats(
+    ok: pd.DataFrame, salt: str, fields: tuple[str, ...], ci_fields: tuple[str, ...]
+) -> dict[str, Any]:
+    """``fields`` of :func:`_table_numbers` over the ok pairs, and a paired-bootstrap
+    interval (``*_ci``) for each of ``ci_fields``; None where there are no pairs."""
     if len(ok) == 0:
-        return out | {f: None for f in fields} | {f"{f}_ci": None for f in fields}
+        return {f: None for f in fields} | {f"{f}_ci": None for f in ci_fields}
     cols = {k: ok[k].to_numpy(dtype=float) for k in PAIR_NUMBERS}
     point = _table_numbers(cols)
-    boot = _bootstrap(
-        len(ok),
-        sum(map(ord, f"{bound}/{scenario}")),
-        lambda idx: _table_numbers({k: v[idx] for k, v in cols.items()}),
-    )
+
+    def stat(idx: NDArray[np.intp]) -> dict[str, Any]:
+        boot = _table_numbers({k: v[idx] for k, v in cols.items()})
+        return {f: boot[f] for f in ci_fields}
+
+    boot = _bootstrap(len(ok), sum(map(ord, salt)), stat)
+    out: dict[str, Any] = {}
     for f in fields:
         value = float(point[f])
         out[f] = value if math.isfinite(value) else None
-        out[f"{f}_ci"] = _interval(np.asarray(boot[f], dtype=float))
+        if f in ci_fields:
+            out[f"{f}_ci"] = _interval(np.asarray(boot[f], dtype=float))
     return out
 
 
@@ -503,25 +514,7 @@ def policy_row(
         out["u_gap_max"] = float(np.nanmax(gaps))
         out["u_gap_mean"] = float(np.nanmean(means))
     fields = ("nlp_classic", "nlp_reuse", "cost_classic", "cost_reuse", *POLICY_FIELDS)
-    if len(ok) == 0:
-        return out | {f: None for f in fields} | {f"{f}_ci": None for f in POLICY_FIELDS}
-    cols = {k: ok[k].to_numpy(dtype=float) for k in PAIR_NUMBERS}
-    point = _table_numbers(cols)
-    boot = _bootstrap(
-        len(ok),
-        sum(map(ord, f"{policy}/{scenario}")),
-        lambda idx: {
-            f: v
-            for f, v in _table_numbers({k: c[idx] for k, c in cols.items()}).items()
-            if f in POLICY_FIELDS
-        },
-    )
-    for f in fields:
-        value = float(point[f])
-        out[f] = value if math.isfinite(value) else None
-    for f in POLICY_FIELDS:
-        out[f"{f}_ci"] = _interval(np.asarray(boot[f], dtype=float))
-    return out
+    return out | _pair_stats(ok, f"{policy}/{scenario}", fields, POLICY_FIELDS)
 
 
 def policy_comparison(

@@ -194,13 +194,17 @@ class Reuse(Policy):
     source = "the paper, Algorithm 1 (reuse_rule: every is its remark after it)"
 
     def plan(self, info: SolveInfo) -> int:
-        o = cast(ReuseOptions, self.options)
-        if o.reuse_rule == "first" and info.n_solves != 1:
-            return 1
-        reused = reused_inputs(
-            info.u_pred, info.u_min, info.u_max, info.sat_tol, o.min_run, o.max_reuse
-        )
-        return 1 + len(reused)
+        return _algorithm1_run(info, cast(ReuseOptions, self.options))
+
+
+def _algorithm1_run(info: SolveInfo, o: ReuseOptions) -> int:
+    """How many inputs, u(0) included, Algorithm 1 applies after this solve."""
+    if o.reuse_rule == "first" and info.n_solves != 1:
+        return 1
+    reused = reused_inputs(
+        info.u_pred, info.u_min, info.u_max, info.sat_tol, o.min_run, o.max_reuse
+    )
+    return 1 + len(reused)
 
 
 Norm = Literal["inf", "2", "1"]
@@ -229,6 +233,11 @@ def _norm(v: FloatArray, norm: Norm) -> float:
     return float(np.sqrt((a * a).sum()))
 
 
+def _follows(x: FloatArray, x_pred: FloatArray, o: EventOptions | ReuseEventOptions) -> bool:
+    """The event rule: the measured state is within the threshold of the predicted one."""
+    return _norm(x - x_pred, o.norm) <= o.threshold
+
+
 class Event(Policy):
     """Event-triggered NMPC: apply the prediction open loop while the measured state stays
     within ``threshold`` of the predicted one; re-solve when it leaves, or when the
@@ -245,8 +254,7 @@ class Event(Policy):
         return self.horizon
 
     def keep(self, j: int, x: FloatArray, info: SolveInfo) -> bool:
-        o = cast(EventOptions, self.options)
-        return _norm(x - info.x_pred[j], o.norm) <= o.threshold
+        return _follows(x, info.x_pred[j], cast(EventOptions, self.options))
 
 
 class PeriodicOptions(BaseModel):
@@ -285,20 +293,13 @@ class ReuseEvent(Policy):
         self._run = 1
 
     def plan(self, info: SolveInfo) -> int:
-        o = cast(ReuseEventOptions, self.options)
-        self._run = 1
-        if o.reuse_rule == "every" or info.n_solves == 1:
-            reused = reused_inputs(
-                info.u_pred, info.u_min, info.u_max, info.sat_tol, o.min_run, o.max_reuse
-            )
-            self._run = 1 + len(reused)
+        self._run = _algorithm1_run(info, cast(ReuseEventOptions, self.options))
         return self.horizon
 
     def keep(self, j: int, x: FloatArray, info: SolveInfo) -> bool:
         if j < self._run:
             return True  # inside the saturated run: Algorithm 1 applies it regardless
-        o = cast(ReuseEventOptions, self.options)
-        return _norm(x - info.x_pred[j], o.norm) <= o.threshold
+        return _follows(x, info.x_pred[j], cast(ReuseEventOptions, self.options))
 
 
 class RtiOptions(BaseModel):

@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -80,7 +81,8 @@ def _compile(cc: str, source: Path, target: Path) -> str | None:
         )
         if proc.returncode != 0:
             lines = (proc.stderr or proc.stdout).strip().splitlines()
-            return lines[0][:200] if lines else f"exit code {proc.returncode}"
+            errors = [line for line in lines if "error" in line] or lines
+            return errors[0][:200] if errors else f"exit code {proc.returncode}"
         os.replace(tmp, target)  # readers see no file or a whole one
         return None
     finally:
@@ -104,8 +106,54 @@ def _ensure(cc: str, src: Path, target: Path, lock_file: Path, replace: bool = F
     return True
 
 
+def library(
+    name: str,
+    functions: Sequence[ca.Function],
+    extra: str = "",
+    max_source: int = MAX_SOURCE,
+    replace: bool = False,
+) -> Path | None:
+    """The shared library of ``functions`` as generated C, plus ``extra`` C source
+    appended to it, from the cache (compiled if missing, anew with ``replace``); None
+    where it cannot be had (with a note) or the source is too large (silently)."""
+    cc = compiler()
+    if cc is None:
+        note("no C compiler found (set CC, or install gcc)")
+        return None
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / f"{name}.c"
+        gen = ca.CodeGenerator(src.name, {"with_header": False})
+        for function in functions:
+            gen.add(function)
+        gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
+        code = src.read_bytes()
+        if len(code) > max_source:  # a choice, not a problem: no note
+            return None
+        if extra:
+            code += b"\n" + extra.encode()
+            src.write_bytes(code)
+        parts = [code, " ".join(FLAGS).encode(), CASADI_VERSION.encode(), Path(cc).name.encode()]
+        key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+        target = folder / f"{name}-{key}.so"
+        lock_file = folder / f"{name}-{key}.lock"
+        if not _ensure(cc, src, target, lock_file, replace=replace):
+            return None
+        return target
+
+
 def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | None:
-    """``function`` as compiled generated C (from the cache, compiled if missing), or None.
+    """``function`` as compiled generated C (see :func:`load_with_path`), or None."""
+    got = load_with_path(function, max_source)
+    return None if got is None else got[0]
+
+
+def load_with_path(
+    function: ca.Function, max_source: int = MAX_SOURCE
+) -> tuple[ca.Function, Path] | None:
+    """``function`` as compiled generated C (from the cache, compiled if missing) and the
+    shared library it lives in, or None.
 
     Processes on one machine share the cache: a lock file makes one of them compile
     while the others wait for it, then load the same file. A source larger than
@@ -114,40 +162,17 @@ def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | N
     31 s, 2.7 MB 30 s), and on the one large problem we timed it lost: van de Vusse
     (2.7 MB), cold solves 20 ms compiled against 3.4 ms in the library, on other iterates.
     """
-    cc = compiler()
-    if cc is None:
-        note("no C compiler found (set CC, or install gcc)")
-        return None
     name = function.name()
     try:
-        folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            src = Path(tmp) / f"{name}.c"
-            gen = ca.CodeGenerator(src.name, {"with_header": False})
-            gen.add(function)
-            gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
-            code = src.read_bytes()
-            if len(code) > max_source:  # a choice, not a problem: no note
-                return None
-            parts = [
-                code,
-                " ".join(FLAGS).encode(),
-                CASADI_VERSION.encode(),
-                Path(cc).name.encode(),
-            ]
-            key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
-            target = folder / f"{name}-{key}.so"
-            lock_file = folder / f"{name}-{key}.lock"
-            if not _ensure(cc, src, target, lock_file):
-                return None
-            try:
-                return ca.external(name, str(target))
-            except RuntimeError:
-                # A damaged file in the cache (a disk full, a killed copy): compile anew.
-                if not _ensure(cc, src, target, lock_file, replace=True):
-                    return None
-                return ca.external(name, str(target))
+        target = library(name, [function], max_source=max_source)
+        if target is None:
+            return None
+        try:
+            return ca.external(name, str(target)), target
+        except RuntimeError:
+            # A damaged file in the cache (a disk full, a killed copy): compile anew.
+            target = library(name, [function], max_source=max_source, replace=True)
+            return None if target is None else (ca.external(name, str(target)), target)
     except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library file
         note(f"the compiled solver is unavailable ({type(err).__name__}: {err})")
         return None

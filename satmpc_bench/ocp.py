@@ -11,13 +11,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import load as compiled_solver
+from .compiled import load_with_path as compiled_solver
 from .compiled import note as compiled_note
 from .systems import Model
 
@@ -331,15 +332,20 @@ class _BufferedSqp:
         self._buf, self._trigger = bind(self.solver, args, res)
         self._mem = self._find_buffer_memory()
         self.compiled = False
-        external = compiled_solver(self._with_kkt(nlp, bounds)) if compiled else None
-        if external is not None:
+        # The shared library of the compiled solver (its function is named after the
+        # solver, with "_kkt"): what a closed loop in C (compiled_loop) calls.
+        self.generated: Path | None = None
+        kkt = self._with_kkt(nlp, bounds) if compiled else None
+        got = compiled_solver(kkt) if kkt is not None else None
+        if got is not None:
+            external, path = got
             c_args = [self.w0, self.p, self.lam_w0, self.lam_g0]
             c_res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
             self._keep += [c_args, c_res]
             library = self._trigger
             self._c_buf, compiled_trigger = bind(external, c_args, c_res)
             if self._agrees(problem, library, compiled_trigger):
-                self._trigger, self.compiled = compiled_trigger, True
+                self._trigger, self.compiled, self.generated = compiled_trigger, True, path
             else:
                 compiled_note(
                     f"the generated solver {external.name()} disagrees with the library "
@@ -502,6 +508,17 @@ class SqpSolver:
     def compiled(self) -> bool:
         """Runs as compiled C (else CasADi's library solver)."""
         return self._sqp.compiled
+
+    @property
+    def generated(self) -> tuple[Path, str] | None:
+        """(shared library, function name) of the compiled solver, when compiled."""
+        path = self._sqp.generated
+        return None if path is None else (path, f"{self._sqp.solver.name()}_kkt")
+
+    @property
+    def tolerances(self) -> tuple[float, float]:
+        """(primal, dual) convergence tolerances of the compiled solver's test."""
+        return self._sqp.tol_pr, self._sqp.tol_du
 
 
 class RtiSolver:

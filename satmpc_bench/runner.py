@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from .compiled_loop import CompiledLoop
 from .config import ClosedLoopConfig, Experiment
 from .execution import Executor, Task, TaskFailed, make_executor
 from .feasibility import Decider, FeasibilityGrid, Phase1, SqpFeasibility
@@ -85,8 +86,14 @@ class Worker:
             else None
         )
         self.closed_loop_solver: OCPSolver = self.reference
+        # The closed loop in C around the compiled solver, for the policies it can run.
+        self.fast_loop: CompiledLoop | None = None
         if sqp is not None and s.closed_loop == "sqp":
             self.closed_loop_solver = FallbackSolver(sqp, self.reference)
+            if sqp.generated is not None:
+                self.fast_loop = CompiledLoop.build(
+                    self.problem, sqp.generated, *sqp.tolerances, self.reference
+                )
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         f = s.feasibility
         quick = (
@@ -221,6 +228,16 @@ class Worker:
         cl: ClosedLoopConfig,
     ) -> Trajectory:
         rti = policy.solver == "rti"
+        if self.fast_loop is not None and self.fast_loop.supports(policy) and self.warm_start:
+            return self.fast_loop.run(
+                x0,
+                policy,
+                first,
+                sat_tol=self.exp.saturation.tol,
+                max_steps=cl.max_steps,
+                state_tol=cl.state_tol,
+                disturbance=w,
+            )
         return closed_loop(
             self.problem,
             self.rti_solver if rti and self.rti_solver is not None else self.closed_loop_solver,

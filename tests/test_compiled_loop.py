@@ -1,0 +1,157 @@
+"""The closed loop in C against the Python loop: the same trajectories, every path.
+
+Both loops call the same compiled solver from the same warm starts, so equality is
+float for float on states and inputs (costs to rounding: the C loop sums x'Qx in its
+own order), on two systems (one input; four states and two inputs), for every policy
+the C loop runs, nominal and disturbed, through the IPOPT fallback and to a model that
+stops being finite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from satmpc_bench.compiled_loop import DOUBLES, CompiledLoop
+from satmpc_bench.config import Experiment, load_config
+from satmpc_bench.ocp import FallbackSolver, Problem, Solution, SqpSolver
+from satmpc_bench.policies import Periodic, PeriodicOptions
+from satmpc_bench.problems import resolve_terminal
+from satmpc_bench.runner import Worker
+from satmpc_bench.simulate import closed_loop
+from satmpc_bench.systems import Model
+from satmpc_bench.systems.user import user_system
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONTROLLERS: list[Any] = [
+    "reuse",
+    {"policy": "reuse", "name": "reuse-every", "reuse_rule": "every"},
+    {"policy": "reuse", "name": "reuse-run3", "min_run": 3, "max_reuse": 1},
+    {"policy": "periodic", "name": "periodic-3", "every": 3},
+    {"policy": "periodic", "name": "periodic-99", "every": 99},  # longer than N: N
+]
+
+
+def _two_inputs(tmp: Path) -> Path:
+    """The paper's system with a second input on x2 (two inputs, both saturating)."""
+    data = yaml.safe_load((CONFIGS / "paper-as-yaml.yaml").read_text())
+    data["system"]["inputs"] = ["u1", "u2"]
+    data["system"]["map"] = {
+        "x1": "x1 + h * x2 + h * (mu + (1.0 - mu) * x1) * u1",
+        "x2": "x2 + h * x1 + h * (mu - 4.0 * (1.0 - mu) * x2) * u1 + h * u2",
+    }
+    data["constraints"].update(u_min=[-0.5, -0.1], u_max=[0.5, 0.1])
+    data["cost"]["R"] = [[0.1, 0.0], [0.0, 0.1]]
+    data["solver"]["feasibility"]["grid"] = 0
+    path = tmp / "two-inputs.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _worker(config: Path, **solver: Any) -> Worker:
+    exp = resolve_terminal(load_config(config))[0]
+    data = exp.model_dump(mode="json")
+    data["controllers"] = CONTROLLERS
+    data["disturbance"] = {**data["disturbance"], "enabled": True, "samples": "all"}
+    data["solver"]["sqp"].update(solver)
+    return Worker(Experiment.model_validate(data))
+
+
+def _rows(worker: Worker, samples: range) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(trajectories, steps) of these samples."""
+    acc: list[dict[str, list[Any]]] = [{}, {}]
+    for i in samples:
+        _, t, s = worker.run_sample(i)[0]
+        for table, rows in zip(acc, (t, s), strict=True):
+            for k, v in rows.items():
+                table.setdefault(k, []).extend(v)
+    return pd.DataFrame(acc[0]), pd.DataFrame(acc[1])
+
+
+def _assert_same(
+    a: tuple[pd.DataFrame, pd.DataFrame], b: tuple[pd.DataFrame, pd.DataFrame]
+) -> None:
+    (ta, sa), (tb, sb) = a, b
+    assert len(ta) == len(tb) and len(sa) == len(sb)
+    for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "detail",
+                "iterations", "n_fallback", "copied"):  # fmt: skip
+        assert ta[col].tolist() == tb[col].tolist(), col
+    np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-13, atol=0)
+    assert sa["nlp"].tolist() == sb["nlp"].tolist()
+    np.testing.assert_array_equal(np.array(sa["x"].tolist()), np.array(sb["x"].tolist()))
+    ua = [u for u in sa["u"] if u is not None]
+    ub = [u for u in sb["u"] if u is not None]
+    np.testing.assert_array_equal(np.array(ua), np.array(ub))
+
+
+@pytest.mark.parametrize("system", ["paper", "two inputs"])
+def test_the_c_loop_gives_the_python_loops_trajectories(system: str, tmp_path: Path) -> None:
+    config = CONFIGS / "paper.yaml" if system == "paper" else _two_inputs(tmp_path)
+    samples = range(12)
+    worker = _worker(config)
+    loop = worker.fast_loop
+    assert loop is not None, "the compiled loop should build where the solver compiles"
+    fast = _rows(worker, samples)
+    worker.fast_loop = None
+    slow = _rows(worker, samples)
+    _assert_same(fast, slow)
+    t = fast[0]
+    # The study exercised what it claims: reuse skipped NLPs, periodic solved every third
+    # step (every 99 is every N), and disturbed loops ran for every sample.
+    assert set(t["scenario"]) == {"nominal", "disturbed"}
+    ok = t[t["status"] == "ok"].set_index(["sample_id", "scenario", "controller"])["n_nlp"]
+    assert (ok.xs("periodic-3", level="controller") < ok.xs("classic", level="controller")).all()
+
+
+def test_the_fallback_path_is_the_same_in_c() -> None:
+    """A convergence test no solve can pass: every NLP goes to IPOPT (the first ones, by
+    the same FallbackSolver, in both runs), in C as in Python, with both attempts' time
+    and the fallback counted."""
+    worker = _worker(CONFIGS / "paper.yaml")
+    assert worker.fast_loop is not None
+    sqp = worker.closed_loop_solver
+    assert isinstance(sqp, FallbackSolver) and isinstance(sqp.fast, SqpSolver)
+    sqp.fast._sqp.tol_pr = 0.0  # shared with the first NLP's solver
+    worker.fast_loop._dv[DOUBLES.index("tol_pr")] = 0.0
+    fast = _rows(worker, range(3))
+    worker.fast_loop = None
+    slow = _rows(worker, range(3))
+    _assert_same(fast, slow)
+    t = fast[0]
+    solved = t[(t["n_nlp"] > 1) & ~t["copied"]]
+    assert len(solved) > 0
+    assert (solved["n_fallback"] == solved["n_nlp"]).all()
+
+
+def test_a_state_that_stops_being_finite_is_named_as_in_python(problem: Problem) -> None:
+    """The model overflows (x1 * 1e200) or leaves its domain (sqrt of a negative): the C
+    loop ends with status nonfinite and the Python loop's detail."""
+    sqp = SqpSolver(problem, compiled=True)
+    assert sqp.generated is not None
+    s = user_system("blowup", ["x1", "x2"], ["u"], {}, ["x1 * 1e200", "sqrt(x2) - 2"], "discrete")
+    broken = replace(problem, model=Model(s, {}), x_min=np.full(2, -np.inf),
+                     x_max=np.full(2, np.inf))  # fmt: skip
+    loop = CompiledLoop.build(broken, sqp.generated, *sqp.tolerances, sqp)
+    assert loop is not None
+    policy = Periodic(PeriodicOptions(every=problem.horizon), problem.horizon)
+    for x0, expected in (((1e150, 9.0), "not finite"), ((1.0, 1.0), "ValueError")):
+        x = np.array(x0)
+        u = np.zeros((problem.horizon, 1))
+        first = Solution(u, np.tile(x, (problem.horizon + 1, 1)), True, "given", 0, 0.0, "given")
+        c = loop.run(x, policy, first, sat_tol=1e-6, max_steps=10, state_tol=1e-6,
+                     disturbance=None)  # fmt: skip
+        p = closed_loop(broken, sqp, x, policy, max_steps=10, first=first, warm_start=True)
+        assert c.status == p.status == "nonfinite"
+        assert expected in c.detail and c.detail == p.detail
+        assert c.n_steps == p.n_steps
+        np.testing.assert_array_equal(c.x, p.x)
+
+
+def test_without_the_compiled_solver_there_is_no_c_loop() -> None:
+    assert _worker(CONFIGS / "paper.yaml", compiled="off").fast_loop is None

@@ -24,12 +24,11 @@ import ctypes
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from .compiled import library, note
-from .ocp import OCPSolver, Problem, Solution, join_w
+from .ocp import OCPSolver, Problem, Solution, join_w, map_function
 from .policies import Classic, Periodic, PeriodicOptions, Policy, Reuse, ReuseOptions
 from .simulate import Status, Trajectory
 
@@ -347,10 +346,7 @@ class CompiledLoop:
         """The loop around ``solver`` (the compiled solver's library and function name),
         or None. Only the loop and the model's map are compiled here (a few KB of C);
         the solver is the very function the library path calls."""
-        x = ca.SX.sym("x", problem.n)
-        u = ca.SX.sym("u", problem.m)
-        nxt = ca.densify(ca.vertcat(*problem.model.map(ca.vertsplit(x), ca.vertsplit(u))))
-        dyn = ca.Function("satmpc_dyn", [x, u], [nxt])
+        dyn = map_function(problem, "satmpc_dyn")
         defines = [f"#define I_{k} {i}" for i, k in enumerate(INTS)]
         defines += [f"#define D_{k} {i}" for i, k in enumerate(DOUBLES)]
         defines += [f"#define P_{k} {i}" for i, k in enumerate(POINTERS)]

@@ -10,7 +10,8 @@ fast path decides with the same verdicts:
   solved by IPOPT, leaves a violation no OCP solver could call feasible
   (:class:`Phase1`), which is what IPOPT's own infeasibility verdict rests on;
 - with 2 states, a lattice decided once (:class:`FeasibilityGrid`) answers draws whose
-  whole neighbourhood agrees;
+  whole neighbourhood agrees; lattice points an interval bound on the reachable states
+  rules out (:mod:`satmpc_bench.reach`) are infeasible without a solve;
 - anything unsure goes to IPOPT on the OCP (the reference).
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .ocp import OCPSolver, Problem, Solution, _BufferedSqp, build_nlp, join_w, split_w
+from .reach import ReachBound
 
 FloatArray = NDArray[np.float64]
 
@@ -290,6 +292,7 @@ class Decider:
         self.quick = quick
         self.phase1 = phase1
         self.grid: FeasibilityGrid | None = None
+        self._reach: ReachBound | None = None  # built with the first lattice row
 
     def use_grid(self, values: list[list[bool | None]] | None) -> None:
         """The lattice to trust; every chunk brings it, so an unchanged one is kept (its
@@ -304,10 +307,17 @@ class Decider:
         self.grid = FeasibilityGrid(self.problem.x_min, self.problem.x_max, array)
 
     def lattice_row(self, points: Sequence[Sequence[float]]) -> list[bool]:
-        """The quick test at lattice points (for the grid), the reference where unsure."""
+        """The quick test at lattice points (for the grid), the reference where unsure;
+        points the reachability bound rules out (most of them, far from F) need neither."""
         assert self.quick is not None
+        if self._reach is None:
+            self._reach = ReachBound(self.problem)
+        ruled_out = self._reach.infeasible(np.array(points, dtype=float)).tolist()
         out = []
-        for x in points:
+        for x, infeasible in zip(points, ruled_out, strict=True):
+            if infeasible:
+                out.append(False)
+                continue
             xa = np.array(x, dtype=float)
             verdict = self.quick.test(xa)[0]
             if verdict == "unsure":

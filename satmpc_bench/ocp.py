@@ -94,6 +94,14 @@ class OCPSolver(Protocol):
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution: ...
 
 
+def map_function(problem: Problem, name: str = "map") -> ca.Function:
+    """The model's map x+ = f(x, u) as a dense SX function (the NLP's own expressions)."""
+    x = ca.SX.sym("x", problem.n)
+    u = ca.SX.sym("u", problem.m)
+    out = ca.vertcat(*problem.model.map(ca.vertsplit(x), ca.vertsplit(u)))
+    return ca.Function(name, [x, u], [ca.densify(out)])
+
+
 def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
     """Symbolic NLP and its bounds; decision vector w = [u(0), x(1), u(1), x(2), ...]."""
     n, m, N = problem.n, problem.m, problem.horizon

@@ -101,7 +101,7 @@ def test_large_sources_are_not_compiled(
     problem: Problem, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(compiled, "MAX_SOURCE", 1000)
-    monkeypatch.setattr(compiled.load, "__defaults__", (1000,))
+    monkeypatch.setattr(compiled.load_with_path, "__defaults__", (1000,))
     assert not SqpSolver(problem, compiled=True).compiled
     assert capsys.readouterr().err == ""  # the designed path for large problems: no note
 
@@ -122,7 +122,7 @@ def test_a_disagreeing_compiled_solver_is_not_used(
         min_step_size=1e-20,
     )
     assert wrong.compiled
-    real = compiled.load
+    real = compiled.load_with_path
 
     def load_other(function: object, *args: object) -> object:
         fn = wrong._with_kkt(*ocp.build_nlp(other))

@@ -155,3 +155,15 @@ def test_a_state_that_stops_being_finite_is_named_as_in_python(problem: Problem)
 
 def test_without_the_compiled_solver_there_is_no_c_loop() -> None:
     assert _worker(CONFIGS / "paper.yaml", compiled="off").fast_loop is None
+
+
+def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from satmpc_bench import compiled_loop
+
+    monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
+    worker = _worker(CONFIGS / "paper.yaml")
+    assert worker.fast_loop is None and worker.solvers["closed_loop"] == "sqp (compiled C)"
+    t, _ = _rows(worker, range(2))
+    assert (t["status"] == "ok").all()

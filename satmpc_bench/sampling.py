@@ -25,9 +25,20 @@ _STATE_STREAM, _DISTURBANCE_STREAM = 0, 1
 
 def sample_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
     """(state-draw generator, disturbance generator) of sample ``index``."""
+    return state_rng(seed, index), disturbance_rng(seed, index)
+
+
+def state_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator sample ``index`` draws its initial states from."""
     state = np.random.SeedSequence(entropy=seed, spawn_key=(index, _STATE_STREAM))
+    return np.random.default_rng(state)
+
+
+def disturbance_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of sample ``index``'s disturbance sequence (built only for the samples
+    that get a disturbed loop: seeding costs ~30 us, a tenth of a sample's Python)."""
     dist = np.random.SeedSequence(entropy=seed, spawn_key=(index, _DISTURBANCE_STREAM))
-    return np.random.default_rng(state), np.random.default_rng(dist)
+    return np.random.default_rng(dist)
 
 
 def disturbance_sequence(rng: np.random.Generator, bound: FloatArray, n_steps: int) -> FloatArray:

@@ -42,9 +42,10 @@ from .policies import (
 )
 from .problems import problem_of
 from .sampling import (
+    disturbance_rng,
     disturbance_sequence,
     draw_feasible,
-    sample_rngs,
+    state_rng,
 )
 from .simulate import Trajectory, closed_loop
 
@@ -126,7 +127,7 @@ class Worker:
         _maybe_die(index)
         exp, pb = self.exp, self.problem
         loops = list(variants) if variants is not None else [exp.closed_loop]
-        rng_x, rng_w = sample_rngs(exp.sampling.seed, index)
+        rng_x = state_rng(exp.sampling.seed, index)
         draw = draw_feasible(rng_x, pb.box_min, pb.box_max, self.decide, exp.sampling.max_draws)
         out: list[tuple[Rows, Rows, Rows]] = [_empty_rows() for _ in loops]
         if draw.x0 is None or draw.solution is None:
@@ -142,6 +143,7 @@ class Worker:
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
         if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
+            rng_w = disturbance_rng(exp.sampling.seed, index)
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
         per_loop = [self.policies(cl) for cl in loops]

@@ -216,25 +216,20 @@ class Worker:
         cl: ClosedLoopConfig,
     ) -> Trajectory:
         rti = policy.solver == "rti"
+        common: dict[str, Any] = {
+            "sat_tol": self.exp.saturation.tol,
+            "max_steps": cl.max_steps,
+            "state_tol": cl.state_tol,
+            "disturbance": w,
+        }
         if self.fast_loop is not None and self.fast_loop.supports(policy) and self.warm_start:
-            return self.fast_loop.run(
-                x0,
-                policy,
-                first,
-                sat_tol=self.exp.saturation.tol,
-                max_steps=cl.max_steps,
-                state_tol=cl.state_tol,
-                disturbance=w,
-            )
+            return self.fast_loop.run(x0, policy, first, **common)
         return closed_loop(
             self.problem,
             self.rti_solver if rti and self.rti_solver is not None else self.closed_loop_solver,
             x0,
             policy,
-            sat_tol=self.exp.saturation.tol,
-            max_steps=cl.max_steps,
-            state_tol=cl.state_tol,
-            disturbance=w,
+            **common,
             first=first,
             warm_start=self.warm_start or rti,
             converged=self.closed_loop_solver,

@@ -21,6 +21,7 @@ loop.
 from __future__ import annotations
 
 import ctypes
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,9 @@ NG_BUFFERS = ("lgp", "lg0", "gout", "lgout", "first_lg")
 KINDS = {Classic: 0, Reuse: 1, Periodic: 2}
 STATUS_OF: dict[int, Status] = {0: "ok", 1: "state_violation", 2: "nonfinite", 3: "max_steps"}
 DONE, FALLBACK = 0, 1
+# The generated code's checkout/release of memory slots is not thread-safe (Dask workers
+# build a loop per thread): one thread at a time.
+_SLOTS = threading.Lock()
 
 _SOURCE = r"""
 #include <math.h>
@@ -295,7 +299,8 @@ class CompiledLoop:
         getattr(solver_lib, f"{solver_name}_incref")()
         checkout = getattr(solver_lib, f"{solver_name}_checkout")
         checkout.restype = ctypes.c_int
-        self._mem = int(checkout())  # this loop's own memory slot (-1: none left)
+        with _SLOTS:
+            self._mem = int(checkout())  # this loop's own memory slot (-1: none left)
         self._release = getattr(solver_lib, f"{solver_name}_release")
         if self._mem < 0:
             raise OSError(f"{solver_name}: no free memory slot")
@@ -371,7 +376,8 @@ class CompiledLoop:
         # Give the slot back: a process builds a worker per experiment and thread, and
         # the generated code has a fixed number of slots (compiled.MAX_THREADS).
         if getattr(self, "_mem", -1) >= 0:
-            self._release(self._mem)
+            with _SLOTS:
+                self._release(self._mem)
             self._mem = -1
 
     def _resize(self, max_steps: int) -> None:

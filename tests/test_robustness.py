@@ -201,14 +201,20 @@ def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]
 
 
 # A run with CLI overrides, so that only the run directory knows its config.
-OVERRIDES = ("--samples", "60", "--seed", "11", "--jobs", "2")
+# Large enough that a run is still going when the test interrupts it after two saved
+# chunks: with the closed loop in C, 60 samples (12 chunks) could finish, and the
+# default SIGTERM end the process, between the test seeing the 2nd chunk and its signal.
+SAMPLES = 200
+CHUNKS = SAMPLES // 5  # the smoke config's chunk_size
+OVERRIDES = ("--samples", str(SAMPLES), "--seed", "11", "--jobs", "2")
 SCRIPT = Path(sys.executable).parent / "satmpc-bench"
 
 
 @pytest.fixture(scope="module")
 def override_run(tmp_path_factory: pytest.TempPathFactory, smoke_exp: Any) -> Path:
     out = tmp_path_factory.mktemp("runs") / "overrides"
-    run_experiment(apply_overrides(smoke_exp, samples=60, seed=11, jobs=2), out, progress=False)
+    exp = apply_overrides(smoke_exp, samples=SAMPLES, seed=11, jobs=2)
+    run_experiment(exp, out, progress=False)
     return out
 
 
@@ -233,7 +239,7 @@ def _saved_chunks(out: Path) -> int:
 def _finish_as_printed(message: str, out: Path, reference: Path, saved: int) -> None:
     """Run the printed command exactly as printed (from the same folder), then compare."""
     assert not (out / "manifest.json").exists()
-    assert 1 <= saved < 12
+    assert 1 <= saved < CHUNKS
     command = message.split("finish with: ", 1)[1].strip()
     argv = shlex.split(command)
     assert argv[0] == "satmpc-bench"

@@ -16,6 +16,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
@@ -289,7 +290,11 @@ class RunWriter:
 
     def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
-        counts = {name: self._assemble(name, meta) for name in TABLES}
+        # One thread per table: Arrow reads, sorts, compresses and writes without the GIL
+        # (5000 paper samples: 0.49 -> 0.33 s, the run's last serial step).
+        with ThreadPoolExecutor(len(TABLES)) as pool:
+            counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
+                              strict=True))  # fmt: skip
         manifest = {**meta, "complete": True, "rows": counts}
         _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)

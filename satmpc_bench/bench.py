@@ -28,7 +28,8 @@ from .config import Experiment, apply_overrides, load_config
 from .problems import resolve_terminal
 from .report import build_report
 from .results import read_run
-from .runner import Worker, run_experiment
+from .runner import run_experiment
+from .worker import Worker
 
 
 def _pss_bytes(pid: int) -> int:

@@ -9,7 +9,7 @@ iterates (measured: every closed-loop solve of 300 paper samples, largest differ
 once, into ``$SATMPC_BENCH_CACHE`` (default ``~/.cache/satmpc-bench``) under the hash
 of its source, flags and CasADi version, and loaded with ``casadi.external``.
 
-Where no compiler is found or compiling fails, :func:`load` returns ``None`` and says
+Where no compiler is found or compiling fails, :func:`load_with_path` returns ``None`` and says
 so once per process on stderr: the caller keeps the library solver (same results,
 slower), never an error.
 """
@@ -33,7 +33,7 @@ CACHE_ENV = "SATMPC_BENCH_CACHE"
 # Generated code keeps one static memory block per thread that evaluates it at once;
 # compiled without this, a second memory slot (a second buffer, a second thread) crashes.
 MAX_THREADS = 64
-MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load)
+MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load_with_path)
 FLAGS = ("-O3", "-fPIC", "-shared", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
 
 CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
@@ -141,12 +141,6 @@ def library(
         if not _ensure(cc, src, target, lock_file, replace=replace):
             return None
         return target
-
-
-def load(function: ca.Function, max_source: int = MAX_SOURCE) -> ca.Function | None:
-    """``function`` as compiled generated C (see :func:`load_with_path`), or None."""
-    got = load_with_path(function, max_source)
-    return None if got is None else got[0]
 
 
 def load_with_path(

@@ -368,8 +368,8 @@ class CompiledLoop:
                 except OSError:  # a damaged file in the cache: compile anew, once
                     continue
                 return cls(problem, lib, solver_lib, solver[1], tol_pr, tol_du, reference)
-        except OSError as err:
-            note(f"the compiled closed loop is unavailable ({err})")
+        except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library
+            note(f"the compiled closed loop is unavailable ({type(err).__name__}: {err})")
         return None
 
     def __del__(self) -> None:

@@ -40,7 +40,7 @@ from .worker import (
     grid_row,
 )
 
-__all__ = ["FAULT_ENV", "Worker", "run_chunk", "run_experiment"]  # Worker: for the bench
+__all__ = ["FAULT_ENV", "Worker", "run_chunk", "run_experiment"]  # FAULT_ENV, Worker: re-exported
 
 
 @dataclass

@@ -23,10 +23,10 @@ from satmpc_bench.config import Experiment, load_config
 from satmpc_bench.ocp import FallbackSolver, Problem, Solution, SqpSolver
 from satmpc_bench.policies import Periodic, PeriodicOptions
 from satmpc_bench.problems import resolve_terminal
-from satmpc_bench.runner import Worker
 from satmpc_bench.simulate import closed_loop
 from satmpc_bench.systems import Model
 from satmpc_bench.systems.user import user_system
+from satmpc_bench.worker import Worker
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 CONTROLLERS: list[Any] = [

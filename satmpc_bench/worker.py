@@ -222,8 +222,9 @@ class Worker:
             "state_tol": cl.state_tol,
             "disturbance": w,
         }
-        if self.fast_loop is not None and self.fast_loop.supports(policy) and self.warm_start:
-            return self.fast_loop.run(x0, policy, first, **common)
+        loop = self.fast_loop  # the C loop: its policies, warm-started, from a solved first NLP
+        if loop is not None and loop.supports(policy) and self.warm_start and first.success:
+            return loop.run(x0, policy, first, **common)
         return closed_loop(
             self.problem,
             self.rti_solver if rti and self.rti_solver is not None else self.closed_loop_solver,

@@ -47,7 +47,7 @@ POINTERS = (
     "x_lo", "x_hi", "u_min", "u_max", "Q", "R", "P", "dist", "x", "wp", "lwp", "lgp",
     "plan_u", "xs", "us", "flags", "secs", "first_w", "first_lw", "first_lg", "w0", "par",
     "lw0", "lg0", "wout", "gout", "lwout", "lgout", "kkt", "arg", "res", "iw", "work",
-    "darg", "dres", "diw", "dwork", "xn", "xtmp", "uc", "solver",
+    "darg", "dres", "diw", "dwork", "xn", "uc", "solver",
 )  # fmt: skip
 NW_BUFFERS = ("wp", "lwp", "w0", "lw0", "wout", "lwout", "first_w", "first_lw")
 NG_BUFFERS = ("lgp", "lg0", "gout", "lgout", "first_lg")
@@ -327,7 +327,6 @@ class CompiledLoop:
             "x_hi": np.zeros(n),
             "x": np.zeros(n),
             "xn": np.zeros(n),
-            "xtmp": np.zeros(n),
             "uc": np.zeros(m),
             "par": np.zeros(n),
             "kkt": np.zeros(2),

@@ -23,11 +23,6 @@ FloatArray = NDArray[np.float64]
 _STATE_STREAM, _DISTURBANCE_STREAM = 0, 1
 
 
-def sample_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """(state-draw generator, disturbance generator) of sample ``index``."""
-    return state_rng(seed, index), disturbance_rng(seed, index)
-
-
 def state_rng(seed: int, index: int) -> np.random.Generator:
     """The generator sample ``index`` draws its initial states from."""
     state = np.random.SeedSequence(entropy=seed, spawn_key=(index, _STATE_STREAM))

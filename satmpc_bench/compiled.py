@@ -34,7 +34,7 @@ CACHE_ENV = "SATMPC_BENCH_CACHE"
 # compiled without this, a second memory slot (a second buffer, a second thread) crashes.
 MAX_THREADS = 64
 MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load_with_path)
-FLAGS = ("-O3", "-fPIC", "-shared", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
+FLAGS = ("-O3", "-fPIC", "-shared", "-pthread", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
 
 CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
 _NOTED: set[str] = set()
@@ -68,13 +68,34 @@ def note(reason: str) -> None:
           file=sys.stderr)  # fmt: skip
 
 
+def _daqp_paths() -> tuple[Path, Path]:
+    """DAQP's headers and static library, as CasADi's wheel ships them."""
+    root = Path(ca.__file__).parent
+    return root / "include", root / "libdaqpstat.a"
+
+
+def daqp_available() -> bool:
+    """Can generated code that calls DAQP (CasADi's ``daqp`` QP solver) be compiled here?"""
+    include, lib = _daqp_paths()
+    return (include / "daqp" / "api.h").is_file() and lib.is_file()
+
+
+def _link_flags(code: bytes) -> tuple[str, ...]:
+    """What the generated code needs beyond libm: DAQP where it calls it."""
+    if b"#include <daqp/" not in code:
+        return ()
+    include, lib = _daqp_paths()
+    return (f"-I{include}", str(lib))
+
+
 def _compile(cc: str, source: Path, target: Path) -> str | None:
     """Compile ``source`` into ``target`` atomically; the compiler's first error line."""
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
+    link = _link_flags(source.read_bytes())
     try:
         proc = subprocess.run(
-            [cc, *FLAGS, str(source), "-o", tmp, "-lm"],
+            [cc, *FLAGS, str(source), "-o", tmp, *link, "-lm"],
             capture_output=True,
             text=True,
             check=False,
@@ -124,7 +145,13 @@ def library(
     folder.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{name}.c"
-        gen = ca.CodeGenerator(src.name, {"with_header": False})
+        # thread_safe: the generated code checks out a memory slot at every call of a
+        # nested function (each QP of an SQP); unguarded, two threads (a Dask worker's)
+        # can take the same slot (seen: DAQP's workspace, a segfault).
+        try:
+            gen = ca.CodeGenerator(src.name, {"with_header": False, "thread_safe": True})
+        except RuntimeError:  # a CasADi before the option: unguarded, as it always was
+            gen = ca.CodeGenerator(src.name, {"with_header": False})
         for function in functions:
             gen.add(function)
         gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
@@ -134,7 +161,8 @@ def library(
         if extra:
             code += b"\n" + extra.encode()
             src.write_bytes(code)
-        parts = [code, " ".join(FLAGS).encode(), CASADI_VERSION.encode(), Path(cc).name.encode()]
+        flags = " ".join((*FLAGS, *_link_flags(code))).encode()
+        parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
         key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
         target = folder / f"{name}-{key}.so"
         lock_file = folder / f"{name}-{key}.lock"

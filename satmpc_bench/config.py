@@ -367,6 +367,10 @@ class SqpConfig(_Model):
     # auto: the solver as generated C, compiled once per machine (same iterates, no
     # timers); the library solver where no C compiler is found. off: the library solver.
     compiled: Literal["auto", "off"] = "auto"
+    # auto: warm-started closed-loop NLPs are solved in condensed form (inputs only, QPs
+    # by DAQP), multiple shooting where that does not converge; needs the compiled path.
+    # off: multiple shooting + qrqp only. Same solutions either way (see condensed.py).
+    condensed: Literal["auto", "off"] = "auto"
 
 
 class FeasibilityConfig(_Model):

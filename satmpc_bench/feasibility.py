@@ -61,6 +61,11 @@ Verdict = Literal["feasible", "infeasible", "unsure"]
 # gave the same verdict at every one of the 3721 lattice points of the paper's system
 # (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
 QP_MAX_ITER = 20
+# The quick test's QPs are strictly convex (see convex_hessian): DAQP, a dense dual
+# active-set solver, solves them faster than qrqp's sparse QR (compiled: 3.04 -> 2.22 s
+# over the 3721 lattice points of the paper's system) with the same verdict at every one
+# of them; it detects an infeasible QP at once instead of at qrqp's iteration limit.
+DAQP_OPTIONS: dict[str, Any] = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False}}
 
 
 class SqpFeasibility:
@@ -98,6 +103,7 @@ class SqpFeasibility:
             tol_pr=tol,
             tol_du=1e-6,
             max_iter=max_iter,
+            **DAQP_OPTIONS,
         )
 
     @property

@@ -8,6 +8,7 @@ worker process (building costs far more than a solve) and then called with plain
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 from functools import cached_property
@@ -344,6 +345,8 @@ class _BufferedSqp:
         # solver, with "_kkt"): what a closed loop in C (compiled_loop) calls.
         self.generated: Path | None = None
         kkt = self._with_kkt(nlp, bounds) if compiled else None
+        self.kkt_function: ca.Function | None = kkt  # what a condensed solver falls back on
+        self.function_name = f"{name}_kkt"
         got = compiled_solver(kkt) if kkt is not None else None
         if got is not None:
             external, path = got
@@ -502,6 +505,7 @@ class SqpSolver:
             max_iter=max_iter,
             min_step_size=1e-20,
         )
+        self._condensed: SqpSolver | None = None
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
@@ -521,12 +525,33 @@ class SqpSolver:
     def generated(self) -> tuple[Path, str] | None:
         """(shared library, function name) of the compiled solver, when compiled."""
         path = self._sqp.generated
-        return None if path is None else (path, f"{self._sqp.solver.name()}_kkt")
+        return None if path is None else (path, self._sqp.function_name)
 
     @property
     def tolerances(self) -> tuple[float, float]:
         """(primal, dual) convergence tolerances of the compiled solver's test."""
         return self._sqp.tol_pr, self._sqp.tol_du
+
+    def condensed(self, tol: float = 1e-10, max_iter: int = 50) -> SqpSolver:
+        """This solver with the condensed SQP first (:mod:`satmpc_bench.condensed`) for
+        warm-started solves, built once; itself where that cannot be had."""
+        if self._condensed is None:
+            from . import condensed  # imports this module
+
+            got = condensed.build(self.problem, self._sqp, tol, max_iter)
+            if got is None:
+                self._condensed = self
+            else:
+                view = copy.copy(self)
+                view._sqp = got
+                view._condensed = view
+                self._condensed = view
+        return self._condensed
+
+    @property
+    def is_condensed(self) -> bool:
+        """Solves with the condensed SQP first."""
+        return self._sqp.function_name.endswith("_condensed_kkt")
 
 
 class RtiSolver:

@@ -75,11 +75,15 @@ class Worker:
         self.closed_loop_solver: OCPSolver = self.reference
         # The closed loop in C around the compiled solver, for the policies it can run.
         self.fast_loop: CompiledLoop | None = None
+        cl_sqp = sqp
         if sqp is not None and s.closed_loop == "sqp":
-            self.closed_loop_solver = FallbackSolver(sqp, self.reference)
-            if sqp.generated is not None:
+            cl_sqp = sqp
+            if s.sqp.condensed == "auto":
+                cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference)
+            if cl_sqp.generated is not None:
                 self.fast_loop = CompiledLoop.build(
-                    self.problem, sqp.generated, *sqp.tolerances, self.reference
+                    self.problem, cl_sqp.generated, *cl_sqp.tolerances, self.reference
                 )
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         f = s.feasibility
@@ -103,13 +107,15 @@ class Worker:
         def path(kind: str, fast: SqpSolver | SqpFeasibility | None) -> str:
             if kind == "ipopt" or fast is None:
                 return "ipopt"
+            if isinstance(fast, SqpSolver) and fast.is_condensed:
+                return "sqp, condensed + DAQP first (compiled C)"
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
 
         # Recorded in the manifest: the compiled path is chosen per machine and problem.
         self.solvers = {
             "feasibility": path(f.method, quick),
             "first": path(s.first, sqp),
-            "closed_loop": path(s.closed_loop, sqp),
+            "closed_loop": path(s.closed_loop, cl_sqp),
         }
         self.classic: Policy = Classic(NoOptions(), exp.horizon, "classic")
         self.rti_solver: OCPSolver | None = None  # built when a policy needs it

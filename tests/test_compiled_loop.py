@@ -117,7 +117,10 @@ def test_the_fallback_path_is_the_same_in_c() -> None:
     assert worker.fast_loop is not None
     sqp = worker.closed_loop_solver
     assert isinstance(sqp, FallbackSolver) and isinstance(sqp.fast, SqpSolver)
-    sqp.fast._sqp.tol_pr = 0.0  # shared with the first NLP's solver
+    sqp.fast._sqp.tol_pr = 0.0  # the closed loop's (condensed) solver
+    first = worker.first_solver
+    assert isinstance(first, FallbackSolver) and isinstance(first.fast, SqpSolver)
+    first.fast._sqp.tol_pr = 0.0  # the first NLP's (multiple shooting)
     worker.fast_loop._dv[DOUBLES.index("tol_pr")] = 0.0
     fast = _rows(worker, range(3))
     worker.fast_loop = None
@@ -164,6 +167,7 @@ def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
 
     monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
     worker = _worker(CONFIGS / "paper.yaml")
-    assert worker.fast_loop is None and worker.solvers["closed_loop"] == "sqp (compiled C)"
+    assert worker.fast_loop is None
+    assert worker.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
     t, _ = _rows(worker, range(2))
     assert (t["status"] == "ok").all()

@@ -32,8 +32,9 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
     # The manifest says which solver answered each kind of NLP in the workers.
     compiled = ["sqp (compiled C)"]
+    condensed = ["sqp, condensed + DAQP first (compiled C)"]
     assert fast.manifest["solvers"] == {"feasibility": compiled, "first": compiled,
-                                        "closed_loop": compiled}  # fmt: skip
+                                        "closed_loop": condensed}  # fmt: skip
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
                                                                "closed_loop")}  # fmt: skip
     agree = _agreement(smoke_run, baseline_run)

@@ -1,0 +1,124 @@
+"""The condensed closed-loop solver (single shooting + DAQP, multiple shooting where it
+does not converge) against the multiple-shooting solver it stands in for."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from satmpc_bench import condensed
+from satmpc_bench.ocp import Problem, SqpSolver, build_nlp
+from satmpc_bench.worker import Worker
+
+from .test_compiled_loop import CONFIGS, _rows, _two_inputs, _worker
+
+pytestmark = pytest.mark.skipif(
+    not condensed.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
+)
+
+
+def _warm_starts(problem: Problem, ms: SqpSolver, count: int) -> list[tuple[Any, ...]]:
+    """(x, w0, lam_w0, lam_g0): the shifted multiple-shooting solution one step later, at
+    a perturbed next state, as the closed loop warm-starts (from random feasible x0), where
+    the multiple-shooting solver converges from it."""
+    rng = np.random.default_rng(7)
+    layout = problem.layout
+    out = []
+    while len(out) < count:
+        x0 = problem.box_min + (problem.box_max - problem.box_min) * rng.random(problem.n)
+        sol = ms.solve(x0)
+        if not sol.success:
+            continue
+        assert sol.w is not None and sol.lam_w is not None and sol.lam_g is not None
+        x1 = sol.x[1] + rng.uniform(-0.01, 0.01, problem.n)
+        w0 = layout.shift(sol.w, problem.step)
+        lam_w0, lam_g0 = layout.shift_duals(sol.lam_w, sol.lam_g)
+        if ms._sqp(w0, x1, lam_w0, lam_g0)[1]:  # x1 may have left the feasible set
+            out.append((x1, w0, lam_w0, lam_g0))
+    return out
+
+
+@pytest.mark.parametrize("system", ["paper", "two inputs"])
+def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) -> None:
+    """Every controller and scenario of 12 samples: the same statuses, NLP counts, steps
+    and copies; costs and applied inputs to the solvers' tolerance."""
+    config = CONFIGS / "paper.yaml" if system == "paper" else _two_inputs(tmp_path)
+    fast = _worker(config)
+    assert fast.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
+    # A cold start (the first NLP, which classifies the sample) stays multiple shooting.
+    assert fast.solvers["first"] == "sqp (compiled C)"
+    slow = _worker(config, condensed="off")
+    assert slow.solvers["closed_loop"] == "sqp (compiled C)"
+    (ta, sa), (tb, sb) = _rows(fast, range(12)), _rows(slow, range(12))
+    for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
+        assert ta[col].tolist() == tb[col].tolist(), col
+    np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-8, atol=0)
+    assert sa["nlp"].tolist() == sb["nlp"].tolist()
+    ua = np.array([u for u in sa["u"] if u is not None])
+    ub = np.array([u for u in sb["u"] if u is not None])
+    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-8)
+    assert len(ta) > 0 and set(ta["scenario"]) == {"nominal", "disturbed"}
+
+
+def test_its_answer_passes_the_multiple_shooting_libraries_own_test(problem: Problem) -> None:
+    """Handed to CasADi's library sqpmethod (multiple shooting) as the start, with its
+    multipliers, the condensed answer is accepted before any iteration: the layout, the
+    dynamics' multipliers from the adjoint recursion and the bound multipliers all fit."""
+    ms = SqpSolver(problem, compiled=True)
+    cs = ms.condensed()
+    assert cs.is_condensed and cs is not ms
+    nlp, bounds = build_nlp(problem)
+    library = ca.nlpsol(
+        "check", "sqpmethod", nlp,
+        {"qpsol": "qrqp", "print_time": False, "print_header": False,
+         "print_iteration": False, "print_status": False, "error_on_fail": False,
+         "tol_pr": 1e-9, "tol_du": 1e-9,
+         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}},
+    )  # fmt: skip
+    starts = _warm_starts(problem, ms, 20)
+    own = 0  # answers of the condensed branch (the fallback's are the same bits as ms)
+    for x1, w0, lw0, lg0 in starts:
+        w, ok, *_ = cs._sqp(w0, x1, lw0, lg0)
+        assert ok
+        lam_w, lam_g = cs._sqp.lam_w.copy(), cs._sqp.lam_g.copy()
+        res = library(x0=w, p=x1, lam_x0=lam_w, lam_g0=lam_g, **bounds)
+        stats = library.stats()
+        assert stats["success"] and stats["iter_count"] == 0
+        np.testing.assert_array_equal(np.asarray(res["x"]).ravel(), w)
+        # and it is the multiple-shooting solver's own answer from the same start
+        w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
+        assert ok_ms
+        np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-8)
+        own += int(not np.array_equal(w, w_ms))
+    assert own >= 15
+
+
+def test_where_it_does_not_converge_the_multiple_shooting_solver_answers(
+    problem: Problem,
+) -> None:
+    """With one condensed iteration allowed (too few from a shifted start), the function
+    returns the multiple-shooting solver's answer from the same start, to the bit."""
+    ms = SqpSolver(problem, compiled=True)
+    capped = condensed.build(problem, ms._sqp, tol=1e-10, max_iter=1)
+    assert capped is not None
+    redone = 0
+    for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 10):
+        w, ok, *_ = capped(w0, x1, lw0, lg0)
+        w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
+        assert ok == ok_ms
+        assert np.array_equal(w, w_ms) or np.allclose(w, w_ms, rtol=0, atol=1e-8)
+        redone += int(np.array_equal(w, w_ms) and np.array_equal(capped.lam_g, ms._sqp.lam_g))
+    assert redone > 0  # the multiple-shooting branch did run
+
+
+def test_without_daqp_the_multiple_shooting_solver_stays(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(condensed, "daqp_available", lambda: False)
+    worker: Worker = _worker(CONFIGS / "paper.yaml")
+    assert worker.solvers["closed_loop"] == "sqp (compiled C)"
+    assert worker.fast_loop is not None  # the C loop around the multiple-shooting solver

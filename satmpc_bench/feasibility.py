@@ -160,6 +160,22 @@ class FeasibilityGrid:
         answer: bool | None = trust[i][j]
         return answer
 
+    def corners_feasible(self, x: FloatArray) -> bool:
+        """Are the four corners of ``x``'s own cell all feasible? A hint, not an answer:
+        such a state is most likely feasible even where the grid does not trust it."""
+        p = self.values.shape[0]
+        lo, step, _ = self._cells
+        i = min(max(math.floor((float(x[0]) - lo[0]) / step[0]), 0), p - 2)
+        j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
+        return self._own[i][j]
+
+    @cached_property
+    def _own(self) -> list[list[bool]]:
+        v = self.values
+        return (
+            (v[:-1, :-1] == 1.0) & (v[1:, :-1] == 1.0) & (v[:-1, 1:] == 1.0) & (v[1:, 1:] == 1.0)
+        ).tolist()
+
     @cached_property
     def _cells(self) -> tuple[list[float], list[float], list[list[bool | None]]]:
         """Per cell (i, j): the answer its 4 x 4 block of lattice points agrees on, if any.
@@ -354,6 +370,15 @@ class Decider:
             spent = time.perf_counter() - t0
             sol = self.first.solve(x0)
             return Decision(sol.success, spent, sol if sol.success else None, "grid+first")
+        if self.warm_first and self.grid is not None and self.grid.corners_feasible(x0):
+            # Near F's edge, but the own cell's corners are feasible: most such states
+            # are. The first NLP from the cold start, as inside a trusted block: a
+            # converged SQP is a certificate, else the reference answers (the baseline's
+            # own verdict). Spares the quick test (~450 us) where it would only have
+            # found the certificate to start the same solve from.
+            spent = time.perf_counter() - t0
+            sol = self.first.solve(x0)
+            return Decision(sol.success, spent, sol if sol.success else None, "cell+first")
         verdict, guess, _ = self.quick.test(x0)
         if verdict == "feasible":
             spent = time.perf_counter() - t0

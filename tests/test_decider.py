@@ -1,0 +1,52 @@
+"""The feasibility decision's routes give the same answer: near F's edge, a state whose
+own cell has feasible corners gets its first NLP solved from the cold start instead of
+after the quick test; the decision and the first solution must not change."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from satmpc_bench.config import load_config
+from satmpc_bench.feasibility import FeasibilityGrid
+from satmpc_bench.worker import Worker
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def test_corner_hint_on_a_hand_made_grid() -> None:
+    v = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
+    grid = FeasibilityGrid(np.array([0.0, 0.0]), np.array([2.0, 2.0]), v)
+    assert grid.corners_feasible(np.array([0.5, 0.5]))  # cell (0, 0): all four are 1
+    assert not grid.corners_feasible(np.array([0.5, 1.5]))  # cell (0, 1): v[0, 2] = 0
+    assert not grid.corners_feasible(np.array([1.5, 0.5]))  # cell (1, 0): v[2, 0] = 0
+    assert grid.corners_feasible(np.array([1.5, 1.5]))
+    assert grid.lookup(np.array([0.5, 0.5])) is None  # the 3 x 3 lattice is mixed
+
+
+def test_cell_first_route_decides_as_the_quick_test_route() -> None:
+    worker = Worker(load_config(CONFIGS / "paper.yaml"))
+    pb, decide = worker.problem, worker.decide
+    lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, 61).tolist()
+    decide.use_grid([decide.lattice_row(lattice[i : i + 61]) for i in range(0, 3721, 61)])
+    grid = decide.grid
+    assert grid is not None
+    rng = np.random.default_rng(3)
+    states = []
+    while len(states) < 40:  # untrusted states whose own cell has feasible corners
+        x = rng.uniform(pb.box_min, pb.box_max)
+        if grid.lookup(x) is None and grid.corners_feasible(x):
+            states.append(x)
+    hinted = [decide(x) for x in states]
+    assert {d.how for d in hinted} <= {"cell+first"}
+    object.__setattr__(grid, "corners_feasible", lambda x: False)  # the old route
+    plain = [decide(x) for x in states]
+    assert {d.how for d in plain} <= {"certificate", "quick test", "reference"}
+    assert [d.feasible for d in hinted] == [d.feasible for d in plain]
+    assert sum(d.feasible for d in hinted) >= 30  # the hint is right most of the time
+    for a, b in zip(hinted, plain, strict=True):
+        if a.feasible:
+            assert a.solution is not None and b.solution is not None
+            assert a.solution.success and b.solution.success
+            np.testing.assert_allclose(a.solution.u, b.solution.u, rtol=0, atol=1e-8)

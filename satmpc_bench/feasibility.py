@@ -167,14 +167,16 @@ class FeasibilityGrid:
         lo, step, _ = self._cells
         i = min(max(math.floor((float(x[0]) - lo[0]) / step[0]), 0), p - 2)
         j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
-        return self._own[i][j]
+        own: bool = self._own[i][j]
+        return own
 
     @cached_property
     def _own(self) -> list[list[bool]]:
         v = self.values
-        return (
+        own: list[list[bool]] = (
             (v[:-1, :-1] == 1.0) & (v[1:, :-1] == 1.0) & (v[:-1, 1:] == 1.0) & (v[1:, 1:] == 1.0)
         ).tolist()
+        return own
 
     @cached_property
     def _cells(self) -> tuple[list[float], list[float], list[list[bool | None]]]:

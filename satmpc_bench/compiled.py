@@ -16,6 +16,7 @@ slower), never an error.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import os
@@ -169,6 +170,34 @@ def library(
         if not _ensure(cc, src, target, lock_file, replace=replace):
             return None
         return target
+
+
+def fingerprint(*parts: bytes | str) -> str:
+    """A short digest of what a self-check compares against (the problem and options)."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part.encode() if isinstance(part, str) else part)
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def _marker(target: Path, key: str) -> Path:
+    return target.with_name(f"{target.name}.checked-{key}")
+
+
+def checked(target: Path, key: str) -> bool:
+    """Did a self-check already pass for this compiled library against the solver that
+    ``key`` fingerprints? The library's name carries the hash of its source, flags and
+    CasADi version, and the check compares it with that CasADi's deterministic library
+    solver at fixed states, so a pass holds for every later process on the machine."""
+    return _marker(target, key).exists()
+
+
+def mark_checked(target: Path, key: str) -> None:
+    """Record a passed self-check beside the library (best effort: a read-only cache
+    only means checking again next time)."""
+    with contextlib.suppress(OSError):
+        _marker(target, key).touch()
 
 
 def load_with_path(

@@ -35,7 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .compiled import daqp_available
+from .compiled import checked, daqp_available, fingerprint, mark_checked
 from .compiled import load_with_path as compiled_solver
 from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, cold_guess
 
@@ -226,4 +226,8 @@ def build(problem: Problem, ms: _BufferedSqp, tol: float, max_iter: int) -> Cond
         return None
     external, path = got
     solver = CondensedSqp(problem, external, path, ms)
-    return solver if agrees(problem, ms, solver) else None
+    key = fingerprint(ms.fingerprint, "condensed", repr((tol, max_iter)))
+    if checked(path, key) or agrees(problem, ms, solver):
+        mark_checked(path, key)
+        return solver
+    return None

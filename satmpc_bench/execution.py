@@ -14,6 +14,7 @@ Tasks are plain functions with plain-data arguments (importable by name in a wor
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -27,6 +28,16 @@ from joblib.externals.loky import get_reusable_executor
 from joblib.externals.loky.process_executor import BrokenProcessPool
 
 from .errors import UserError
+
+
+# A worker's linear algebra is on vectors of a few dozen entries: BLAS threads only spin
+# (OpenBLAS's idle threads took ~0.2 core-s of the paper study on 2 cores). One thread
+# each, unless the user's environment says otherwise.
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _worker_env() -> dict[str, str]:
+    return {k: "1" for k in _BLAS_THREADS if k not in os.environ}
 
 
 @dataclass(frozen=True)
@@ -140,7 +151,10 @@ class LokyExecutor:
         _quiet_resource_tracker()
         # A broken executor is replaced by a fresh one on the next call.
         self._pool = get_reusable_executor(
-            max_workers=self.jobs, timeout=self.IDLE_SECONDS, initializer=_ignore_sigint
+            max_workers=self.jobs,
+            timeout=self.IDLE_SECONDS,
+            initializer=_ignore_sigint,
+            env=_worker_env(),
         )
         return self._pool
 

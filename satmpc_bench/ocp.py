@@ -19,7 +19,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from .compiled import checked as compiled_checked
+from .compiled import fingerprint as compiled_fingerprint
 from .compiled import load_with_path as compiled_solver
+from .compiled import mark_checked as compiled_mark_checked
 from .compiled import note as compiled_note
 from .systems import Model
 
@@ -346,6 +349,7 @@ class _BufferedSqp:
         self.generated: Path | None = None
         kkt = self._with_kkt(nlp, bounds) if compiled else None
         self.kkt_function: ca.Function | None = kkt  # what a condensed solver falls back on
+        self.fingerprint = ""  # of the compiled solver's self-check, once checked
         self.function_name = f"{name}_kkt"
         got = compiled_solver(kkt) if kkt is not None else None
         if got is not None:
@@ -355,13 +359,27 @@ class _BufferedSqp:
             self._keep += [c_args, c_res]
             library = self._trigger
             self._c_buf, compiled_trigger = bind(external, c_args, c_res)
-            if self._agrees(problem, library, compiled_trigger):
+            key = self._fingerprint(nlp, bounds, opts)
+            if compiled_checked(path, key) or self._agrees(problem, library, compiled_trigger):
+                compiled_mark_checked(path, key)
                 self._trigger, self.compiled, self.generated = compiled_trigger, True, path
             else:
                 compiled_note(
                     f"the generated solver {external.name()} disagrees with the library "
                     "solver on this problem"
                 )
+
+    def _fingerprint(
+        self, nlp: dict[str, ca.SX], bounds: dict[str, FloatArray], opts: dict[str, Any]
+    ) -> str:
+        """What the self-check compares with: the NLP, its bounds and the solver options."""
+        fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+        b = b"".join(np.ascontiguousarray(bounds[k]).tobytes() for k in sorted(bounds))
+        self.fingerprint = compiled_fingerprint(
+            fg.serialize(), b, repr(sorted((k, str(v)) for k, v in opts.items())),
+            repr(self._iterate_check),
+        )  # fmt: skip
+        return self.fingerprint
 
     def _converged(self) -> bool:
         """sqpmethod's convergence test on the compiled solver's returned iterate."""

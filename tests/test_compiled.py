@@ -61,6 +61,29 @@ def test_compiled_once_then_loaded_from_the_cache(
     assert sorted(tmp_path.glob("*.so")) == files and files[0].stat().st_mtime_ns == stamp
 
 
+def test_a_passed_self_check_is_remembered_per_library_and_problem(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The second process on a machine trusts the first one's self-check of the same
+    library for the same problem; another problem (options) checks again."""
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    first = SqpSolver(problem, compiled=True)
+    assert first.compiled
+    markers = sorted(p.name for p in tmp_path.glob("*.checked-*"))
+    assert len(markers) == 1 and markers[0].startswith(first.generated[0].name)  # type: ignore[index]
+
+    def no_check(*args: object) -> bool:
+        raise AssertionError("the self-check ran again")
+
+    monkeypatch.setattr(ocp._BufferedSqp, "_agrees", no_check)
+    again = SqpSolver(problem, compiled=True)
+    assert again.compiled
+    np.testing.assert_array_equal(again.solve(np.array(STATES[0])).u,
+                                  first.solve(np.array(STATES[0])).u)  # fmt: skip
+    with pytest.raises(AssertionError, match="ran again"):
+        SqpSolver(problem, tol=1e-9, compiled=True)  # other options: checked anew
+
+
 def test_no_compiler_means_the_library_solver_and_one_note(
     problem: Problem,
     monkeypatch: pytest.MonkeyPatch,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from concurrent.futures import Future
@@ -70,3 +71,18 @@ def test_the_resource_trackers_exit_notice_is_not_shown() -> None:
     assert r.stdout.strip() == "0"
     # The tracker (its own process) holds our stderr pipe: run() read it to its exit.
     assert r.stderr == "", r.stderr
+
+
+def test_workers_run_one_blas_thread_unless_told_otherwise(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A worker's BLAS threads would only spin (tiny vectors); the user's setting wins."""
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    ex = LokyExecutor(1)
+    try:
+        got = dict(ex.run([Task(k, os.getenv, (k,)) for k in
+                           ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")]))  # fmt: skip
+    finally:
+        ex.close()
+    assert got == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "3"}

@@ -29,7 +29,6 @@ from joblib.externals.loky.process_executor import BrokenProcessPool
 
 from .errors import UserError
 
-
 # A worker's linear algebra is on vectors of a few dozen entries: BLAS threads only spin
 # (OpenBLAS's idle threads took ~0.2 core-s of the paper study on 2 cores). One thread
 # each, unless the user's environment says otherwise.

@@ -16,6 +16,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -171,10 +172,27 @@ def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Ta
     return table
 
 
-def _write_table(path: Path, table: pa.Table) -> None:
+def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
+    """A table straight from a worker's column lists, the same as :func:`_to_table` of
+    their DataFrame (NaN is null, as from pandas) without making one: the driver converts
+    every chunk, and the DataFrame alone cost more than Arrow's conversion (4 + 5 ms
+    against 1 ms per 100 paper samples)."""
+    schema = SCHEMAS[name]
+    if not rows or len(rows[schema.names[0]]) == 0:
+        return schema.empty_table()
+    arrays = [pa.array(rows[f.name], type=f.type, from_pandas=True) for f in schema]
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> None:
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, compression="zstd")
+    pq.write_table(table, sink, compression=compression)
     _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+# Chunk files live until the run is assembled: written and read once, uncompressed
+# (zstd cost ~3 ms per chunk to write and again to read; the final tables keep it).
+CHUNK_COMPRESSION = "none"
 
 
 RUN_START = "run.json"
@@ -260,10 +278,11 @@ class RunWriter:
             done = nums if done is None else done & nums
         return done or set()
 
-    def write_chunk(self, number: int, frames: dict[str, pd.DataFrame]) -> None:
+    def write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
         for name in TABLES:
-            table = _to_table(name, frames[name], None)
-            _write_table(self.chunks / f"{name}-{number:06d}.parquet", table)
+            frame = frames[name]
+            table = frame if isinstance(frame, pa.Table) else _to_table(name, frame, None)
+            _write_table(self.chunks / f"{name}-{number:06d}.parquet", table, CHUNK_COMPRESSION)
 
     def _assemble(self, name: str, meta: dict[str, Any]) -> int:
         """Stream one table's chunks into its final file, one chunk in memory at a time.

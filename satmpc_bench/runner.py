@@ -19,13 +19,15 @@ from pathlib import Path
 from typing import Any, cast
 
 import pandas as pd
+import pyarrow as pa
 from tqdm import tqdm
 
 from .config import Experiment
 from .execution import Executor, Task, TaskFailed, make_executor
 from .feasibility import FeasibilityGrid
 from .problems import problem_of, resolve_terminal
-from .results import RunWriter, new_meta
+from .results import TABLES, RunWriter, new_meta, rows_to_table
+from .results import _to_table as to_table
 from .worker import (
     FAULT_ENV,
     SAMPLE_COLUMNS,
@@ -77,6 +79,32 @@ def tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkResult]:
         ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st), dict(solvers))
         for s, t, st in acc
     ]
+
+
+@dataclass(frozen=True)
+class ChunkTables:
+    """A chunk's three tables as Arrow, as the run directory stores them."""
+
+    tables: dict[str, pa.Table]
+    solvers: dict[str, str] | None = None
+
+
+def arrow_tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkTables]:
+    """:func:`tables` for the run directory: Arrow straight from the rows, no pandas."""
+    acc, solvers = rows
+    return [
+        ChunkTables(
+            {name: rows_to_table(name, part) for name, part in zip(TABLES, parts, strict=True)},
+            dict(solvers),
+        )
+        for parts in acc
+    ]
+
+
+def _failed_tables(indices: Sequence[int], reason: str) -> ChunkTables:
+    r = failed_chunk(indices, reason)
+    frames = {"samples": r.samples, "trajectories": r.trajectories, "steps": r.steps}
+    return ChunkTables({name: to_table(name, frames[name], None) for name in TABLES})
 
 
 def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
@@ -146,7 +174,7 @@ def iter_chunks(
     timings: dict[str, Any] | None = None,
     bar: Any = None,
     variants: Sequence[dict[str, Any]] | None = None,
-) -> Iterator[tuple[int, list[ChunkResult]]]:
+) -> Iterator[tuple[int, list[ChunkTables]]]:
     """Run chunks on the configured workers and yield (chunk number, results) as they complete.
 
     One result per closed-loop variant (``variants``: closed_loop blocks as dicts; by
@@ -181,9 +209,9 @@ def iter_chunks(
                 number = int(cast(int, key))
                 indices = chunks[number]
                 if isinstance(result, TaskFailed):
-                    result = [failed_chunk(indices, result.reason)] * copies
+                    result = [_failed_tables(indices, result.reason)] * copies
                 else:
-                    result = tables(cast(tuple[ChunkRows, dict[str, str]], result))
+                    result = arrow_tables(cast(tuple[ChunkRows, dict[str, str]], result))
                 seen = clock.setdefault("solvers", {})
                 for kind, name in (result[0].solvers or {}).items():
                     seen.setdefault(kind, set()).add(name)
@@ -303,11 +331,7 @@ def run_shared(
         base, todo, progress=progress, timings=phases, bar=bar, variants=variants
     ):
         for writer, result in zip(writers, results, strict=True):
-            writer.write_chunk(
-                number,
-                {"samples": result.samples, "trajectories": result.trajectories,
-                 "steps": result.steps},
-            )  # fmt: skip
+            writer.write_chunk(number, result.tables)
     wall = time.perf_counter() - t0
     manifests = []
     for writer, meta in zip(writers, metas, strict=True):

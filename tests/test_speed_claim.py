@@ -75,3 +75,19 @@ def test_chunks_finished_out_of_order_give_sorted_tables(
     pd.testing.assert_frame_equal(t.reset_index(drop=True), expected)
     whole = pd.concat([results[n].samples for n in range(3)], ignore_index=True)
     assert run.samples["x0"].map(tuple).tolist() == whole["x0"].map(tuple).tolist()
+
+
+def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
+    """The driver converts a worker's rows to Arrow directly: the same tables (values,
+    nulls, types) as through the DataFrames the API returns."""
+    from satmpc_bench.results import TABLES, _to_table
+    from satmpc_bench.runner import arrow_tables, tables
+    from satmpc_bench.worker import chunk_rows
+
+    rows = chunk_rows(smoke_exp.model_dump(mode="json"), None, list(range(8)), None)
+    (frames,), (direct,) = tables(rows), arrow_tables(rows)
+    assert direct.solvers == frames.solvers
+    for name in TABLES:
+        expected = _to_table(name, getattr(frames, name), None)
+        assert expected.num_rows > 0
+        assert direct.tables[name].equals(expected), name

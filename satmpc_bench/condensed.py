@@ -39,11 +39,13 @@ from .compiled import checked, daqp_available, fingerprint, mark_checked
 from .compiled import load_with_path as compiled_solver
 from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, cold_guess
 
-# Bytes of generated C compiled at most: the multiple-shooting solver it falls back on
-# (~170 KB) comes along. The paper's system: 350 KB (gcc ~2.5 s, once per machine); with a
-# second input ~510 KB. Beyond this the substituted expressions are growing with N or with
-# a stiff model, and gcc's time with them (~10 s per MB): multiple shooting alone then.
-MAX_SOURCE = 1_000_000
+# Bytes of generated C compiled at most, the multiple-shooting solver it falls back on
+# (150-210 KB) included. The substituted expressions grow with N (and with a stiff
+# model), and with them the cost of evaluating the dense derivatives: on the paper's
+# system 210 / 366 / 806 / 2467 KB at N = 6 / 12 / 24 / 48; median closed-loop solve at
+# N = 6 16 us against 27 us for multiple shooting, at N = 12 35 against 50, but at N = 24
+# 96 against 78 (and 8 s of gcc). With a second input (N = 12) it is 507 KB.
+MAX_SOURCE = 600_000
 
 
 def build_condensed_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:

@@ -62,10 +62,13 @@ Verdict = Literal["feasible", "infeasible", "unsure"]
 # (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
 QP_MAX_ITER = 20
 # The quick test's QPs are strictly convex (see convex_hessian): DAQP, a dense dual
-# active-set solver, solves them faster than qrqp's sparse QR (compiled: 3.04 -> 2.22 s
-# over the 3721 lattice points of the paper's system) with the same verdict at every one
-# of them; it detects an infeasible QP at once instead of at qrqp's iteration limit.
+# active-set solver, solves small ones faster than qrqp's sparse QR (compiled: 3.04 ->
+# 2.22 s over the 3721 lattice points of the paper's system, 36 variables) with the same
+# verdict at every one of them. Dense, it grows with the cube of the QP's size where qrqp
+# grows about linearly in N: the paper's lattice at N = 24 (72 variables) took as long
+# with either (4.0 / 4.1 s), at N = 48 (144) 28.6 s against 11.7 s. So DAQP up to 48.
 DAQP_OPTIONS: dict[str, Any] = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False}}
+DAQP_MAX_VARIABLES = 48
 
 
 class SqpFeasibility:
@@ -94,6 +97,8 @@ class SqpFeasibility:
         self.unsure_below = unsure_below
         self._u0 = np.zeros((problem.horizon, problem.m))
         self.name = "sqp-feasibility"
+        small = problem.horizon * problem.layout.block <= DAQP_MAX_VARIABLES
+        self.qp_solver = "daqp" if small else "qrqp"  # (see DAQP_MAX_VARIABLES)
         self._sqp = _BufferedSqp(
             problem,
             "ocp_feasibility",
@@ -103,7 +108,7 @@ class SqpFeasibility:
             tol_pr=tol,
             tol_du=1e-6,
             max_iter=max_iter,
-            **DAQP_OPTIONS,
+            **(DAQP_OPTIONS if self.qp_solver == "daqp" else {}),
         )
 
     @property

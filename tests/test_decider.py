@@ -50,3 +50,19 @@ def test_cell_first_route_decides_as_the_quick_test_route() -> None:
             assert a.solution is not None and b.solution is not None
             assert a.solution.success and b.solution.success
             np.testing.assert_allclose(a.solution.u, b.solution.u, rtol=0, atol=1e-8)
+
+
+def test_the_quick_tests_qp_solver_follows_the_qp_size() -> None:
+    """DAQP (dense) for the small QPs where it is faster, qrqp (sparse) beyond."""
+    import dataclasses
+
+    from satmpc_bench.feasibility import DAQP_MAX_VARIABLES, SqpFeasibility
+    from satmpc_bench.problems import problem_of
+
+    pb = problem_of(load_config(CONFIGS / "paper.yaml"))
+    assert pb.horizon * (pb.n + pb.m) <= DAQP_MAX_VARIABLES
+    assert SqpFeasibility(pb).qp_solver == "daqp"
+    long = dataclasses.replace(pb, horizon=24)
+    assert SqpFeasibility(long).qp_solver == "qrqp"
+    x = np.array([0.5, -0.5])  # feasible at both horizons, decided alike by both QPs
+    assert SqpFeasibility(pb).test(x)[0] == SqpFeasibility(long).test(x)[0] == "feasible"

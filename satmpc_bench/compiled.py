@@ -35,7 +35,12 @@ CACHE_ENV = "SATMPC_BENCH_CACHE"
 # compiled without this, a second memory slot (a second buffer, a second thread) crashes.
 MAX_THREADS = 64
 MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load_with_path)
-FLAGS = ("-O3", "-fPIC", "-shared", "-pthread", f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}")
+# -ffp-contract=off: no fused multiply-adds (GCC contracts by default where the target
+# has them, e.g. aarch64), so the C loop's arithmetic is the Python loop's everywhere.
+FLAGS = (
+    "-O3", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
+    f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}",
+)  # fmt: skip
 
 CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
 _NOTED: set[str] = set()

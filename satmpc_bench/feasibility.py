@@ -99,28 +99,46 @@ class SqpFeasibility:
         self.name = "sqp-feasibility"
         small = problem.horizon * problem.layout.block <= DAQP_MAX_VARIABLES
         self.qp_solver = "daqp" if small else "qrqp"  # (see DAQP_MAX_VARIABLES)
-        self._sqp = _BufferedSqp(
-            problem,
-            "ocp_feasibility",
-            compiled=compiled,
-            qp_max_iter=QP_MAX_ITER,
-            convex_hessian=True,
-            tol_pr=tol,
-            tol_du=1e-6,
-            max_iter=max_iter,
-            **(DAQP_OPTIONS if self.qp_solver == "daqp" else {}),
-        )
+        options: dict[str, Any] = {
+            "qp_max_iter": QP_MAX_ITER,
+            "convex_hessian": True,
+            "tol_pr": tol,
+            "tol_du": 1e-6,
+            "max_iter": max_iter,
+            **(DAQP_OPTIONS if small else {}),
+        }
+        # The same SQP in C with condensed QPs (quick_sqp), where it builds and agrees
+        # with the library solver, which is then kept for nothing else.
+        self._c: Any = None
+        if compiled and small:
+            from .quick_sqp import build as build_quick  # imports ocp, as this module does
+
+            quick = build_quick(problem, max_iter, tol, 1e-6)
+            if quick is not None:
+                library = _BufferedSqp(problem, "ocp_feasibility", **options)
+                if quick.agrees(problem, library):
+                    self._c, self._sqp = quick, library
+        if self._c is None:
+            self._sqp = _BufferedSqp(problem, "ocp_feasibility", compiled=compiled, **options)
 
     @property
     def compiled(self) -> bool:
         """Runs as compiled C (else CasADi's library solver)."""
-        return self._sqp.compiled
+        return self._c is not None or self._sqp.compiled
+
+    @property
+    def condensed(self) -> bool:
+        """Runs the C SQP with condensed QPs (:mod:`satmpc_bench.quick_sqp`)."""
+        return self._c is not None
 
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""
         t0 = time.perf_counter()
         w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
-        w, _, _, iters, _ = self._sqp(w0, x0)
+        if self._c is not None:
+            w, iters = self._c(w0, x0)
+        else:
+            w, _, _, iters, _ = self._sqp(w0, x0)
         u, _ = split_w(self.problem, w, x0)
         u = np.clip(u, self.problem.u_min, self.problem.u_max)
         if not np.all(np.isfinite(u)):

@@ -68,7 +68,17 @@ class Problem:
         return self.model.step(x, u)
 
     def in_terminal_set(self, x: FloatArray) -> bool:
-        return bool(x @ self.P @ x <= self.alpha)
+        """x'Px <= alpha, summed in a fixed order (the C loop's, compiled_loop.satmpc_quad):
+        an open-loop plan that ends on the terminal constraint (periodic every N, nominal)
+        lands on its boundary to the last bit, where NumPy's BLAS (FMA or not, by machine)
+        and the C loop could otherwise answer differently."""
+        s = 0.0
+        for c, xc in enumerate(x.tolist()):
+            t = 0.0
+            for r, xr in enumerate(x.tolist()):
+                t += xr * float(self.P[r, c])
+            s += t * xc
+        return s <= self.alpha
 
     def stage_cost(self, x: FloatArray, u: FloatArray) -> float:
         return float(x @ self.Q @ x + u @ self.R @ u)

@@ -109,6 +109,8 @@ class Worker:
                 return "ipopt"
             if isinstance(fast, SqpSolver) and fast.is_condensed:
                 return "sqp, condensed + DAQP first (compiled C)"
+            if isinstance(fast, SqpFeasibility) and fast.condensed:
+                return "sqp, condensed QPs by DAQP (compiled C)"
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
 
         # Recorded in the manifest: the compiled path is chosen per machine and problem.

@@ -58,9 +58,19 @@ def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) 
         assert ta[col].tolist() == tb[col].tolist(), col
     np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-8, atol=0)
     assert sa["nlp"].tolist() == sb["nlp"].tolist()
-    ua = np.array([u for u in sa["u"] if u is not None])
-    ub = np.array([u for u in sb["u"] if u is not None])
-    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-8)
+    # Applied inputs to the SQP's tolerance; where one side asked IPOPT at some step (the
+    # condensed SQP converges where multiple shooting did not: seen on the two-input
+    # system), to IPOPT's (its interior point sits ~1e-7 from the bound).
+    keys = ["sample_id", "controller", "scenario"]
+    same_solver = ta["n_fallback"].to_numpy() == tb["n_fallback"].to_numpy()
+    exact = set(map(tuple, ta.loc[same_solver, keys].to_numpy().tolist()))
+    for (i, c, sc, u), u_ms in zip(sa[[*keys, "u"]].to_numpy().tolist(), sb["u"], strict=True):
+        if u is None:
+            assert u_ms is None
+            continue
+        atol = 1e-8 if (i, c, sc) in exact else 1e-6
+        np.testing.assert_allclose(u, u_ms, rtol=0, atol=atol)
+    assert same_solver.mean() > 0.9
     assert len(ta) > 0 and set(ta["scenario"]) == {"nominal", "disturbed"}
 
 

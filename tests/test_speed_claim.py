@@ -33,7 +33,8 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     # The manifest says which solver answered each kind of NLP in the workers.
     compiled = ["sqp (compiled C)"]
     condensed = ["sqp, condensed + DAQP first (compiled C)"]
-    assert fast.manifest["solvers"] == {"feasibility": compiled, "first": compiled,
+    quick = ["sqp, condensed QPs by DAQP (compiled C)"]
+    assert fast.manifest["solvers"] == {"feasibility": quick, "first": compiled,
                                         "closed_loop": condensed}  # fmt: skip
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
                                                                "closed_loop")}  # fmt: skip

@@ -112,7 +112,7 @@ class Run:
 def versions() -> dict[str, str]:
     """Versions of the interpreter and of every package that can change a number."""
     out = {"python": platform.python_version()}
-    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "joblib", "pydantic"):
+    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "loky", "pydantic"):
         try:
             out[pkg] = importlib_metadata.version(pkg)
         except importlib_metadata.PackageNotFoundError:

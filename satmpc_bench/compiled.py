@@ -167,7 +167,9 @@ def library(
         if extra:
             code += b"\n" + extra.encode()
             src.write_bytes(code)
-        flags = " ".join((*FLAGS, *_link_flags(code))).encode()
+        # DAQP's paths are the venv's, not part of the key: its headers and library come
+        # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
+        flags = " ".join((*FLAGS, "daqp" if _link_flags(code) else "")).encode()
         parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
         key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
         target = folder / f"{name}-{key}.so"

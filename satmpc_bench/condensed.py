@@ -37,7 +37,7 @@ import numpy as np
 
 from .compiled import checked, daqp_available, fingerprint, mark_checked
 from .compiled import load_with_path as compiled_solver
-from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, cold_guess
+from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, check_states, cold_guess
 
 # Bytes of generated C compiled at most, the multiple-shooting solver it falls back on
 # (150-210 KB) included. The substituted expressions grow with N (and with a stiff
@@ -204,10 +204,7 @@ def agrees(problem: Problem, ms: _BufferedSqp, condensed: CondensedSqp) -> bool:
     """From the multiple-shooting solution (and multipliers) at the centre of the box and
     eight seeded random states, does the condensed solver confirm it (converged, w within
     1e-8)? A check that the layouts, multipliers and convergence test line up."""
-    rng = np.random.default_rng(0)
-    lo, hi = problem.box_min, problem.box_max
-    states = [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
-    for x0 in states:
+    for x0 in check_states(problem):
         w, ok, *_ = ms(cold_guess(problem, x0), x0)
         if not ok:
             continue

@@ -270,6 +270,14 @@ class IpoptSolver:
         return Solution(u, x, ok, status, iters, seconds, self.name, w=w)
 
 
+def check_states(problem: Problem) -> list[FloatArray]:
+    """Where compiled solvers are checked against the library's: the centre of the
+    sampling box and eight seeded random states in it."""
+    rng = np.random.default_rng(0)
+    lo, hi = problem.box_min, problem.box_max
+    return [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
+
+
 def convex_hessian(nlp: dict[str, ca.SX]) -> ca.Function:
     """A positive semidefinite Lagrangian Hessian: objective plus terminal-set curvature.
 
@@ -404,10 +412,7 @@ class _BufferedSqp:
         (``iterate_check``: a solver stopped after a fixed number of iterations is
         compared on its iterates, since neither converges).
         """
-        rng = np.random.default_rng(0)
-        lo, hi = problem.box_min, problem.box_max
-        states = [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
-        for x0 in states:
+        for x0 in check_states(problem):
             self.w0[:] = cold_guess(problem, x0)
             self.p[:] = x0
             self.lam_w0[:] = 0.0

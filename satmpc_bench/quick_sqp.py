@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import checked, daqp_available, fingerprint, library, mark_checked
-from .ocp import FloatArray, Problem, build_nlp, convex_hessian
+from .ocp import FloatArray, Problem, build_nlp, check_states, convex_hessian
 
 _SOURCE = r"""
 #include <math.h>
@@ -295,8 +295,7 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
 
 
 def _array(name: str, values: Any, ctype: str) -> str:
-    items = ", ".join(repr(float(v)) if ctype == "double" else str(int(v)) for v in values)
-    return f"static const {ctype} {name}[] = {{{items}}};"
+    return f"static const {ctype} {name}[] = {{{', '.join(str(int(v)) for v in values)}}};"
 
 
 def _c_double(v: float) -> str:
@@ -339,10 +338,8 @@ class QuickSqp:
         key = fingerprint("quick_sqp", self.path.name)
         if checked(self.path, key):
             return True
-        rng = np.random.default_rng(0)
-        lo, hi = problem.box_min, problem.box_max
         u0 = np.zeros((problem.horizon, problem.m))
-        for x0 in [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]:
+        for x0 in check_states(problem):
             xs = np.tile(x0, (problem.horizon + 1, 1))
             w0 = np.hstack([u0, xs[1:]]).ravel()
             w_lib, ok, *_ = library(w0, x0)

@@ -75,9 +75,9 @@ class Worker:
         self.closed_loop_solver: OCPSolver = self.reference
         # The closed loop in C around the compiled solver, for the policies it can run.
         self.fast_loop: CompiledLoop | None = None
-        cl_sqp = sqp
+        cl_sqp = sqp  # the closed loop's SQP (the condensed one where it builds)
         if sqp is not None and s.closed_loop == "sqp":
-            cl_sqp = sqp
+            cl_sqp = sqp  # narrowed: not None here
             if s.sqp.condensed == "auto":
                 cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference)

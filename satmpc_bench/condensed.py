@@ -37,7 +37,16 @@ import numpy as np
 
 from .compiled import checked, daqp_available, fingerprint, mark_checked
 from .compiled import load_with_path as compiled_solver
-from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, check_states, cold_guess
+from .ocp import (
+    FloatArray,
+    Problem,
+    _BufferedSqp,
+    bind,
+    build_nlp,
+    check_states,
+    cold_guess,
+    convergence_test,
+)
 
 # Bytes of generated C compiled at most, the multiple-shooting solver it falls back on
 # (150-210 KB) included. The substituted expressions grow with N (and with a stiff
@@ -48,12 +57,14 @@ from .ocp import FloatArray, Problem, _BufferedSqp, bind, build_nlp, check_state
 MAX_SOURCE = 600_000
 
 
-def build_condensed_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
-    """The NLP in u only: g = [x(1), ..., x(N), x(N)'P x(N)], same expressions and bounds
-    as :func:`satmpc_bench.ocp.build_nlp`'s (the states' bounds become g's)."""
+def build_condensed_nlp(
+    problem: Problem, ms_bounds: dict[str, FloatArray]
+) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
+    """The NLP in u only: g = [x(1), ..., x(N), x(N)'P x(N)], same expressions as
+    :func:`satmpc_bench.ocp.build_nlp`'s and its bounds ``ms_bounds`` (the states' become
+    g's)."""
     n, m, N = problem.n, problem.m, problem.horizon
     layout = problem.layout
-    _, ms_bounds = build_nlp(problem)
     p = ca.SX.sym("x0", n)
     U = [ca.SX.sym(f"u{k}", m) for k in range(N)]
     Q, R, P = (ca.DM(a) for a in (problem.Q, problem.R, problem.P))
@@ -76,7 +87,7 @@ def build_condensed_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, F
     return {"x": ca.vertcat(*U), "f": J, "g": g, "p": p}, bounds
 
 
-def _dynamics_multipliers(problem: Problem) -> ca.Function:
+def _dynamics_multipliers(problem: Problem, nlp: dict[str, ca.SX]) -> ca.Function:
     """(w, p, lam_w, mu) -> the multipliers of the dynamics g_k = x(k+1) - f(x(k), u(k)).
 
     Stationarity of the multiple-shooting Lagrangian in x(j), j = 1..N:
@@ -84,7 +95,6 @@ def _dynamics_multipliers(problem: Problem) -> ca.Function:
     solved backwards (A(j) = df/dx at (x(j), u(j))).
     """
     n, m, N = problem.n, problem.m, problem.horizon
-    nlp, _ = build_nlp(problem)
     w, p = nlp["x"], nlp["p"]
     nw = w.shape[0]
     lam_w = ca.SX.sym("lam_w", nw)
@@ -115,7 +125,7 @@ def condensed_function(
     """The condensed SQP, then the multiple-shooting one where it does not converge, as one
     function in the multiple-shooting solver's signature (see the module docstring)."""
     nlp_ms, b_ms = build_nlp(problem)
-    nlp, b = build_condensed_nlp(problem)
+    nlp, b = build_condensed_nlp(problem, b_ms)
     layout = problem.layout
     n, N = problem.n, problem.horizon
     ui, xi = layout.u_index, layout.x_index()
@@ -146,18 +156,10 @@ def condensed_function(
     lam_w[ui] = sol["lam_x"]
     lam_w[xi] = sol["lam_g"][: n * N]
     mu = sol["lam_g"][n * N]
-    lam_g = ca.vertcat(_dynamics_multipliers(problem)(w, P, lam_w, mu), mu)
+    lam_g = ca.vertcat(_dynamics_multipliers(problem, nlp_ms)(w, P, lam_w, mu), mu)
     # The multiple-shooting solver's own convergence test, on the condensed answer.
-    ws, ps = nlp_ms["x"], nlp_ms["p"]
-    lws, lgs = ca.SX.sym("lam_w", nw), ca.SX.sym("lam_g", ng)
-    g_ms = ca.Function("g_ms", [ws, ps], [nlp_ms["g"]])
-    grad = ca.gradient(nlp_ms["f"], ws) + ca.jtimes(nlp_ms["g"], ws, lgs, True) + lws
-    dual = ca.Function("dual_inf", [ws, ps, lws, lgs], [ca.norm_inf(grad)])
-    g = g_ms(w, P)
-    z = ca.vertcat(w, g)
-    lo, hi = np.r_[b_ms["lbx"], b_ms["lbg"]], np.r_[b_ms["ubx"], b_ms["ubg"]]
-    primal = ca.fmax(ca.mmax(ca.fmax(ca.DM(lo) - z, z - ca.DM(hi))), 0)
-    kkt = ca.vertcat(primal, dual(w, P, lam_w, lam_g))
+    g = ca.Function("g_ms", [nlp_ms["x"], nlp_ms["p"]], [nlp_ms["g"]])(w, P)
+    kkt = convergence_test(nlp_ms, b_ms)(w, P, g, lam_w, lam_g)
     ok = ca.logic_and(kkt[0] < ms.tol_pr, kkt[1] < ms.tol_du)
     ms_fn = ms.kkt_function
     assert ms_fn is not None

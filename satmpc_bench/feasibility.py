@@ -108,23 +108,25 @@ class SqpFeasibility:
             **(DAQP_OPTIONS if small else {}),
         }
         # The same SQP in C with condensed QPs (quick_sqp), where it builds and agrees
-        # with the library solver, which is then kept for nothing else.
+        # with the library solver (built for that check only, once per machine).
         self._c: Any = None
+        self._sqp: _BufferedSqp | None = None
         if compiled and small:
             from .quick_sqp import build as build_quick  # imports ocp, as this module does
 
             quick = build_quick(problem, max_iter, tol, 1e-6)
-            if quick is not None:
-                library = _BufferedSqp(problem, "ocp_feasibility", **options)
-                if quick.agrees(problem, library):
-                    self._c, self._sqp = quick, library
+            if quick is not None and (
+                quick.checked
+                or quick.agrees(problem, _BufferedSqp(problem, "ocp_feasibility", **options))
+            ):
+                self._c = quick
         if self._c is None:
             self._sqp = _BufferedSqp(problem, "ocp_feasibility", compiled=compiled, **options)
 
     @property
     def compiled(self) -> bool:
         """Runs as compiled C (else CasADi's library solver)."""
-        return self._c is not None or self._sqp.compiled
+        return self._c is not None or (self._sqp is not None and self._sqp.compiled)
 
     @property
     def condensed(self) -> bool:
@@ -138,6 +140,7 @@ class SqpFeasibility:
         if self._c is not None:
             w, iters = self._c(w0, x0)
         else:
+            assert self._sqp is not None
             w, _, _, iters, _ = self._sqp(w0, x0)
         u, _ = split_w(self.problem, w, x0)
         u = np.clip(u, self.problem.u_min, self.problem.u_max)

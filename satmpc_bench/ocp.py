@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -278,6 +279,27 @@ def check_states(problem: Problem) -> list[FloatArray]:
     return [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
 
 
+def convergence_test(
+    nlp: dict[str, ca.SX], bounds: dict[str, FloatArray]
+) -> Callable[[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], ca.MX]:
+    """(w, p, g, lam_w, lam_g) -> [primal, dual infeasibility] of this NLP at an iterate, as
+    sqpmethod computes them: largest bound violation of (w, g), infinity norm of the
+    Lagrangian's gradient."""
+    w, p = nlp["x"], nlp["p"]
+    nw, ng = w.shape[0], nlp["g"].shape[0]
+    lam_w, lam_g = ca.SX.sym("lam_w", nw), ca.SX.sym("lam_g", ng)
+    grad = ca.gradient(nlp["f"], w) + ca.jtimes(nlp["g"], w, lam_g, True) + lam_w
+    dual = ca.Function("dual_inf", [w, p, lam_w, lam_g], [ca.norm_inf(grad)])
+    lo, hi = np.r_[bounds["lbx"], bounds["lbg"]], np.r_[bounds["ubx"], bounds["ubg"]]
+
+    def test(w_: ca.MX, p_: ca.MX, g_: ca.MX, lam_w_: ca.MX, lam_g_: ca.MX) -> ca.MX:
+        z = ca.vertcat(w_, g_)
+        primal = ca.fmax(ca.mmax(ca.fmax(ca.DM(lo) - z, z - ca.DM(hi))), 0)
+        return ca.vertcat(primal, dual(w_, p_, lam_w_, lam_g_))
+
+    return test
+
+
 def convex_hessian(nlp: dict[str, ca.SX]) -> ca.Function:
     """A positive semidefinite Lagrangian Hessian: objective plus terminal-set curvature.
 
@@ -437,16 +459,11 @@ class _BufferedSqp:
         """
         w, p = nlp["x"], nlp["p"]
         nw, ng = w.shape[0], nlp["g"].shape[0]
-        lam_w, lam_g = ca.SX.sym("lam_w", nw), ca.SX.sym("lam_g", ng)
-        grad = ca.gradient(nlp["f"], w) + ca.jtimes(nlp["g"], w, lam_g, True) + lam_w
-        dual = ca.Function("dual_inf", [w, p, lam_w, lam_g], [ca.norm_inf(grad)])
+        test = convergence_test(nlp, bounds)
         W0, P = ca.MX.sym("w0", nw), ca.MX.sym("p", p.shape[0])
         L0, G0 = ca.MX.sym("lam_w0", nw), ca.MX.sym("lam_g0", ng)
         sol = self.solver(x0=W0, p=P, lam_x0=L0, lam_g0=G0, **bounds)
-        z = ca.vertcat(sol["x"], sol["g"])
-        lo, hi = np.r_[bounds["lbx"], bounds["lbg"]], np.r_[bounds["ubx"], bounds["ubg"]]
-        primal = ca.fmax(ca.mmax(ca.fmax(ca.DM(lo) - z, z - ca.DM(hi))), 0)
-        kkt = ca.vertcat(primal, dual(sol["x"], P, sol["lam_x"], sol["lam_g"]))
+        kkt = test(sol["x"], P, sol["g"], sol["lam_x"], sol["lam_g"])
         return ca.Function(
             f"{self.solver.name()}_kkt",
             [W0, P, L0, G0],

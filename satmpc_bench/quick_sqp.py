@@ -315,7 +315,6 @@ class QuickSqp:
         self._fn.restype = ctypes.c_int
         self._lib = lib
         self._w0 = np.zeros(nw)
-        self._p: FloatArray = np.zeros(0)
         self._out = np.zeros(nw)
         self._iters = ctypes.c_int(0)
         self._ptr = ctypes.POINTER(ctypes.c_double)
@@ -331,13 +330,15 @@ class QuickSqp:
         )
         return self._out.copy(), int(self._iters.value)
 
+    @property
+    def checked(self) -> bool:
+        """Has a process on this machine already seen :meth:`agrees` pass for this file?"""
+        return checked(self.path, fingerprint("quick_sqp", self.path.name))
+
     def agrees(self, problem: Problem, library: Any) -> bool:
         """Does it return the library ``sqpmethod``'s iterate (``library``: the quick test's
         :class:`satmpc_bench.ocp._BufferedSqp`) wherever that one converges, at the centre
         of the sampling box and eight seeded random states? Remembered per library file."""
-        key = fingerprint("quick_sqp", self.path.name)
-        if checked(self.path, key):
-            return True
         u0 = np.zeros((problem.horizon, problem.m))
         for x0 in check_states(problem):
             xs = np.tile(x0, (problem.horizon + 1, 1))
@@ -346,7 +347,7 @@ class QuickSqp:
             w_c, _ = self(w0, x0)
             if ok and not np.allclose(w_c, w_lib, rtol=1e-8, atol=1e-8):
                 return False
-        mark_checked(self.path, key)
+        mark_checked(self.path, fingerprint("quick_sqp", self.path.name))
         return True
 
 

@@ -26,16 +26,16 @@ lint: $(STAMP)
 	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench
 
 bench: $(STAMP)
-	$(BIN)/python -m satmpc_bench.bench --samples $(BENCH_SAMPLES) $(if $(SYSTEM),--system $(SYSTEM))
+	$(BIN)/python -m benchmarks.bench --samples $(BENCH_SAMPLES) $(if $(SYSTEM),--system $(SYSTEM))
 
 bench-dask: $(STAMP)
-	$(BIN)/python -m satmpc_bench.bench --dask --samples $(BENCH_SAMPLES)
+	$(BIN)/python -m benchmarks.bench --dask --samples $(BENCH_SAMPLES)
 
 bench-horizons: $(STAMP)
-	$(BIN)/python -m satmpc_bench.bench --samples 1000 --horizons 6,12,24,48
+	$(BIN)/python -m benchmarks.bench --samples 1000 --horizons 6,12,24,48
 
 bench-memory: $(STAMP)
-	$(BIN)/python -m satmpc_bench.bench --memory 20000,100000
+	$(BIN)/python -m benchmarks.bench --memory 20000,100000
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

@@ -1,5 +1,5 @@
 """``python -m satmpc_bench``."""
 
-from .cli import main
+from satmpc_bench.interface.cli import main
 
 main()

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench.config import Experiment, load_config
-from satmpc_bench.ocp import IpoptSolver, Problem
-from satmpc_bench.problems import problem_of
-from satmpc_bench.runner import run_experiment
+from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.problem import problem_of
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.solvers.ipopt import IpoptSolver
 
 # Compiled solvers go to a cache of this test session, not the user's: every session
 # compiles what it needs, as a fresh machine does (CLI subprocesses inherit it).

@@ -9,10 +9,10 @@ import json
 import tempfile
 from pathlib import Path
 
-from satmpc_bench.config import load_config
-from satmpc_bench.report import build_report
-from satmpc_bench.results import read_run
-from satmpc_bench.runner import run_experiment
+from satmpc_bench.config.models import load_config
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.reporting.report import build_report
+from satmpc_bench.storage.runs import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "smoke-report.json"

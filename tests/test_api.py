@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench.api import RunResult, SweepResult, open_results, run_study
-from satmpc_bench.errors import ConfigError
+from satmpc_bench.core.errors import ConfigError
+from satmpc_bench.interface.api import RunResult, SweepResult, open_results, run_study
 
 from .conftest import ROOT
 

@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from satmpc_bench.cli import app
+from satmpc_bench.interface.cli import app
 
 from .conftest import CONFIGS
 

@@ -9,9 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench import compiled, ocp
-from satmpc_bench.ocp import Problem, SqpSolver
-from satmpc_bench.simulate import closed_loop
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.native import cache as compiled
+from satmpc_bench.simulation.closed_loop import closed_loop
+from satmpc_bench.solvers import buffered
+from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.nlp import build_nlp
+from satmpc_bench.solvers.sqp import SqpSolver
 
 from .test_solvers import STATES
 
@@ -75,7 +79,7 @@ def test_a_passed_self_check_is_remembered_per_library_and_problem(
     def no_check(*args: object) -> bool:
         raise AssertionError("the self-check ran again")
 
-    monkeypatch.setattr(ocp._BufferedSqp, "_agrees", no_check)
+    monkeypatch.setattr(BufferedSqp, "_agrees", no_check)
     again = SqpSolver(problem, compiled=True)
     assert again.compiled
     np.testing.assert_array_equal(again.solve(np.array(STATES[0])).u,
@@ -135,7 +139,7 @@ def test_a_disagreeing_compiled_solver_is_not_used(
     # The generated solver of another problem (a smaller terminal set) stands in for a
     # code generator that got this one wrong: the self-check must refuse it.
     other = dataclasses.replace(problem, alpha=problem.alpha / 4)
-    wrong = ocp._BufferedSqp(
+    wrong = BufferedSqp(
         other,
         "ocp_sqp",
         compiled=True,
@@ -148,10 +152,10 @@ def test_a_disagreeing_compiled_solver_is_not_used(
     real = compiled.load_with_path
 
     def load_other(function: object, *args: object) -> object:
-        fn = wrong._with_kkt(*ocp.build_nlp(other))
+        fn = wrong._with_kkt(*build_nlp(other))
         return real(fn)
 
-    monkeypatch.setattr(ocp, "compiled_solver", load_other)
+    monkeypatch.setattr(buffered, "compiled_solver", load_other)
     solver = SqpSolver(problem, compiled=True)
     assert not solver.compiled
     assert "disagrees with the library solver" in capsys.readouterr().err

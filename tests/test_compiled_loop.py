@@ -18,15 +18,17 @@ import pandas as pd
 import pytest
 import yaml
 
-from satmpc_bench.compiled_loop import DOUBLES, CompiledLoop
-from satmpc_bench.config import Experiment, load_config
-from satmpc_bench.ocp import FallbackSolver, Problem, Solution, SqpSolver
-from satmpc_bench.policies import Periodic, PeriodicOptions
-from satmpc_bench.problems import resolve_terminal
-from satmpc_bench.simulate import closed_loop
-from satmpc_bench.systems import Model
-from satmpc_bench.systems.user import user_system
-from satmpc_bench.worker import Worker
+from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.core.policies import Periodic, PeriodicOptions
+from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.core.systems import Model
+from satmpc_bench.core.systems.user import user_system
+from satmpc_bench.execution.worker import Worker
+from satmpc_bench.simulation.closed_loop import closed_loop
+from satmpc_bench.simulation.compiled_loop import DOUBLES, CompiledLoop
+from satmpc_bench.solvers.fallback import FallbackSolver
+from satmpc_bench.solvers.sqp import SqpSolver
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 CONTROLLERS: list[Any] = [
@@ -163,7 +165,7 @@ def test_without_the_compiled_solver_there_is_no_c_loop() -> None:
 def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from satmpc_bench import compiled_loop
+    from satmpc_bench.simulation import compiled_loop
 
     monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
     worker = _worker(CONFIGS / "paper.yaml")

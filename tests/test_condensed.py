@@ -10,9 +10,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from satmpc_bench import condensed
-from satmpc_bench.ocp import Problem, SqpSolver, build_nlp
-from satmpc_bench.worker import Worker
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.execution.worker import Worker
+from satmpc_bench.solvers import condensed
+from satmpc_bench.solvers.nlp import build_nlp
+from satmpc_bench.solvers.sqp import SqpSolver
 
 from .test_compiled_loop import CONFIGS, _rows, _two_inputs, _worker
 

@@ -8,8 +8,8 @@ from typing import Any
 import pytest
 import yaml
 
-from satmpc_bench.config import Experiment, apply_overrides, load_config
-from satmpc_bench.errors import ConfigError
+from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.core.errors import ConfigError
 
 from .conftest import CONFIGS
 

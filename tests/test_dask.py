@@ -15,9 +15,9 @@ from typing import Any
 
 import pytest
 
-from satmpc_bench.config import apply_overrides
-from satmpc_bench.results import read_run
-from satmpc_bench.runner import FAULT_ENV, run_experiment
+from satmpc_bench.config.models import apply_overrides
+from satmpc_bench.execution.runner import FAULT_ENV, run_experiment
+from satmpc_bench.storage.runs import read_run
 
 from .conftest import CONFIGS, ROOT
 from .test_robustness import assert_same_results

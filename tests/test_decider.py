@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from satmpc_bench.config import load_config
-from satmpc_bench.feasibility import FeasibilityGrid
-from satmpc_bench.worker import Worker
+from satmpc_bench.config.models import load_config
+from satmpc_bench.execution.worker import Worker
+from satmpc_bench.feasibility.decider import FeasibilityGrid
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
@@ -56,8 +56,8 @@ def test_the_quick_tests_qp_solver_follows_the_qp_size() -> None:
     """DAQP (dense) for the small QPs where it is faster, qrqp (sparse) beyond."""
     import dataclasses
 
-    from satmpc_bench.feasibility import DAQP_MAX_VARIABLES, SqpFeasibility
-    from satmpc_bench.problems import problem_of
+    from satmpc_bench.config.problem import problem_of
+    from satmpc_bench.feasibility.decider import DAQP_MAX_VARIABLES, SqpFeasibility
 
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))
     assert pb.horizon * (pb.n + pb.m) <= DAQP_MAX_VARIABLES

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from satmpc_bench.execution import LokyExecutor, Task
+from satmpc_bench.execution.backends import LokyExecutor, Task
 
 
 class _StalledPool:
@@ -53,7 +53,7 @@ def test_a_bug_in_a_task_keeps_its_traceback() -> None:
 _LEFT_REGISTERED = """
 import os
 from loky.backend import resource_tracker
-from satmpc_bench.execution import LokyExecutor, Task
+from satmpc_bench.execution.backends import LokyExecutor, Task
 
 ex = LokyExecutor(1)
 print(list(ex.run([Task(0, os.getpid, ())]))[0][0])

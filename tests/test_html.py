@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench import api
+from satmpc_bench.interface import api
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "fixture-run"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -6,7 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from satmpc_bench.ocp import IpoptSolver, Problem
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.solvers.ipopt import IpoptSolver
 
 # Issue 2 / paper Fig. 3: at x0 = (1.004, -0.6015) IPOPT gives these 12 inputs (4 digits).
 PAPER_X0 = np.array([1.004, -0.6015])

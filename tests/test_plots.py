@@ -8,8 +8,8 @@ import matplotlib
 import numpy as np
 import pytest
 
-from satmpc_bench.plots import default_sample, feasible_set, plot_run, trajectory, view_of
-from satmpc_bench.results import read_run
+from satmpc_bench.reporting.plots import default_sample, feasible_set, plot_run, trajectory, view_of
+from satmpc_bench.storage.runs import read_run
 
 matplotlib.use("Agg")
 
@@ -51,7 +51,7 @@ def test_fig2_shows_the_stored_trajectory() -> None:
 
 
 def test_unknown_sample_is_a_user_error() -> None:
-    from satmpc_bench.errors import UserError
+    from satmpc_bench.core.errors import UserError
 
     with pytest.raises(UserError, match="sample 999"):
         trajectory(read_run(FIXTURE).steps(), 999)

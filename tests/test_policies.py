@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.policies import Saturation, reused_inputs, saturation
+from satmpc_bench.core.policies import Saturation, reused_inputs, saturation
 
 LO, HI = np.array([-0.5]), np.array([0.5])
 

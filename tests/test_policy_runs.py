@@ -19,11 +19,11 @@ import pandas as pd
 import pytest
 import yaml
 
-from satmpc_bench.config import load_config
-from satmpc_bench.errors import ConfigError
-from satmpc_bench.report import build_report
-from satmpc_bench.results import read_run
-from satmpc_bench.runner import run_experiment
+from satmpc_bench.config.models import load_config
+from satmpc_bench.core.errors import ConfigError
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.reporting.report import build_report
+from satmpc_bench.storage.runs import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from satmpc_bench.ocp import Problem, Solution
-from satmpc_bench.policies import reused_inputs, saturation
-from satmpc_bench.simulate import closed_loop
+from satmpc_bench.core.policies import reused_inputs, saturation
+from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.simulation.closed_loop import closed_loop
 
 LO, HI = np.array([-0.5]), np.array([0.5])
 TOL = 1e-6

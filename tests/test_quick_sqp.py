@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench import feasibility, quick_sqp
-from satmpc_bench.config import load_config
-from satmpc_bench.feasibility import FeasibilityGrid, SqpFeasibility
-from satmpc_bench.ocp import Problem, _BufferedSqp, join_w
-from satmpc_bench.problems import problem_of
+from satmpc_bench.config.models import load_config
+from satmpc_bench.config.problem import problem_of
+from satmpc_bench.core.problem import Problem, join_w
+from satmpc_bench.feasibility import decider as feasibility
+from satmpc_bench.feasibility import quick_sqp
+from satmpc_bench.feasibility.decider import FeasibilityGrid, SqpFeasibility
+from satmpc_bench.solvers.buffered import BufferedSqp as BufferedSqp
 
 from .test_compiled_loop import CONFIGS, _two_inputs, _worker
 
@@ -22,8 +24,8 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def _library(problem: Problem) -> _BufferedSqp:
-    return _BufferedSqp(
+def _library(problem: Problem) -> BufferedSqp:
+    return BufferedSqp(
         problem, "ocp_feasibility", qp_max_iter=feasibility.QP_MAX_ITER, convex_hessian=True,
         tol_pr=1e-8, tol_du=1e-6, max_iter=15, **feasibility.DAQP_OPTIONS,
     )  # fmt: skip

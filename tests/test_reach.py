@@ -15,9 +15,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from satmpc_bench.feasibility import Decider, FeasibilityGrid, SqpFeasibility
-from satmpc_bench.ocp import IpoptSolver, Problem
-from satmpc_bench.reach import IntervalFunction, ReachBound
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.feasibility.decider import Decider, FeasibilityGrid, SqpFeasibility
+from satmpc_bench.feasibility.reach import IntervalFunction, ReachBound
+from satmpc_bench.solvers.ipopt import IpoptSolver
 
 a, b = ca.SX.sym("a"), ca.SX.sym("b")
 # Every operation the systems' language can produce, on two arguments.

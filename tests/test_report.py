@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from satmpc_bench.report import FORMATS, PAPER, build_report, render
+from satmpc_bench.reporting.report import FORMATS, PAPER, build_report, render
 
 
 def _synthetic() -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -161,7 +161,12 @@ def test_text_report_fits_100_columns_and_keeps_every_number() -> None:
 def test_batched_resamples_are_the_one_shot_draw(n: int) -> None:
     """The bootstrap draws its resamples in batches (memory flat in n); the indices, and
     so every interval, are those of one (B, n) draw from the same seed."""
-    from satmpc_bench.report import BOOTSTRAP, BOOTSTRAP_SEED, _batch_rows, _resample_batches
+    from satmpc_bench.reporting.report import (
+        BOOTSTRAP,
+        BOOTSTRAP_SEED,
+        _batch_rows,
+        _resample_batches,
+    )
 
     assert _batch_rows(n) % 2 == 0
     if n > 1000:

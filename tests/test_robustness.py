@@ -22,10 +22,10 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.cli import app
-from satmpc_bench.config import apply_overrides
-from satmpc_bench.results import SCHEMA_VERSION, read_run
-from satmpc_bench.runner import FAULT_ENV, run_chunk, run_experiment
+from satmpc_bench.config.models import apply_overrides
+from satmpc_bench.execution.runner import FAULT_ENV, run_chunk, run_experiment
+from satmpc_bench.interface.cli import app
+from satmpc_bench.storage.runs import SCHEMA_VERSION, read_run
 
 from .conftest import CONFIGS, ROOT
 from .test_config import BAD, _base, _set

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.ocp import IpoptSolver, Problem, Solution
-from satmpc_bench.policies import saturation
-from satmpc_bench.simulate import closed_loop
+from satmpc_bench.core.policies import saturation
+from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.simulation.closed_loop import closed_loop
+from satmpc_bench.solvers.ipopt import IpoptSolver
 
 
 class Scripted:
@@ -122,8 +123,8 @@ def test_a_model_that_goes_nonfinite_ends_the_trajectory_with_a_status(problem: 
     """NaN or a math domain error mid-run is a status for that trajectory, never a crash."""
     from dataclasses import replace
 
-    from satmpc_bench.systems import Model
-    from satmpc_bench.systems.user import user_system
+    from satmpc_bench.core.systems import Model
+    from satmpc_bench.core.systems.user import user_system
 
     from .test_properties import Replay
 

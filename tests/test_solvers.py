@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.ocp import FallbackSolver, IpoptSolver, Problem, SqpSolver
-from satmpc_bench.policies import saturation
-from satmpc_bench.simulate import closed_loop
+from satmpc_bench.core.policies import saturation
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.simulation.closed_loop import closed_loop
+from satmpc_bench.solvers.fallback import FallbackSolver
+from satmpc_bench.solvers.ipopt import IpoptSolver
+from satmpc_bench.solvers.sqp import SqpSolver
 
 # Feasible states of both classes and unsaturated ones (from the smoke run's samples).
 STATES = [

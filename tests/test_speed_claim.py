@@ -13,10 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from satmpc_bench.bench import _agreement, baseline_of
-from satmpc_bench.config import Experiment
-from satmpc_bench.results import RunWriter, new_meta, read_run
-from satmpc_bench.runner import run_chunk, run_experiment
+from benchmarks.bench import _agreement, baseline_of
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.execution.runner import run_chunk, run_experiment
+from satmpc_bench.storage.runs import RunWriter, new_meta, read_run
 
 
 @pytest.fixture(scope="module")
@@ -81,9 +81,9 @@ def test_chunks_finished_out_of_order_give_sorted_tables(
 def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
     """The driver converts a worker's rows to Arrow directly: the same tables (values,
     nulls, types) as through the DataFrames the API returns."""
-    from satmpc_bench.results import TABLES, _to_table
-    from satmpc_bench.runner import arrow_tables, tables
-    from satmpc_bench.worker import chunk_rows
+    from satmpc_bench.execution.runner import arrow_tables, tables
+    from satmpc_bench.execution.worker import chunk_rows
+    from satmpc_bench.storage.runs import TABLES, _to_table
 
     rows = chunk_rows(smoke_exp.model_dump(mode="json"), None, list(range(8)), None)
     (frames,), (direct,) = tables(rows), arrow_tables(rows)

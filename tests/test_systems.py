@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import yaml
 
-from satmpc_bench.config import Experiment, apply_overrides, load_config
-from satmpc_bench.errors import ConfigError
-from satmpc_bench.ocp import Problem
-from satmpc_bench.results import read_run
-from satmpc_bench.runner import run_experiment
-from satmpc_bench.systems import Model, equilibrium, get_system
-from satmpc_bench.systems.expressions import FLOAT_OPS
+from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.core.errors import ConfigError
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.core.systems import Model, equilibrium, get_system
+from satmpc_bench.core.systems.expressions import FLOAT_OPS
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.storage.runs import read_run
 
 from .conftest import CONFIGS
 from .test_robustness import assert_same_results
@@ -55,7 +55,7 @@ def test_unknown_system_lists_known() -> None:
 
 
 def _problem(name: str) -> Problem:
-    from satmpc_bench.problems import problem_of, resolve_terminal
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
 
     exp, _ = resolve_terminal(load_config(CONFIGS / "smoke" / f"{name}.yaml"))
     return problem_of(exp)
@@ -119,7 +119,7 @@ def test_van_de_vusse_equilibrium_and_one_derivative_by_hand() -> None:
 
 def test_rk4_on_a_linear_ode_is_the_taylor_polynomial(tmp_path: Path) -> None:
     """dx/dt = -a x: one RK4 step multiplies by 1 - ah + (ah)^2/2 - (ah)^3/6 + (ah)^4/24."""
-    from satmpc_bench.systems.user import user_system
+    from satmpc_bench.core.systems.user import user_system
 
     s = user_system("decay", ["x"], ["u"], {"a": 2.0}, ["-a * x + u"], "continuous")
     z = 2.0 * 0.1
@@ -166,7 +166,7 @@ PLUGINS = Path(__file__).resolve().parent / "plugins"
 def test_entry_point_plugin_system(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """A tiny installed-looking package (dist-info + entry point) registers a system."""
     monkeypatch.syspath_prepend(str(PLUGINS))
-    from satmpc_bench.systems import available
+    from satmpc_bench.core.systems import available
 
     assert "double_integrator" in available()
     data = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench import api
-from satmpc_bench.config import load_config
-from satmpc_bench.report import FORMATS
-from satmpc_bench.results import read_run
-from satmpc_bench.runner import run_experiment
+from satmpc_bench.config.models import load_config
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.interface import api
+from satmpc_bench.reporting.report import FORMATS
+from satmpc_bench.storage.runs import read_run
 
 from .conftest import CONFIGS
 
@@ -57,8 +57,8 @@ def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["cstr", "cart_pendulum", "quadruple_tank", "van_de_vusse"])
 def test_fast_setup_equals_ipopt_everywhere(name: str, tmp_path: Path) -> None:
     """The central claim per system, on 20 samples: same draws, classes, NLPs, costs."""
-    from satmpc_bench.bench import _agreement, baseline_of
-    from satmpc_bench.config import apply_overrides
+    from benchmarks.bench import _agreement, baseline_of
+    from satmpc_bench.config.models import apply_overrides
 
     exp = apply_overrides(load_config(CONFIGS / "systems" / f"{name}.yaml"), samples=20)
     run_experiment(exp, tmp_path / "fast", progress=False)

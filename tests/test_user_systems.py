@@ -10,11 +10,11 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.cli import app
-from satmpc_bench.systems import Model
-from satmpc_bench.systems.expressions import CASADI_OPS, FLOAT_OPS, parse
-from satmpc_bench.systems.terminal import dlqr, lyapunov, terminal_ingredients
-from satmpc_bench.systems.user import user_system
+from satmpc_bench.core.systems import Model
+from satmpc_bench.core.systems.expressions import CASADI_OPS, FLOAT_OPS, parse
+from satmpc_bench.core.systems.terminal import dlqr, lyapunov, terminal_ingredients
+from satmpc_bench.core.systems.user import user_system
+from satmpc_bench.interface.cli import app
 
 from .conftest import CONFIGS
 
@@ -153,7 +153,7 @@ def test_terminal_set_of_a_linear_system_is_known_in_closed_form() -> None:
 
 
 def test_terminal_set_of_the_paper_system_meets_every_condition() -> None:
-    from satmpc_bench.systems import get_system
+    from satmpc_bench.core.systems import get_system
 
     s = get_system("chen_allgower")
     model = Model(s, s.defaults)

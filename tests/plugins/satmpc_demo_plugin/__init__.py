@@ -6,7 +6,7 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from satmpc_bench.systems import System
+from satmpc_bench.core.systems import System
 
 if os.environ.get("SATMPC_DEMO_PLUGIN_BROKEN"):
     raise RuntimeError("this plugin is broken on purpose")
@@ -34,7 +34,7 @@ def double_integrator() -> System:
 
 from pydantic import BaseModel, ConfigDict  # noqa: E402
 
-from satmpc_bench.policies import Policy, SolveInfo  # noqa: E402
+from satmpc_bench.core.policies import Policy, SolveInfo  # noqa: E402
 
 
 class OneStep(Policy):

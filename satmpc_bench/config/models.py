@@ -1,0 +1,610 @@
+"""Experiment configuration: YAML validated once, at the boundary, into frozen models.
+
+Every model forbids unknown keys so that a typo is an error naming the field, never a
+silently ignored setting. Precedence: CLI option > YAML > default (see
+:func:`apply_overrides`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_serializer,
+    model_validator,
+)
+
+from satmpc_bench.core.errors import ConfigError
+from satmpc_bench.core.policies import Policy, policy_class
+from satmpc_bench.core.systems import (
+    SYSTEMS,
+    EquilibriumError,
+    Model,
+    PluginError,
+    System,
+    equilibrium,
+    get_system,
+)
+from satmpc_bench.core.systems.user import user_system
+
+PosInt = Annotated[int, Field(ge=1)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class DiscretizationConfig(_Model):
+    """How a continuous-time model becomes the discrete map the NMPC predicts with."""
+
+    method: Literal["euler", "rk4"]
+    h: Annotated[float, Field(gt=0.0)]
+
+
+class OperatingPointConfig(_Model):
+    """The steady inputs u and the (published, possibly rounded) state x they hold.
+
+    The exact equilibrium for u is computed near x; the study runs in deviation
+    variables about it.
+    """
+
+    u: list[float]
+    x: list[float]
+
+
+_MODELS: dict[str, Model] = {}  # SystemConfig.model(), by the block's JSON
+
+
+class SystemConfig(_Model):
+    """A registered (or plugin) system by name, or a user system stated in YAML.
+
+    A user system gives ``states``, ``inputs``, ``params`` and either ``ode`` (with a
+    ``discretization``) or ``map``: one expression per state (see the README).
+    """
+
+    name: str = "chen_allgower"
+    params: dict[str, float] = Field(default_factory=dict)
+    states: list[str] | None = None
+    inputs: list[str] | None = None
+    ode: list[str] | dict[str, str] | None = None
+    map: list[str] | dict[str, str] | None = None
+    discretization: DiscretizationConfig | None = None
+    operating_point: OperatingPointConfig | None = None
+
+    @model_validator(mode="after")
+    def _known(self) -> SystemConfig:
+        system = self.resolve()
+        unknown = set(self.params) - set(system.defaults)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {sorted(unknown)} for {self.name!r}")
+        if system.time == "continuous" and self.discretization is None:
+            raise ValueError(
+                f"{self.name!r} is a continuous-time model: give "
+                "discretization: {method: euler | rk4, h: ...}"
+            )
+        if system.time == "discrete" and self.discretization is not None:
+            raise ValueError(f"{self.name!r} is a discrete map: discretization does not apply")
+        op = self.operating_point
+        if op is not None:
+            for key, size in (("x", system.n_states), ("u", system.n_inputs)):
+                got = len(getattr(op, key))
+                if got != size:
+                    raise ValueError(f"operating_point.{key} has {got} entries, system has {size}")
+        self.model()  # the operating point must be an equilibrium
+        return self
+
+    def resolve(self) -> System:
+        """The System this block names or states."""
+        if self.ode is not None and self.map is not None:
+            raise ValueError("give either ode (continuous) or map (discrete), not both")
+        equations = self.ode if self.ode is not None else self.map
+        if equations is None:
+            if self.states is not None or self.inputs is not None:
+                raise ValueError("a user system needs ode or map equations")
+            try:
+                return get_system(self.name)
+            except (KeyError, PluginError) as err:
+                raise ValueError(str(err).strip("'\"")) from None
+        if self.name in SYSTEMS:
+            raise ValueError(f"{self.name!r} is a built-in system: name your own system otherwise")
+        return user_system(
+            self.name,
+            self.states or [],
+            self.inputs or [],
+            self.params,
+            equations,
+            "continuous" if self.ode is not None else "discrete",
+        )
+
+    def model(self) -> Model:
+        """The discrete model, about the exact equilibrium of the operating point.
+
+        Built once per distinct block (validation, the experiment's checks, every
+        worker's problem ask for it; the equilibrium is a Newton solve).
+        """
+        key = self.model_dump_json()
+        model = _MODELS.get(key)
+        if model is None:
+            if len(_MODELS) > 64:
+                _MODELS.clear()
+            model = _MODELS[key] = self._build_model()
+        return model
+
+    def _build_model(self) -> Model:
+        system = self.resolve()
+        params = system.params(self.params)
+        d = self.discretization
+        method, h = (d.method, d.h) if d is not None else (None, None)
+        op = self.operating_point
+        point = (op.x, op.u) if op is not None else system.operating_point
+        if point is None:
+            return Model(system, params, method, h)
+        x_guess, u_eq = point
+        try:
+            x_eq = equilibrium(system, params, x_guess, u_eq)
+        except EquilibriumError as err:
+            raise ValueError(f"operating_point: {err}") from None
+        return Model(system, params, method, h, tuple(map(float, x_eq)), tuple(map(float, u_eq)))
+
+
+class ConstraintsConfig(_Model):
+    """Box constraints X = [x_min, x_max], U = [u_min, u_max] in the system's own units.
+
+    The operating point (the origin unless the system states one) must be interior.
+    """
+
+    x_min: list[float]
+    x_max: list[float]
+    u_min: list[float]
+    u_max: list[float]
+
+    @model_validator(mode="after")
+    def _boxes(self) -> ConstraintsConfig:
+        for lo_name, hi_name in (("x_min", "x_max"), ("u_min", "u_max")):
+            lo, hi = getattr(self, lo_name), getattr(self, hi_name)
+            if len(lo) != len(hi):
+                raise ValueError(f"{lo_name} and {hi_name} differ in length")
+            for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+                if not a < b:
+                    raise ValueError(f"{lo_name}[{i}] = {a} is not below {hi_name}[{i}] = {b}")
+        return self
+
+
+def _check_spd(name: str, m: list[list[float]], size: int) -> None:
+    a = np.asarray(m, dtype=float)
+    if a.shape != (size, size):
+        raise ValueError(f"{name} must be {size}x{size}, got shape {a.shape}")
+    if not np.allclose(a, a.T, rtol=0.0, atol=1e-12):
+        raise ValueError(f"{name} is not symmetric")
+    if np.min(np.linalg.eigvalsh(a)) <= 0.0:
+        raise ValueError(f"{name} is not positive definite")
+
+
+class TerminalConfig(_Model):
+    """How P and alpha are obtained: ``given`` (cost.P, cost.alpha) or ``auto``.
+
+    ``auto`` is the quasi-infinite-horizon recipe (see ``systems.terminal``): K from
+    the discrete LQR unless ``K`` is given, P from the Lyapunov equation scaled by
+    ``kappa`` >= 1, alpha the largest level meeting the input bounds, the state box and
+    the decrease condition.
+    """
+
+    method: Literal["given", "auto"] = "given"
+    kappa: Annotated[float, Field(ge=1.0)] = 1.1
+    K: list[list[float]] | None = None
+
+
+class CostConfig(_Model):
+    """Stage cost x'Qx + u'Ru, terminal cost x'Px, terminal set x'Px <= alpha."""
+
+    Q: list[list[float]]
+    R: list[list[float]]
+    P: list[list[float]] | None = None
+    alpha: Annotated[float, Field(gt=0.0)] | None = None
+    terminal: TerminalConfig = Field(default_factory=TerminalConfig)
+
+    @model_validator(mode="after")
+    def _terminal(self) -> CostConfig:
+        given = self.P is not None, self.alpha is not None
+        if self.terminal.method == "given" and not all(given):
+            missing = "P" if self.P is None else "alpha"
+            raise ValueError(f"{missing} is needed (or terminal: {{method: auto}})")
+        if self.terminal.method == "auto" and any(given):
+            raise ValueError("P and alpha are computed with terminal.method auto: remove them")
+        return self
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scalar_r(cls, data: Any) -> Any:
+        # R = 0.1 for a single input is how the paper writes it.
+        if isinstance(data, dict) and isinstance(data.get("R"), int | float):
+            return {**data, "R": [[float(data["R"])]]}
+        return data
+
+
+class BoxConfig(_Model):
+    """A box [x_min, x_max] in the system's own units."""
+
+    x_min: list[float]
+    x_max: list[float]
+
+
+class SamplingConfig(_Model):
+    """Uniform rejection sampling of feasible initial states in a box (default: X).
+
+    A smaller ``box`` (inside X) saves draws when the feasible set is a small part of
+    X; the report gives the feasible share of the box sampled either way.
+    """
+
+    n_samples: PosInt = 5000
+    seed: Annotated[int, Field(ge=0)] = 20190612
+    max_draws: PosInt = 100_000
+    box: BoxConfig | None = None
+
+
+class DisturbanceConfig(_Model):
+    """Additive disturbance w uniform in [-bound, bound], i.i.d. per step."""
+
+    enabled: bool = True
+    bound: list[Annotated[float, Field(ge=0.0)]]
+    samples: Literal["saturated", "all"] = "saturated"
+
+
+class ClosedLoopConfig(_Model):
+    """Closed-loop simulation settings and the reuse rule."""
+
+    max_steps: PosInt = 200
+    state_tol: Annotated[float, Field(ge=0.0)] = 1e-6
+    reuse_rule: Literal["first", "every"] = "first"
+    # Variants beyond the paper; the defaults are its Algorithm 1.
+    min_run: Annotated[int, Field(ge=2)] = 2  # reuse only when >= min_run inputs are saturated
+    max_reuse: Annotated[int, Field(ge=0)] | None = None  # at most this many inputs open loop
+
+
+_LABEL = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+class ControllerConfig(_Model):
+    """One controller a run compares: a policy by name (built in or plugin), its options.
+
+    YAML: a name (``- reuse``) or a mapping with ``policy``, an optional ``name`` (the
+    label in the tables, to compare one policy with several option sets) and the
+    policy's options inline (``- {policy: event, threshold: 0.01}``).
+    """
+
+    policy: str
+    name: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _inline(cls, data: Any) -> Any:
+        if isinstance(data, str):
+            return {"policy": data}
+        if isinstance(data, dict) and "options" not in data:
+            rest = {k: v for k, v in data.items() if k not in ("policy", "name")}
+            return {k: v for k, v in data.items() if k in ("policy", "name")} | {"options": rest}
+        return data
+
+    @model_validator(mode="after")
+    def _known(self) -> ControllerConfig:
+        cls = policy_class_or_error(self.policy)
+        check_options(self.policy, cls, self.options)
+        if not _LABEL.match(self.label):
+            raise ValueError(
+                f"name {self.label!r}: use letters, digits and _ . + - only (it labels tables)"
+            )
+        return self
+
+    @field_serializer("options")
+    def _json_safe(self, options: dict[str, Any]) -> dict[str, Any]:
+        # JSON has no infinity (an event threshold of .inf): written as "inf", which
+        # the policy's options read back as the same float.
+        return {
+            k: (str(v) if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in options.items()
+        }
+
+    @property
+    def label(self) -> str:
+        """The controller's name in every table (the policy's name unless given)."""
+        return self.name or self.policy
+
+
+def policy_class_or_error(name: str) -> type[Policy]:
+    """The policy class, or a ValueError naming the known policies (plugins included)."""
+    try:
+        return policy_class(name)
+    except KeyError as err:
+        raise ValueError(str(err.args[0])) from None
+
+
+def check_options(name: str, cls: type[Policy], options: dict[str, Any]) -> BaseModel:
+    """The policy's options validated, or a ValueError naming the option and the reason."""
+    try:
+        return cls.Options.model_validate(options)
+    except ValidationError as err:
+        # A misspelt option first: it explains a "missing" one too.
+        first = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
+        key = ".".join(str(p) for p in first["loc"])
+        fields = ", ".join(cls.Options.model_fields) or "none"
+        if first["type"] == "extra_forbidden":
+            raise ValueError(
+                f"policy {name!r} takes no option {key!r} (its options: {fields})"
+            ) from None
+        msg = first["msg"].removeprefix("Value error, ")
+        where = f" option {key!r}" if key else ""
+        raise ValueError(f"policy {name!r}{where}: {msg}") from None
+
+
+class SaturationConfig(_Model):
+    """An input is at a bound when it lies within ``tol`` of it."""
+
+    tol: Annotated[float, Field(gt=0.0)] = 1e-6
+
+
+class IpoptConfig(_Model):
+    """The reference solver, converged tightly so bound activity is unambiguous."""
+
+    tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    max_iter: PosInt = 200
+
+
+class SqpConfig(_Model):
+    """CasADi sqpmethod + qrqp (exact Hessian); an active-set method lands on bounds."""
+
+    tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    max_iter: PosInt = 50
+    # auto: the solver as generated C, compiled once per machine (same iterates, no
+    # timers); the library solver where no C compiler is found. off: the library solver.
+    compiled: Literal["auto", "off"] = "auto"
+    # auto: warm-started closed-loop NLPs are solved in condensed form (inputs only, QPs
+    # by DAQP), multiple shooting where that does not converge; needs the compiled path.
+    # off: multiple shooting + qrqp only. Same solutions either way (see condensed.py).
+    condensed: Literal["auto", "off"] = "auto"
+
+
+class FeasibilityConfig(_Model):
+    """How a drawn state is decided feasible during rejection sampling.
+
+    ``ipopt``: the reference solve itself. ``sqp``: a convex-Hessian SQP with at most
+    ``max_iter`` iterations whose inputs, rolled out, must meet every constraint within
+    ``tol``. ``grid`` > 0 decides a grid x grid lattice over the state box first and
+    trusts it in cells whose corners and neighbours' corners all agree (2 states only).
+    Without a grid, a state the quick test cannot certify is decided by the phase-1
+    (minimum-violation) problem, ``confirm: phase1``, in any dimension; ``none`` trusts
+    the quick test's "infeasible" (faster, not as strong as IPOPT's verdict).
+    """
+
+    method: Literal["ipopt", "sqp"] = "ipopt"
+    max_iter: PosInt = 15
+    tol: Annotated[float, Field(gt=0.0)] = 1e-8
+    grid: Annotated[int, Field(ge=0)] = 0
+    confirm: Literal["phase1", "none"] = "phase1"
+
+    @model_validator(mode="after")
+    def _grid(self) -> FeasibilityConfig:
+        if 0 < self.grid < 3:
+            raise ValueError(f"grid must be 0 (off) or >= 3 points per axis, got {self.grid}")
+        if self.grid and self.method != "sqp":
+            raise ValueError("grid needs method: sqp (it is decided by the quick test)")
+        return self
+
+
+class SolverConfig(_Model):
+    """Which solver answers which NLP.
+
+    IPOPT (``reference``) is the baseline for every NLP. ``first`` solves the NLP at
+    x0, which classifies the sample: ``ipopt``, or ``sqp`` warm-started from the
+    feasibility certificate (cold where the lattice vouches for the state).
+    ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start unless ``warm_start``)
+    or ``sqp``, warm-started from the shifted previous solution and multipliers. Every
+    ``sqp`` solve falls back to the reference whenever it does not converge.
+    """
+
+    reference: IpoptConfig = Field(default_factory=IpoptConfig)
+    feasibility: FeasibilityConfig = Field(default_factory=FeasibilityConfig)
+    first: Literal["ipopt", "sqp"] = "ipopt"
+    closed_loop: Literal["ipopt", "sqp"] = "ipopt"
+    warm_start: bool = False
+    sqp: SqpConfig = Field(default_factory=SqpConfig)
+
+
+class ParallelConfig(_Model):
+    """Where the work runs: jobs (-1 = all cores), samples per work chunk, backend.
+
+    ``backend: loky`` runs ``jobs`` worker processes here (``jobs: 1``: in this process).
+    ``backend: dask`` runs the same work as Dask futures: on the cluster at
+    ``scheduler`` (e.g. ``tcp://127.0.0.1:8786``; workers with any number of threads),
+    or without one on a ``distributed.LocalCluster`` of ``jobs`` single-threaded workers.
+    """
+
+    jobs: int = 2
+    chunk_size: PosInt = 25
+    backend: Literal["loky", "dask"] = "loky"
+    scheduler: str | None = None
+
+    @model_validator(mode="after")
+    def _jobs(self) -> ParallelConfig:
+        if self.jobs < 1 and self.jobs != -1:
+            raise ValueError(f"jobs must be >= 1 or -1 (all cores), got {self.jobs}")
+        if self.scheduler is not None and self.backend != "dask":
+            raise ValueError("scheduler needs backend: dask")
+        return self
+
+
+class Experiment(_Model):
+    """One Monte-Carlo experiment: system, OCP, sampling, disturbances, execution."""
+
+    name: str
+    system: SystemConfig = Field(default_factory=SystemConfig)
+    constraints: ConstraintsConfig
+    cost: CostConfig
+    horizon: PosInt
+    sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    disturbance: DisturbanceConfig
+    closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
+    # None: the paper's pair, classic NMPC and Algorithm 1 (closed_loop's reuse options).
+    controllers: list[ControllerConfig] | None = None
+    saturation: SaturationConfig = Field(default_factory=SaturationConfig)
+    solver: SolverConfig = Field(default_factory=SolverConfig)
+    parallel: ParallelConfig = Field(default_factory=ParallelConfig)
+
+    @model_validator(mode="after")
+    def _dimensions(self) -> Experiment:
+        model = self.system.model()
+        n, m = model.system.n_states, model.system.n_inputs
+        c = self.constraints
+        if len(c.x_min) != n:
+            raise ValueError(f"constraints.x_min has {len(c.x_min)} entries, system has {n}")
+        if len(c.u_min) != m:
+            raise ValueError(f"constraints.u_min has {len(c.u_min)} entries, system has {m}")
+        for lo_name, hi_name, eq, what in (
+            ("x_min", "x_max", model.x_eq, "x"),
+            ("u_min", "u_max", model.u_eq, "u"),
+        ):
+            for i, (a, b, e) in enumerate(
+                zip(getattr(c, lo_name), getattr(c, hi_name), eq, strict=True)
+            ):
+                if not a < e < b:
+                    point = "0" if not model.shifted else f"the operating point {what}[{i}] = {e:g}"
+                    raise ValueError(
+                        f"constraints: {point} is not inside [{lo_name}[{i}], {hi_name}[{i}]]"
+                        f" = [{a}, {b}]"
+                    )
+        _check_spd("cost.Q", self.cost.Q, n)
+        _check_spd("cost.R", self.cost.R, m)
+        if self.cost.P is not None:
+            _check_spd("cost.P", self.cost.P, n)
+        box = self.sampling.box
+        if box is not None:
+            for name in ("x_min", "x_max"):
+                if len(getattr(box, name)) != n:
+                    raise ValueError(
+                        f"sampling.box.{name} has {len(getattr(box, name))} entries, system has {n}"
+                    )
+            rows = zip(box.x_min, box.x_max, c.x_min, c.x_max, strict=True)
+            for i, (a, b, lo, hi) in enumerate(rows):
+                if not lo <= a < b <= hi:
+                    raise ValueError(
+                        f"sampling.box: [{a}, {b}] in state {i} is not a box inside X = "
+                        f"[{lo}, {hi}]"
+                    )
+        K = self.cost.terminal.K
+        if K is not None and np.asarray(K, dtype=float).shape != (m, n):
+            raise ValueError(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")
+        if self.solver.feasibility.grid and n != 2:
+            raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
+        if self.solver.first == "sqp" and self.solver.feasibility.method != "sqp":
+            raise ValueError("solver.first: sqp needs solver.feasibility.method: sqp")
+        if len(self.disturbance.bound) != n:
+            raise ValueError(
+                f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"
+            )
+        labels = [c.label for c in self.controllers or []]
+        for label in labels:
+            if labels.count(label) > 1:
+                raise ValueError(
+                    f"controllers: two controllers are named {label!r}; give one a name:"
+                )
+        return self
+
+    def controller_list(self) -> list[ControllerConfig]:
+        """The controllers this run compares, classic NMPC first (always included).
+
+        Algorithm 1's options not set in its entry come from the ``closed_loop`` block
+        (where the paper's configs and the sweeps set them).
+        """
+        cl = self.closed_loop
+        reuse_defaults = {
+            "reuse_rule": cl.reuse_rule, "min_run": cl.min_run, "max_reuse": cl.max_reuse
+        }  # fmt: skip
+        given = self.controllers
+        if given is None:
+            given = [ControllerConfig(policy="reuse")]
+        out = [ControllerConfig(policy="classic")]
+        for c in given:
+            if c.policy == "classic" and c.label == "classic":
+                continue
+            if c.policy in ("reuse", "reuse+event"):
+                c = ControllerConfig(
+                    policy=c.policy, name=c.name, options=reuse_defaults | c.options
+                )
+            out.append(c)
+        return out
+
+
+def _format_error(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"].removeprefix("Value error, ")
+    more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    # Whole-experiment checks name their field in the message ("cost.Q is not ...").
+    return f"{path}: {loc}: {msg}{more}" if loc else f"{path}: {msg}{more}"
+
+
+def parse_config(data: Any, source: Path) -> Experiment:
+    """Validate already-parsed YAML data; ``source`` only names the file in errors."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: (top level): expected a mapping, got {type(data).__name__}")
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(source, err)) from None
+
+
+def load_config(path: Path) -> Experiment:
+    """Read and validate a YAML experiment (``yaml.safe_load`` only: nothing is executed)."""
+    data = read_yaml(path)
+    if isinstance(data, dict) and "sweep" in data:
+        raise ConfigError(f"{path}: sweep: a sweep config runs with satmpc-bench run, not here")
+    return parse_config(data, path)
+
+
+def read_yaml(path: Path) -> Any:
+    """The parsed YAML of a config file, or a ConfigError naming the file and the place."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read: {err}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{path}: malformed YAML: {where}{problem}") from None
+    return data
+
+
+def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
+    """Return a copy with CLI overrides applied (``None`` means "not given")."""
+    sampling: dict[str, Any] = {}
+    parallel: dict[str, Any] = {}
+    if overrides.get("samples") is not None:
+        sampling["n_samples"] = overrides["samples"]
+    if overrides.get("seed") is not None:
+        sampling["seed"] = overrides["seed"]
+    for key in ("jobs", "backend", "scheduler"):
+        if overrides.get(key) is not None:
+            parallel[key] = overrides[key]
+    if parallel.get("backend") == "loky":
+        parallel.setdefault("scheduler", None)  # a recorded scheduler means nothing to loky
+    data = exp.model_dump()
+    data["sampling"].update(sampling)
+    data["parallel"].update(parallel)
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(Path("command line"), err)) from None

@@ -1,0 +1,348 @@
+"""The Monte-Carlo study: work list, chunks, workers, progress, streaming results.
+
+Workers (see :mod:`satmpc_bench.execution.backends` for where they run,
+:mod:`satmpc_bench.execution.worker` for what they run) receive plain data (the experiment
+as a dict and a list of sample indices) and send column lists back, which become the tables
+here. Every outcome, a
+failed NLP included, comes back as table rows; nothing a worker computes raises.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import pandas as pd
+import pyarrow as pa
+from tqdm import tqdm
+
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.execution.backends import Executor, Task, TaskFailed, make_executor
+from satmpc_bench.execution.worker import (
+    FAULT_ENV,
+    SAMPLE_COLUMNS,
+    STEP_COLUMNS,
+    TRAJECTORY_COLUMNS,
+    ChunkRows,
+    GridValues,
+    Rows,
+    Worker,
+    _append,
+    chunk_rows,
+    grid_row,
+)
+from satmpc_bench.feasibility.decider import FeasibilityGrid
+from satmpc_bench.storage.runs import TABLES, RunWriter, new_meta, rows_to_table
+from satmpc_bench.storage.runs import _to_table as to_table
+
+__all__ = ["FAULT_ENV", "Worker", "run_chunk", "run_experiment"]  # FAULT_ENV, Worker: re-exported
+
+
+@dataclass
+class ChunkResult:
+    """Rows of the three result tables for one chunk of sample indices."""
+
+    samples: pd.DataFrame
+    trajectories: pd.DataFrame
+    steps: pd.DataFrame
+    solvers: dict[str, str] | None = None  # which solver ran each kind of NLP (Worker.solvers)
+
+
+def run_chunk(
+    exp_data: dict[str, Any], indices: Sequence[int], grid: GridValues | None = None
+) -> ChunkResult:
+    """Simulate a chunk of samples in this process; plain data in, DataFrames out."""
+    return run_chunk_variants(exp_data, None, indices, grid)[0]
+
+
+def run_chunk_variants(
+    exp_data: dict[str, Any],
+    variants: Sequence[dict[str, Any]] | None,
+    indices: Sequence[int],
+    grid: GridValues | None = None,
+) -> list[ChunkResult]:
+    """A chunk once per closed-loop variant (plain dicts), in this process, as tables."""
+    return tables(chunk_rows(exp_data, variants, indices, grid))
+
+
+def tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkResult]:
+    """A worker's chunk rows as the three tables, once per closed-loop variant."""
+    acc, solvers = rows
+    return [
+        ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st), dict(solvers))
+        for s, t, st in acc
+    ]
+
+
+@dataclass(frozen=True)
+class ChunkTables:
+    """A chunk's three tables as Arrow, as the run directory stores them."""
+
+    tables: dict[str, pa.Table]
+    solvers: dict[str, str] | None = None
+
+
+def arrow_tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkTables]:
+    """:func:`tables` for the run directory: Arrow straight from the rows, no pandas."""
+    acc, solvers = rows
+    return [
+        ChunkTables(
+            {name: rows_to_table(name, part) for name, part in zip(TABLES, parts, strict=True)},
+            dict(solvers),
+        )
+        for parts in acc
+    ]
+
+
+def _failed_tables(indices: Sequence[int], reason: str) -> ChunkTables:
+    r = failed_chunk(indices, reason)
+    frames = {"samples": r.samples, "trajectories": r.trajectories, "steps": r.steps}
+    return ChunkTables({name: to_table(name, frames[name], None) for name in TABLES})
+
+
+def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
+    """Consecutive chunks of sample indices 0..n_samples-1."""
+    return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
+
+
+def _decide_grid(
+    exp: Experiment, exp_data: dict[str, Any], executor: Executor
+) -> tuple[GridValues, list[int]]:
+    """The feasibility lattice, one row of points per task, split among the workers.
+
+    A row whose task killed its workers is unknown (``None``): no draw near it is trusted
+    to the grid, the quick test decides there instead. Returns (values, failed rows).
+    """
+    points = exp.solver.feasibility.grid
+    pb = problem_of(exp)
+    lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
+    tasks = [
+        Task(n, grid_row, (exp_data, n, lattice[i : i + points]))
+        for n, i in enumerate(range(0, len(lattice), points))
+    ]
+    rows: dict[int, list[bool | None]] = {}
+    failed = []
+    for key, result in executor.run(tasks):
+        n = int(cast(int, key))
+        if isinstance(result, TaskFailed):
+            failed.append(n)
+            rows[n] = [None] * points
+        else:
+            rows[n] = list(result)
+    return [rows[n] for n in sorted(rows)], sorted(failed)
+
+
+def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
+    """Rows for a chunk whose worker died twice: its samples, marked, with the reason."""
+    rows: Rows = {k: [] for k in SAMPLE_COLUMNS}
+    for i in indices:
+        _append(
+            rows,
+            {
+                **{k: None for k in SAMPLE_COLUMNS},
+                "sample_id": i,
+                "status": "worker_failed",
+                "bound": "none",
+                "sat_run": 0,
+                "n_draws": 0,
+                "decide_seconds": 0.0,
+                "detail": reason,
+            },
+        )
+    empty_t: Rows = {k: [] for k in TRAJECTORY_COLUMNS}
+    empty_s: Rows = {k: [] for k in STEP_COLUMNS}
+    return ChunkResult(pd.DataFrame(rows), pd.DataFrame(empty_t), pd.DataFrame(empty_s))
+
+
+def _executor_for(exp: Experiment) -> Executor:
+    par = exp.parallel
+    jobs = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)
+    return make_executor(par.backend, jobs, par.scheduler)
+
+
+def iter_chunks(
+    exp: Experiment,
+    chunks: Mapping[int, Sequence[int]],
+    progress: bool = True,
+    timings: dict[str, Any] | None = None,
+    bar: Any = None,
+    variants: Sequence[dict[str, Any]] | None = None,
+) -> Iterator[tuple[int, list[ChunkTables]]]:
+    """Run chunks on the configured workers and yield (chunk number, results) as they complete.
+
+    One result per closed-loop variant (``variants``: closed_loop blocks as dicts; by
+    default the experiment's own, one result).
+
+    ``bar`` is a progress bar to advance (a sweep's, over all its points); without one,
+    the run has its own.
+
+    With a feasibility grid configured, the workers first decide the lattice and every
+    chunk receives it as plain data. A chunk that kills its workers (segfault, OOM kill)
+    comes back as ``worker_failed`` rows with the reason; the others complete, on every
+    backend (see :mod:`satmpc_bench.execution.backends`).
+    """
+    exp_data = exp.model_dump(mode="json")
+    clock = timings if timings is not None else {}
+    own = bar is None
+    copies = 1 if variants is None else len(variants)  # runs advanced by each chunk
+    if own:
+        bar = progress_bar(sum(len(c) for c in chunks.values()) * copies, exp.name, progress)
+    t0 = time.perf_counter()
+    executor = _executor_for(exp)
+    try:
+        with bar if own else contextlib.nullcontext():
+            grid: GridValues | None = None
+            if exp.solver.feasibility.grid and chunks:
+                grid, failed_rows = _decide_grid(exp, exp_data, executor)
+                if failed_rows:
+                    clock["grid_failed_rows"] = failed_rows
+            clock["grid_seconds"] = time.perf_counter() - t0
+            tasks = [Task(n, chunk_rows, (exp_data, variants, c, grid)) for n, c in chunks.items()]
+            for key, result in executor.run(tasks):
+                number = int(cast(int, key))
+                indices = chunks[number]
+                if isinstance(result, TaskFailed):
+                    result = [_failed_tables(indices, result.reason)] * copies
+                else:
+                    result = arrow_tables(cast(tuple[ChunkRows, dict[str, str]], result))
+                seen = clock.setdefault("solvers", {})
+                for kind, name in (result[0].solvers or {}).items():
+                    seen.setdefault(kind, set()).add(name)
+                bar.update(len(indices) * copies)
+                yield number, result
+            clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
+    finally:
+        executor.close()
+
+
+def progress_bar(total: int, name: str, progress: bool) -> Any:
+    """The progress bar on stderr (rate, ETA), quiet when stderr is no terminal."""
+    return tqdm(
+        total=total,
+        unit="sample",
+        file=sys.stderr,
+        disable=None if progress else True,  # None: quiet when stderr is no terminal
+        desc=name,
+        smoothing=0.05,
+    )
+
+
+def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:
+    """What the manifest says about the problem solved: model, shift, terminal set.
+
+    States, bounds and the terminal set are in the NLP's variables: deviation variables
+    about (x_eq, u_eq) when ``deviation_variables`` is true.
+    """
+    pb = problem_of(exp)
+    return {
+        **pb.model.record(),
+        "x_min": pb.x_min.tolist(),
+        "x_max": pb.x_max.tolist(),
+        "u_min": pb.u_min.tolist(),
+        "u_max": pb.u_max.tolist(),
+        "P": pb.P.tolist(),
+        "alpha": pb.alpha,
+        "terminal": terminal or {"method": "given"},
+    }
+
+
+def run_experiment(
+    exp: Experiment,
+    out: Path,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    progress: bool = True,
+    command: list[str] | None = None,
+    bar: Any = None,
+) -> dict[str, Any]:
+    """Run the whole study into the run directory ``out``; returns its manifest.
+
+    Chunks are saved as they finish, so an interruption loses only the chunks in
+    flight; ``resume`` computes only the chunks not yet on disk. A chunk's results
+    depend only on (seed, sample index), so a resumed run equals an uninterrupted one.
+    """
+    return run_shared([exp], [out], force=force, resume=[resume], progress=progress,
+                      command=command, bar=bar)[0]  # fmt: skip
+
+
+SHARED_AXES = ("reuse_rule", "min_run", "max_reuse")  # closed_loop fields of reuse only
+
+
+def share_key(exp: Experiment) -> str:
+    """Experiments with the same key differ at most in the reuse controller's options:
+    their samples, first NLPs and classic trajectories are the same, computed once."""
+    data = exp.model_dump(mode="json")
+    data["closed_loop"] = {k: v for k, v in data["closed_loop"].items() if k not in SHARED_AXES}
+    data["name"] = ""
+    return json.dumps(data, sort_keys=True)
+
+
+def run_shared(
+    exps: Sequence[Experiment],
+    outs: Sequence[Path],
+    *,
+    force: bool = False,
+    resume: Sequence[bool] | None = None,
+    progress: bool = True,
+    command: list[str] | None = None,
+    bar: Any = None,
+) -> list[dict[str, Any]]:
+    """Run experiments that differ only in the reuse options in one pass, one run each.
+
+    Each run directory is exactly what a run of its own would give (tested); the
+    draws, first NLPs and classic loops are computed once for all of them.
+    """
+    if len({share_key(e) for e in exps}) != 1:
+        raise ValueError("run_shared: the experiments differ beyond the reuse options")
+    t0 = time.perf_counter()
+    # The terminal ingredients do not depend on the reuse options: resolved once.
+    resolved, terminal = resolve_terminal(exps[0])
+    problem = problem_record(resolved, terminal)
+    terminal_seconds = time.perf_counter() - t0
+    writers, metas = [], []
+    for i, (exp, out) in enumerate(zip(exps, outs, strict=True)):
+        meta = new_meta(exp.model_dump(mode="json"), command or [])
+        meta["problem"] = problem
+        if len(exps) > 1:
+            meta["shared_with"] = [str(o) for o in outs if o != out]
+        writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))
+        writers.append(writer)
+        metas.append(writer.meta)
+    exp = exps[0]
+    chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
+    done = set.intersection(*(w.done_chunks() for w in writers))
+    todo = {n: c for n, c in enumerate(chunks) if n not in done}
+    phases: dict[str, Any] = {"terminal_seconds": terminal_seconds}
+    if bar is not None:  # a sweep's bar: this point's finished chunks are done already
+        bar.update(sum(len(chunks[n]) for n in done if n < len(chunks)) * len(exps))
+    variants = None if len(exps) == 1 else [e.closed_loop.model_dump(mode="json") for e in exps]
+    base = resolved
+    if variants is not None:  # the worker's own closed loop is the first variant's
+        base = resolved.model_copy(update={"closed_loop": exps[0].closed_loop})
+    for number, results in iter_chunks(
+        base, todo, progress=progress, timings=phases, bar=bar, variants=variants
+    ):
+        for writer, result in zip(writers, results, strict=True):
+            writer.write_chunk(number, result.tables)
+    wall = time.perf_counter() - t0
+    manifests = []
+    for writer, meta in zip(writers, metas, strict=True):
+        meta["wall_seconds"] = wall
+        extra = dict(phases)
+        if "grid_failed_rows" in extra:  # lattice rows lost with their workers
+            meta["grid_failed_rows"] = extra.pop("grid_failed_rows")
+        # Each kind of NLP and the solver(s) that answered it in this run's workers.
+        meta["solvers"] = {k: sorted(v) for k, v in extra.pop("solvers", {}).items()}
+        meta["phases"] = extra
+        meta["chunks_resumed"] = len(done)
+        manifests.append(writer.finalize(meta))
+    return manifests

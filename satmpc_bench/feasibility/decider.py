@@ -1,0 +1,428 @@
+"""Is a drawn initial state feasible? Every feasibility decision has its home here.
+
+Rejection sampling asks this for every draw; the baseline asks IPOPT on the OCP. The
+fast path decides with the same verdicts:
+
+- **feasible** only with a certificate: a quick convex-Hessian SQP whose inputs, rolled
+  out open loop, meet every constraint (:class:`SqpFeasibility`); the sample's first NLP
+  is then solved from that certificate;
+- **infeasible**, in any dimension, only when the minimum-violation (phase-1) problem,
+  solved by IPOPT, leaves a violation no OCP solver could call feasible
+  (:class:`Phase1`), which is what IPOPT's own infeasibility verdict rests on;
+- with 2 states, a lattice decided once (:class:`FeasibilityGrid`) answers draws whose
+  whole neighbourhood agrees; lattice points an interval bound on the reachable states
+  rules out (:mod:`satmpc_bench.feasibility.reach`) are infeasible without a solve;
+- anything unsure goes to IPOPT on the OCP (the reference).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
+from satmpc_bench.feasibility.reach import ReachBound
+from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.nlp import build_nlp
+
+FloatArray = NDArray[np.float64]
+
+
+def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
+    """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
+    xs = np.full((u.shape[0] + 1, problem.n), np.nan)
+    xs[0] = x0
+    for k in range(u.shape[0]):
+        try:
+            xs[k + 1] = problem.step(xs[k], u[k])
+        except (OverflowError, ValueError, ZeroDivisionError):
+            break  # outside the model's domain (sqrt of a negative level, ...): NaN rest
+    return xs
+
+
+def violation(problem: Problem, xs: FloatArray) -> float:
+    """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
+    if not np.all(np.isfinite(xs)):
+        return float("inf")
+    box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
+    return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
+
+
+Verdict = Literal["feasible", "infeasible", "unsure"]
+
+# The quick test's QPs: from far outside the feasible set their linearisations are
+# infeasible and qrqp spends its iteration limit on them. 20 iterations instead of 200
+# gave the same verdict at every one of the 3721 lattice points of the paper's system
+# (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
+QP_MAX_ITER = 20
+# The quick test's QPs are strictly convex (see convex_hessian): DAQP, a dense dual
+# active-set solver, solves small ones faster than qrqp's sparse QR (compiled: 3.04 ->
+# 2.22 s over the 3721 lattice points of the paper's system, 36 variables) with the same
+# verdict at every one of them. Dense, it grows with the cube of the QP's size where qrqp
+# grows about linearly in N: the paper's lattice at N = 24 (72 variables) took as long
+# with either (4.0 / 4.1 s), at N = 48 (144) 28.6 s against 11.7 s. So DAQP up to 48.
+DAQP_OPTIONS: dict[str, Any] = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False}}
+DAQP_MAX_VARIABLES = 48
+
+
+class SqpFeasibility:
+    """A quick feasibility test: convex-Hessian SQP, then a rollout as the certificate.
+
+    "feasible" only when the inputs it finds, applied open loop, meet every constraint
+    (within ``tol``, the order of IPOPT's own bound relaxation); the rollout then is a
+    feasible primal to warm-start the first solve from. "unsure" when they miss by less
+    than ``unsure_below``: states on the edge of F, where IPOPT's 1e-8 relaxation of the
+    terminal set decides, so the caller should ask the reference. "infeasible" otherwise:
+    measured against IPOPT it agreed on every state we tried (see the README), but it is
+    a test, not a proof. It starts from the rollout of u = 0, not from x(k) = x0: from
+    that guess the linearised terminal constraint can stall SQP near (-0.42, 0.17).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        max_iter: int = 15,
+        tol: float = 1e-8,
+        unsure_below: float = 1e-3,
+        compiled: bool = False,
+    ) -> None:
+        self.problem = problem
+        self.tol = tol
+        self.unsure_below = unsure_below
+        self._u0 = np.zeros((problem.horizon, problem.m))
+        self.name = "sqp-feasibility"
+        small = problem.horizon * problem.layout.block <= DAQP_MAX_VARIABLES
+        self.qp_solver = "daqp" if small else "qrqp"  # (see DAQP_MAX_VARIABLES)
+        options: dict[str, Any] = {
+            "qp_max_iter": QP_MAX_ITER,
+            "convex_hessian": True,
+            "tol_pr": tol,
+            "tol_du": 1e-6,
+            "max_iter": max_iter,
+            **(DAQP_OPTIONS if small else {}),
+        }
+        # The same SQP in C with condensed QPs (quick_sqp), where it builds and agrees
+        # with the library solver (built for that check only, once per machine).
+        self._c: Any = None
+        self._sqp: BufferedSqp | None = None
+        if compiled and small:
+            from satmpc_bench.feasibility.quick_sqp import build as build_quick
+
+            quick = build_quick(problem, max_iter, tol, 1e-6)
+            if quick is not None and (
+                quick.checked
+                or quick.agrees(problem, BufferedSqp(problem, "ocp_feasibility", **options))
+            ):
+                self._c = quick
+        if self._c is None:
+            self._sqp = BufferedSqp(problem, "ocp_feasibility", compiled=compiled, **options)
+
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._c is not None or (self._sqp is not None and self._sqp.compiled)
+
+    @property
+    def condensed(self) -> bool:
+        """Runs the C SQP with condensed QPs (:mod:`satmpc_bench.feasibility.quick_sqp`)."""
+        return self._c is not None
+
+    def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
+        """(verdict, the certificate's primal when feasible, seconds)."""
+        t0 = time.perf_counter()
+        w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
+        if self._c is not None:
+            w, iters = self._c(w0, x0)
+        else:
+            assert self._sqp is not None
+            w, _, _, iters, _ = self._sqp(w0, x0)
+        u, _ = split_w(self.problem, w, x0)
+        u = np.clip(u, self.problem.u_min, self.problem.u_max)
+        if not np.all(np.isfinite(u)):
+            return "unsure", None, time.perf_counter() - t0
+        xs = rollout(self.problem, x0, u)
+        v = violation(self.problem, xs)
+        seconds = time.perf_counter() - t0
+        if v <= self.tol:
+            return "feasible", Solution(u, xs, True, "rollout", iters, seconds, self.name), seconds
+        return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
+
+
+@dataclass(frozen=True)
+class FeasibilityGrid:
+    """Feasibility decided on a lattice over a 2-D state box, trusted only where unanimous.
+
+    A point is answered from the grid when the corners of its cell *and* of the eight
+    neighbouring cells (a 4 x 4 block of lattice points) all agree: the feasible set is a
+    thin band, so a cell whose own corners agree can still be cut by it; the neighbours
+    make that unlikely. Anything else is left to the test (``None``), and so is a block
+    with an undecided point (NaN: its row's task was lost with its worker).
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    values: FloatArray  # (points, points) of 1 / 0 / NaN; axis 0 along x1, axis 1 along x2
+
+    @staticmethod
+    def lattice(lower: FloatArray, upper: FloatArray, points: int) -> FloatArray:
+        """The lattice points, shape (points * points, 2), x1-major."""
+        a = np.linspace(lower[0], upper[0], points)
+        b = np.linspace(lower[1], upper[1], points)
+        return np.array([(x, y) for x in a for y in b])
+
+    def lookup(self, x: FloatArray) -> bool | None:
+        """The trusted answer at ``x``: True / False, or None where the grid is unsure."""
+        p = self.values.shape[0]
+        lo, step, trust = self._cells
+        # Plain floats: this runs for every draw, and NumPy on a 2-vector costs more.
+        i = min(max(math.floor((float(x[0]) - lo[0]) / step[0]), 0), p - 2)
+        j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
+        answer: bool | None = trust[i][j]
+        return answer
+
+    def corners_feasible(self, x: FloatArray) -> bool:
+        """Are the four corners of ``x``'s own cell all feasible? A hint, not an answer:
+        such a state is most likely feasible even where the grid does not trust it."""
+        p = self.values.shape[0]
+        lo, step, _ = self._cells
+        i = min(max(math.floor((float(x[0]) - lo[0]) / step[0]), 0), p - 2)
+        j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
+        own: bool = self._own[i][j]
+        return own
+
+    @cached_property
+    def _own(self) -> list[list[bool]]:
+        v = self.values
+        own: list[list[bool]] = (
+            (v[:-1, :-1] == 1.0) & (v[1:, :-1] == 1.0) & (v[:-1, 1:] == 1.0) & (v[1:, 1:] == 1.0)
+        ).tolist()
+        return own
+
+    @cached_property
+    def _cells(self) -> tuple[list[float], list[float], list[list[bool | None]]]:
+        """Per cell (i, j): the answer its 4 x 4 block of lattice points agrees on, if any.
+
+        The block of cell (i, j) is points i-1..i+2 x j-1..j+2, cut at the lattice's edge.
+        """
+        v = self.values
+        p = v.shape[0]
+        step = (self.upper - self.lower) / (p - 1)
+        trust: list[list[bool | None]] = []
+        for i in range(p - 1):
+            row: list[bool | None] = []
+            for j in range(p - 1):
+                block = v[max(i - 1, 0) : min(i + 3, p), max(j - 1, 0) : min(j + 3, p)]
+                if np.isnan(block).any():
+                    row.append(None)
+                elif (block == 1.0).all():
+                    row.append(True)
+                elif (block == 0.0).all():
+                    row.append(False)
+                else:
+                    row.append(None)
+            trust.append(row)
+        return self.lower.tolist(), step.tolist(), trust
+
+
+class Phase1:
+    """The minimum-violation problem: how far must X and T be relaxed for x0?
+
+    min sum(s) over inputs in U, predicted states with the dynamics, slacks s >= 0, such
+    that x_min - s_k <= x(k) <= x_max + s_k (k = 1..N) and x(N)'P x(N) - alpha <= s_T.
+    Its optimum is 0 exactly when the OCP is feasible; IPOPT converges on it from any
+    start (it is always feasible), fast even where the OCP solve would wander in its
+    restoration phase. A local optimum above ``infeasible_above`` is taken as
+    infeasibility, as IPOPT's own verdict is a local minimum of the violation.
+    """
+
+    def __init__(self, problem: Problem, infeasible_above: float = 1e-4) -> None:
+        self.problem = problem
+        self.infeasible_above = infeasible_above
+        n, N = problem.n, problem.horizon
+        nlp, bounds = build_nlp(problem)
+        w, p, g = nlp["x"], nlp["p"], nlp["g"]
+        s = ca.SX.sym("s", n * N + 1)
+        m = problem.m
+        states = ca.vertcat(*[w[int(i)] for i in problem.layout.x_index()])
+        x_lo = np.tile(problem.x_min, N)
+        x_hi = np.tile(problem.x_max, N)
+        box = ca.vertcat(states + s[:-1], states - s[:-1])
+        terminal = g[-1] - s[-1]
+        dyn = g[:-1]
+        self._lbg = np.r_[np.zeros(n * N), x_lo, -np.inf * np.ones(n * N), -np.inf]
+        self._ubg = np.r_[np.zeros(n * N), np.inf * np.ones(n * N), x_hi, problem.alpha]
+        # Inputs keep their box; states are free (their box is in g, relaxed).
+        self._lbx = np.r_[
+            np.where(np.isfinite(bounds["lbx"]), bounds["lbx"], -np.inf), np.zeros(n * N + 1)
+        ]
+        self._ubx = np.r_[bounds["ubx"], np.inf * np.ones(n * N + 1)]
+        u_mask = np.tile(np.r_[np.ones(m, bool), np.zeros(n, bool)], N)
+        self._lbx[: len(u_mask)][~u_mask] = -np.inf
+        self._ubx[: len(u_mask)][~u_mask] = np.inf
+        prob = {"x": ca.vertcat(w, s), "p": p, "f": ca.sum1(s), "g": ca.vertcat(dyn, box, terminal)}
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
+            "error_on_fail": False,
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200},
+        }
+        self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
+        self._u0 = np.zeros((N, m))
+
+    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> float:
+        pb = self.problem
+        over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
+        s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
+        res = self._solver(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
+                           lbg=self._lbg, ubg=self._ubg)  # fmt: skip
+        value = float(res["f"])
+        return value if np.isfinite(value) else float("inf")
+
+    def violation(self, x0: FloatArray) -> float:
+        """The smallest total violation found for x0 (0 when feasible).
+
+        Two starts: IPOPT's own cold start for the OCP (zero inputs, every state at x0),
+        so that the local minimum found is the one IPOPT's verdict rests on; and, if
+        that one leaves a violation, the rollout of zero inputs. The smaller counts.
+        """
+        pb = self.problem
+        best = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
+        if best > self.infeasible_above:
+            xs = rollout(pb, x0, self._u0)
+            xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
+            best = min(best, self._solve(x0, xs, self._u0))
+        return best
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A feasibility decision at one state; ``solution`` is the first NLP when known."""
+
+    feasible: bool
+    seconds: float
+    solution: Solution | None = None
+    how: str = ""  # which test decided: grid, certificate, phase1, reference
+
+
+class Decider:
+    """The feasibility decision for one worker: quick test, grid, phase-1, reference.
+
+    With ``method: ipopt`` the reference solve is the decision (the baseline). With
+    ``method: sqp``: a state the grid trusts as infeasible costs a lookup; one it trusts
+    as feasible gets its first NLP solved right away (with ``first: sqp``: converged is
+    feasible, else the reference decides); otherwise
+    the quick test decides "feasible" by its certificate, and a state it accepts still
+    needs a converged first solve (SQP from the certificate, else IPOPT), or it is
+    rejected after all. Without a grid, a state the quick test cannot certify goes to
+    the phase-1 problem, and a small violation to the reference; with the grid (2-D),
+    the grid and the quick test must agree on "infeasible", else the reference decides.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        reference: OCPSolver,
+        first: OCPSolver,
+        quick: SqpFeasibility | None,
+        phase1: Phase1 | None,
+        warm_first: bool = True,
+    ) -> None:
+        self.problem = problem
+        # Start the first NLP from the certificate (SQP), or cold as the baseline does
+        # (IPOPT: with several local optima the start decides which one is found).
+        self.warm_first = warm_first
+        self.reference = reference
+        self.first = first
+        self.quick = quick
+        self.phase1 = phase1
+        self.grid: FeasibilityGrid | None = None
+        self._reach: ReachBound | None = None  # built with the first lattice row
+
+    def use_grid(self, values: list[list[bool | None]] | None) -> None:
+        """The lattice to trust; every chunk brings it, so an unchanged one is kept (its
+        per-cell answers cost ~20 ms to derive)."""
+        if values is None:
+            self.grid = None
+            return
+        array = np.array(values, dtype=float)
+        old = self.grid
+        if old is not None and np.array_equal(old.values, array, equal_nan=True):
+            return
+        self.grid = FeasibilityGrid(self.problem.x_min, self.problem.x_max, array)
+
+    def lattice_row(self, points: Sequence[Sequence[float]]) -> list[bool]:
+        """The quick test at lattice points (for the grid), the reference where unsure;
+        points the reachability bound rules out (most of them, far from F) need neither."""
+        assert self.quick is not None
+        if self._reach is None:
+            self._reach = ReachBound(self.problem)
+        ruled_out = self._reach.infeasible(np.array(points, dtype=float)).tolist()
+        out = []
+        for x, infeasible in zip(points, ruled_out, strict=True):
+            if infeasible:
+                out.append(False)
+                continue
+            xa = np.array(x, dtype=float)
+            verdict = self.quick.test(xa)[0]
+            if verdict == "unsure":
+                out.append(self.reference.solve(xa).success)
+            else:
+                out.append(verdict == "feasible")
+        return out
+
+    def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
+        sol = self.reference.solve(x0)
+        return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
+
+    def __call__(self, x0: FloatArray) -> Decision:
+        t0 = time.perf_counter()
+        if self.quick is None:
+            sol = self.reference.solve(x0)
+            return Decision(sol.success, sol.seconds, sol if sol.success else None, "reference")
+        trusted = self.grid.lookup(x0) if self.grid is not None else None
+        if trusted is False:
+            return Decision(False, time.perf_counter() - t0, None, "grid")
+        if trusted is True and self.warm_first:
+            # Inside a block the grid vouches for, solve the first NLP straight away from
+            # the cold start: a converged SQP meets every constraint (to 1e-10), which is
+            # a certificate; where it does not converge the reference answers, which is
+            # the baseline's own verdict. Measured on 600 paper samples: never failed,
+            # the same solution as from the quick test's certificate, in 140 us against
+            # 285 us for test plus solve.
+            spent = time.perf_counter() - t0
+            sol = self.first.solve(x0)
+            return Decision(sol.success, spent, sol if sol.success else None, "grid+first")
+        if self.warm_first and self.grid is not None and self.grid.corners_feasible(x0):
+            # Near F's edge, but the own cell's corners are feasible: most such states
+            # are. The first NLP from the cold start, as inside a trusted block: a
+            # converged SQP is a certificate, else the reference answers (the baseline's
+            # own verdict). Spares the quick test (~450 us) where it would only have
+            # found the certificate to start the same solve from.
+            spent = time.perf_counter() - t0
+            sol = self.first.solve(x0)
+            return Decision(sol.success, spent, sol if sol.success else None, "cell+first")
+        verdict, guess, _ = self.quick.test(x0)
+        if verdict == "feasible":
+            spent = time.perf_counter() - t0
+            sol = self.first.solve(x0, guess if self.warm_first else None)
+            return Decision(sol.success, spent, sol if sol.success else None, "certificate")
+        if self.grid is not None:
+            if verdict == "infeasible" and trusted is None:
+                return Decision(False, time.perf_counter() - t0, None, "quick test")
+            return self._reference(x0, t0)  # unsure, or the grid and the test disagree
+        if self.phase1 is not None:
+            v = self.phase1.violation(x0)
+            if v > self.phase1.infeasible_above:
+                return Decision(False, time.perf_counter() - t0, None, "phase1")
+            return self._reference(x0, t0, "phase1+reference")
+        if verdict == "infeasible":
+            return Decision(False, time.perf_counter() - t0, None, "quick test")
+        return self._reference(x0, t0)

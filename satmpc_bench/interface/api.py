@@ -1,0 +1,411 @@
+"""The library functions behind each CLI command: glue between config, runner, results, report."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import signal
+import sys
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
+from satmpc_bench.config.sweeps import expand, is_sweep, read_sweep, run_sweep
+from satmpc_bench.core.errors import ConfigError, UserError
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.reporting.report import build_report, render, render_sweep, sweep_rows
+from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config
+
+DEFAULT_RESULTS = Path("results")
+
+
+def validate(config: Path) -> str:
+    """Load and validate a config (every point of a sweep) without running anything."""
+    data = read_yaml(config)
+    if isinstance(data, dict) and "sweep" in data:
+        sweep, points = expand(data, config)
+        return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
+    exp = parse_config(data, config)
+    return f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
+
+
+def run(
+    config: Path | None,
+    *,
+    out: Path | None = None,
+    samples: int | None = None,
+    seed: int | None = None,
+    jobs: int | None = None,
+    force: bool = False,
+    resume: bool = False,
+    progress: bool = True,
+    backend: str | None = None,
+    scheduler: str | None = None,
+    yes: bool = False,
+) -> Path:
+    """Run an experiment into a new run directory (or finish one) and return its path.
+
+    A config with a ``sweep:`` block runs every point (see :mod:`satmpc_bench.execution.sweep`).
+
+    With ``resume`` the config is optional: the run directory recorded its resolved
+    config (CLI overrides included), and that is what is finished. A config given anyway
+    must agree with it, except for the execution settings (jobs, backend, scheduler).
+    SIGTERM is handled like Ctrl-C: the chunks already written stay, and the caller gets
+    :class:`InterruptedRunError` with the command that finishes the run.
+    """
+    if scheduler is not None and backend is None:
+        backend = "dask"
+    if force and resume:
+        raise UserError("--force and --resume exclude each other")
+    if resume and out is None:
+        raise UserError("--resume needs --out DIR (the interrupted run)")
+    source: Path
+    overrides = {"samples": samples, "seed": seed, "jobs": jobs, "backend": backend,
+                 "scheduler": scheduler}  # fmt: skip
+    if config is not None:
+        data, source = read_yaml(config), config
+        if isinstance(data, dict) and "sweep" in data:
+            sweep, points = expand(data, config, **overrides)
+            out = out or _default_out(f"{config.stem}-sweep")
+            with _interruptible(out, resume_command(out, config)):
+                run_sweep(sweep, points, out, source=config, force=force, resume=resume,
+                          yes=yes, progress=progress, command=sys.argv)  # fmt: skip
+            return out
+        base = parse_config(data, source)
+    elif resume and out is not None:
+        data, source = recorded_config(out)
+        base = parse_config(data, source)
+    else:
+        raise UserError("run needs a CONFIG file (or --out DIR --resume to finish a run)")
+    exp = apply_overrides(base, **overrides)
+    out = out or _default_out(exp.name)
+    try:
+        with _interruptible(out, resume_command(out)):
+            run_experiment(exp, out, force=force, resume=resume, progress=progress,
+                           command=sys.argv)  # fmt: skip
+    except ConfigError as err:  # found while preparing the run (terminal ingredients)
+        raise ConfigError(f"{source}: {err}") from None
+    return out
+
+
+def _default_out(name: str) -> Path:
+    """results/<name>-<UTC time>: a new directory for every run."""
+    return DEFAULT_RESULTS / f"{name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+
+
+@contextmanager
+def _interruptible(out: Path, command: str) -> Iterator[None]:
+    """SIGTERM handled like Ctrl-C; either becomes InterruptedRunError naming ``command``."""
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    except KeyboardInterrupt:
+        raise InterruptedRunError(out, command) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def resume_command(out: Path, config: Path | None = None) -> str:
+    """The shell command that finishes (or retries the failed chunks of) the run in ``out``.
+
+    A run needs only its directory; a sweep also needs its config (it holds the axes).
+    """
+    head = "satmpc-bench run " + (f"{shlex.quote(str(config))} " if config else "")
+    return f"{head}--out {shlex.quote(str(out))} --resume"
+
+
+class InterruptedRunError(Exception):
+    """A run stopped by SIGINT or SIGTERM; its finished chunks are on disk."""
+
+    def __init__(self, out: Path, command: str) -> None:
+        super().__init__(
+            f"interrupted: the finished chunks are saved in {out}; finish with: {command}"
+        )
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def report(run_dir: Path | None = None, fmt: str = "text") -> str:
+    """Render the report of a run or sweep directory (default: the newest run)."""
+    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    if is_sweep(path):
+        return sweep_report(path, fmt)
+    if fmt == "html":
+        return _html_run(read_run(path))
+    return _render(read_run(path), fmt)
+
+
+def _pngs(make: Any) -> dict[str, bytes]:
+    """Figures drawn into a temporary folder by ``make(folder)``, as PNG bytes by name."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        files = make(Path(tmp))
+        return {f.stem: f.read_bytes() for f in files if f.suffix == ".png"}
+
+
+def _html_run(r: Run) -> str:
+    from satmpc_bench.reporting.html import run_page
+    from satmpc_bench.reporting.plots import plot_run
+
+    rep = build_report(r.samples, r.trajectories, _meta(r))
+    try:
+        figures = _pngs(lambda d: plot_run(r.path, d))
+    except UserError:  # e.g. no sample with ok trajectories: the page has no figures
+        figures = {}
+    return run_page(rep, figures, r.manifest)
+
+
+def _sweep_rows(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    manifest = read_sweep(path)
+    points = []
+    for p in manifest["points"]:
+        r = read_run(path / "points" / p["slug"])
+        meta = {"config": r.manifest["config"]}
+        points.append((p["values"], build_report(r.samples, r.trajectories, meta)))
+    return manifest, sweep_rows(points)
+
+
+def sweep_report(path: Path, fmt: str = "text") -> str:
+    """One tidy table: swept values x key numbers with 95 % intervals, point by point."""
+    manifest, rows = _sweep_rows(path)
+    if fmt == "html":
+        from satmpc_bench.reporting.html import sweep_page
+        from satmpc_bench.reporting.plots import plot_sweep
+        from satmpc_bench.reporting.report import sweep_cells
+
+        header, body = sweep_cells(rows, list(manifest["axes"]))
+        figures = _pngs(lambda d: plot_sweep(rows, list(manifest["axes"]), d))
+        return sweep_page(header, body, figures, manifest, f"satmpc-bench sweep: {path}")
+    return render_sweep(rows, list(manifest["axes"]), fmt)
+
+
+def _meta(r: Run) -> dict[str, Any]:
+    return {
+        "path": str(r.path),
+        "config": r.manifest.get("config", {}),
+        "wall_seconds": r.manifest.get("wall_seconds"),
+        "git_commit": r.manifest.get("git_commit"),
+        "versions": r.manifest.get("versions"),
+    }
+
+
+def _render(r: Run, fmt: str) -> str:
+    return render(build_report(r.samples, r.trajectories, _meta(r)), fmt)
+
+
+def compare(run_a: Path, run_b: Path, fmt: str = "text") -> str:
+    """Run B minus run A for every compared number, paired when they share samples."""
+    from satmpc_bench.reporting.report import compare as compare_frames
+    from satmpc_bench.reporting.report import per_sample, render_compare
+
+    runs = []
+    for path in (run_a, run_b):
+        if is_sweep(path):
+            raise UserError(f"{path}: a sweep directory: compare two of its points/<slug> runs")
+        runs.append(read_run(path))
+    systems = [(r.manifest.get("config") or {}).get("system", {}).get("name") for r in runs]
+    if systems[0] != systems[1]:
+        raise UserError(
+            f"compare: {run_a} is system {systems[0]!r}, {run_b} is {systems[1]!r}: "
+            "numbers of different systems are not comparable"
+        )
+    frames = [per_sample(r.samples, r.trajectories) for r in runs]
+    result = compare_frames(frames[0], frames[1])
+    return render_compare(result, (str(run_a), str(run_b)), fmt)
+
+
+def plot(
+    run_dir: Path | None, out: Path, sample: int | None = None, states: str | None = None
+) -> list[Path]:
+    """Write the paper's figures for a run directory (default: the newest).
+
+    ``states`` is "x1,x3" (names or 1-based numbers): the pair Fig. 1 and 3 show.
+    """
+    from satmpc_bench.reporting.plots import plot_run
+
+    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    if is_sweep(path):
+        from satmpc_bench.reporting.plots import plot_sweep
+
+        manifest, rows = _sweep_rows(path)
+        return plot_sweep(rows, list(manifest["axes"]), out)
+    pair = None if states is None else [s.strip() for s in states.split(",")]
+    return plot_run(path, out, sample, pair)
+
+
+def finished(run_dir: Path) -> str:
+    """What ``run`` prints at the end: the report, then what was done and where it is."""
+    if is_sweep(run_dir):
+        return sweep_report(run_dir) + (
+            f"sweep: {run_dir} (each point is a run under {run_dir}/points; "
+            f"report: satmpc-bench report {run_dir})"
+        )
+    r = read_run(run_dir)
+    return _render(r, "text") + _summary(r)
+
+
+def _rounded(values: Any, digits: int = 6) -> Any:
+    """Nested lists of floats to ``digits`` significant digits, for printing."""
+    if isinstance(values, list):
+        return [_rounded(v, digits) for v in values]
+    return float(f"{values:.{digits}g}")
+
+
+def _summary(r: Run) -> str:
+    run_dir = r.path
+    s, t = r.samples, r.trajectories
+    sample_st = ", ".join(f"{k} {v}" for k, v in s["status"].value_counts().sort_index().items())
+    traj_st = ", ".join(f"{k} {v}" for k, v in t["status"].value_counts().sort_index().items())
+    wall = r.manifest.get("wall_seconds")
+    wall_s = f"{wall:.1f} s" if isinstance(wall, int | float) else "?"
+    failed = int((s["status"] == "worker_failed").sum())
+    more = ""
+    if failed:
+        more += f"\n{failed} samples lost with their workers; retry them with: "
+        more += resume_command(run_dir)
+    solvers = r.manifest.get("solvers") or {}
+    if solvers:
+        more += "\nsolvers: " + ", ".join(
+            f"{kind.replace('_', ' ')} {' / '.join(names)}" for kind, names in solvers.items()
+        )
+    prob = r.manifest.get("problem") or {}
+    term = prob.get("terminal") or {}
+    if term.get("method") == "auto":
+        more += (
+            f"\nterminal set computed (kappa {term['kappa']:g}): alpha = {term['alpha']:.6g}, "
+            f"bound by the {term['bound_by']}; K = {_rounded(term['K'])}; P = {_rounded(term['P'])}"
+        )
+    if prob.get("deviation_variables"):
+        more += (
+            f"\ndeviation variables about x_eq = {_rounded(prob['x_eq'])}, "
+            f"u_eq = {_rounded(prob['u_eq'])}"
+        )
+    return (
+        f"{len(s)} samples ({sample_st}) from {int(s['n_draws'].sum())} draws; "
+        f"{len(t)} trajectories ({traj_st}); wall {wall_s}\n"
+        f"results: {run_dir} (report: satmpc-bench report {run_dir}; "
+        f"figures: satmpc-bench plot {run_dir} --out {run_dir}/figures){more}"
+    )
+
+
+# ---------------------------------------------------------------- for notebooks
+
+
+@dataclass(frozen=True)
+class RunResult(Run):
+    """A finished run directory, opened: its tables as DataFrames, its report, figures."""
+
+    def report(self) -> dict[str, Any]:
+        """The report as a dict: the JSON format (a contract), numbers and intervals."""
+        data: dict[str, Any] = json.loads(report(self.path, "json"))
+        return data
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        """Each report table as a DataFrame: rows are its numbers, ``*_ci`` as two columns."""
+        rep = self.report()
+        parts = {"distribution": rep["distribution"], "overall": rep["overall"], **rep["tables"]}
+        return {name: _frame(values) for name, values in parts.items()}
+
+    def figures(
+        self, out: Path | str, states: str | None = None, sample: int | None = None
+    ) -> list[Path]:
+        """Write Fig. 1-3 (PNG and PDF) into ``out``; ``states`` e.g. "x1,x3"."""
+        return plot(self.path, Path(out), sample, states)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A finished sweep directory, opened: its points as runs, its tidy table, its figure."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    def points(self) -> dict[str, RunResult]:
+        """Every point by its slug, as an opened run."""
+        return {
+            p["slug"]: _open_run(self.path / "points" / p["slug"]) for p in self.manifest["points"]
+        }
+
+    def table(self) -> pd.DataFrame:
+        """One row per point: swept values, key numbers, their intervals (lo/hi columns)."""
+        _, rows = _sweep_rows(self.path)
+        return pd.DataFrame([_flat(r) for r in rows])
+
+    def figures(self, out: Path | str) -> list[Path]:
+        """Saving and cost change against the swept parameter (PNG and PDF)."""
+        return plot(self.path, Path(out))
+
+
+def _flat(values: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        if k.endswith("_ci"):
+            lo, hi = v if v is not None else (None, None)
+            out[f"{k[:-3]}_lo"], out[f"{k[:-3]}_hi"] = lo, hi
+        elif not isinstance(v, dict):
+            out[k] = v
+    return out
+
+
+def _frame(values: dict[str, Any]) -> pd.DataFrame:
+    flat = _flat(values)
+    return pd.DataFrame({"value": pd.Series(flat, dtype=object)})
+
+
+def _open_run(path: Path) -> RunResult:
+    r = read_run(path)
+    return RunResult(r.path, r.manifest, r.samples, r.trajectories)  # steps() from Run
+
+
+def open_results(path: Path | str) -> RunResult | SweepResult:
+    """Open a run or sweep directory (same errors as ``satmpc-bench report``)."""
+    p = Path(path)
+    if is_sweep(p):
+        return SweepResult(p, read_sweep(p))
+    return _open_run(p)
+
+
+def run_study(
+    config: Path | str | Mapping[str, Any],
+    out: Path | str | None = None,
+    *,
+    samples: int | None = None,
+    seed: int | None = None,
+    jobs: int | None = None,
+    force: bool = False,
+    progress: bool = False,
+) -> RunResult | SweepResult:
+    """Run a config (a YAML path, or the same data as a dict) or a sweep, and open it.
+
+    The same validation and errors as the CLI (:class:`~satmpc_bench.core.errors.UserError`
+    with a one-line message); a dict is reported as ``<dict>`` in errors.
+    """
+    if not isinstance(config, Mapping):
+        path = run(Path(config), out=None if out is None else Path(out), samples=samples,
+                   seed=seed, jobs=jobs, force=force, progress=progress)  # fmt: skip
+        return open_results(path)
+    source = Path("<dict>")
+    data = dict(config)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    target = (
+        Path(out) if out is not None else DEFAULT_RESULTS / f"{data.get('name', 'run')}-{stamp}"
+    )
+    if "sweep" in data:
+        sweep, points = expand(data, source, samples=samples, seed=seed, jobs=jobs)
+        run_sweep(sweep, points, target, source=source, force=force, progress=progress)
+    else:
+        exp = apply_overrides(parse_config(data, source), samples=samples, seed=seed, jobs=jobs)
+        try:
+            run_experiment(exp, target, force=force, progress=progress)
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
+    return open_results(target)

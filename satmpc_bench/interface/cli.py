@@ -1,0 +1,194 @@
+"""Command-line interface: parse, call one library function, map user errors to exit 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from satmpc_bench import __version__
+from satmpc_bench.core.errors import UserError
+from satmpc_bench.interface import api
+from satmpc_bench.reporting.report import FORMATS
+
+app = typer.Typer(
+    name="satmpc-bench",
+    help="Reproducible Monte-Carlo benchmark of saturation-reuse NMPC.",
+    no_args_is_help=True,
+    add_completion=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def _fail(err: UserError) -> typer.Exit:
+    typer.echo(f"error: {err}", err=True)
+    return typer.Exit(code=2)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"satmpc-bench {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """Reproducible Monte-Carlo benchmark of saturation-reuse NMPC."""
+
+
+@app.command()
+def run(
+    config: Annotated[
+        Path | None,
+        typer.Argument(help="Experiment YAML, e.g. configs/paper.yaml (not needed to --resume)."),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default: results/<name>-<time>).")
+    ] = None,
+    samples: Annotated[int | None, typer.Option(help="Override sampling.n_samples.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override sampling.seed.")] = None,
+    jobs: Annotated[
+        int | None, typer.Option(help="Override parallel.jobs (-1: all cores).")
+    ] = None,
+    backend: Annotated[
+        str | None, typer.Option(help="Override parallel.backend: loky or dask.")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (implies dask)."),
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(help="Finish an interrupted run in --out, or retry its failed chunks."),
+    ] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    yes: Annotated[
+        bool, typer.Option(help="Run a sweep with more points than its sweep.max_points.")
+    ] = False,
+) -> None:
+    """Run an experiment: sample feasible states, simulate classic and reuse NMPC.
+
+    A config with a sweep: block runs every point into DIR/points/<slug>/.
+
+    Example: satmpc-bench run configs/smoke.yaml --out results/smoke --jobs 2
+
+    On a Dask cluster: satmpc-bench run configs/paper.yaml --scheduler tcp://HOST:8786
+
+    Interrupted (Ctrl-C, SIGTERM)? The finished chunks are kept; the run directory
+    recorded its config, so it is finished with: satmpc-bench run --out results/smoke --resume
+    """
+    try:
+        path = api.run(
+            config,
+            out=out,
+            samples=samples,
+            seed=seed,
+            jobs=jobs,
+            force=force,
+            resume=resume,
+            progress=not quiet,
+            backend=backend,
+            scheduler=scheduler,
+            yes=yes,
+        )
+        typer.echo(api.finished(path))
+    except UserError as err:
+        raise _fail(err) from None
+    except api.InterruptedRunError as err:
+        typer.echo(f"{err}", err=True)
+        raise typer.Exit(code=130) from None
+
+
+@app.command()
+def report(
+    run_dir: Annotated[
+        Path | None, typer.Argument(help="Run directory (default: newest under results/).")
+    ] = None,
+    format: Annotated[
+        str, typer.Option("--format", "-f", help=f"One of {', '.join(FORMATS)}.")
+    ] = "text",
+) -> None:
+    """Print the paper's tables for a run, next to the paper's own numbers.
+
+    Example: satmpc-bench report results/paper --format markdown
+    """
+    if format not in FORMATS:
+        typer.echo(f"error: --format: {format!r} is not one of {', '.join(FORMATS)}", err=True)
+        raise typer.Exit(code=2)
+    try:
+        typer.echo(api.report(run_dir, format), nl=False)
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
+def plot(
+    run_dir: Annotated[
+        Path | None, typer.Argument(help="Run directory (default: newest under results/).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Where to write the figures.")] = Path("figures"),
+    sample: Annotated[
+        int | None, typer.Option(help="Sample for Fig. 2 (default: a long lower-bound run).")
+    ] = None,
+    states: Annotated[
+        str | None,
+        typer.Option(help="Two states for Fig. 1 and 3, e.g. x1,x3 or 1,3 (default: first two)."),
+    ] = None,
+) -> None:
+    """Draw the paper's figures (feasible set, one trajectory, trajectories) as PNG and PDF.
+
+    Example: satmpc-bench plot results/paper --out results/paper/figures
+    """
+    try:
+        files = api.plot(run_dir, out, sample, states)
+    except UserError as err:
+        raise _fail(err) from None
+    for f in files:
+        typer.echo(str(f))
+
+
+@app.command()
+def compare(
+    run_a: Annotated[Path, typer.Argument(help="Run directory A.")],
+    run_b: Annotated[Path, typer.Argument(help="Run directory B.")],
+    format: Annotated[
+        str, typer.Option("--format", "-f", help="One of text, markdown, csv, json.")
+    ] = "text",
+) -> None:
+    """Difference of every key number between two runs (B - A), with intervals and a verdict.
+
+    Paired (bootstrap over the common samples) when the runs share samples, as two
+    points of a sweep do. Example: satmpc-bench compare results/a results/b
+    """
+    if format not in ("text", "markdown", "csv", "json"):
+        typer.echo(f"error: --format: {format!r} is not one of text, markdown, csv, json", err=True)
+        raise typer.Exit(code=2)
+    try:
+        typer.echo(api.compare(run_a, run_b, format), nl=False)
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
+def validate(
+    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.")],
+) -> None:
+    """Check a config without running it.
+
+    Example: satmpc-bench validate configs/paper.yaml
+    """
+    try:
+        typer.echo(api.validate(config))
+    except UserError as err:
+        raise _fail(err) from None
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

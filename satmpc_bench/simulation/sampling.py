@@ -1,0 +1,69 @@
+"""Reproducible random streams and rejection sampling of feasible initial states.
+
+Sample i draws from its own stream, seeded by (base seed, i) through
+``numpy.random.SeedSequence``: its initial state and its disturbance sequence never
+depend on the controller, the chunking or the number of workers. Sample i is the first
+feasible draw of its stream, so the accepted states are uniform on the feasible set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from satmpc_bench.core.problem import Solution
+from satmpc_bench.feasibility.decider import Decision
+
+FloatArray = NDArray[np.float64]
+
+# Keys of the two child streams of a sample; fixed forever so old runs stay reproducible.
+_STATE_STREAM, _DISTURBANCE_STREAM = 0, 1
+
+
+def state_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator sample ``index`` draws its initial states from."""
+    state = np.random.SeedSequence(entropy=seed, spawn_key=(index, _STATE_STREAM))
+    return np.random.default_rng(state)
+
+
+def disturbance_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of sample ``index``'s disturbance sequence (built only for the samples
+    that get a disturbed loop: seeding costs ~30 us, a tenth of a sample's Python)."""
+    dist = np.random.SeedSequence(entropy=seed, spawn_key=(index, _DISTURBANCE_STREAM))
+    return np.random.default_rng(dist)
+
+
+def disturbance_sequence(rng: np.random.Generator, bound: FloatArray, n_steps: int) -> FloatArray:
+    """w(k) uniform in [-bound, bound], i.i.d. per step, shape (n_steps, n)."""
+    return rng.uniform(-bound, bound, size=(n_steps, bound.size))
+
+
+@dataclass(frozen=True)
+class Draw:
+    """The outcome of rejection sampling for one sample index."""
+
+    x0: FloatArray | None  # None when no feasible state was found within max_draws
+    n_draws: int
+    decide_seconds: float
+    solution: Solution | None  # the reference NLP at x0
+
+
+def draw_feasible(
+    rng: np.random.Generator,
+    x_min: FloatArray,
+    x_max: FloatArray,
+    decide: Callable[[FloatArray], Decision],
+    max_draws: int,
+) -> Draw:
+    """Draw uniformly in the box until ``decide`` accepts a state (at most ``max_draws``)."""
+    spent = 0.0
+    for n in range(1, max_draws + 1):
+        x = rng.uniform(x_min, x_max)
+        d = decide(x)
+        spent += d.seconds
+        if d.feasible:
+            return Draw(x, n, spent, d.solution)
+    return Draw(None, max_draws, spent, None)

@@ -1,0 +1,223 @@
+"""CasADi's ``sqpmethod`` behind preallocated buffers, as library code or generated C.
+
+A solver object is built once per worker process (building costs far more than a solve)
+and then called with plain arrays.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from satmpc_bench.core.problem import FloatArray, Problem, cold_guess
+from satmpc_bench.native.cache import checked as compiled_checked
+from satmpc_bench.native.cache import fingerprint as compiled_fingerprint
+from satmpc_bench.native.cache import load_with_path as compiled_solver
+from satmpc_bench.native.cache import mark_checked as compiled_mark_checked
+from satmpc_bench.native.cache import note as compiled_note
+from satmpc_bench.solvers.nlp import bind, build_nlp, check_states, convergence_test, convex_hessian
+
+
+class BufferedSqp:
+    """CasADi ``sqpmethod`` + ``qrqp`` called through preallocated buffers.
+
+    A plain ``solver(x0=..., p=...)`` call spends 100-150 us converting NumPy arguments;
+    binding arrays once with ``Function.buffer`` cuts that to a few microseconds.
+
+    ``compiled``: the same solver as generated C (:mod:`satmpc_bench.native.cache`; the
+    library solver where no compiler is found). Generated code keeps no statistics, so
+    convergence is then tested here, with the solver's own test on its returned iterate
+    (primal infeasibility < ``tol_pr`` and Lagrangian gradient < ``tol_du``, in the
+    infinity norm), and the iteration count is unknown (-1).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        name: str,
+        compiled: bool = False,
+        qp_max_iter: int = 200,
+        iterate_check: bool = False,
+        **options: Any,
+    ) -> None:
+        self._iterate_check = iterate_check
+        nlp, bounds = build_nlp(problem)
+        quiet = {"print_iter": False, "print_header": False, "print_info": False}
+        opts: dict[str, Any] = {
+            "print_time": False,
+            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "error_on_fail": False,
+            "qpsol": "qrqp",
+            "qpsol_options": {**quiet, "error_on_fail": False, "max_iter": qp_max_iter},
+        }
+        if options.pop("convex_hessian", False):
+            opts["hess_lag"] = convex_hessian(nlp)
+        opts.update(options)
+        self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
+        self.tol_pr = float(opts.get("tol_pr", 1e-6))
+        self.tol_du = float(opts.get("tol_du", 1e-6))
+        nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
+        self.w0 = np.zeros(nw)
+        self.p = np.zeros(problem.n)
+        self.w = np.zeros(nw)
+        self.g = np.zeros(ng)
+        self.lam_w = np.zeros(nw)
+        self.lam_g = np.zeros(ng)
+        self.lam_w0 = np.zeros(nw)
+        self.lam_g0 = np.zeros(ng)
+        args = [
+            self.w0,
+            self.p,
+            bounds["lbx"].copy(),
+            bounds["ubx"].copy(),
+            bounds["lbg"].copy(),
+            bounds["ubg"].copy(),
+            self.lam_w0,
+            self.lam_g0,
+        ]
+        res = [self.w, np.zeros(1), self.g, self.lam_w, self.lam_g, np.zeros(problem.n)]
+        self._kkt = np.zeros(2)  # the compiled solver's (primal, dual) infeasibility
+        self._keep: list[Any] = [args, res]  # the buffers must outlive every call
+        self._buf, self._trigger = bind(self.solver, args, res)
+        self._mem = self._find_buffer_memory()
+        self.compiled = False
+        # The shared library of the compiled solver (its function is named after the
+        # solver, with "_kkt"): what a closed loop in C (compiled_loop) calls.
+        self.generated: Path | None = None
+        kkt = self._with_kkt(nlp, bounds) if compiled else None
+        self.kkt_function: ca.Function | None = kkt  # what a condensed solver falls back on
+        self.fingerprint = ""  # of the compiled solver's self-check, once checked
+        self.function_name = f"{name}_kkt"
+        got = compiled_solver(kkt) if kkt is not None else None
+        if got is not None:
+            external, path = got
+            c_args = [self.w0, self.p, self.lam_w0, self.lam_g0]
+            c_res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
+            self._keep += [c_args, c_res]
+            library = self._trigger
+            self._c_buf, compiled_trigger = bind(external, c_args, c_res)
+            key = self._fingerprint(nlp, bounds, opts)
+            if compiled_checked(path, key) or self._agrees(problem, library, compiled_trigger):
+                compiled_mark_checked(path, key)
+                self._trigger, self.compiled, self.generated = compiled_trigger, True, path
+            else:
+                compiled_note(
+                    f"the generated solver {external.name()} disagrees with the library "
+                    "solver on this problem"
+                )
+
+    def _fingerprint(
+        self, nlp: dict[str, ca.SX], bounds: dict[str, FloatArray], opts: dict[str, Any]
+    ) -> str:
+        """What the self-check compares with: the NLP, its bounds and the solver options."""
+        fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+        b = b"".join(np.ascontiguousarray(bounds[k]).tobytes() for k in sorted(bounds))
+        self.fingerprint = compiled_fingerprint(
+            fg.serialize(), b, repr(sorted((k, str(v)) for k, v in opts.items())),
+            repr(self._iterate_check),
+        )  # fmt: skip
+        return self.fingerprint
+
+    def _converged(self) -> bool:
+        """sqpmethod's convergence test on the compiled solver's returned iterate."""
+        return bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+
+    def _agrees(self, problem: Problem, library: Any, compiled: Any) -> bool:
+        """Do both solvers return the same answer from cold starts at a few states?
+
+        CasADi's generated ``sqpmethod`` has been seen to take other paths than the
+        library's on some problems; a worker uses it only where it agrees, here at the
+        centre of the sampling box and at eight seeded random states in it
+        (``iterate_check``: a solver stopped after a fixed number of iterations is
+        compared on its iterates, since neither converges).
+        """
+        for x0 in check_states(problem):
+            self.w0[:] = cold_guess(problem, x0)
+            self.p[:] = x0
+            self.lam_w0[:] = 0.0
+            self.lam_g0[:] = 0.0
+            library()
+            ok = bool(self.solver.stats(self._mem)["success"])
+            w = self.w.copy()
+            compiled()
+            ok_c = self._converged()
+            if self._iterate_check:  # a fixed number of iterations: compare the iterates
+                ok = ok_c = bool(np.isfinite(w).all())
+            if ok != ok_c or (ok and not np.allclose(w, self.w, rtol=1e-8, atol=1e-8)):
+                return False
+        return True
+
+    def _with_kkt(self, nlp: dict[str, ca.SX], bounds: dict[str, FloatArray]) -> ca.Function:
+        """The solver and its own convergence test in one function, for code generation.
+
+        (w0, p, lam_w0, lam_g0) -> (w, g, lam_w, lam_g, [primal, dual infeasibility]) at
+        the returned iterate, computed as sqpmethod does (largest bound violation of
+        (w, g); infinity norm of the Lagrangian's gradient).
+        """
+        w, p = nlp["x"], nlp["p"]
+        nw, ng = w.shape[0], nlp["g"].shape[0]
+        test = convergence_test(nlp, bounds)
+        W0, P = ca.MX.sym("w0", nw), ca.MX.sym("p", p.shape[0])
+        L0, G0 = ca.MX.sym("lam_w0", nw), ca.MX.sym("lam_g0", ng)
+        sol = self.solver(x0=W0, p=P, lam_x0=L0, lam_g0=G0, **bounds)
+        kkt = test(sol["x"], P, sol["g"], sol["lam_x"], sol["lam_g"])
+        return ca.Function(
+            f"{self.solver.name()}_kkt",
+            [W0, P, L0, G0],
+            [sol["x"], sol["g"], sol["lam_x"], sol["lam_g"], kkt],
+        )
+
+    def _find_buffer_memory(self) -> int:
+        # A buffer evaluates in its own memory slot, so stats() of slot 0 never see it.
+        # Evaluate once at the origin and find the slot that holds the statistics.
+        self.w0[:] = 0.0
+        self.p[:] = 0.0
+        self._trigger()
+        for mem in range(8):
+            try:
+                self.solver.stats(mem)
+            except RuntimeError:
+                continue
+            return mem
+        raise RuntimeError("sqpmethod buffer evaluation left no statistics")
+
+    def __call__(
+        self,
+        w0: FloatArray,
+        x0: FloatArray,
+        lam_w0: FloatArray | None = None,
+        lam_g0: FloatArray | None = None,
+    ) -> tuple[FloatArray, bool, str, int, float]:
+        """Solve from ``w0`` (and multipliers, zero if not given) at ``x0``:
+        (w, success, status, iterations, seconds)."""
+        self.w0[:] = w0
+        self.p[:] = x0
+        if lam_w0 is None or lam_g0 is None:
+            self.lam_w0[:] = 0.0
+            self.lam_g0[:] = 0.0
+        else:
+            self.lam_w0[:] = lam_w0
+            self.lam_g0[:] = lam_g0
+        t0 = time.perf_counter()
+        self._trigger()
+        if self.compiled:
+            seconds = time.perf_counter() - t0
+            ok = self._converged()
+            status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
+        else:
+            seconds = time.perf_counter() - t0
+            stats = self.solver.stats(self._mem)
+            ok = bool(stats["success"])
+            status = str(stats["return_status"])
+            iters = int(stats.get("iter_count", -1))
+        w = self.w.copy()
+        if ok and not (np.isfinite(w).all() and np.isfinite(self.g).all()):
+            ok, status = False, "nan"
+        return w, ok, status, iters, seconds

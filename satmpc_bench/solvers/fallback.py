@@ -1,0 +1,61 @@
+"""A fast solver with the reference behind it: where the fast one fails, IPOPT answers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from satmpc_bench.core.problem import FloatArray, OCPSolver, Problem, Solution
+
+# IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose
+# multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for the
+# classification. An active-set SQP puts such an input exactly on the bound, so both
+# answers are "converged" but classify differently. Flag them (with margin).
+WEAK_MULTIPLIER = 1e-4
+
+
+def weakly_active(problem: Problem, sol: Solution, sat_tol: float) -> bool:
+    """An input within ``sat_tol`` of a bound whose multiplier is below WEAK_MULTIPLIER."""
+    if sol.lam_w is None:
+        return False
+    lam_u = sol.lam_w[problem.layout.u_index].reshape(sol.u.shape)
+    u = sol.u
+    on_bound = (np.abs(u - problem.u_min) <= sat_tol) | (np.abs(u - problem.u_max) <= sat_tol)
+    return bool(np.any(on_bound & (np.abs(lam_u) < WEAK_MULTIPLIER)))
+
+
+class FallbackSolver:
+    """Try a fast solver; when it does not converge, the reference answers instead.
+
+    The returned solution's ``seconds`` include the failed attempt, so timings stay honest.
+    """
+
+    def __init__(
+        self,
+        fast: OCPSolver,
+        reference: OCPSolver,
+        weak_bounds_of: tuple[Problem, float] | None = None,
+    ) -> None:
+        self.fast = fast
+        self.reference = reference
+        # (problem, saturation tol): also ask the reference when a bound is weakly active.
+        self.weak_bounds_of = weak_bounds_of
+        self.name = f"{fast.name}+{reference.name}"
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        sol = self.fast.solve(x0, guess)
+        weak = False
+        if self.weak_bounds_of is not None:
+            problem, sat_tol = self.weak_bounds_of
+            weak = weakly_active(problem, sol, sat_tol)
+        if sol.success and not weak:
+            return sol
+        ref = self.reference.solve(x0)
+        return Solution(
+            ref.u,
+            ref.x,
+            ref.success,
+            ref.status,
+            ref.iterations,
+            ref.seconds + sol.seconds,
+            f"{ref.solver}(fallback)",
+        )

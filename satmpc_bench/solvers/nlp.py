@@ -1,0 +1,108 @@
+"""The OCP as a CasADi NLP in multiple-shooting form, and what every solver of it shares.
+
+Inputs u(0..N-1) and states x(1..N) are decision variables, x(0) is a parameter, the
+dynamics are equality constraints and the terminal set x(N)'P x(N) <= alpha is one
+inequality.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from satmpc_bench.core.problem import FloatArray, Problem
+
+
+def map_function(problem: Problem, name: str = "map") -> ca.Function:
+    """The model's map x+ = f(x, u) as a dense SX function (the NLP's own expressions)."""
+    x = ca.SX.sym("x", problem.n)
+    u = ca.SX.sym("u", problem.m)
+    out = ca.vertcat(*problem.model.map(ca.vertsplit(x), ca.vertsplit(u)))
+    return ca.Function(name, [x, u], [ca.densify(out)])
+
+
+def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
+    """Symbolic NLP and its bounds; decision vector w = [u(0), x(1), u(1), x(2), ...]."""
+    n, m, N = problem.n, problem.m, problem.horizon
+    p = ca.SX.sym("x0", n)
+    U = [ca.SX.sym(f"u{k}", m) for k in range(N)]
+    X = [ca.SX.sym(f"x{k + 1}", n) for k in range(N)]
+    Q, R, P = (ca.DM(a) for a in (problem.Q, problem.R, problem.P))
+    w: list[ca.SX] = []
+    g: list[ca.SX] = []
+    J = ca.SX(0)
+    xk = p
+    for k in range(N):
+        J += ca.bilin(Q, xk, xk) + ca.bilin(R, U[k], U[k])
+        xn = ca.vertcat(*problem.model.map(ca.vertsplit(xk), ca.vertsplit(U[k])))
+        g.append(X[k] - xn)
+        w += [U[k], X[k]]
+        xk = X[k]
+    J += ca.bilin(P, xk, xk)
+    g.append(ca.bilin(P, xk, xk))
+    lbw = np.tile(np.r_[problem.u_min, problem.x_min], N)
+    ubw = np.tile(np.r_[problem.u_max, problem.x_max], N)
+    lbg = np.r_[np.zeros(n * N), -np.inf]
+    ubg = np.r_[np.zeros(n * N), problem.alpha]
+    nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": p}
+    return nlp, {"lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg}
+
+
+def check_states(problem: Problem) -> list[FloatArray]:
+    """Where compiled solvers are checked against the library's: the centre of the
+    sampling box and eight seeded random states in it."""
+    rng = np.random.default_rng(0)
+    lo, hi = problem.box_min, problem.box_max
+    return [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
+
+
+def convergence_test(
+    nlp: dict[str, ca.SX], bounds: dict[str, FloatArray]
+) -> Callable[[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], ca.MX]:
+    """(w, p, g, lam_w, lam_g) -> [primal, dual infeasibility] of this NLP at an iterate, as
+    sqpmethod computes them: largest bound violation of (w, g), infinity norm of the
+    Lagrangian's gradient."""
+    w, p = nlp["x"], nlp["p"]
+    nw, ng = w.shape[0], nlp["g"].shape[0]
+    lam_w, lam_g = ca.SX.sym("lam_w", nw), ca.SX.sym("lam_g", ng)
+    grad = ca.gradient(nlp["f"], w) + ca.jtimes(nlp["g"], w, lam_g, True) + lam_w
+    dual = ca.Function("dual_inf", [w, p, lam_w, lam_g], [ca.norm_inf(grad)])
+    lo, hi = np.r_[bounds["lbx"], bounds["lbg"]], np.r_[bounds["ubx"], bounds["ubg"]]
+
+    def test(w_: ca.MX, p_: ca.MX, g_: ca.MX, lam_w_: ca.MX, lam_g_: ca.MX) -> ca.MX:
+        z = ca.vertcat(w_, g_)
+        primal = ca.fmax(ca.mmax(ca.fmax(ca.DM(lo) - z, z - ca.DM(hi))), 0)
+        return ca.vertcat(primal, dual(w_, p_, lam_w_, lam_g_))
+
+    return test
+
+
+def convex_hessian(nlp: dict[str, ca.SX]) -> ca.Function:
+    """A positive semidefinite Lagrangian Hessian: objective plus terminal-set curvature.
+
+    The bilinear dynamics make the exact Hessian indefinite away from a solution, which
+    sends SQP on long detours from a cold start. Dropping the dynamics' curvature leaves
+    lam_f * (Q, R, P blocks) + max(lam_T, 0) * 2P: convex QPs, quick feasibility answers.
+    """
+    w, p, g = nlp["x"], nlp["p"], nlp["g"]
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    hess_f = ca.hessian(nlp["f"], w)[0]
+    hess_t = ca.hessian(g[-1], w)[0]
+    h = lam_f * hess_f + ca.fmax(lam_g[-1], 0) * hess_t
+    return ca.Function(
+        "nlp_hess_l", [w, p, lam_f, lam_g], [h], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
+    )
+
+
+def bind(function: ca.Function, args: list[FloatArray], res: list[FloatArray]) -> tuple[Any, Any]:
+    """A ``Function.buffer`` bound to these arrays: (buffer, trigger)."""
+    buf, trigger = function.buffer()
+    for i, a in enumerate(args):
+        buf.set_arg(i, memoryview(a))  # type: ignore[arg-type,call-arg]
+    for i, r in enumerate(res):
+        buf.set_res(i, memoryview(r))  # type: ignore[arg-type,call-arg]
+    return buf, trigger

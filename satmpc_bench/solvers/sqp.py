@@ -1,0 +1,131 @@
+"""Warm-started SQP solvers of the closed loop: converged SQP and the real-time iteration."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+
+from satmpc_bench.core.problem import (
+    FloatArray,
+    Problem,
+    Solution,
+    cold_guess,
+    guess_vector,
+    split_w,
+)
+from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.condensed import build as build_condensed
+
+
+class SqpSolver:
+    """``sqpmethod`` + ``qrqp`` with the exact Hessian, converged tightly.
+
+    Warm-started from a shifted previous solution (primal and, when the guess has them,
+    multipliers: a quarter less solver time) it needs a few iterations; an active-set
+    QP puts active inputs exactly on their bounds. ``compiled``: generated C where it is
+    possible and agrees (see :class:`BufferedSqp`).
+    ``min_step_size`` is tiny so that a start at the solution (zero multipliers) goes on
+    to the KKT test instead of stopping with "Search_Direction_Becomes_Too_Small".
+    """
+
+    def __init__(
+        self, problem: Problem, tol: float = 1e-10, max_iter: int = 50, compiled: bool = False
+    ) -> None:
+        self.problem = problem
+        self.name = "sqp"
+        self._sqp = BufferedSqp(
+            problem,
+            "ocp_sqp",
+            compiled=compiled,
+            hessian_approximation="exact",
+            tol_pr=tol,
+            tol_du=tol,
+            max_iter=max_iter,
+            min_step_size=1e-20,
+        )
+        self._condensed: SqpSolver | None = None
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
+        lam = (None, None) if guess is None else (guess.lam_w, guess.lam_g)
+        w, ok, status, iters, seconds = self._sqp(w0, x0, *lam)
+        u, x = split_w(self.problem, w, x0)
+        sqp = self._sqp
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w,
+                        lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
+
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._sqp.compiled
+
+    @property
+    def generated(self) -> tuple[Path, str] | None:
+        """(shared library, function name) of the compiled solver, when compiled."""
+        path = self._sqp.generated
+        return None if path is None else (path, self._sqp.function_name)
+
+    @property
+    def tolerances(self) -> tuple[float, float]:
+        """(primal, dual) convergence tolerances of the compiled solver's test."""
+        return self._sqp.tol_pr, self._sqp.tol_du
+
+    def condensed(self, tol: float = 1e-10, max_iter: int = 50) -> SqpSolver:
+        """This solver with the condensed SQP first (:mod:`satmpc_bench.solvers.condensed`) for
+        warm-started solves, built once; itself where that cannot be had."""
+        if self._condensed is None:
+            got = build_condensed(self.problem, self._sqp, tol, max_iter)
+            if got is None:
+                self._condensed = self
+            else:
+                view = copy.copy(self)
+                view._sqp = got
+                view._condensed = view
+                self._condensed = view
+        return self._condensed
+
+    @property
+    def is_condensed(self) -> bool:
+        """Solves with the condensed SQP first."""
+        return self._sqp.function_name.endswith("_condensed_kkt")
+
+
+class RtiSolver:
+    """One real-time iteration: a single SQP step (one QP, full step, no line search) from
+    the warm start, with the Gauss-Newton-type Hessian of :func:`convex_hessian` (convex
+    QPs: the standard RTI choice). Not converged by design: the iterate is the answer
+    whenever it is finite ("rti"); the caller falls back to a converged solve otherwise.
+    """
+
+    def __init__(self, problem: Problem, tol: float = 1e-10, compiled: bool = False) -> None:
+        self.problem = problem
+        self.name = "rti"
+        self._sqp = BufferedSqp(
+            problem,
+            "ocp_rti",
+            compiled=compiled,
+            convex_hessian=True,
+            tol_pr=tol,
+            tol_du=tol,
+            max_iter=1,
+            max_iter_ls=0,
+            min_step_size=1e-20,
+            iterate_check=True,
+        )
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
+        lam = (None, None) if guess is None else (guess.lam_w, guess.lam_g)
+        w, _, _, _, seconds = self._sqp(w0, x0, *lam)
+        sqp = self._sqp
+        ok = bool(np.isfinite(w).all() and np.isfinite(sqp.lam_w).all())
+        u, x = split_w(self.problem, w, x0)
+        return Solution(u, x, ok, "rti" if ok else "nan", 1, seconds, self.name, w=w,
+                        lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
+
+    @property
+    def compiled(self) -> bool:
+        """Runs as compiled C (else CasADi's library solver)."""
+        return self._sqp.compiled

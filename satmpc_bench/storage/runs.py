@@ -1,0 +1,447 @@
+"""Run directories: the only module that reads or writes result files.
+
+A run directory holds ``samples.parquet``, ``trajectories.parquet``, ``steps.parquet``
+and ``manifest.json``. Chunks are written atomically (temporary file, then rename) as
+workers finish them; the final tables are assembled from the chunks and the manifest is
+written last, so a directory without a complete manifest is never mistaken for a run.
+Every Parquet file also carries the run's metadata in its schema, so a file copied out
+of its directory still says what produced it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from satmpc_bench.core.errors import ResultsError, UserError
+
+# 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
+# the converged u(0)); version-1 runs are read with those columns empty.
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+MANIFEST = "manifest.json"
+CHUNK_DIR = "chunks"
+META_KEY = b"satmpc_bench"
+
+_LIST = pa.list_(pa.float64())
+SCHEMAS: dict[str, pa.Schema] = {
+    "samples": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("status", pa.string()),
+            ("detail", pa.string()),
+            ("x0", _LIST),
+            ("bound", pa.string()),
+            ("sat_run", pa.int64()),
+            ("n_draws", pa.int64()),
+            ("decide_seconds", pa.float64()),
+            ("u_pred", _LIST),
+            ("first_status", pa.string()),
+            ("first_iterations", pa.int64()),
+            ("first_seconds", pa.float64()),
+        ]
+    ),
+    "trajectories": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("controller", pa.string()),
+            ("scenario", pa.string()),
+            ("status", pa.string()),
+            ("n_nlp", pa.int64()),
+            ("cost", pa.float64()),
+            ("n_steps", pa.int64()),
+            ("detail", pa.string()),
+            ("solve_seconds", pa.float64()),
+            ("iterations", pa.int64()),
+            ("n_fallback", pa.int64()),
+            ("copied", pa.bool_()),
+            ("u_gap_max", pa.float64()),
+            ("u_gap_mean", pa.float64()),
+        ]
+    ),
+    "steps": pa.schema(
+        [
+            ("sample_id", pa.int64()),
+            ("controller", pa.string()),
+            ("scenario", pa.string()),
+            ("k", pa.int64()),
+            ("x", _LIST),
+            ("u", _LIST),
+            ("nlp", pa.bool_()),
+        ]
+    ),
+}
+SORT_KEYS: dict[str, list[str]] = {
+    "samples": ["sample_id"],
+    "trajectories": ["sample_id", "scenario", "controller"],
+    "steps": ["sample_id", "scenario", "controller", "k"],
+}
+TABLES = tuple(SCHEMAS)
+
+
+@dataclass(frozen=True)
+class Run:
+    """A complete run read back from disk."""
+
+    path: Path
+    manifest: dict[str, Any]
+    samples: pd.DataFrame
+    trajectories: pd.DataFrame
+
+    def steps(self) -> pd.DataFrame:
+        """Per-step data, read on demand (it is the largest table)."""
+        return _read_table(self.path, "steps")
+
+
+def versions() -> dict[str, str]:
+    """Versions of the interpreter and of every package that can change a number."""
+    out = {"python": platform.python_version()}
+    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "loky", "pydantic"):
+        try:
+            out[pkg] = importlib_metadata.version(pkg)
+        except importlib_metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def git_commit() -> str:
+    """The commit of the source tree this package runs from, or 'unknown'."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    commit = out.stdout.strip()
+    try:
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return commit + "-unknown-state"  # the commit is known, whether it is clean is not
+    return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; results are for everyone to read
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
+    schema = SCHEMAS[name]
+    if len(df) == 0:  # an empty frame has no element types to convert from
+        table = schema.empty_table()
+    else:
+        table = pa.Table.from_pandas(df[schema.names], schema=schema, preserve_index=False)
+    if meta is not None:
+        table = table.replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
+    return table
+
+
+def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
+    """A table straight from a worker's column lists, the same as :func:`_to_table` of
+    their DataFrame (NaN is null, as from pandas) without making one: the driver converts
+    every chunk, and the DataFrame alone cost more than Arrow's conversion (4 + 5 ms
+    against 1 ms per 100 paper samples)."""
+    schema = SCHEMAS[name]
+    if not rows or len(rows[schema.names[0]]) == 0:
+        return schema.empty_table()
+    arrays = [pa.array(rows[f.name], type=f.type, from_pandas=True) for f in schema]
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> None:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression=compression)
+    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+# Chunk files live until the run is assembled: written and read once, uncompressed
+# (zstd cost ~3 ms per chunk to write and again to read; the final tables keep it).
+CHUNK_COMPRESSION = "none"
+
+
+RUN_START = "run.json"
+
+
+class RunWriter:
+    """Writes one run directory: chunks as they arrive, then the final tables.
+
+    ``run.json`` (the metadata, written first) marks a run in progress; ``resume`` picks
+    such a directory up again, refusing when its config differs from the one given.
+    """
+
+    def __init__(
+        self, path: Path, meta: dict[str, Any], force: bool = False, resume: bool = False
+    ) -> None:
+        self.path = path
+        self.chunks = path / CHUNK_DIR
+        if resume:
+            self.meta = self._resume(meta)
+            return
+        if path.exists() and not path.is_dir():
+            raise UserError(f"{path}: exists and is not a directory")
+        if path.exists() and any(path.iterdir()):
+            if not force:
+                raise UserError(
+                    f"{path}: output directory exists and is not empty "
+                    "(use --resume to finish an interrupted run, --force to replace it, "
+                    "or choose another --out)"
+                )
+            shutil.rmtree(path)
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        self.meta = meta
+        _atomic_write_bytes(path / RUN_START, (json.dumps(meta, indent=2) + "\n").encode())
+
+    def _resume(self, meta: dict[str, Any]) -> dict[str, Any]:
+        path = self.path
+        old = _resumable_meta(path)
+        diff = _first_difference(_results_config(old.get("config")),
+                                 _results_config(meta["config"]), "config")  # fmt: skip
+        if diff is not None:
+            raise UserError(
+                f"{path}: cannot resume: {diff} differs from the interrupted run "
+                f"(to finish it as recorded: satmpc-bench run --out {path} --resume)"
+            )
+        if (path / MANIFEST).is_file():
+            old = self._reopen(old)
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        for tmp in self.chunks.glob(".*.tmp"):
+            tmp.unlink()  # a write cut short: the chunk is redone
+        old["resumed"] = [*old.get("resumed", []), meta["started_at"]]
+        old["versions"], old["git_commit"] = meta["versions"], meta["git_commit"]
+        return dict(old)
+
+    def _reopen(self, manifest: dict[str, Any]) -> dict[str, Any]:
+        """Turn a complete run with failed chunks back into an interrupted one.
+
+        The chunks that completed are written back from the final tables, ``run.json``
+        follows, and only then does the manifest go: at every moment the directory is
+        either a complete run or a resumable one. The failed chunks are then missing and
+        get computed again.
+        """
+        size = int(manifest["config"]["parallel"]["chunk_size"])
+        tables = {name: pq.read_table(self.path / f"{name}.parquet") for name in TABLES}
+        samples = tables["samples"].to_pandas()
+        chunk_of = samples["sample_id"] // size
+        failed = set(chunk_of[samples["status"] == "worker_failed"])
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        for name, table in tables.items():
+            ids = table.column("sample_id").to_numpy() // size
+            for number in sorted(set(chunk_of) - failed):
+                part = table.filter(pa.array(ids == number)).replace_schema_metadata(None)
+                _write_table(self.chunks / f"{name}-{number:06d}.parquet", part)
+        old = {k: v for k, v in manifest.items() if k not in ("complete", "rows")}
+        _atomic_write_bytes(self.path / RUN_START, (json.dumps(old, indent=2) + "\n").encode())
+        (self.path / MANIFEST).unlink()
+        return old
+
+    def done_chunks(self) -> set[int]:
+        """Chunk numbers whose every table is on disk."""
+        done: set[int] | None = None
+        for name in TABLES:
+            nums = {int(f.stem.rsplit("-", 1)[1]) for f in self.chunks.glob(f"{name}-*.parquet")}
+            done = nums if done is None else done & nums
+        return done or set()
+
+    def write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
+        for name in TABLES:
+            frame = frames[name]
+            table = frame if isinstance(frame, pa.Table) else _to_table(name, frame, None)
+            _write_table(self.chunks / f"{name}-{number:06d}.parquet", table, CHUNK_COMPRESSION)
+
+    def _assemble(self, name: str, meta: dict[str, Any]) -> int:
+        """Stream one table's chunks into its final file, one chunk in memory at a time.
+
+        Chunks hold consecutive sample ranges and ``sample_id`` leads every sort key, so
+        sorting each chunk and writing them in chunk order is the global sort. Returns
+        the number of rows.
+        """
+        schema = SCHEMAS[name].with_metadata({META_KEY: json.dumps(meta).encode()})
+        order = [(k, "ascending") for k in SORT_KEYS[name]]
+        files = sorted(self.chunks.glob(f"{name}-*.parquet"))  # zero-padded: chunk order
+        target = self.path / f"{name}.parquet"
+        tmp = target.with_name(f".{target.name}.tmp")
+        rows = 0
+        with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+            for f in files:
+                table = pq.read_table(f).sort_by(order)
+                writer.write_table(table.cast(schema))
+                rows += table.num_rows
+            if not files:
+                writer.write_table(schema.empty_table())
+        os.replace(tmp, target)
+        return rows
+
+    def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
+        """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
+        # One thread per table: Arrow reads, sorts, compresses and writes without the GIL
+        # (5000 paper samples: 0.49 -> 0.33 s, the run's last serial step).
+        with ThreadPoolExecutor(len(TABLES)) as pool:
+            counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
+                              strict=True))  # fmt: skip
+        manifest = {**meta, "complete": True, "rows": counts}
+        _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+        shutil.rmtree(self.chunks)
+        (self.path / RUN_START).unlink(missing_ok=True)
+        return manifest
+
+
+def _json_object(file: Path, error: type[UserError], what: str) -> dict[str, Any]:
+    """A JSON object read from ``file``, or ``error`` saying ``file: what: why``."""
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise error(f"{file}: {what}: {err}") from None
+    if not isinstance(data, dict):
+        raise error(f"{file}: {what}: not a JSON object")
+    return data
+
+
+def _resumable_meta(path: Path) -> dict[str, Any]:
+    """The recorded metadata of a run that ``--resume`` can finish, or why it cannot.
+
+    That is an interrupted run (``run.json``, no manifest) or a complete run with chunks
+    lost with their workers (``worker_failed`` samples), whose chunks are retried.
+    """
+    if (path / MANIFEST).is_file():
+        manifest = read_manifest(path)
+        status = pq.read_table(path / "samples.parquet", columns=["status"]).column("status")
+        if "worker_failed" not in set(status.to_pylist()):
+            raise UserError(f"{path}: the run is already complete; nothing to resume")
+        return manifest
+    start = path / RUN_START
+    if not path.is_dir():
+        raise UserError(f"{path}: no such run directory")
+    if not start.is_file():
+        raise UserError(f"{path}: no {RUN_START}: not an interrupted run of this tool")
+    old = _json_object(start, UserError, "corrupt")
+    if old.get("schema_version") != SCHEMA_VERSION:
+        raise UserError(
+            f"{start}: schema_version {old.get('schema_version')!r} is not {SCHEMA_VERSION}"
+        )
+    return old
+
+
+def recorded_config(path: Path) -> tuple[Any, Path]:
+    """The resolved config a resumable run recorded, and the file it came from."""
+    meta = _resumable_meta(path)  # or says why the directory cannot be resumed
+    return meta.get("config"), path / (MANIFEST if (path / MANIFEST).is_file() else RUN_START)
+
+
+def _results_config(config: Any) -> Any:
+    """The config less what cannot change a number (how many workers, which backend)."""
+    if not isinstance(config, dict) or not isinstance(config.get("parallel"), dict):
+        return config
+    kept = {
+        k: v for k, v in config["parallel"].items() if k not in ("jobs", "backend", "scheduler")
+    }
+    return {**config, "parallel": kept}
+
+
+def _first_difference(a: Any, b: Any, where: str) -> str | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            d = _first_difference(a.get(key), b.get(key), f"{where}.{key}")
+            if d is not None:
+                return d
+        return None
+    return None if a == b else where
+
+
+def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
+    """Metadata recorded with every run: enough to re-run it exactly."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "tool": "satmpc-bench",
+        "config": config,
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "command": command,
+        "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+
+
+def _read_table(path: Path, name: str) -> pd.DataFrame:
+    file = path / f"{name}.parquet"
+    if not file.is_file():
+        raise ResultsError(f"{file}: missing (the run directory is incomplete)")
+    try:
+        df: pd.DataFrame = pq.read_table(file).to_pandas()
+    except (pa.ArrowInvalid, OSError) as err:
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
+    for col in SCHEMAS[name].names:  # columns an older schema version did not have
+        if col not in df:
+            df[col] = np.nan
+    return df
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest of a complete run, or a ResultsError saying what is wrong."""
+    if not path.exists():
+        raise ResultsError(f"{path}: no such run directory")
+    if not path.is_dir():
+        raise ResultsError(f"{path}: not a directory")
+    file = path / MANIFEST
+    if not file.is_file():
+        raise ResultsError(f"{path}: no {MANIFEST}: not a run directory, or the run did not finish")
+    manifest = _json_object(file, ResultsError, "corrupt manifest")
+    version = manifest.get("schema_version")
+    if version not in READABLE_VERSIONS:
+        readable = ", ".join(map(str, READABLE_VERSIONS))
+        raise ResultsError(
+            f"{file}: schema_version {version!r} is not supported (this tool reads {readable})"
+        )
+    if manifest.get("complete") is not True:
+        raise ResultsError(f"{file}: the run is not complete")
+    return manifest
+
+
+def read_run(path: Path) -> Run:
+    """Read a complete run directory (samples and trajectories; steps on demand)."""
+    manifest = read_manifest(path)
+    return Run(path, manifest, _read_table(path, "samples"), _read_table(path, "trajectories"))
+
+
+def newest_run(results_dir: Path) -> Path:
+    """The most recently finished run below ``results_dir``."""
+    runs = [m.parent for m in results_dir.glob(f"**/{MANIFEST}")]
+    if not runs:
+        raise ResultsError(f"{results_dir}: no finished run found (give RUN_DIR)")
+    return max(runs, key=lambda p: (p / MANIFEST).stat().st_mtime)

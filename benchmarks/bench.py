@@ -108,7 +108,7 @@ def _figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
     }
 
 
-def _agreement(fast: Path, base: Path) -> dict[str, Any]:
+def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
     a, b = read_run(fast), read_run(base)
     sa, sb = a.samples.set_index("sample_id"), b.samples.set_index("sample_id")
     same_x0 = bool(all(np.array_equal(x, y) for x, y in zip(sa["x0"], sb["x0"], strict=True)))
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> None:
                 run_experiment(exp, dirs[name], progress=True)
                 wall = time.perf_counter() - t0
             figures[name] = _figures(dirs[name], wall, mem.peak)
-        agreement = _agreement(dirs[a_name], dirs[b_name])
+        agreement = agreement_of(dirs[a_name], dirs[b_name])
     out = {
         "samples": args.samples,
         "jobs": args.jobs,

@@ -164,13 +164,13 @@ def test_batched_resamples_are_the_one_shot_draw(n: int) -> None:
     from satmpc_bench.reporting.report import (
         BOOTSTRAP,
         BOOTSTRAP_SEED,
-        _batch_rows,
-        _resample_batches,
+        batch_rows,
+        resample_batches,
     )
 
-    assert _batch_rows(n) % 2 == 0
+    assert batch_rows(n) % 2 == 0
     if n > 1000:
-        assert _batch_rows(n) < BOOTSTRAP  # several batches
+        assert batch_rows(n) < BOOTSTRAP  # several batches
     one_shot = np.random.default_rng([BOOTSTRAP_SEED, 3, n]).integers(0, n, (BOOTSTRAP, n))
-    batched = np.concatenate(list(_resample_batches(n, salt=3)))
+    batched = np.concatenate(list(resample_batches(n, salt=3)))
     np.testing.assert_array_equal(batched, one_shot)

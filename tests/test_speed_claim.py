@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmarks.bench import _agreement, baseline_of
+from benchmarks.bench import agreement_of, baseline_of
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.execution.runner import run_chunk, run_experiment
 from satmpc_bench.storage.runs import RunWriter, new_meta, read_run
@@ -38,7 +38,7 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
                                         "closed_loop": condensed}  # fmt: skip
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
                                                                "closed_loop")}  # fmt: skip
-    agree = _agreement(smoke_run, baseline_run)
+    agree = agreement_of(smoke_run, baseline_run)
     assert agree["same_samples"]  # the same initial states ...
     assert agree["samples_with_all_decisions_agreeing_share"] == 1.0  # ... after the same draws
     assert agree["same_class_share"] == 1.0
@@ -83,12 +83,12 @@ def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
     nulls, types) as through the DataFrames the API returns."""
     from satmpc_bench.execution.runner import arrow_tables, tables
     from satmpc_bench.execution.worker import chunk_rows
-    from satmpc_bench.storage.runs import TABLES, _to_table
+    from satmpc_bench.storage.runs import TABLES, to_table
 
     rows = chunk_rows(smoke_exp.model_dump(mode="json"), None, list(range(8)), None)
     (frames,), (direct,) = tables(rows), arrow_tables(rows)
     assert direct.solvers == frames.solvers
     for name in TABLES:
-        expected = _to_table(name, getattr(frames, name), None)
+        expected = to_table(name, getattr(frames, name), None)
         assert expected.num_rows > 0
         assert direct.tables[name].equals(expected), name

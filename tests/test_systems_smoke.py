@@ -57,13 +57,13 @@ def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["cstr", "cart_pendulum", "quadruple_tank", "van_de_vusse"])
 def test_fast_setup_equals_ipopt_everywhere(name: str, tmp_path: Path) -> None:
     """The central claim per system, on 20 samples: same draws, classes, NLPs, costs."""
-    from benchmarks.bench import _agreement, baseline_of
+    from benchmarks.bench import agreement_of, baseline_of
     from satmpc_bench.config.models import apply_overrides
 
     exp = apply_overrides(load_config(CONFIGS / "systems" / f"{name}.yaml"), samples=20)
     run_experiment(exp, tmp_path / "fast", progress=False)
     run_experiment(baseline_of(exp), tmp_path / "base", progress=False)
-    agree = _agreement(tmp_path / "fast", tmp_path / "base")
+    agree = agreement_of(tmp_path / "fast", tmp_path / "base")
     assert agree["same_samples"] and agree["samples_with_all_decisions_agreeing_share"] == 1.0
     assert agree["same_class_share"] == 1.0
     if name != "cart_pendulum":

@@ -543,7 +543,7 @@ class Experiment(_Model):
         return out
 
 
-def _format_error(path: Path, err: ValidationError) -> str:
+def format_error(path: Path, err: ValidationError) -> str:
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
@@ -559,7 +559,7 @@ def parse_config(data: Any, source: Path) -> Experiment:
     try:
         return Experiment.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_error(source, err)) from None
+        raise ConfigError(format_error(source, err)) from None
 
 
 def load_config(path: Path) -> Experiment:
@@ -607,4 +607,4 @@ def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
     try:
         return Experiment.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_error(Path("command line"), err)) from None
+        raise ConfigError(format_error(Path("command line"), err)) from None

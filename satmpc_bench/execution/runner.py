@@ -35,13 +35,12 @@ from satmpc_bench.execution.worker import (
     GridValues,
     Rows,
     Worker,
-    _append,
+    append_row,
     chunk_rows,
     grid_row,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
-from satmpc_bench.storage.runs import TABLES, RunWriter, new_meta, rows_to_table
-from satmpc_bench.storage.runs import _to_table as to_table
+from satmpc_bench.storage.runs import TABLES, RunWriter, new_meta, rows_to_table, to_table
 
 __all__ = ["FAULT_ENV", "Worker", "run_chunk", "run_experiment"]  # FAULT_ENV, Worker: re-exported
 
@@ -144,7 +143,7 @@ def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
     """Rows for a chunk whose worker died twice: its samples, marked, with the reason."""
     rows: Rows = {k: [] for k in SAMPLE_COLUMNS}
     for i in indices:
-        _append(
+        append_row(
             rows,
             {
                 **{k: None for k in SAMPLE_COLUMNS},

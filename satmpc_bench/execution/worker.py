@@ -137,13 +137,13 @@ class Worker:
         if draw.x0 is None or draw.solution is None:
             row = _sample_row(index, "no_feasible_draw", None, None, draw, pb.horizon)
             for srow, _, _ in out:
-                _append(srow, row)
+                append_row(srow, row)
             return out
         first = draw.solution
         sat = saturation(first.u, pb.u_min, pb.u_max, exp.saturation.tol)
         row = _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run)
         for srow, _, _ in out:
-            _append(srow, row)
+            append_row(srow, row)
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
         if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
@@ -157,7 +157,7 @@ class Worker:
             # A policy that does not depend on the reuse options runs once for all variants.
             shared: dict[str, Trajectory] = {}
             for cl, policies, (_, trows, steps) in zip(loops, per_loop, out, strict=True):
-                _append(trows, _trajectory_row(index, "classic", scenario, classic, False))
+                append_row(trows, _trajectory_row(index, "classic", scenario, classic, False))
                 _extend(steps, classic_rows)
                 for label, key, policy in policies:
                     copied = False
@@ -171,7 +171,7 @@ class Worker:
                         t = shared[key]
                     else:
                         t = shared[key] = self._loop(draw.x0, policy, dist, first, cl)
-                    _append(trows, _trajectory_row(index, label, scenario, t, copied))
+                    append_row(trows, _trajectory_row(index, label, scenario, t, copied))
                     _extend(steps, _step_rows(index, label, scenario, t))
         return out
 
@@ -283,7 +283,7 @@ def _empty_rows() -> tuple[Rows, Rows, Rows]:
     )
 
 
-def _append(rows: Rows, row: dict[str, Any]) -> None:
+def append_row(rows: Rows, row: dict[str, Any]) -> None:
     for k, v in row.items():
         rows[k].append(v)
 

@@ -16,11 +16,13 @@ from typing import Any
 import pandas as pd
 
 from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
-from satmpc_bench.config.sweeps import expand, is_sweep, read_sweep, run_sweep
+from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError
 from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.execution.sweep import run_sweep
 from satmpc_bench.reporting.report import build_report, render, render_sweep, sweep_rows
 from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config
+from satmpc_bench.storage.sweeps import is_sweep, read_sweep
 
 DEFAULT_RESULTS = Path("results")
 

@@ -13,7 +13,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from satmpc_bench.reporting.report import _notes, sections
+from satmpc_bench.reporting.report import report_notes, sections
 
 STYLE = """
 body { font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 64em;
@@ -75,7 +75,7 @@ def run_page(rep: dict[str, Any], figures: Mapping[str, bytes], manifest: Mappin
     parts = []
     for s in sections(rep):
         parts.append(f"<h2>{html.escape(s.title)}</h2>{_table(s.columns, s.rows)}")
-    notes = _notes(rep)
+    notes = report_notes(rep)
     if notes:
         parts.append("".join(f'<p class="note">{html.escape(n)}</p>' for n in notes))
     parts.append("<h2>Figures</h2>" + _figures(figures))

@@ -243,15 +243,15 @@ LEVEL = 0.95
 BATCH_VALUES = 2_000_000
 
 
-def _batch_rows(n: int) -> int:
+def batch_rows(n: int) -> int:
     rows = max(2, min(BOOTSTRAP, BATCH_VALUES // max(n, 1)))
     return rows - rows % 2  # an even number of rows: an even number of values
 
 
-def _resample_batches(n: int, salt: int) -> Iterator[NDArray[np.intp]]:
+def resample_batches(n: int, salt: int) -> Iterator[NDArray[np.intp]]:
     """The B resamples of n indices, in batches of rows (shape (rows, n))."""
     rng = np.random.default_rng([BOOTSTRAP_SEED, salt, n])
-    rows = _batch_rows(n)
+    rows = batch_rows(n)
     for start in range(0, BOOTSTRAP, rows):
         yield rng.integers(0, n, size=(min(rows, BOOTSTRAP - start), n))
 
@@ -262,7 +262,7 @@ Stat = Callable[[NDArray[np.intp]], dict[str, Any]]
 def _bootstrap(n: int, salt: int, stat: Stat) -> dict[str, NDArray[np.float64]]:
     """``stat`` of every resample, computed batch by batch: arrays of shape (B,)."""
     parts: dict[str, list[NDArray[np.float64]]] = {}
-    for idx in _resample_batches(n, salt):
+    for idx in resample_batches(n, salt):
         for key, value in stat(idx).items():
             parts.setdefault(key, []).append(np.asarray(value, dtype=float))
     return {key: np.concatenate(v) for key, v in parts.items()}
@@ -763,7 +763,7 @@ def policy_sections(rep: dict[str, Any]) -> list[Section]:
     return out
 
 
-def _notes(rep: dict[str, Any]) -> list[str]:
+def report_notes(rep: dict[str, Any]) -> list[str]:
     if rep["paper"] is None:
         return []
     flagged = rep.get("flags") or []
@@ -841,7 +841,7 @@ def render_text(rep: dict[str, Any]) -> str:
                 ).rstrip()
             )
         lines.append("")
-    for note in _notes(rep):
+    for note in report_notes(rep):
         lines += textwrap.wrap(
             f"Note: {note}", TEXT_WIDTH, subsequent_indent="  ", break_on_hyphens=False
         )
@@ -861,7 +861,7 @@ def render_markdown(rep: dict[str, Any]) -> str:
             f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows
         ]
         lines.append("")
-    lines += [f"- {n}" for n in _notes(rep)]
+    lines += [f"- {n}" for n in report_notes(rep)]
     return "\n".join(lines) + "\n"
 
 

@@ -145,7 +145,7 @@ def git_commit() -> str:
     return commit + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     umask = os.umask(0)
     os.umask(umask)
@@ -161,7 +161,7 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
+def to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
     schema = SCHEMAS[name]
     if len(df) == 0:  # an empty frame has no element types to convert from
         table = schema.empty_table()
@@ -173,7 +173,7 @@ def _to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Ta
 
 
 def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
-    """A table straight from a worker's column lists, the same as :func:`_to_table` of
+    """A table straight from a worker's column lists, the same as :func:`to_table` of
     their DataFrame (NaN is null, as from pandas) without making one: the driver converts
     every chunk, and the DataFrame alone cost more than Arrow's conversion (4 + 5 ms
     against 1 ms per 100 paper samples)."""
@@ -187,7 +187,7 @@ def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
 def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> None:
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression=compression)
-    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
 # Chunk files live until the run is assembled: written and read once, uncompressed
@@ -225,7 +225,7 @@ class RunWriter:
             shutil.rmtree(path)
         self.chunks.mkdir(parents=True, exist_ok=True)
         self.meta = meta
-        _atomic_write_bytes(path / RUN_START, (json.dumps(meta, indent=2) + "\n").encode())
+        atomic_write_bytes(path / RUN_START, (json.dumps(meta, indent=2) + "\n").encode())
 
     def _resume(self, meta: dict[str, Any]) -> dict[str, Any]:
         path = self.path
@@ -266,7 +266,7 @@ class RunWriter:
                 part = table.filter(pa.array(ids == number)).replace_schema_metadata(None)
                 _write_table(self.chunks / f"{name}-{number:06d}.parquet", part)
         old = {k: v for k, v in manifest.items() if k not in ("complete", "rows")}
-        _atomic_write_bytes(self.path / RUN_START, (json.dumps(old, indent=2) + "\n").encode())
+        atomic_write_bytes(self.path / RUN_START, (json.dumps(old, indent=2) + "\n").encode())
         (self.path / MANIFEST).unlink()
         return old
 
@@ -281,7 +281,7 @@ class RunWriter:
     def write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
         for name in TABLES:
             frame = frames[name]
-            table = frame if isinstance(frame, pa.Table) else _to_table(name, frame, None)
+            table = frame if isinstance(frame, pa.Table) else to_table(name, frame, None)
             _write_table(self.chunks / f"{name}-{number:06d}.parquet", table, CHUNK_COMPRESSION)
 
     def _assemble(self, name: str, meta: dict[str, Any]) -> int:
@@ -315,7 +315,7 @@ class RunWriter:
             counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
                               strict=True))  # fmt: skip
         manifest = {**meta, "complete": True, "rows": counts}
-        _atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
+        atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)
         (self.path / RUN_START).unlink(missing_ok=True)
         return manifest

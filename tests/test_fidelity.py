@@ -19,7 +19,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from satmpc_bench.reporting.report import PAPER, build_report, paired
+from satmpc_bench.reporting.paper import PAPER
+from satmpc_bench.reporting.report import build_report, paired
 from satmpc_bench.storage.runs import read_run
 
 RUN = Path(__file__).resolve().parents[1] / "results" / "paper"

@@ -11,7 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from satmpc_bench.reporting.report import FORMATS, PAPER, build_report, render
+from satmpc_bench.reporting.paper import PAPER
+from satmpc_bench.reporting.render import render
+from satmpc_bench.reporting.report import FORMATS, build_report
 
 
 def _synthetic() -> tuple[pd.DataFrame, pd.DataFrame]:

@@ -20,7 +20,9 @@ from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.sweep import run_sweep
-from satmpc_bench.reporting.report import build_report, render, render_sweep, sweep_rows
+from satmpc_bench.reporting.render import render
+from satmpc_bench.reporting.report import build_report
+from satmpc_bench.reporting.sweep import render_sweep, sweep_rows
 from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config
 from satmpc_bench.storage.sweeps import is_sweep, read_sweep
 
@@ -182,7 +184,7 @@ def sweep_report(path: Path, fmt: str = "text") -> str:
     if fmt == "html":
         from satmpc_bench.reporting.html import sweep_page
         from satmpc_bench.reporting.plots import plot_sweep
-        from satmpc_bench.reporting.report import sweep_cells
+        from satmpc_bench.reporting.sweep import sweep_cells
 
         header, body = sweep_cells(rows, list(manifest["axes"]))
         figures = _pngs(lambda d: plot_sweep(rows, list(manifest["axes"]), d))
@@ -206,8 +208,8 @@ def _render(r: Run, fmt: str) -> str:
 
 def compare(run_a: Path, run_b: Path, fmt: str = "text") -> str:
     """Run B minus run A for every compared number, paired when they share samples."""
-    from satmpc_bench.reporting.report import compare as compare_frames
-    from satmpc_bench.reporting.report import per_sample, render_compare
+    from satmpc_bench.reporting.compare import compare as compare_frames
+    from satmpc_bench.reporting.compare import per_sample, render_compare
 
     runs = []
     for path in (run_a, run_b):

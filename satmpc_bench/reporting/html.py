@@ -13,7 +13,7 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from satmpc_bench.reporting.report import report_notes, sections
+from satmpc_bench.reporting.sections import report_notes, sections
 
 STYLE = """
 body { font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 64em;

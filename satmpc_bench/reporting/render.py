@@ -1,0 +1,137 @@
+"""A report rendered as text, markdown, LaTeX, CSV, JSON or HTML."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import textwrap
+from typing import Any
+
+from satmpc_bench.reporting.html import run_page
+from satmpc_bench.reporting.sections import (
+    TEXT_WIDTH,
+    fold_paper,
+    report_header,
+    report_notes,
+    sections,
+)
+
+
+def render_text(rep: dict[str, Any]) -> str:
+    head = report_header(rep)
+    if len(head) > TEXT_WIDTH and " (config " in head:
+        where, _, what = head.partition(" (config ")
+        head = f"{where}\n  (config {what}"
+    lines = [head, ""]
+    for s in map(fold_paper, sections(rep)):
+        width = max(len(r[0]) for r in s.rows)
+        colw = [max(len(c), *(len(str(r[1][i])) for r in s.rows)) for i, c in enumerate(s.columns)]
+        lines.append(s.title)
+        lines.append(
+            "  "
+            + " " * width
+            + "  "
+            + "  ".join(c.rjust(w) for c, w in zip(s.columns, colw, strict=True))
+        )
+        for label, vals in s.rows:
+            lines.append(
+                (
+                    "  "
+                    + label.ljust(width)
+                    + "  "
+                    + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
+                ).rstrip()
+            )
+        lines.append("")
+    for note in report_notes(rep):
+        lines += textwrap.wrap(
+            f"Note: {note}", TEXT_WIDTH, subsequent_indent="  ", break_on_hyphens=False
+        )
+    return "\n".join(lines) + "\n"
+
+
+def render_markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# {report_header(rep)}", ""]
+    for s in sections(rep):
+        lines += [
+            f"## {s.title}",
+            "",
+            "| | " + " | ".join(s.columns) + " |",
+            "|---|" + "---:|" * len(s.columns),
+        ]
+        lines += [
+            f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows
+        ]
+        lines.append("")
+    lines += [f"- {n}" for n in report_notes(rep)]
+    return "\n".join(lines) + "\n"
+
+
+def _tex(s: str) -> str:
+    return (
+        s.replace("\\", r"\textbackslash{}")
+        .replace("_", r"\_")
+        .replace("%", r"\%")
+        .replace("&", r"\&")
+    )
+
+
+def render_latex(rep: dict[str, Any]) -> str:
+    lines = [f"% {report_header(rep)}"]
+    for s in sections(rep):
+        lines += [
+            r"\begin{table}[t]",
+            r"\centering",
+            rf"\caption{{{_tex(s.title)}}}",
+            r"\begin{tabular}{l" + "r" * len(s.columns) + "}",
+            r"\toprule",
+            " & " + " & ".join(_tex(c) for c in s.columns) + r" \\",
+            r"\midrule",
+        ]
+        lines += [
+            _tex(label) + " & " + " & ".join(_tex(str(v)) for v in vals) + r" \\"
+            for label, vals in s.rows
+        ]
+        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
+    return "\n".join(lines)
+
+
+def render_csv(rep: dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["table", "row", "column", "value"])
+    for s in sections(rep):
+        for label, vals in s.rows:
+            for col, v in zip(s.columns, vals, strict=True):
+                w.writerow([s.title, label, col, v])
+    return buf.getvalue()
+
+
+def render_json(rep: dict[str, Any]) -> str:
+    return json.dumps(rep, indent=2, sort_keys=False) + "\n"
+
+
+RENDERERS = {
+    "text": render_text,
+    "markdown": render_markdown,
+    "latex": render_latex,
+    "csv": render_csv,
+    "json": render_json,
+}
+
+
+def render_html(rep: dict[str, Any]) -> str:
+    """The self-contained page without figures (``satmpc-bench report`` adds them)."""
+    return run_page(rep, {}, {})
+
+
+RENDERERS["html"] = render_html
+
+
+def render(rep: dict[str, Any], fmt: str) -> str:
+    """Render the report in one of FORMATS."""
+    return RENDERERS[fmt](rep)
+
+
+# ---------------------------------------------------------------- sweeps

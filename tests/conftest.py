@@ -14,6 +14,7 @@ from satmpc_bench.config.problem import problem_of
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.solvers.ipopt import IpoptSolver
+from tests.helpers import CONFIGS
 
 # Compiled solvers go to a cache of this test session, not the user's: every session
 # compiles what it needs, as a fresh machine does (CLI subprocesses inherit it).
@@ -23,10 +24,6 @@ os.environ.setdefault("SATMPC_BENCH_CACHE", _CACHE)
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     shutil.rmtree(_CACHE, ignore_errors=True)
-
-
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "configs"
 
 
 @pytest.fixture(scope="session")

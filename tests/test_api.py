@@ -10,8 +10,7 @@ import pytest
 
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.interface.api import RunResult, SweepResult, open_results, run_study
-
-from .conftest import ROOT
+from tests.helpers import ROOT
 
 
 def _example() -> str:

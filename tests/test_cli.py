@@ -13,8 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from satmpc_bench.interface.cli import app
-
-from .conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 runner = CliRunner()
 

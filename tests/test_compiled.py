@@ -16,8 +16,7 @@ from satmpc_bench.solvers import buffered
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
-
-from .test_solvers import STATES
+from tests.helpers import STATES
 
 
 @pytest.fixture(autouse=True)

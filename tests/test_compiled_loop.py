@@ -11,69 +11,20 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 
-from satmpc_bench.config.models import Experiment, load_config
-from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.core.policies import Periodic, PeriodicOptions
 from satmpc_bench.core.problem import Problem, Solution
 from satmpc_bench.core.systems import Model
 from satmpc_bench.core.systems.user import user_system
-from satmpc_bench.execution.worker import Worker
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.simulation.compiled_loop import DOUBLES, CompiledLoop
 from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.sqp import SqpSolver
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-CONTROLLERS: list[Any] = [
-    "reuse",
-    {"policy": "reuse", "name": "reuse-every", "reuse_rule": "every"},
-    {"policy": "reuse", "name": "reuse-run3", "min_run": 3, "max_reuse": 1},
-    {"policy": "periodic", "name": "periodic-3", "every": 3},
-    {"policy": "periodic", "name": "periodic-99", "every": 99},  # longer than N: N
-]
-
-
-def _two_inputs(tmp: Path) -> Path:
-    """The paper's system with a second input on x2 (two inputs, both saturating)."""
-    data = yaml.safe_load((CONFIGS / "paper-as-yaml.yaml").read_text())
-    data["system"]["inputs"] = ["u1", "u2"]
-    data["system"]["map"] = {
-        "x1": "x1 + h * x2 + h * (mu + (1.0 - mu) * x1) * u1",
-        "x2": "x2 + h * x1 + h * (mu - 4.0 * (1.0 - mu) * x2) * u1 + h * u2",
-    }
-    data["constraints"].update(u_min=[-0.5, -0.1], u_max=[0.5, 0.1])
-    data["cost"]["R"] = [[0.1, 0.0], [0.0, 0.1]]
-    data["solver"]["feasibility"]["grid"] = 0
-    path = tmp / "two-inputs.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def _worker(config: Path, **solver: Any) -> Worker:
-    exp = resolve_terminal(load_config(config))[0]
-    data = exp.model_dump(mode="json")
-    data["controllers"] = CONTROLLERS
-    data["disturbance"] = {**data["disturbance"], "enabled": True, "samples": "all"}
-    data["solver"]["sqp"].update(solver)
-    return Worker(Experiment.model_validate(data))
-
-
-def _rows(worker: Worker, samples: range) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(trajectories, steps) of these samples."""
-    acc: list[dict[str, list[Any]]] = [{}, {}]
-    for i in samples:
-        _, t, s = worker.run_sample(i)[0]
-        for table, rows in zip(acc, (t, s), strict=True):
-            for k, v in rows.items():
-                table.setdefault(k, []).extend(v)
-    return pd.DataFrame(acc[0]), pd.DataFrame(acc[1])
+from tests.helpers import CONFIGS, rows_of, two_inputs_config, worker_for
 
 
 def _assert_same(
@@ -94,14 +45,14 @@ def _assert_same(
 
 @pytest.mark.parametrize("system", ["paper", "two inputs"])
 def test_the_c_loop_gives_the_python_loops_trajectories(system: str, tmp_path: Path) -> None:
-    config = CONFIGS / "paper.yaml" if system == "paper" else _two_inputs(tmp_path)
+    config = CONFIGS / "paper.yaml" if system == "paper" else two_inputs_config(tmp_path)
     samples = range(12)
-    worker = _worker(config)
+    worker = worker_for(config)
     loop = worker.fast_loop
     assert loop is not None, "the compiled loop should build where the solver compiles"
-    fast = _rows(worker, samples)
+    fast = rows_of(worker, samples)
     worker.fast_loop = None
-    slow = _rows(worker, samples)
+    slow = rows_of(worker, samples)
     _assert_same(fast, slow)
     t = fast[0]
     # The study exercised what it claims: reuse skipped NLPs, periodic solved every third
@@ -115,7 +66,7 @@ def test_the_fallback_path_is_the_same_in_c() -> None:
     """A convergence test no solve can pass: every NLP goes to IPOPT (the first ones, by
     the same FallbackSolver, in both runs), in C as in Python, with both attempts' time
     and the fallback counted."""
-    worker = _worker(CONFIGS / "paper.yaml")
+    worker = worker_for(CONFIGS / "paper.yaml")
     assert worker.fast_loop is not None
     sqp = worker.closed_loop_solver
     assert isinstance(sqp, FallbackSolver) and isinstance(sqp.fast, SqpSolver)
@@ -124,9 +75,9 @@ def test_the_fallback_path_is_the_same_in_c() -> None:
     assert isinstance(first, FallbackSolver) and isinstance(first.fast, SqpSolver)
     first.fast._sqp.tol_pr = 0.0  # the first NLP's (multiple shooting)
     worker.fast_loop._dv[DOUBLES.index("tol_pr")] = 0.0
-    fast = _rows(worker, range(3))
+    fast = rows_of(worker, range(3))
     worker.fast_loop = None
-    slow = _rows(worker, range(3))
+    slow = rows_of(worker, range(3))
     _assert_same(fast, slow)
     t = fast[0]
     solved = t[(t["n_nlp"] > 1) & ~t["copied"]]
@@ -159,7 +110,7 @@ def test_a_state_that_stops_being_finite_is_named_as_in_python(problem: Problem)
 
 
 def test_without_the_compiled_solver_there_is_no_c_loop() -> None:
-    assert _worker(CONFIGS / "paper.yaml", compiled="off").fast_loop is None
+    assert worker_for(CONFIGS / "paper.yaml", compiled="off").fast_loop is None
 
 
 def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
@@ -168,8 +119,8 @@ def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
     from satmpc_bench.simulation import compiled_loop
 
     monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
-    worker = _worker(CONFIGS / "paper.yaml")
+    worker = worker_for(CONFIGS / "paper.yaml")
     assert worker.fast_loop is None
     assert worker.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
-    t, _ = _rows(worker, range(2))
+    t, _ = rows_of(worker, range(2))
     assert (t["status"] == "ok").all()

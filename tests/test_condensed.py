@@ -15,8 +15,7 @@ from satmpc_bench.execution.worker import Worker
 from satmpc_bench.solvers import condensed
 from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
-
-from .test_compiled_loop import CONFIGS, _rows, _two_inputs, _worker
+from tests.helpers import CONFIGS, rows_of, two_inputs_config, worker_for
 
 pytestmark = pytest.mark.skipif(
     not condensed.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
@@ -48,14 +47,14 @@ def _warm_starts(problem: Problem, ms: SqpSolver, count: int) -> list[tuple[Any,
 def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) -> None:
     """Every controller and scenario of 12 samples: the same statuses, NLP counts, steps
     and copies; costs and applied inputs to the solvers' tolerance."""
-    config = CONFIGS / "paper.yaml" if system == "paper" else _two_inputs(tmp_path)
-    fast = _worker(config)
+    config = CONFIGS / "paper.yaml" if system == "paper" else two_inputs_config(tmp_path)
+    fast = worker_for(config)
     assert fast.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
     # A cold start (the first NLP, which classifies the sample) stays multiple shooting.
     assert fast.solvers["first"] == "sqp (compiled C)"
-    slow = _worker(config, condensed="off")
+    slow = worker_for(config, condensed="off")
     assert slow.solvers["closed_loop"] == "sqp (compiled C)"
-    (ta, sa), (tb, sb) = _rows(fast, range(12)), _rows(slow, range(12))
+    (ta, sa), (tb, sb) = rows_of(fast, range(12)), rows_of(slow, range(12))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
         assert ta[col].tolist() == tb[col].tolist(), col
     np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-8, atol=0)
@@ -131,6 +130,6 @@ def test_without_daqp_the_multiple_shooting_solver_stays(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(condensed, "daqp_available", lambda: False)
-    worker: Worker = _worker(CONFIGS / "paper.yaml")
+    worker: Worker = worker_for(CONFIGS / "paper.yaml")
     assert worker.solvers["closed_loop"] == "sqp (compiled C)"
     assert worker.fast_loop is not None  # the C loop around the multiple-shooting solver

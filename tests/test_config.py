@@ -10,8 +10,7 @@ import yaml
 
 from satmpc_bench.config.models import Experiment, apply_overrides, load_config
 from satmpc_bench.core.errors import ConfigError
-
-from .conftest import CONFIGS
+from tests.helpers import BAD, base_config, set_dotted
 
 
 def test_paper_config_states_the_paper(paper_exp: Experiment) -> None:
@@ -44,48 +43,12 @@ def _write(tmp_path: Path, data: Any) -> Path:
     return p
 
 
-def _base() -> dict[str, Any]:
-    return yaml.safe_load((CONFIGS / "paper.yaml").read_text())
-
-
-def _set(d: dict[str, Any], dotted: str, value: Any) -> None:
-    *path, last = dotted.split(".")
-    for key in path:
-        d = d[key]
-    d[last] = value
-
-
-BAD: list[tuple[str, Any, str]] = [
-    ("horizonn", 12, r"horizonn: Extra inputs are not permitted"),
-    ("sampling.n_sample", 5, r"sampling\.n_sample: Extra inputs are not permitted"),
-    ("horizon", "twelve", r"horizon: Input should be a valid integer"),
-    ("horizon", 0, r"horizon: Input should be greater than or equal to 1"),
-    ("sampling.n_samples", 0, r"sampling\.n_samples: Input should be greater than or equal to 1"),
-    ("parallel.jobs", 0, r"parallel: .*jobs must be >= 1 or -1"),
-    ("cost.alpha", 0.0, r"cost\.alpha: Input should be greater than 0"),
-    ("cost.Q", [[0.05, 0.0]], r"Q must be 2x2"),
-    ("cost.Q", [[0.05, 0.01], [0.0, 0.05]], r"cost\.Q is not symmetric"),
-    ("cost.P", [[1.0, 2.0], [2.0, 1.0]], r"cost\.P is not positive definite"),
-    ("cost.R", -0.1, r"cost\.R is not positive definite"),
-    ("constraints.x_min", [2.0, -2.0], r"x_min\[0\] = 2.0 is not below x_max\[0\]"),
-    ("constraints.u_min", [0.1], r"0 is not inside \[u_min\[0\], u_max\[0\]\]"),
-    ("constraints.u_min", [-0.5, -0.5], r"u_min and u_max differ in length"),
-    (
-        "disturbance.bound",
-        [-0.01, 0.01],
-        r"disturbance\.bound\.0: Input should be greater than or equal to 0",
-    ),
-    ("system.name", "vdp", r"system: .*unknown system 'vdp'"),
-    ("system.params", {"g": 9.81}, r"unknown parameter\(s\) \['g'\]"),
-]
-
-
 @pytest.mark.parametrize(
     ("field", "value", "message"), BAD, ids=[b[0] + "=" + str(b[1]) for b in BAD]
 )
 def test_bad_field(tmp_path: Path, field: str, value: Any, message: str) -> None:
-    data = _base()
-    _set(data, field, value)
+    data = base_config()
+    set_dotted(data, field, value)
     path = _write(tmp_path, data)
     with pytest.raises(ConfigError, match=message) as info:
         load_config(path)

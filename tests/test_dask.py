@@ -18,9 +18,7 @@ import pytest
 from satmpc_bench.config.models import apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_experiment
 from satmpc_bench.storage.runs import read_run
-
-from .conftest import CONFIGS, ROOT
-from .test_robustness import assert_same_results
+from tests.helpers import CONFIGS, ROOT, assert_same_results
 
 pytest.importorskip("distributed")
 

@@ -4,15 +4,12 @@ after the quick test; the decision and the first solution must not change."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from satmpc_bench.config.models import load_config
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.decider import FeasibilityGrid
-
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+from tests.helpers import CONFIGS
 
 
 def test_corner_hint_on_a_hand_made_grid() -> None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from .make_golden import GOLDEN, smoke_numbers
+from tests.make_golden import GOLDEN, smoke_numbers
 
 REL = 1e-7
 

@@ -24,9 +24,8 @@ from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.storage.runs import read_run
+from tests.helpers import CONFIGS, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "configs"
 PLUGINS = Path(__file__).resolve().parent / "plugins"
 N = 12  # the smoke config's horizon
 

@@ -7,8 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from satmpc_bench.core.policies import reused_inputs, saturation
-from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.core.problem import Problem
 from satmpc_bench.simulation.closed_loop import closed_loop
+from tests.helpers import Replay
 
 LO, HI = np.array([-0.5]), np.array([0.5])
 TOL = 1e-6
@@ -41,19 +42,6 @@ def test_reused_inputs_are_the_run_after_u0(u: np.ndarray) -> None:
     s = saturation(u, LO, HI, TOL)
     assert len(r) == max(s.run - 1, 0)
     np.testing.assert_array_equal(r, u[1 : 1 + len(r)])
-
-
-class Replay:
-    """A fake solver that answers the same plan at every state."""
-
-    name = "replay"
-
-    def __init__(self, u: np.ndarray) -> None:
-        self.u = u
-
-    def solve(self, x0: np.ndarray, guess: Solution | None = None) -> Solution:
-        x = np.tile(x0, (len(self.u) + 1, 1))
-        return Solution(self.u, x, True, "ok", 1, 0.0, self.name)
 
 
 states = st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)).map(np.array)

@@ -16,8 +16,7 @@ from satmpc_bench.feasibility import decider as feasibility
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.feasibility.decider import FeasibilityGrid, SqpFeasibility
 from satmpc_bench.solvers.buffered import BufferedSqp as BufferedSqp
-
-from .test_compiled_loop import CONFIGS, _two_inputs, _worker
+from tests.helpers import CONFIGS, two_inputs_config, worker_for
 
 pytestmark = pytest.mark.skipif(
     not quick_sqp.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
@@ -59,20 +58,20 @@ def test_paper_lattice_verdicts_and_iterates_equal_the_library(problem: Problem)
 
 
 def test_two_inputs_verdicts_equal_the_library(tmp_path: Path) -> None:
-    pb = problem_of(load_config(_two_inputs(tmp_path)))
+    pb = problem_of(load_config(two_inputs_config(tmp_path)))
     rng = np.random.default_rng(5)
     states = pb.box_min + (pb.box_max - pb.box_min) * rng.random((150, pb.n))
     assert _verdicts_agree(pb, states) >= 10
 
 
 def test_the_worker_uses_it_only_on_the_compiled_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    fast = _worker(CONFIGS / "paper.yaml")
+    fast = worker_for(CONFIGS / "paper.yaml")
     assert fast.solvers["feasibility"] == "sqp, condensed QPs by DAQP (compiled C)"
-    assert _worker(CONFIGS / "paper.yaml", compiled="off").solvers["feasibility"] == (
+    assert worker_for(CONFIGS / "paper.yaml", compiled="off").solvers["feasibility"] == (
         "sqp (CasADi library)"
     )
     monkeypatch.setattr(quick_sqp, "daqp_available", lambda: False)
-    assert _worker(CONFIGS / "paper.yaml").solvers["feasibility"] == "sqp (compiled C)"
+    assert worker_for(CONFIGS / "paper.yaml").solvers["feasibility"] == "sqp (compiled C)"
 
 
 def test_long_horizons_keep_the_sparse_solver() -> None:

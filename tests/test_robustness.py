@@ -25,35 +25,26 @@ from typer.testing import CliRunner
 from satmpc_bench.config.models import apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_chunk, run_experiment
 from satmpc_bench.interface.cli import app
-from satmpc_bench.storage.runs import SCHEMA_VERSION, read_run
-
-from .conftest import CONFIGS, ROOT
-from .test_config import BAD, _base, _set
+from satmpc_bench.storage.runs import SCHEMA_VERSION
+from tests.helpers import (
+    BAD,
+    CONFIGS,
+    ROOT,
+    TIMING,
+    assert_same_results,
+    base_config,
+    set_dotted,
+    tables_without_timings,
+)
 
 runner = CliRunner()
-TIMING = {"decide_seconds", "first_seconds", "solve_seconds"}
-
-
-def _tables(path: Path) -> dict[str, pd.DataFrame]:
-    r = read_run(path)
-    out = {"samples": r.samples, "trajectories": r.trajectories, "steps": r.steps()}
-    return {k: v.drop(columns=[c for c in v.columns if c in TIMING]) for k, v in out.items()}
-
-
-def assert_same_results(a: Path, b: Path) -> None:
-    """Identical Parquet contents, every column but the timings."""
-    ta, tb = _tables(a), _tables(b)
-    for name in ta:
-        pd.testing.assert_frame_equal(ta[name], tb[name], check_exact=True, obj=name)
-
-
 # ------------------------------------------------------------------ bad input
 
 
 @pytest.mark.parametrize(("field", "value", "message"), BAD, ids=[b[0] for b in BAD])
 def test_bad_config_via_cli(tmp_path: Path, field: str, value: Any, message: str) -> None:
-    data = _base()
-    _set(data, field, value)
+    data = base_config()
+    set_dotted(data, field, value)
     path = tmp_path / "c.yaml"
     path.write_text(yaml.safe_dump(data))
     r = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "out")])
@@ -353,7 +344,7 @@ def test_worker_killed_twice_records_the_chunk_as_failed(smoke_run: Path, tmp_pa
     p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet", env={FAULT_ENV: "7"})
     stdout, err = p.communicate(timeout=180)
     assert p.returncode == 0, err
-    got, want = _tables(out), _tables(smoke_run)
+    got, want = tables_without_timings(out), tables_without_timings(smoke_run)
     s = got["samples"].set_index("sample_id")
     failed = s[s["status"] == "worker_failed"]
     assert list(failed.index) == [5, 6, 7, 8, 9]  # sample 7's chunk (chunk_size 5)

@@ -125,8 +125,7 @@ def test_a_model_that_goes_nonfinite_ends_the_trajectory_with_a_status(problem: 
 
     from satmpc_bench.core.systems import Model
     from satmpc_bench.core.systems.user import user_system
-
-    from .test_properties import Replay
+    from tests.helpers import Replay
 
     s = user_system("blowup", ["x1", "x2"], ["u"], {}, ["x1 * 1e200", "sqrt(x2) - 2"], "discrete")
     broken = replace(problem, model=Model(s, {}), x_min=np.full(2, -np.inf),

@@ -11,20 +11,7 @@ from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.sqp import SqpSolver
-
-# Feasible states of both classes and unsaturated ones (from the smoke run's samples).
-STATES = [
-    (1.004, -0.6015),
-    (-0.227325, -0.110735),
-    (0.815111, -1.971987),
-    (0.859944, -1.971793),
-    (0.687045, -0.329289),
-    (0.912585, -0.646912),
-    (-0.222416, 0.0845),
-    (0.285381, -0.633347),
-    (-0.915435, 0.979427),
-    (1.069467, -1.260795),
-]
+from tests.helpers import STATES
 
 
 @pytest.fixture(scope="module", params=[False, True], ids=["library", "compiled"])

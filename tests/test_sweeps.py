@@ -13,8 +13,7 @@ from typer.testing import CliRunner
 from satmpc_bench.interface import api
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import read_run
-
-from .conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 runner = CliRunner()
 
@@ -124,8 +123,7 @@ def test_points_that_differ_only_in_reuse_options_share_one_pass(tmp_path: Path)
     from satmpc_bench.config.models import apply_overrides
     from satmpc_bench.config.sweeps import expand
     from satmpc_bench.execution.runner import run_experiment
-
-    from .test_robustness import assert_same_results
+    from tests.helpers import assert_same_results
 
     axes = {"closed_loop.reuse_rule": ["first", "every"], "closed_loop.max_reuse": [0, 3]}
     path = _sweep(tmp_path, {"axes": axes})

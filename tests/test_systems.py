@@ -17,9 +17,7 @@ from satmpc_bench.core.systems import Model, equilibrium, get_system
 from satmpc_bench.core.systems.expressions import FLOAT_OPS
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.storage.runs import read_run
-
-from .conftest import CONFIGS
-from .test_robustness import assert_same_results
+from tests.helpers import CONFIGS, assert_same_results
 
 
 def test_paper_step_by_hand(problem: Problem) -> None:

@@ -13,8 +13,7 @@ from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.interface import api
 from satmpc_bench.reporting.report import FORMATS
 from satmpc_bench.storage.runs import read_run
-
-from .conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 SMOKE = sorted(p.stem for p in (CONFIGS / "smoke").glob("*.yaml"))
 

@@ -15,8 +15,7 @@ from satmpc_bench.core.systems.expressions import CASADI_OPS, FLOAT_OPS, parse
 from satmpc_bench.core.systems.terminal import dlqr, lyapunov, terminal_ingredients
 from satmpc_bench.core.systems.user import user_system
 from satmpc_bench.interface.cli import app
-
-from .conftest import CONFIGS
+from tests.helpers import CONFIGS
 
 runner = CliRunner()
 

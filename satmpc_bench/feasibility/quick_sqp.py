@@ -22,6 +22,7 @@ relies on (checked at build) and DAQP's headers ship with CasADi.
 from __future__ import annotations
 
 import ctypes
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -32,267 +33,7 @@ from satmpc_bench.core.problem import FloatArray, Problem
 from satmpc_bench.native.cache import checked, daqp_available, fingerprint, library, mark_checked
 from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian
 
-_SOURCE = r"""
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-
-/* satmpc-bench: sqpmethod's loop around condensed QPs (see quick_sqp.py). */
-@DEFINES@
-
-typedef int (*satmpc_fn_t)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
-
-static int satmpc_call(satmpc_fn_t f, int (*checkout)(void), void (*release)(int),
-                       const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w) {
-  int mem = checkout();
-  int flag = f(arg, res, iw, w, mem);
-  release(mem);
-  return flag;
-}
-#define CALL(name, a, r) satmpc_call(name, name##_checkout, name##_release, a, r, iw, w)
-
-static double satmpc_sum_viol(int n, const double *z, const double *lb, const double *ub) {
-  double s = 0.0;
-  for (int i = 0; i < n; ++i) {
-    if (z[i] > ub[i]) s += z[i] - ub[i];
-    if (z[i] < lb[i]) s += lb[i] - z[i];
-  }
-  return s;
-}
-
-static double satmpc_max_viol(int n, const double *z, const double *lb, const double *ub) {
-  double s = 0.0;
-  for (int i = 0; i < n; ++i) {
-    s = fmax(s, z[i] - ub[i]);
-    s = fmax(s, lb[i] - z[i]);
-  }
-  return s;
-}
-
-static double satmpc_norm_inf(int n, const double *x) {
-  double s = 0.0;
-  for (int i = 0; i < n; ++i) s = fmax(s, fabs(x[i]));
-  return s;
-}
-
-/* Condense the QP  min 1/2 dx'B dx + gf'dx,  J dx in [lbg, ubg] - g,  dx in [lbx, ubx] - w,
-   whose first NXS rows of J are the dynamics, solve it with the dense conic, and return the
-   multiple-shooting dx and multipliers (dlam: NW bounds, then NG constraints). */
-static int satmpc_qp(const double *B, const double *gf, const double *J, const double *lbdz,
-                     const double *ubdz, double *dx, double *dlam, casadi_int *iw, casadi_real *w,
-                     double *T, double *t0, double *Hc, double *gc, double *Ac, double *lba,
-                     double *uba, double *lbu, double *ubu, double *du, double *lam_a,
-                     double *lam_u, double *BT, double *tmp) {
-  int i, j, k, c;
-  /* dx = T du + t0, rows in w's order */
-  for (i = 0; i < NW; ++i) {
-    for (j = 0; j < NU; ++j) T[i * NU + j] = 0.0;
-    t0[i] = 0.0;
-  }
-  for (i = 0; i < NW; ++i) {
-    int r = ROW_OF[i];
-    if (r < 0) { /* an input: its own column */
-      T[i * NU + UCOL_OF[i]] = 1.0;
-      continue;
-    }
-    /* J[r, i] = 1 and J[r, c] = 0 for c > i: dx_i = (lbg - g)_r - sum_{c<i} J[r,c] dx_c */
-    t0[i] = lbdz[NW + r];
-    for (c = 0; c < i; ++c) {
-      double a = J[r * NW + c];
-      if (a == 0.0) continue;
-      for (j = 0; j < NU; ++j) T[i * NU + j] -= a * T[c * NU + j];
-      t0[i] -= a * t0[c];
-    }
-  }
-  /* Hc = T' B T, gc = T' (B t0 + gf); B in CasADi's compressed columns (H_COLIND, H_ROW) */
-  for (i = 0; i < NW * NU; ++i) BT[i] = 0.0;
-  for (i = 0; i < NW; ++i) tmp[i] = gf[i];
-  for (c = 0; c < NW; ++c) {
-    for (k = H_COLIND[c]; k < H_COLIND[c + 1]; ++k) {
-      int r = H_ROW[k];
-      double b = B[k];
-      for (j = 0; j < NU; ++j) BT[r * NU + j] += b * T[c * NU + j];
-      tmp[r] += b * t0[c];
-    }
-  }
-  for (i = 0; i < NU * NU; ++i) Hc[i] = 0.0;
-  for (i = 0; i < NU; ++i) gc[i] = 0.0;
-  for (c = 0; c < NW; ++c) {
-    for (i = 0; i < NU; ++i) {
-      double a = T[c * NU + i];
-      if (a == 0.0) continue;
-      for (j = 0; j < NU; ++j) Hc[j * NU + i] += a * BT[c * NU + j]; /* column-major */
-      gc[i] += a * tmp[c];
-    }
-  }
-  /* general rows: the states' bounds, then the constraints past the dynamics */
-  for (k = 0; k < NXS; ++k) {
-    int v = X_INDEX[k];
-    for (j = 0; j < NU; ++j) Ac[j * NA + k] = T[v * NU + j];
-    lba[k] = lbdz[v] - t0[v];
-    uba[k] = ubdz[v] - t0[v];
-  }
-  for (k = 0; k < NG - NXS; ++k) {
-    int r = NXS + k;
-    double s0 = 0.0;
-    for (c = 0; c < NW; ++c) s0 += J[r * NW + c] * t0[c];
-    for (j = 0; j < NU; ++j) {
-      double s = 0.0;
-      for (c = 0; c < NW; ++c) s += J[r * NW + c] * T[c * NU + j];
-      Ac[j * NA + NXS + k] = s;
-    }
-    lba[NXS + k] = lbdz[NW + r] - s0;
-    uba[NXS + k] = ubdz[NW + r] - s0;
-  }
-  for (j = 0; j < NU; ++j) {
-    lbu[j] = lbdz[U_INDEX[j]];
-    ubu[j] = ubdz[U_INDEX[j]];
-    du[j] = 0.0;
-    lam_u[j] = 0.0;
-  }
-  for (k = 0; k < NA; ++k) lam_a[k] = 0.0;
-  {
-    const casadi_real *arg[QP_SZ_ARG];
-    casadi_real *res[QP_SZ_RES];
-    for (i = 0; i < QP_SZ_ARG; ++i) arg[i] = 0;
-    for (i = 0; i < QP_SZ_RES; ++i) res[i] = 0;
-    arg[0] = Hc; arg[1] = gc; arg[2] = Ac; arg[3] = lba; arg[4] = uba; arg[5] = lbu;
-    arg[6] = ubu;
-    res[0] = du; res[2] = lam_a; res[3] = lam_u;
-    CALL(satmpc_cqp, arg, res);
-  }
-  /* back to multiple shooting */
-  for (i = 0; i < NW; ++i) {
-    double s = t0[i];
-    for (j = 0; j < NU; ++j) s += T[i * NU + j] * du[j];
-    dx[i] = s;
-    dlam[i] = 0.0;
-  }
-  for (j = 0; j < NU; ++j) dlam[U_INDEX[j]] = lam_u[j];
-  for (k = 0; k < NXS; ++k) dlam[X_INDEX[k]] = lam_a[k];
-  for (k = 0; k < NG - NXS; ++k) dlam[NW + NXS + k] = lam_a[NXS + k];
-  /* dynamics multipliers: stationarity B dx + gf + J' dlam_g + dlam_x = 0 in the states,
-     from the last state back (row r of the dynamics has its unit entry at column
-     STATE_OF_ROW[r]; only rows r' >= r touch that column besides r itself) */
-  for (i = 0; i < NW; ++i) tmp[i] = 0.0; /* B dx */
-  for (c = 0; c < NW; ++c)
-    for (k = H_COLIND[c]; k < H_COLIND[c + 1]; ++k) tmp[H_ROW[k]] += B[k] * dx[c];
-  for (k = NXS - 1; k >= 0; --k) {
-    int v = STATE_OF_ROW[k];
-    double s = gf[v] + dlam[v] + tmp[v];
-    for (int r = 0; r < NG; ++r) {
-      if (r == k) continue;
-      double a = J[r * NW + v];
-      if (a != 0.0) s += a * dlam[NW + r];
-    }
-    dlam[NW + k] = -s;
-  }
-  return 0;
-}
-
-int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iters) {
-  casadi_int *iw = (casadi_int *)malloc(sizeof(casadi_int) * (SZ_IW + 1));
-  casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + SCRATCH + 1));
-  if (!iw || !w) { free(iw); free(w); return 1; }
-  double *s = w + SZ_W;
-  double *z = s; s += NW + NG;          /* the iterate: w, then g(w) */
-  double *lam = s; s += NW + NG;
-  double *gf = s; s += NW;
-  double *J = s; s += NG * NW;
-  double *B = s; s += NW * NW;
-  double *gLag = s; s += NW;
-  double *dx = s; s += NW;
-  double *dlam = s; s += NW + NG;
-  double *lbdz = s; s += NW + NG;
-  double *ubdz = s; s += NW + NG;
-  double *zc = s; s += NW + NG;
-  double *T = s; s += NW * NU;
-  double *t0 = s; s += NW;
-  double *Hc = s; s += NU * NU;
-  double *gc = s; s += NU;
-  double *Ac = s; s += NA * NU;
-  double *lba = s; s += NA;
-  double *uba = s; s += NA;
-  double *lbu = s; s += NU;
-  double *ubu = s; s += NU;
-  double *du = s; s += NU;
-  double *lam_a = s; s += NA;
-  double *lam_u = s; s += NU;
-  double *BT = s; s += NW * NU;
-  double *tmp = s; s += NW;
-  double f = 0.0, fc = 0.0, sigma = 0.0, one = 1.0;
-  int iter_count = 0, i, flag = 0;
-  const casadi_real *arg[ARG_MAX];
-  casadi_real *res[RES_MAX];
-  memcpy(z, w0, sizeof(double) * NW);
-  memset(lam, 0, sizeof(double) * (NW + NG));
-  memset(dx, 0, sizeof(double) * NW);
-  while (1) {
-    for (i = 0; i < ARG_MAX; ++i) arg[i] = 0;
-    for (i = 0; i < RES_MAX; ++i) res[i] = 0;
-    arg[0] = z; arg[1] = p;
-    res[0] = &f; res[1] = gf; res[2] = z + NW; res[3] = J;
-    if (CALL(satmpc_fgj, arg, res)) { flag = 1; break; }
-    /* gradient of the Lagrangian */
-    for (i = 0; i < NW; ++i) {
-      double t = gf[i];
-      for (int r = 0; r < NG; ++r) t += J[r * NW + i] * lam[NW + r];
-      gLag[i] = t + lam[i];
-    }
-    double pr_inf = satmpc_max_viol(NW + NG, z, LBZ, UBZ);
-    double du_inf = satmpc_norm_inf(NW, gLag);
-    double dx_norminf = satmpc_norm_inf(NW, dx);
-    if (pr_inf < TOL_PR && du_inf < TOL_DU) break;
-    if (iter_count >= MAX_ITER) break;
-    if (iter_count >= 1 && dx_norminf <= MIN_STEP) break;
-    arg[0] = z; arg[1] = p; arg[2] = &one; arg[3] = lam + NW;
-    res[0] = B; res[1] = 0; res[2] = 0; res[3] = 0;
-    if (CALL(satmpc_hess, arg, res)) { flag = 1; break; }
-    for (i = 0; i < NW + NG; ++i) {
-      lbdz[i] = LBZ[i] - z[i];
-      ubdz[i] = UBZ[i] - z[i];
-    }
-    memcpy(dlam, lam, sizeof(double) * (NW + NG));
-    memset(dx, 0, sizeof(double) * NW);
-    iter_count++;
-    satmpc_qp(B, gf, J, lbdz, ubdz, dx, dlam, iw, w, T, t0, Hc, gc, Ac, lba, uba, lbu, ubu,
-              du, lam_a, lam_u, BT, tmp);
-    sigma = fmax(sigma, 1.01 * satmpc_norm_inf(NW + NG, dlam));
-    double l1_infeas = satmpc_sum_viol(NW + NG, z, LBZ, UBZ);
-    double l1 = f + sigma * l1_infeas;
-    double F_sens = 0.0;
-    for (i = 0; i < NW; ++i) F_sens += dx[i] * gf[i];
-    double tl1 = F_sens - sigma * l1_infeas;
-    double t = 1.0;
-    int ls_iter = 0;
-    while (1) {
-      ls_iter++;
-      for (i = 0; i < NW; ++i) zc[i] = z[i] + t * dx[i];
-      arg[0] = zc; arg[1] = p; arg[2] = 0; arg[3] = 0;
-      res[0] = &fc; res[1] = zc + NW; res[2] = 0; res[3] = 0;
-      if (CALL(satmpc_fg, arg, res)) {
-        if (ls_iter == MAX_ITER_LS) break;
-        t = 0.8 * t;
-        continue;
-      }
-      double l1_cand = fc + sigma * satmpc_sum_viol(NW + NG, zc, LBZ, UBZ);
-      if (l1_cand <= l1 + t * 0.0001 * tl1) break;
-      if (ls_iter == MAX_ITER_LS) break;
-      t = 0.8 * t;
-    }
-    for (i = 0; i < NW + NG; ++i) lam[i] = (1 - t) * lam[i] + t * dlam[i];
-    for (i = 0; i < NW; ++i) {
-      dx[i] *= t;
-      z[i] += dx[i];
-    }
-  }
-  memcpy(z_out, z, sizeof(double) * NW);
-  *iters = iter_count;
-  free(iw);
-  free(w);
-  return flag;
-}
-"""
+_SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
 
 
 def _array(name: str, values: Any, ctype: str) -> str:
@@ -356,6 +97,27 @@ def build(problem: Problem, max_iter: int, tol_pr: float, tol_du: float) -> Quic
     """The compiled quick-test SQP, or None (no DAQP, no compiler, another structure)."""
     if not daqp_available():
         return None
+    got = program(problem, max_iter, tol_pr, tol_du)
+    if got is None:
+        return None
+    functions, source = got
+    nw = int(functions[0].size1_in(0))
+    path = library("satmpc_quick", functions, extra=source)
+    if path is None:
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError:
+        return None
+    return QuickSqp(lib, nw, path)
+
+
+def program(
+    problem: Problem, max_iter: int, tol_pr: float, tol_du: float
+) -> tuple[list[ca.Function], str] | None:
+    """The CasADi functions the quick test calls and its C source (the problem's
+    defines, then ``quick_sqp.c``); None where the NLP lacks the structure the condensing
+    relies on."""
     nlp, bounds = build_nlp(problem)
     w, p, g = nlp["x"], nlp["p"], nlp["g"]
     nw, ng = w.shape[0], g.shape[0]
@@ -435,12 +197,4 @@ def build(problem: Problem, max_iter: int, tol_pr: float, tol_du: float) -> Quic
             "static const double UBZ[] = {" + ", ".join(_c_double(v) for v in ubz) + "};",
         ]
     )
-    source = _SOURCE.replace("@DEFINES@", defines)
-    path = library("satmpc_quick", functions, extra=source)
-    if path is None:
-        return None
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError:
-        return None
-    return QuickSqp(lib, nw, path)
+    return functions, defines + "\n" + _SOURCE

@@ -151,6 +151,30 @@ def library(
     folder.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{name}.c"
+        code = generated_code(name, functions, max_source)
+        if code is None:  # a choice, not a problem: no note
+            return None
+        if extra:
+            code += b"\n" + extra.encode()
+        src.write_bytes(code)
+        # DAQP's paths are the venv's, not part of the key: its headers and library come
+        # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
+        flags = " ".join((*FLAGS, "daqp" if _link_flags(code) else "")).encode()
+        parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
+        key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+        target = folder / f"{name}-{key}.so"
+        lock_file = folder / f"{name}-{key}.lock"
+        if not _ensure(cc, src, target, lock_file, replace=replace):
+            return None
+        return target
+
+
+def generated_code(
+    name: str, functions: Sequence[ca.Function], max_source: int = MAX_SOURCE
+) -> bytes | None:
+    """CasADi's C for ``functions`` in one file, or None where it exceeds ``max_source``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / f"{name}.c"
         # thread_safe: the generated code checks out a memory slot at every call of a
         # nested function (each QP of an SQP); unguarded, two threads (a Dask worker's)
         # can take the same slot (seen: DAQP's workspace, a segfault).
@@ -162,21 +186,12 @@ def library(
             gen.add(function)
         gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
         code = src.read_bytes()
-        if len(code) > max_source:  # a choice, not a problem: no note
-            return None
-        if extra:
-            code += b"\n" + extra.encode()
-            src.write_bytes(code)
-        # DAQP's paths are the venv's, not part of the key: its headers and library come
-        # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
-        flags = " ".join((*FLAGS, "daqp" if _link_flags(code) else "")).encode()
-        parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
-        key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
-        target = folder / f"{name}-{key}.so"
-        lock_file = folder / f"{name}-{key}.lock"
-        if not _ensure(cc, src, target, lock_file, replace=replace):
-            return None
-        return target
+    return code if len(code) <= max_source else None
+
+
+def include_flags(code: bytes) -> tuple[str, ...]:
+    """The compiler's include flags for this code (DAQP's headers where it calls DAQP)."""
+    return tuple(f for f in _link_flags(code) if f.startswith("-I"))
 
 
 def fingerprint(*parts: bytes | str) -> str:

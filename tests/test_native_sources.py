@@ -1,0 +1,75 @@
+"""The hand-written C programs compile without warnings under -Wall -Wextra.
+
+Each program is compiled as the tool compiles it: CasADi's generated code for the paper's
+problem, then the problem's defines and the ``.c`` file. Warnings in CasADi's part are
+CasADi's; every line after it is ours and must be clean.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from satmpc_bench.config.models import load_config
+from satmpc_bench.config.problem import problem_of
+from satmpc_bench.feasibility import quick_sqp
+from satmpc_bench.native.cache import compiler, daqp_available, generated_code, include_flags
+from satmpc_bench.simulation.compiled_loop import CompiledLoop
+from tests.helpers import CONFIGS
+
+pytestmark = pytest.mark.native
+
+WARNING = re.compile(r"^[^:]+:(\d+):\d+: warning: (.*)$", re.M)
+
+
+def _warnings_in_our_part(tmp_path: Path, name: str, functions: list, extra: str) -> list[str]:
+    cc = compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    code = generated_code(name, functions, max_source=10**9)
+    assert code is not None
+    ours_from = code.count(b"\n") + 2  # the line after the separating newline
+    source = tmp_path / f"{name}.c"
+    source.write_bytes(code + b"\n" + extra.encode())
+    proc = subprocess.run(
+        [cc, "-Wall", "-Wextra", "-fsyntax-only", *include_flags(code), str(source)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = source.read_text().splitlines()
+    assert "static" in lines[ours_from - 1] or lines[ours_from - 1].startswith("#define")
+    return [
+        f"line {m.group(1)}: {m.group(2)}"
+        for m in WARNING.finditer(proc.stderr)
+        if int(m.group(1)) >= ours_from
+    ]
+
+
+def test_quick_sqp_c_compiles_without_warnings(tmp_path: Path) -> None:
+    if not daqp_available():
+        pytest.skip("CasADi without DAQP")
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    got = quick_sqp.program(problem, 20, 1e-8, 1e-8)
+    assert got is not None
+    functions, extra = got
+    assert _warnings_in_our_part(tmp_path, "satmpc_quick", functions, extra) == []
+
+
+def test_compiled_loop_c_compiles_without_warnings(tmp_path: Path) -> None:
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    functions, extra = CompiledLoop.program(problem)
+    assert _warnings_in_our_part(tmp_path, "satmpc_loop", functions, extra) == []
+
+
+def test_a_warning_in_our_part_is_seen(tmp_path: Path) -> None:
+    # The check above means something only if it sees a warning where there is one.
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    functions, extra = CompiledLoop.program(problem)
+    bad = extra + "\nstatic int satmpc_unused(int a) { int b; return a; }\n"
+    found = _warnings_in_our_part(tmp_path, "satmpc_loop", functions, bad)
+    assert any("unused" in w for w in found)

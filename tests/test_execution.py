@@ -52,7 +52,7 @@ def test_a_bug_in_a_task_keeps_its_traceback() -> None:
 
 _LEFT_REGISTERED = """
 import os
-from loky.backend import resource_tracker
+from joblib.externals.loky.backend import resource_tracker
 from satmpc_bench.execution.backends import LokyExecutor, Task
 
 ex = LokyExecutor(1)

@@ -24,8 +24,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from loky import get_reusable_executor
-from loky.process_executor import BrokenProcessPool
+from joblib.externals.loky import get_reusable_executor
+from joblib.externals.loky.process_executor import BrokenProcessPool
 
 from satmpc_bench.core.errors import UserError
 
@@ -116,7 +116,7 @@ def _ignore_sigint() -> None:
 #: loky's resource tracker (its own process, started with this interpreter's ``-W``
 #: options) warns at exit about locks a worker killed mid-task left registered, which
 #: it then removes itself (or finds already gone): noise after an interrupt, not a leak.
-_TRACKER_FILTER = "ignore::UserWarning:loky.backend.resource_tracker"
+_TRACKER_FILTER = "ignore::UserWarning:joblib.externals.loky.backend.resource_tracker"
 
 
 def _quiet_resource_tracker() -> None:

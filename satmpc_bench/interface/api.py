@@ -15,6 +15,7 @@ from typing import Any
 
 import pandas as pd
 
+from satmpc_bench.config import packaged
 from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError
@@ -31,12 +32,24 @@ DEFAULT_RESULTS = Path("results")
 
 def validate(config: Path) -> str:
     """Load and validate a config (every point of a sweep) without running anything."""
+    config = packaged.resolve(config)
     data = read_yaml(config)
     if isinstance(data, dict) and "sweep" in data:
         sweep, points = expand(data, config)
         return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
     exp = parse_config(data, config)
     return f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
+
+
+def packaged_configs() -> str:
+    """The names of the configs shipped with the tool, one per line."""
+    return "\n".join(packaged.names())
+
+
+def init(name: str, dest: Path | None = None, force: bool = False) -> str:
+    """Write the packaged config ``name`` out to edit; says where and how to run it."""
+    target = packaged.write_out(name, dest, force=force)
+    return f"wrote {target} (edit it, then: satmpc-bench run {target})"
 
 
 def run(
@@ -73,6 +86,7 @@ def run(
     overrides = {"samples": samples, "seed": seed, "jobs": jobs, "backend": backend,
                  "scheduler": scheduler}  # fmt: skip
     if config is not None:
+        config = packaged.resolve(config)
         data, source = read_yaml(config), config
         if isinstance(data, dict) and "sweep" in data:
             sweep, points = expand(data, config, **overrides)

@@ -45,7 +45,10 @@ def _root(
 def run(
     config: Annotated[
         Path | None,
-        typer.Argument(help="Experiment YAML, e.g. configs/paper.yaml (not needed to --resume)."),
+        typer.Argument(
+            help="Experiment YAML, or a packaged config's name (paper, smoke, systems/cstr, ...);"
+            " not needed to --resume."
+        ),
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default: results/<name>-<time>).")
@@ -177,14 +180,40 @@ def compare(
 
 @app.command()
 def validate(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.")],
+    config: Annotated[
+        Path | None, typer.Argument(help="Experiment YAML, or a packaged config's name.")
+    ] = None,
+    list_: Annotated[
+        bool, typer.Option("--list", help="List the packaged configs' names.")
+    ] = False,
 ) -> None:
-    """Check a config without running it.
+    """Check a config without running it, or list the configs shipped with the tool.
 
-    Example: satmpc-bench validate configs/paper.yaml
+    Example: satmpc-bench validate configs/paper.yaml; satmpc-bench validate --list
     """
     try:
-        typer.echo(api.validate(config))
+        if list_ or config is None:
+            typer.echo(api.packaged_configs())
+        else:
+            typer.echo(api.validate(config))
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
+def init(
+    name: Annotated[str, typer.Argument(help="A packaged config's name, e.g. paper.")],
+    path: Annotated[
+        Path | None, typer.Argument(help="Where to write it (default ./NAME.yaml).")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+) -> None:
+    """Write a packaged config out to edit (names: satmpc-bench validate --list).
+
+    Example: satmpc-bench init systems/cstr my-reactor.yaml
+    """
+    try:
+        typer.echo(api.init(name, path, force=force))
     except UserError as err:
         raise _fail(err) from None
 

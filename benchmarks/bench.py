@@ -223,9 +223,10 @@ def _memory(args: argparse.Namespace) -> dict[str, Any]:
 
 def _write(args: argparse.Namespace, kind: str, out: dict[str, Any]) -> Path:
     args.out.mkdir(parents=True, exist_ok=True)
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     size = max(args.memory) if kind == "memory" else args.samples
-    path = Path(args.out) / f"{kind}-{size}-{stamp}.json"
+    # One file per kind and size, replaced by the next run (its date is inside): the
+    # docs cite these; history lives in git.
+    path = Path(args.out) / f"{kind}-{size}.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     return path
 

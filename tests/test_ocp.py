@@ -9,7 +9,7 @@ import pytest
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.solvers.ipopt import IpoptSolver
 
-# Issue 2 / paper Fig. 3: at x0 = (1.004, -0.6015) IPOPT gives these 12 inputs (4 digits).
+# Paper Fig. 3: at x0 = (1.004, -0.6015) IPOPT gives these 12 inputs (4 digits).
 PAPER_X0 = np.array([1.004, -0.6015])
 PAPER_U = [-0.5] * 5 + [-0.4161, -0.1426, 0.162, 0.4888, 0.5, 0.5, 0.5]
 

@@ -10,7 +10,6 @@ provides ``satmpc_bench``.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import sysconfig
@@ -37,12 +36,14 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     wheels = list((tmp / "dist").glob("satmpc_bench-*.whl"))
     assert len(wheels) == 1
     venv = tmp / "venv"
-    _run(sys.executable, "-m", "venv", venv, cwd=tmp)
+    _run(sys.executable, "-m", "venv", "--without-pip", venv, cwd=tmp)
     bin_dir = venv / "bin"
     site = _run(bin_dir / "python", "-c", "import sysconfig; print(sysconfig.get_path('purelib'))",
                 cwd=tmp).strip()  # fmt: skip
     Path(site, "outer-deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
-    _run(bin_dir / "python", "-m", "pip", "install", "-q", "--no-deps", wheels[0], cwd=tmp)
+    # This environment's pip installs into the venv (the venv needs no pip of its own).
+    _run(sys.executable, "-m", "pip", "--python", bin_dir / "python", "install", "-q",
+         "--no-deps", wheels[0], cwd=tmp)  # fmt: skip
     return bin_dir
 
 
@@ -65,9 +66,9 @@ def test_packaged_configs_are_listed_and_written_out(installed: Path, tmp_path: 
 def test_the_smoke_config_runs_by_name_outside_the_checkout(
     installed: Path, tmp_path: Path
 ) -> None:
-    env = {**os.environ, "SATMPC_BENCH_CACHE": str(tmp_path / "cache")}
-    _run(installed / "satmpc-bench", "run", "smoke", "--out", "run", "--quiet", cwd=tmp_path,
-         env=env)  # fmt: skip
+    # The compiled-solver cache is the suite's (conftest): the wheel's own C sources give
+    # the same cache keys as the checkout's, so nothing is compiled twice.
+    _run(installed / "satmpc-bench", "run", "smoke", "--out", "run", "--quiet", cwd=tmp_path)
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert manifest["complete"] is True
     report = _run(installed / "satmpc-bench", "report", "run", "--format", "json", cwd=tmp_path)

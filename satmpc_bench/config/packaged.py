@@ -52,6 +52,8 @@ def resolve(config: Path) -> Path:
     if config.exists():
         return config
     entry = _entry(str(config))
+    if entry is None and (config.suffix in (".yaml", ".yml") or config.is_absolute()):
+        return config  # a path, not a name: the reader says it is not found
     if entry is None:
         listed = ", ".join(names()[:6])
         raise ConfigError(

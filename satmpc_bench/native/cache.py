@@ -180,7 +180,7 @@ def generated_code(
         # can take the same slot (seen: DAQP's workspace, a segfault).
         try:
             gen = ca.CodeGenerator(src.name, {"with_header": False, "thread_safe": True})
-        except RuntimeError:  # a CasADi before the option: unguarded, as it always was
+        except RuntimeError:  # a CasADi without the option: generated code unguarded
             gen = ca.CodeGenerator(src.name, {"with_header": False})
         for function in functions:
             gen.add(function)

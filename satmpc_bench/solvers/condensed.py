@@ -18,7 +18,7 @@ multiple-shooting NLP (the dynamics' multipliers are recovered from stationarity
 states by the adjoint recursion). Where the condensed SQP does not pass that test (DAQP
 meets an indefinite Hessian, or SQP stalls: 2 of 610 warm solves in the measurement
 above), the very same function runs the multiple-shooting SQP from the same warm start,
-so such a solve ends exactly as it did before, at the price of both.
+so such a solve ends exactly as the multiple-shooting SQP alone ends it, at the price of both.
 
 Only as compiled C (DAQP's headers and static library ship with CasADi's wheel); where
 that cannot be had, or the generated source is too large (long horizons, stiff models:

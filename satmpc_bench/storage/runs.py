@@ -310,7 +310,7 @@ class RunWriter:
     def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
         # One thread per table: Arrow reads, sorts, compresses and writes without the GIL
-        # (5000 paper samples: 0.49 -> 0.33 s, the run's last serial step).
+        # (the run's last serial step, so its wall time is the run's tail).
         with ThreadPoolExecutor(len(TABLES)) as pool:
             counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
                               strict=True))  # fmt: skip

@@ -1,4 +1,4 @@
-# Policies side by side (issue 13): configs/systems/cstr.yaml with every built-in comparator.
+# Policies side by side: configs/systems/cstr.yaml with every built-in comparator.
 # Event thresholds are two steps' worth of the worst disturbance (0.01, inf-norm).
 # Isothermal CSTR A -> B (Diehl, Amrit & Rawlings 2011, Sec. V): concentrations cA, cB
 # in mol/L, flow Q in L/min, 0 <= Q <= 20 (the paper's bound), equilibrium (0.5, 0.5)

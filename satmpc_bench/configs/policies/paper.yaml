@@ -1,4 +1,4 @@
-# Policies side by side (issue 13): configs/paper.yaml with every built-in comparator.
+# Policies side by side: configs/paper.yaml with every built-in comparator.
 # Event thresholds are two steps' worth of the worst disturbance (0.02, inf-norm).
 # The paper's experiment (Dyrska, Mitze, Moennigmann: "Accelerated Nonlinear Model
 # Predictive Control by Exploiting Saturation"), Section 4.

@@ -1,4 +1,4 @@
-# Policies side by side (issue 13): configs/systems/quadruple_tank.yaml with every built-in comparator.
+# Policies side by side: configs/systems/quadruple_tank.yaml with every built-in comparator.
 # Event thresholds are two steps' worth of the worst disturbance (0.1, inf-norm).
 # Quadruple-tank process (Johansson 2000, minimum-phase setting P-): levels h1..h4 in
 # cm, pump voltages v1, v2 in V. Johansson's operating point h = (12.4, 12.7, 1.8, 1.4)

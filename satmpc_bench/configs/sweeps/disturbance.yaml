@@ -1,4 +1,4 @@
-# Issue 11 showcase: the disturbance bound 0..0.05 (both states): removed trajectories and saving.
+# Sweep: the disturbance bound 0..0.05 (both states): removed trajectories and saving.
 sweep:
   combine: grid
   axes:

@@ -1,4 +1,4 @@
-# Issue 11 showcase: the horizon N = 4..24 on the paper's system (P, alpha as the paper's).
+# Sweep: the horizon N = 4..24 on the paper's system (P, alpha as the paper's).
 sweep:
   combine: grid
   axes:

@@ -1,4 +1,4 @@
-# Issue 11 showcase: how many saturated inputs should be applied open loop? max_reuse
+# Sweep: how many saturated inputs should be applied open loop? max_reuse
 # caps the open-loop run (1..12); 12 is the paper's Algorithm 1 at N = 12.
 sweep:
   combine: grid

@@ -1,4 +1,4 @@
-# Issue 11 showcase: the reference solver's tolerance (the classification's IPOPT).
+# Sweep: the reference solver's tolerance (the classification's IPOPT).
 sweep:
   combine: grid
   axes:

@@ -1,4 +1,4 @@
-# Issue 11: Algorithm 1 after the first NLP only (the paper) or after every NLP; both points
+# Sweep: Algorithm 1 after the first NLP only (the paper) or after every NLP; both points
 # share one pass (samples, first NLPs, classic loops computed once).
 sweep:
   combine: grid

@@ -1,4 +1,4 @@
-# Issue 11 showcase: does the saturation tolerance (1e-8..1e-3) bring the paper's lower-bound
+# Sweep: does the saturation tolerance (1e-8..1e-3) bring the paper's lower-bound
 # numbers (cost +2.39 %, saving 17.03 %) inside our intervals?
 sweep:
   combine: grid

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-slow lint bench bench-dask bench-horizons bench-memory golden paper systems sweeps policies clean
+.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory golden paper systems sweeps policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -19,11 +19,19 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/pytest -m "not slow"
 
+# The suite on a machine without a C compiler: CC names a missing one and PATH holds every
+# program of this machine but the compilers; the native tests skip, the rest must pass.
+test-no-cc: $(STAMP)
+	d=$$(mktemp -d) && for f in /usr/local/bin/* /usr/bin/* /bin/*; do n=$${f##*/}; case $$n in cc|gcc|gcc-*|*-gcc|*-gcc-*|c89|c99|clang|clang-*|tcc) ;; *) [ -e $$d/$$n ] || ln -s $$f $$d/$$n ;; esac; done && CC=/nonexistent/cc PATH=$(CURDIR)/$(BIN):$$d $(BIN)/pytest -m "not slow"; s=$$?; rm -rf $$d; exit $$s
+
 test-slow: $(STAMP)
 	command -v chromium > /dev/null || (apt-get update -q && apt-get install -y -q chromium) && $(BIN)/pytest -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check satmpc_bench tests && $(BIN)/ruff format --check satmpc_bench tests && $(BIN)/mypy satmpc_bench
+	$(BIN)/ruff check satmpc_bench tests benchmarks docs/hooks.py && $(BIN)/ruff format --check satmpc_bench tests benchmarks docs/hooks.py && $(BIN)/mypy satmpc_bench benchmarks
+
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -q -d site
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --samples $(BENCH_SAMPLES) $(if $(SYSTEM),--system $(SYSTEM))
@@ -59,4 +67,4 @@ policies: $(STAMP)
 	for s in $(POLICIES); do $(BIN)/satmpc-bench run configs/policies/$$s.yaml --out results/policies/$$s --force --quiet > /dev/null && $(BIN)/satmpc-bench report results/policies/$$s --format markdown > results/policies/$$s/report.md && $(BIN)/satmpc-bench report results/policies/$$s --format html > results/policies/$$s/report.html && $(BIN)/satmpc-bench plot results/policies/$$s --out results/policies/$$s/figures > /dev/null || exit 1; done
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache site

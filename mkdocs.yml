@@ -2,6 +2,8 @@ site_name: satmpc-bench
 site_description: Reproducible Monte-Carlo benchmark of saturation-reuse NMPC
 repo_url: https://github.com/satmpc-bench/satmpc-bench
 strict: true
+exclude_docs: |
+  hooks.py
 theme:
   name: material
   features:

@@ -92,6 +92,8 @@ def on_page_markdown(markdown: str, **kwargs: Any) -> str:
 
 
 def on_files(files: Files, config: Any, **kwargs: Any) -> Files:
+    changelog = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    files.append(File.generated(config, "changelog.md", content=changelog))
     for png in sorted((ROOT / "results").glob("**/figures/*.png")):
         rel = png.relative_to(ROOT).as_posix()
         files.append(File.generated(config, rel, abs_src_path=str(png)))

@@ -13,6 +13,7 @@ from satmpc_bench.config.models import Experiment, load_config
 from satmpc_bench.config.problem import problem_of
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.native.cache import compiler
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from tests.helpers import CONFIGS
 
@@ -20,6 +21,16 @@ from tests.helpers import CONFIGS
 # compiles what it needs, as a fresh machine does (CLI subprocesses inherit it).
 _CACHE = tempfile.mkdtemp(prefix="satmpc-bench-cache-")
 os.environ.setdefault("SATMPC_BENCH_CACHE", _CACHE)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # The product runs without a C compiler (CasADi's library solvers); so must the suite.
+    if compiler() is not None:
+        return
+    skip = pytest.mark.skip(reason="no C compiler ($CC, gcc or cc)")
+    for item in items:
+        if "native" in item.keywords:
+            item.add_marker(skip)
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:

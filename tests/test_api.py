@@ -1,4 +1,4 @@
-"""The README's notebook example, run as written (in a temporary folder)."""
+"""The notebook example of the docs (Getting started), run as written, in a temporary folder."""
 
 from __future__ import annotations
 
@@ -14,19 +14,19 @@ from tests.helpers import ROOT
 
 
 def _example() -> str:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "getting-started.md").read_text()
     section = text.split("## In a notebook", 1)[1]
     match = re.search(r"```python\n(.*?)```", section, re.S)
     assert match is not None
     return match.group(1)
 
 
-def test_readme_notebook_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_docs_notebook_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     (tmp_path / "configs").mkdir()
     (tmp_path / "configs" / "smoke.yaml").write_text((ROOT / "configs" / "smoke.yaml").read_text())
     monkeypatch.chdir(tmp_path)
     scope: dict[str, object] = {}
-    exec(compile(_example(), "README.md", "exec"), scope)
+    exec(compile(_example(), "getting-started.md", "exec"), scope)
     run = scope["run"]
     assert isinstance(run, RunResult) and len(run.samples) == 20
     assert run.manifest["config"]["closed_loop"]["max_reuse"] == 4

@@ -18,6 +18,8 @@ from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
 from tests.helpers import STATES
 
+pytestmark = pytest.mark.native  # needs a C compiler: skipped without one
+
 
 @pytest.fixture(autouse=True)
 def _fresh_notes() -> None:

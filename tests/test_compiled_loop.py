@@ -26,6 +26,8 @@ from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.sqp import SqpSolver
 from tests.helpers import CONFIGS, rows_of, two_inputs_config, worker_for
 
+pytestmark = pytest.mark.native  # needs a C compiler: skipped without one
+
 
 def _assert_same(
     a: tuple[pd.DataFrame, pd.DataFrame], b: tuple[pd.DataFrame, pd.DataFrame]

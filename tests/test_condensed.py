@@ -17,9 +17,12 @@ from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
 from tests.helpers import CONFIGS, rows_of, two_inputs_config, worker_for
 
-pytestmark = pytest.mark.skipif(
-    not condensed.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
-)
+pytestmark = [
+    pytest.mark.native,  # needs a C compiler: skipped without one
+    pytest.mark.skipif(
+        not condensed.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
+    ),
+]
 
 
 def _warm_starts(problem: Problem, ms: SqpSolver, count: int) -> list[tuple[Any, ...]]:

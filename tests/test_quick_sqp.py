@@ -15,12 +15,15 @@ from satmpc_bench.core.problem import Problem, join_w
 from satmpc_bench.feasibility import decider as feasibility
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.feasibility.decider import FeasibilityGrid, SqpFeasibility
-from satmpc_bench.solvers.buffered import BufferedSqp as BufferedSqp
+from satmpc_bench.solvers.buffered import BufferedSqp
 from tests.helpers import CONFIGS, two_inputs_config, worker_for
 
-pytestmark = pytest.mark.skipif(
-    not quick_sqp.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
-)
+pytestmark = [
+    pytest.mark.native,  # needs a C compiler: skipped without one
+    pytest.mark.skipif(
+        not quick_sqp.daqp_available(), reason="DAQP's headers do not ship with this CasADi"
+    ),
+]
 
 
 def _library(problem: Problem) -> BufferedSqp:

@@ -303,7 +303,8 @@ def test_sigterm_then_printed_command(override_run: Path, tmp_path: Path) -> Non
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    lines = err.strip().splitlines()
+    # The tool's own one-line notes (a machine without a compiler) come at the start.
+    lines = [line for line in err.strip().splitlines() if not line.startswith("satmpc-bench: ")]
     assert len(lines) == 1 and lines[0].startswith("interrupted: "), err
     _finish_as_printed(lines[0], out, override_run, _saved_chunks(out))
 

@@ -14,11 +14,15 @@ from satmpc_bench.solvers.sqp import SqpSolver
 from tests.helpers import STATES
 
 
-@pytest.fixture(scope="module", params=[False, True], ids=["library", "compiled"])
+@pytest.fixture(
+    scope="module",
+    params=[False, pytest.param(True, marks=pytest.mark.native)],
+    ids=["library", "compiled"],
+)
 def sqp(problem: Problem, request: pytest.FixtureRequest) -> SqpSolver:
     """Both solver paths: CasADi's library sqpmethod and the same as compiled C."""
     solver = SqpSolver(problem, compiled=request.param)
-    assert solver.compiled == request.param  # gcc is on every machine we test on
+    assert solver.compiled == request.param  # native tests skip where no compiler is found
     return solver
 
 

@@ -16,6 +16,7 @@ import pytest
 from benchmarks.bench import agreement_of, baseline_of
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.execution.runner import run_chunk, run_experiment
+from satmpc_bench.native.cache import compiler
 from satmpc_bench.storage.runs import RunWriter, new_meta, read_run
 
 
@@ -31,9 +32,12 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert fast.manifest["config"]["solver"]["sqp"]["compiled"] == "auto"
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
     # The manifest says which solver answered each kind of NLP in the workers.
-    compiled = ["sqp (compiled C)"]
-    condensed = ["sqp, condensed + DAQP first (compiled C)"]
-    quick = ["sqp, condensed QPs by DAQP (compiled C)"]
+    if compiler() is not None:
+        compiled = ["sqp (compiled C)"]
+        condensed = ["sqp, condensed + DAQP first (compiled C)"]
+        quick = ["sqp, condensed QPs by DAQP (compiled C)"]
+    else:  # a machine without a C compiler: the same SQP as CasADi's library code
+        compiled = condensed = quick = ["sqp (CasADi library)"]
     assert fast.manifest["solvers"] == {"feasibility": quick, "first": compiled,
                                         "closed_loop": condensed}  # fmt: skip
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
@@ -49,9 +53,13 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert (m["n_nlp_f"] == m["n_nlp_b"]).all()
     np.testing.assert_allclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
     assert agree["trajectories_agreeing_share"] == 1.0
-    # And it was the fast path that ran: compiled solves count -1 iterations each.
+    # And it was the fast path that ran: compiled solves count -1 iterations each, the
+    # library SQP its real iterations.
     solved = fast.trajectories[~fast.trajectories["copied"] & (fast.trajectories["n_nlp"] > 0)]
-    assert (solved["iterations"] < 0).mean() > 0.9
+    if compiler() is not None:
+        assert (solved["iterations"] < 0).mean() > 0.9
+    else:
+        assert (solved["iterations"] > 0).all()
 
 
 def test_chunks_finished_out_of_order_give_sorted_tables(

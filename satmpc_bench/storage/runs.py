@@ -1,4 +1,4 @@
-"""Run directories: the only module that reads or writes result files.
+"""Run directories: written atomically, chunk by chunk, the manifest last; read back whole.
 
 A run directory holds ``samples.parquet``, ``trajectories.parquet``, ``steps.parquet``
 and ``manifest.json``. Chunks are written atomically (temporary file, then rename) as

@@ -1,0 +1,182 @@
+"""Every code example in the README and the docs, checked against the code.
+
+- ``python`` blocks run as written, each in a fresh namespace, in a temporary folder with
+  the repository's ``configs/`` beside them.
+- ``yaml`` blocks are config fragments: every key they use must be a field of the config
+  model at that place (free mappings such as ``params`` excepted).
+- ``toml`` blocks parse.
+- ``sh`` blocks: every ``satmpc-bench`` command parses against the CLI (the command
+  exists, its options exist), every ``make`` target exists; the README's quick start
+  is run for real (``make test-slow``).
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from pydantic import BaseModel
+from typer.testing import CliRunner
+
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.interface.cli import app
+from tests.helpers import ROOT
+
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FENCE = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
+
+
+def _blocks(lang: str) -> list[tuple[str, str]]:
+    out = []
+    for page in PAGES:
+        for i, m in enumerate(FENCE.finditer(page.read_text())):
+            if m.group(1) == lang:
+                out.append((f"{page.name}#{i}", m.group(2)))
+    return out
+
+
+def _ids(blocks: list[tuple[str, str]]) -> list[str]:
+    return [b[0] for b in blocks]
+
+
+PYTHON, YAML, TOML, SH = (_blocks(k) for k in ("python", "yaml", "toml", "sh"))
+
+
+def test_the_docs_have_examples_of_every_kind() -> None:
+    assert len(PYTHON) >= 3 and len(YAML) >= 3 and len(TOML) >= 2 and len(SH) >= 4
+
+
+@pytest.mark.parametrize(("where", "code"), PYTHON, ids=_ids(PYTHON))
+def test_python_example_runs(
+    where: str, code: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "configs").symlink_to(ROOT / "configs")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, where, "exec"), {"__name__": "docs_example"})
+
+
+def _model_of(annotation: Any) -> type[BaseModel] | None:
+    stack = [annotation]
+    while stack:
+        tp = stack.pop()
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            return tp
+        stack.extend(typing.get_args(tp))
+    return None
+
+
+def _unknown_keys(data: Any, model: type[BaseModel], where: str) -> list[str]:
+    bad: list[str] = []
+    if isinstance(data, list):
+        for item in data:
+            bad += _unknown_keys(item, model, where)
+        return bad
+    if not isinstance(data, dict):
+        return bad
+    for key, value in data.items():
+        if key == "sweep" and model is Experiment:
+            continue  # a sweep block: its axes name dotted paths, checked by `validate`
+        field = model.model_fields.get(key)
+        if field is None:
+            # a controller's options sit beside its `policy` key
+            if model.__name__ == "ControllerConfig":
+                continue
+            bad.append(f"{where}.{key}")
+            continue
+        sub = _model_of(field.annotation)
+        if sub is not None:
+            bad += _unknown_keys(value, sub, f"{where}.{key}")
+    return bad
+
+
+@pytest.mark.parametrize(("where", "text"), YAML, ids=_ids(YAML))
+def test_yaml_example_uses_only_config_keys(where: str, text: str) -> None:
+    data = yaml.safe_load(text)
+    assert isinstance(data, dict)
+    assert _unknown_keys(data, Experiment, "config") == []
+
+
+def test_the_yaml_check_sees_a_stale_key() -> None:
+    stale = {"closed_loop": {"max_resue": 3}, "solver": {"sqp": {"compiled": "auto"}}}
+    assert _unknown_keys(stale, Experiment, "config") == ["config.closed_loop.max_resue"]
+
+
+@pytest.mark.parametrize(("where", "text"), TOML, ids=_ids(TOML))
+def test_toml_example_parses(where: str, text: str) -> None:
+    assert tomllib.loads(text)
+
+
+def _commands(text: str) -> list[list[str]]:
+    out = []
+    for line in text.splitlines():
+        words = shlex.split(line, comments=True)
+        if words:
+            out.append(words)
+    return out
+
+
+def _parse_cli(args: list[str]) -> None:
+    """Parse a command line as the CLI would, without running it: ``--help`` is eager,
+    so the command and its options are checked and nothing runs."""
+    r = CliRunner().invoke(app, [*args, "--help"])
+    assert r.exit_code == 0, (args, r.output[-500:])
+
+
+def _make_targets() -> set[str]:
+    text = (ROOT / "Makefile").read_text()
+    return set(re.findall(r"^([a-z][\w-]*):", text, re.M))
+
+
+@pytest.mark.parametrize(("where", "text"), SH, ids=_ids(SH))
+def test_shell_example_matches_the_cli_and_makefile(where: str, text: str) -> None:
+    targets = _make_targets()
+    for words in _commands(text):
+        if words[0] == "satmpc-bench":
+            _parse_cli(words[1:])
+        elif words[:3] == ["python", "-m", "satmpc_bench"]:
+            _parse_cli(words[3:])
+        elif words[0] == "make":
+            goals = [w for w in words[1:] if "=" not in w]
+            assert set(goals) <= targets, (where, goals)
+
+
+def test_the_cli_check_sees_a_wrong_option() -> None:
+    with pytest.raises(AssertionError):
+        _parse_cli(["run", "paper", "--sampels", "3"])
+    with pytest.raises(AssertionError):
+        _parse_cli(["nonesuch"])
+
+
+@pytest.mark.slow  # the paper's full study, a report and its figures: ~15 s
+def test_the_readme_quick_start_runs(tmp_path: Path) -> None:
+    text = (ROOT / "README.md").read_text().split("## Quick start", 1)[1]
+    block = FENCE.search(text)
+    assert block is not None and block.group(1) == "sh"
+    exe = Path(sys.executable).with_name("satmpc-bench")
+    ran = []
+    for words in _commands(block.group(2)):
+        if words[0] != "satmpc-bench":
+            continue  # the install line: this environment has the package
+        proc = subprocess.run(
+            [str(exe), *words[1:]], cwd=tmp_path, capture_output=True, text=True, check=False
+        )
+        assert proc.returncode == 0, (words, proc.stderr[-1500:])
+        ran.append(words[1])
+        if words[1] == "run":
+            # `plot results/paper` in the quick start names the run it made
+            runs = sorted((tmp_path / "results").glob("paper-*"))
+            assert len(runs) == 1
+            runs[0].rename(tmp_path / "results" / "paper")
+    assert ran == ["run", "report", "plot", "init", "validate"]
+    assert (tmp_path / "figures" / "fig1-feasible-set.png").is_file()
+    assert (tmp_path / "my-reactor.yaml").read_text() == (
+        ROOT / "configs" / "systems" / "cstr.yaml"
+    ).read_text()

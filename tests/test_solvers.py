@@ -68,7 +68,7 @@ def test_fallback_answers_when_the_fast_solver_fails(problem: Problem, ipopt: Ip
     assert not crippled.solve(x).success
     sol = FallbackSolver(crippled, ipopt).solve(x)
     ref = ipopt.solve(x)
-    assert sol.success and sol.solver == "ipopt(fallback)"
+    assert sol.success and sol.solver == "ipopt" and sol.fallback
     np.testing.assert_array_equal(sol.u, ref.u)
     assert sol.seconds > ref.seconds * 0.5
 

@@ -91,7 +91,8 @@ def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
     nulls, types) as through the DataFrames the API returns."""
     from satmpc_bench.execution.runner import arrow_tables, tables
     from satmpc_bench.execution.worker import chunk_rows
-    from satmpc_bench.storage.runs import TABLES, to_table
+    from satmpc_bench.storage.runs import to_table
+    from satmpc_bench.storage.schema import TABLES
 
     rows = chunk_rows(smoke_exp.model_dump(mode="json"), None, list(range(8)), None)
     (frames,), (direct,) = tables(rows), arrow_tables(rows)

@@ -12,14 +12,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from satmpc_bench.config.models import Experiment
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.core.systems import Model
-
-FloatArray = NDArray[np.float64]
 
 
 def _shifted_bounds(exp: Experiment, model: Model) -> tuple[FloatArray, ...]:

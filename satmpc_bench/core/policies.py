@@ -14,10 +14,10 @@ from importlib import metadata
 from typing import Annotated, ClassVar, Literal, cast
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-FloatArray = NDArray[np.float64]
+from satmpc_bench.core.arrays import FloatArray
+
 # One input: "lower" | "upper" | "none". Several: the bound of each input, e.g.
 # "upper,lower" or "upper,none" (a sample's class is the tuple of bounds of u(0)).
 BoundLabel = str

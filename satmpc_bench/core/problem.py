@@ -10,9 +10,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.systems import Model
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -84,6 +83,8 @@ class Solution:
     w: FloatArray | None = None  # the raw decision vector, when the solver has it
     lam_w: FloatArray | None = None  # multipliers of w's bounds and of g (SQP only): the
     lam_g: FloatArray | None = None  # inputs' activity, and the next solve's warm start
+    # Answered by the reference after the fast solver failed (``solver`` is the reference).
+    fallback: bool = False
 
 
 class OCPSolver(Protocol):

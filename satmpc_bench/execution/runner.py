@@ -40,7 +40,8 @@ from satmpc_bench.execution.worker import (
     grid_row,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
-from satmpc_bench.storage.runs import TABLES, RunWriter, new_meta, rows_to_table, to_table
+from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table
+from satmpc_bench.storage.schema import TABLES
 
 __all__ = ["FAULT_ENV", "Worker", "run_chunk", "run_experiment"]  # FAULT_ENV, Worker: re-exported
 

@@ -44,6 +44,7 @@ from satmpc_bench.simulation.sampling import (
 from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.sqp import RtiSolver, SqpSolver
+from satmpc_bench.storage.schema import column_names
 
 Rows = dict[str, list[Any]]
 # Per closed-loop variant: (samples, trajectories, steps) columns of one chunk.
@@ -241,37 +242,9 @@ class Worker:
         )
 
 
-SAMPLE_COLUMNS = (
-    "sample_id",
-    "status",
-    "detail",
-    "x0",
-    "bound",
-    "sat_run",
-    "n_draws",
-    "decide_seconds",
-    "u_pred",
-    "first_status",
-    "first_iterations",
-    "first_seconds",
-)
-TRAJECTORY_COLUMNS = (
-    "sample_id",
-    "controller",
-    "scenario",
-    "status",
-    "n_nlp",
-    "cost",
-    "n_steps",
-    "detail",
-    "solve_seconds",
-    "iterations",
-    "n_fallback",
-    "copied",
-    "u_gap_max",
-    "u_gap_mean",
-)
-STEP_COLUMNS = ("sample_id", "controller", "scenario", "k", "x", "u", "nlp")
+SAMPLE_COLUMNS = column_names("samples")
+TRAJECTORY_COLUMNS = column_names("trajectories")
+STEP_COLUMNS = column_names("steps")
 
 
 def _empty_rows() -> tuple[Rows, Rows, Rows]:
@@ -333,7 +306,7 @@ def _trajectory_row(
         "detail": t.detail,
         "solve_seconds": float(t.solve_seconds.sum()),
         "iterations": int(t.iterations.sum()),
-        "n_fallback": sum(name.endswith("(fallback)") for name in t.solvers),
+        "n_fallback": int(t.fallbacks.sum()),
         "copied": copied,
         "u_gap_max": float(t.u_gaps.max()) if t.u_gaps.size else None,
         "u_gap_mean": float(t.u_gaps.mean()) if t.u_gaps.size else None,

@@ -26,14 +26,13 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
 from satmpc_bench.feasibility.reach import ReachBound
+from satmpc_bench.native.cache import passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.nlp import build_nlp
-
-FloatArray = NDArray[np.float64]
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -117,9 +116,10 @@ class SqpFeasibility:
             from satmpc_bench.feasibility.quick_sqp import build as build_quick
 
             quick = build_quick(problem, max_iter, tol, 1e-6)
-            if quick is not None and (
-                quick.checked
-                or quick.agrees(problem, BufferedSqp(problem, "ocp_feasibility", **options))
+            if quick is not None and passes_self_check(
+                quick.path,
+                quick.check_key,
+                lambda: quick.agrees(problem, BufferedSqp(problem, "ocp_feasibility", **options)),
             ):
                 self._c = quick
         if self._c is None:

@@ -29,8 +29,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from satmpc_bench.core.problem import FloatArray, Problem
-from satmpc_bench.native.cache import checked, daqp_available, fingerprint, library, mark_checked
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.native.cache import daqp_available, fingerprint, library
 from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian
 
 _SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
@@ -73,14 +74,14 @@ class QuickSqp:
         return self._out.copy(), int(self._iters.value)
 
     @property
-    def checked(self) -> bool:
-        """Has a process on this machine already seen :meth:`agrees` pass for this file?"""
-        return checked(self.path, fingerprint("quick_sqp", self.path.name))
+    def check_key(self) -> str:
+        """The key under which this library's self-check is remembered."""
+        return fingerprint("quick_sqp", self.path.name)
 
     def agrees(self, problem: Problem, library: Any) -> bool:
         """Does it return the library ``sqpmethod``'s iterate (``library``: the quick test's
         :class:`satmpc_bench.solvers.buffered.BufferedSqp`) wherever that one converges, at the
-        centre of the sampling box and eight seeded random states? Remembered per library file."""
+        centre of the sampling box and eight seeded random states?"""
         u0 = np.zeros((problem.horizon, problem.m))
         for x0 in check_states(problem):
             xs = np.tile(x0, (problem.horizon + 1, 1))
@@ -89,7 +90,6 @@ class QuickSqp:
             w_c, _ = self(w0, x0)
             if ok and not np.allclose(w_c, w_lib, rtol=1e-8, atol=1e-8):
                 return False
-        mark_checked(self.path, fingerprint("quick_sqp", self.path.name))
         return True
 
 

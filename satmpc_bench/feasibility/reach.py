@@ -30,10 +30,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.solvers.nlp import map_function
 
-FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Box = tuple[FloatArray, FloatArray]  # (lower, upper), arrays over the points
 INF = math.inf

@@ -25,7 +25,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -220,6 +220,19 @@ def mark_checked(target: Path, key: str) -> None:
     only means checking again next time)."""
     with contextlib.suppress(OSError):
         _marker(target, key).touch()
+
+
+def passes_self_check(target: Path, key: str, check: Callable[[], bool]) -> bool:
+    """Has the compiled code in ``target`` passed its self-check ``key`` on this machine
+    before, or does ``check()`` pass now (then remembered)? Compiled code is used only
+    where it agrees with CasADi's library solver; the check costs a few solves, so a
+    machine runs it once per library file and problem."""
+    if checked(target, key):
+        return True
+    if not check():
+        return False
+    mark_checked(target, key)
+    return True
 
 
 def load_with_path(

@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.policies import (
     BUILTIN,
     Classic,
@@ -26,7 +27,6 @@ from satmpc_bench.core.policies import (
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution
 
-FloatArray = NDArray[np.float64]
 Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"]
 STATUSES: tuple[Status, ...] = (
     "ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"
@@ -48,6 +48,8 @@ class Trajectory:
     iterations: NDArray[np.int64]  # (n_nlp,)
     detail: str = ""  # the failing solver status for "infeasible"
     solvers: list[str] = field(default_factory=list)  # which solver answered each NLP
+    # (n_nlp,): the NLP was answered by the reference after the fast solver failed
+    fallbacks: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
     # RTI only: |u_rti(0) - u*(0)|_inf at each step where both were solved.
     u_gaps: FloatArray = field(default_factory=lambda: np.zeros(0))
 
@@ -157,6 +159,7 @@ def closed_loop(
     secs: list[float] = []
     iters: list[int] = []
     names: list[str] = []
+    fell: list[bool] = []
     cost = 0.0
     status: Status = "ok"
     detail = ""
@@ -214,6 +217,7 @@ def closed_loop(
                 secs.append(sol.seconds)
                 iters.append(sol.iterations)
                 names.append(sol.solver)
+                fell.append(sol.fallback)
                 if not sol.success:
                     status = "infeasible"
                     detail = sol.status
@@ -255,6 +259,7 @@ def closed_loop(
         iterations=np.array(iters, dtype=np.int64),
         detail=detail,
         solvers=names,
+        fallbacks=np.array(fell, dtype=bool),
         u_gaps=np.array(gaps, dtype=float),
     )
 
@@ -278,6 +283,4 @@ def _rti_answer(
         return sol
     if ref is None:
         ref = converged.solve(x, guess)
-    return replace(
-        ref, seconds=ref.seconds + sol.seconds, solver=f"{ref.solver.split('(')[0]}(fallback)"
-    )
+    return replace(ref, seconds=ref.seconds + sol.seconds, fallback=True)

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.policies import (
     Classic,
     Periodic,
@@ -42,8 +43,6 @@ from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
 from satmpc_bench.solvers.nlp import map_function
-
-FloatArray = NDArray[np.float64]
 
 # The C function's arguments: integers, doubles and pointers, by name. Python and C
 # index them through these tuples only (the C source gets them as #defines).
@@ -268,6 +267,7 @@ class CompiledLoop:
         # Per NLP, where it is not the compiled solver's (-1 iterations, "sqp").
         iterations: dict[int, int] = {0: first.iterations}
         names: dict[int, str] = {0: first.solver}
+        fell: dict[int, bool] = {0: first.fallback}
         status: Status = "ok"
         detail = ""
         while True:
@@ -281,7 +281,8 @@ class CompiledLoop:
             ref = self.reference.solve(x)
             out["secs"][i] += ref.seconds
             iterations[i] = ref.iterations
-            names[i] = f"{ref.solver}(fallback)"
+            names[i] = ref.solver
+            fell[i] = True
             iv[idx("n_nlp")] = i + 1
             if not ref.success:
                 status, detail = "infeasible", ref.status
@@ -296,10 +297,12 @@ class CompiledLoop:
             detail = self._nonfinite_detail(xs, us, disturbance)
         iters = np.full(n_nlp, -1, dtype=np.int64)
         solvers = ["sqp"] * n_nlp
+        fallbacks = np.zeros(n_nlp, dtype=bool)
         for i, v in iterations.items():
             if i < n_nlp:
                 iters[i] = v
                 solvers[i] = names[i]
+                fallbacks[i] = fell[i]
         return Trajectory(
             status=status,
             n_nlp=n_nlp,
@@ -312,6 +315,7 @@ class CompiledLoop:
             iterations=iters,
             detail=detail,
             solvers=solvers,
+            fallbacks=fallbacks,
         )
 
     def _nonfinite_detail(

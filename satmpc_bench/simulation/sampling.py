@@ -12,12 +12,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Solution
 from satmpc_bench.feasibility.decider import Decision
-
-FloatArray = NDArray[np.float64]
 
 # Keys of the two child streams of a sample; fixed forever so old runs stay reproducible.
 _STATE_STREAM, _DISTURBANCE_STREAM = 0, 1

@@ -13,16 +13,91 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from satmpc_bench.core.problem import FloatArray, Problem, cold_guess
-from satmpc_bench.native.cache import checked as compiled_checked
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import Problem, cold_guess
 from satmpc_bench.native.cache import fingerprint as compiled_fingerprint
 from satmpc_bench.native.cache import load_with_path as compiled_solver
-from satmpc_bench.native.cache import mark_checked as compiled_mark_checked
 from satmpc_bench.native.cache import note as compiled_note
-from satmpc_bench.solvers.nlp import bind, build_nlp, check_states, convergence_test, convex_hessian
+from satmpc_bench.native.cache import passes_self_check
+from satmpc_bench.solvers.nlp import (
+    SQPMETHOD_QUIET,
+    bind,
+    build_nlp,
+    check_states,
+    convergence_test,
+    convex_hessian,
+)
 
 
-class BufferedSqp:
+class SqpBuffers:
+    """The preallocated arrays of a buffered SQP call and the call itself.
+
+    What every solver bound with ``Function.buffer`` shares: the argument arrays a solve
+    writes into (start, parameter, start multipliers), the result arrays it reads (the
+    iterate, constraints, multipliers, and the compiled code's convergence test) and the
+    trigger that evaluates the bound function on them.
+    """
+
+    def __init__(self, problem: Problem, nw: int, ng: int, tol_pr: float, tol_du: float) -> None:
+        self.tol_pr, self.tol_du = tol_pr, tol_du
+        self._iterate_check = False
+        self.w0, self.p = np.zeros(nw), np.zeros(problem.n)
+        self.w, self.g = np.zeros(nw), np.zeros(ng)
+        self.lam_w, self.lam_g = np.zeros(nw), np.zeros(ng)
+        self.lam_w0, self.lam_g0 = np.zeros(nw), np.zeros(ng)
+        self._kkt = np.zeros(2)  # the compiled solver's (primal, dual) infeasibility
+        self._keep: list[Any] = []  # the buffers must outlive every call
+        self._trigger: Any = None
+        self._mem = 0
+        self.solver: Any = None  # the bound CasADi function
+        self.function_name = ""
+        self.compiled = False
+        # The shared library of the compiled solver (its function is named after the
+        # solver, with "_kkt"): what a closed loop in C (compiled_loop) calls.
+        self.generated: Path | None = None
+        self.kkt_function: ca.Function | None = None  # what a condensed solver falls back on
+        self.fingerprint = ""  # of the compiled solver's self-check, once checked
+
+    def _converged(self) -> bool:
+        """sqpmethod's convergence test on the compiled solver's returned iterate."""
+        return bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+
+    def _library_stats(self) -> tuple[bool, str, int]:
+        raise NotImplementedError  # only a library solver has statistics
+
+    def __call__(
+        self,
+        w0: FloatArray,
+        x0: FloatArray,
+        lam_w0: FloatArray | None = None,
+        lam_g0: FloatArray | None = None,
+    ) -> tuple[FloatArray, bool, str, int, float]:
+        """Solve from ``w0`` (and multipliers, zero if not given) at ``x0``:
+        (w, success, status, iterations, seconds)."""
+        self.w0[:] = w0
+        self.p[:] = x0
+        if lam_w0 is None or lam_g0 is None:
+            self.lam_w0[:] = 0.0
+            self.lam_g0[:] = 0.0
+        else:
+            self.lam_w0[:] = lam_w0
+            self.lam_g0[:] = lam_g0
+        t0 = time.perf_counter()
+        self._trigger()
+        if self.compiled:
+            seconds = time.perf_counter() - t0
+            ok = self._converged()
+            status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
+        else:
+            seconds = time.perf_counter() - t0
+            ok, status, iters = self._library_stats()
+        w = self.w.copy()
+        if ok and not (np.isfinite(w).all() and np.isfinite(self.g).all()):
+            ok, status = False, "nan"
+        return w, ok, status, iters, seconds
+
+
+class BufferedSqp(SqpBuffers):
     """CasADi ``sqpmethod`` + ``qrqp`` called through preallocated buffers.
 
     A plain ``solver(x0=..., p=...)`` call spends 100-150 us converting NumPy arguments;
@@ -44,34 +119,22 @@ class BufferedSqp:
         iterate_check: bool = False,
         **options: Any,
     ) -> None:
-        self._iterate_check = iterate_check
         nlp, bounds = build_nlp(problem)
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
-            "print_time": False,
-            "show_eval_warnings": False,  # NaN outside the domain: a failed solve
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "error_on_fail": False,
+            **SQPMETHOD_QUIET,
             "qpsol": "qrqp",
             "qpsol_options": {**quiet, "error_on_fail": False, "max_iter": qp_max_iter},
         }
         if options.pop("convex_hessian", False):
             opts["hess_lag"] = convex_hessian(nlp)
         opts.update(options)
-        self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
-        self.tol_pr = float(opts.get("tol_pr", 1e-6))
-        self.tol_du = float(opts.get("tol_du", 1e-6))
         nw, ng = nlp["x"].shape[0], nlp["g"].shape[0]
-        self.w0 = np.zeros(nw)
-        self.p = np.zeros(problem.n)
-        self.w = np.zeros(nw)
-        self.g = np.zeros(ng)
-        self.lam_w = np.zeros(nw)
-        self.lam_g = np.zeros(ng)
-        self.lam_w0 = np.zeros(nw)
-        self.lam_g0 = np.zeros(ng)
+        super().__init__(
+            problem, nw, ng, float(opts.get("tol_pr", 1e-6)), float(opts.get("tol_du", 1e-6))
+        )
+        self._iterate_check = iterate_check
+        self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
         args = [
             self.w0,
             self.p,
@@ -83,17 +146,11 @@ class BufferedSqp:
             self.lam_g0,
         ]
         res = [self.w, np.zeros(1), self.g, self.lam_w, self.lam_g, np.zeros(problem.n)]
-        self._kkt = np.zeros(2)  # the compiled solver's (primal, dual) infeasibility
-        self._keep: list[Any] = [args, res]  # the buffers must outlive every call
+        self._keep += [args, res]
         self._buf, self._trigger = bind(self.solver, args, res)
         self._mem = self._find_buffer_memory()
-        self.compiled = False
-        # The shared library of the compiled solver (its function is named after the
-        # solver, with "_kkt"): what a closed loop in C (compiled_loop) calls.
-        self.generated: Path | None = None
         kkt = self._with_kkt(nlp, bounds) if compiled else None
-        self.kkt_function: ca.Function | None = kkt  # what a condensed solver falls back on
-        self.fingerprint = ""  # of the compiled solver's self-check, once checked
+        self.kkt_function = kkt
         self.function_name = f"{name}_kkt"
         got = compiled_solver(kkt) if kkt is not None else None
         if got is not None:
@@ -104,8 +161,9 @@ class BufferedSqp:
             library = self._trigger
             self._c_buf, compiled_trigger = bind(external, c_args, c_res)
             key = self._fingerprint(nlp, bounds, opts)
-            if compiled_checked(path, key) or self._agrees(problem, library, compiled_trigger):
-                compiled_mark_checked(path, key)
+            if passes_self_check(
+                path, key, lambda: self._agrees(problem, library, compiled_trigger)
+            ):
                 self._trigger, self.compiled, self.generated = compiled_trigger, True, path
             else:
                 compiled_note(
@@ -124,10 +182,6 @@ class BufferedSqp:
             repr(self._iterate_check),
         )  # fmt: skip
         return self.fingerprint
-
-    def _converged(self) -> bool:
-        """sqpmethod's convergence test on the compiled solver's returned iterate."""
-        return bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
 
     def _agrees(self, problem: Problem, library: Any, compiled: Any) -> bool:
         """Do both solvers return the same answer from cold starts at a few states?
@@ -188,36 +242,6 @@ class BufferedSqp:
             return mem
         raise RuntimeError("sqpmethod buffer evaluation left no statistics")
 
-    def __call__(
-        self,
-        w0: FloatArray,
-        x0: FloatArray,
-        lam_w0: FloatArray | None = None,
-        lam_g0: FloatArray | None = None,
-    ) -> tuple[FloatArray, bool, str, int, float]:
-        """Solve from ``w0`` (and multipliers, zero if not given) at ``x0``:
-        (w, success, status, iterations, seconds)."""
-        self.w0[:] = w0
-        self.p[:] = x0
-        if lam_w0 is None or lam_g0 is None:
-            self.lam_w0[:] = 0.0
-            self.lam_g0[:] = 0.0
-        else:
-            self.lam_w0[:] = lam_w0
-            self.lam_g0[:] = lam_g0
-        t0 = time.perf_counter()
-        self._trigger()
-        if self.compiled:
-            seconds = time.perf_counter() - t0
-            ok = self._converged()
-            status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
-        else:
-            seconds = time.perf_counter() - t0
-            stats = self.solver.stats(self._mem)
-            ok = bool(stats["success"])
-            status = str(stats["return_status"])
-            iters = int(stats.get("iter_count", -1))
-        w = self.w.copy()
-        if ok and not (np.isfinite(w).all() and np.isfinite(self.g).all()):
-            ok, status = False, "nan"
-        return w, ok, status, iters, seconds
+    def _library_stats(self) -> tuple[bool, str, int]:
+        stats = self.solver.stats(self._mem)
+        return bool(stats["success"]), str(stats["return_status"]), int(stats.get("iter_count", -1))

@@ -35,11 +35,18 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from satmpc_bench.core.problem import FloatArray, Problem, cold_guess
-from satmpc_bench.native.cache import checked, daqp_available, fingerprint, mark_checked
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import Problem, cold_guess
+from satmpc_bench.native.cache import daqp_available, fingerprint, passes_self_check
 from satmpc_bench.native.cache import load_with_path as compiled_solver
-from satmpc_bench.solvers.buffered import BufferedSqp
-from satmpc_bench.solvers.nlp import bind, build_nlp, check_states, convergence_test
+from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
+from satmpc_bench.solvers.nlp import (
+    SQPMETHOD_QUIET,
+    bind,
+    build_nlp,
+    check_states,
+    convergence_test,
+)
 
 # Bytes of generated C compiled at most, the multiple-shooting solver it falls back on
 # (150-210 KB) included. The substituted expressions grow with N (and with a stiff
@@ -121,12 +128,7 @@ def condensed_function(problem: Problem, ms: BufferedSqp, tol: float, max_iter: 
     n, N = problem.n, problem.horizon
     ui, xi = layout.u_index, layout.x_index()
     opts: dict[str, Any] = {
-        "print_time": False,
-        "show_eval_warnings": False,
-        "print_header": False,
-        "print_iteration": False,
-        "print_status": False,
-        "error_on_fail": False,
+        **SQPMETHOD_QUIET,
         "qpsol": "daqp",
         "qpsol_options": {"error_on_fail": False},
         "hessian_approximation": "exact",
@@ -166,28 +168,21 @@ def condensed_function(problem: Problem, ms: BufferedSqp, tol: float, max_iter: 
     return function
 
 
-class CondensedSqp(BufferedSqp):
-    """:class:`satmpc_bench.solvers.buffered.BufferedSqp`'s interface around the compiled condensed
-    function (always compiled: there is no library path, see the module docstring)."""
+class CondensedSqp(SqpBuffers):
+    """The buffered call of the compiled condensed function: the multiple-shooting
+    solver's arrays and results, always compiled (there is no library path, see the
+    module docstring)."""
 
     def __init__(
         self, problem: Problem, external: ca.Function, path: Path, ms: BufferedSqp
     ) -> None:
+        super().__init__(problem, ms.w.size, ms.g.size, ms.tol_pr, ms.tol_du)
         self.solver = external
         self.function_name = external.name()
-        self.tol_pr, self.tol_du = ms.tol_pr, ms.tol_du
-        self._iterate_check = False
-        nw, ng = ms.w.size, ms.g.size
-        self.w0, self.p = np.zeros(nw), np.zeros(problem.n)
-        self.w, self.g = np.zeros(nw), np.zeros(ng)
-        self.lam_w, self.lam_g = np.zeros(nw), np.zeros(ng)
-        self.lam_w0, self.lam_g0 = np.zeros(nw), np.zeros(ng)
-        self._kkt = np.zeros(2)
         args = [self.w0, self.p, self.lam_w0, self.lam_g0]
         res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
-        self._keep = [args, res]
+        self._keep += [args, res]
         self._buf, self._trigger = bind(external, args, res)
-        self._mem = 0
         self.compiled = True
         self.generated = path
         self.kkt_function = external
@@ -219,7 +214,4 @@ def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> Conde
     external, path = got
     solver = CondensedSqp(problem, external, path, ms)
     key = fingerprint(ms.fingerprint, "condensed", repr((tol, max_iter)))
-    if checked(path, key) or agrees(problem, ms, solver):
-        mark_checked(path, key)
-        return solver
-    return None
+    return solver if passes_self_check(path, key, lambda: agrees(problem, ms, solver)) else None

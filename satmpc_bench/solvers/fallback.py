@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from satmpc_bench.core.problem import FloatArray, OCPSolver, Problem, Solution
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import OCPSolver, Problem, Solution
 
 # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose
 # multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for the
@@ -57,5 +58,6 @@ class FallbackSolver:
             ref.status,
             ref.iterations,
             ref.seconds + sol.seconds,
-            f"{ref.solver}(fallback)",
+            ref.solver,
+            fallback=True,
         )

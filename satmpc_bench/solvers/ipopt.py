@@ -8,8 +8,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import (
-    FloatArray,
     Problem,
     Solution,
     cold_guess,

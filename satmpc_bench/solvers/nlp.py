@@ -13,7 +13,19 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from satmpc_bench.core.problem import FloatArray, Problem
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import Problem
+
+# What every sqpmethod here is built with: silent, a failed solve a status (never an
+# exception), NaN outside a model's domain a failed solve rather than a warning.
+SQPMETHOD_QUIET: dict[str, Any] = {
+    "print_time": False,
+    "show_eval_warnings": False,
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "error_on_fail": False,
+}
 
 
 def map_function(problem: Problem, name: str = "map") -> ca.Function:

@@ -7,15 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
+from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import (
-    FloatArray,
     Problem,
     Solution,
     cold_guess,
     guess_vector,
     split_w,
 )
-from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
+from satmpc_bench.solvers.condensed import CondensedSqp
 from satmpc_bench.solvers.condensed import build as build_condensed
 
 
@@ -35,7 +36,7 @@ class SqpSolver:
     ) -> None:
         self.problem = problem
         self.name = "sqp"
-        self._sqp = BufferedSqp(
+        self._ms = BufferedSqp(
             problem,
             "ocp_sqp",
             compiled=compiled,
@@ -45,6 +46,7 @@ class SqpSolver:
             max_iter=max_iter,
             min_step_size=1e-20,
         )
+        self._sqp: SqpBuffers = self._ms  # what solves: multiple shooting, or condensed first
         self._condensed: SqpSolver | None = None
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
@@ -76,7 +78,7 @@ class SqpSolver:
         """This solver with the condensed SQP first (:mod:`satmpc_bench.solvers.condensed`) for
         warm-started solves, built once; itself where that cannot be had."""
         if self._condensed is None:
-            got = build_condensed(self.problem, self._sqp, tol, max_iter)
+            got = build_condensed(self.problem, self._ms, tol, max_iter)
             if got is None:
                 self._condensed = self
             else:
@@ -89,7 +91,7 @@ class SqpSolver:
     @property
     def is_condensed(self) -> bool:
         """Solves with the condensed SQP first."""
-        return self._sqp.function_name.endswith("_condensed_kkt")
+        return isinstance(self._sqp, CondensedSqp)
 
 
 class RtiSolver:

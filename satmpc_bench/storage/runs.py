@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from satmpc_bench.core.errors import ResultsError, UserError
+from satmpc_bench.storage.schema import COLUMNS, FLOAT_LIST, SORT_KEYS, TABLES
 
 # 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
 # the converged u(0)); version-1 runs are read with those columns empty.
@@ -39,60 +40,17 @@ MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
 META_KEY = b"satmpc_bench"
 
-_LIST = pa.list_(pa.float64())
+_ARROW_TYPES = {
+    "int64": pa.int64(),
+    "float64": pa.float64(),
+    "string": pa.string(),
+    "bool": pa.bool_(),
+    FLOAT_LIST: pa.list_(pa.float64()),
+}
 SCHEMAS: dict[str, pa.Schema] = {
-    "samples": pa.schema(
-        [
-            ("sample_id", pa.int64()),
-            ("status", pa.string()),
-            ("detail", pa.string()),
-            ("x0", _LIST),
-            ("bound", pa.string()),
-            ("sat_run", pa.int64()),
-            ("n_draws", pa.int64()),
-            ("decide_seconds", pa.float64()),
-            ("u_pred", _LIST),
-            ("first_status", pa.string()),
-            ("first_iterations", pa.int64()),
-            ("first_seconds", pa.float64()),
-        ]
-    ),
-    "trajectories": pa.schema(
-        [
-            ("sample_id", pa.int64()),
-            ("controller", pa.string()),
-            ("scenario", pa.string()),
-            ("status", pa.string()),
-            ("n_nlp", pa.int64()),
-            ("cost", pa.float64()),
-            ("n_steps", pa.int64()),
-            ("detail", pa.string()),
-            ("solve_seconds", pa.float64()),
-            ("iterations", pa.int64()),
-            ("n_fallback", pa.int64()),
-            ("copied", pa.bool_()),
-            ("u_gap_max", pa.float64()),
-            ("u_gap_mean", pa.float64()),
-        ]
-    ),
-    "steps": pa.schema(
-        [
-            ("sample_id", pa.int64()),
-            ("controller", pa.string()),
-            ("scenario", pa.string()),
-            ("k", pa.int64()),
-            ("x", _LIST),
-            ("u", _LIST),
-            ("nlp", pa.bool_()),
-        ]
-    ),
+    table: pa.schema([(name, _ARROW_TYPES[kind]) for name, kind in columns])
+    for table, columns in COLUMNS.items()
 }
-SORT_KEYS: dict[str, list[str]] = {
-    "samples": ["sample_id"],
-    "trajectories": ["sample_id", "scenario", "controller"],
-    "steps": ["sample_id", "scenario", "controller", "k"],
-}
-TABLES = tuple(SCHEMAS)
 
 
 @dataclass(frozen=True)

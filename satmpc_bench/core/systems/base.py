@@ -20,11 +20,11 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
+
+from satmpc_bench.core.arrays import FloatArray
 
 from .expressions import CASADI_OPS, FLOAT_OPS, Ops
 
-FloatArray = NDArray[np.float64]
 # f(x, u, params, ops) -> list of expressions (next state, or the state derivative)
 RightHandSide = Callable[[Sequence[Any], Sequence[Any], Mapping[str, float], Ops], list[Any]]
 TimeKind = Literal["discrete", "continuous"]

@@ -24,11 +24,10 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
+
+from satmpc_bench.core.arrays import FloatArray
 
 from .base import Model
-
-FloatArray = NDArray[np.float64]
 
 
 class TerminalError(ValueError):

@@ -172,6 +172,7 @@ def _pngs(make: Any) -> dict[str, bytes]:
 
 def _html_run(r: Run) -> str:
     from satmpc_bench.reporting.html import run_page
+    from satmpc_bench.reporting.model import Report
     from satmpc_bench.reporting.plots import plot_run
 
     rep = build_report(r.samples, r.trajectories, _meta(r))
@@ -179,7 +180,7 @@ def _html_run(r: Run) -> str:
         figures = _pngs(lambda d: plot_run(r.path, d))
     except UserError:  # e.g. no sample with ok trajectories: the page has no figures
         figures = {}
-    return run_page(rep, figures, r.manifest)
+    return run_page(Report.from_json(rep), figures, r.manifest)
 
 
 def _sweep_rows(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:

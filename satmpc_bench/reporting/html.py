@@ -13,7 +13,8 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from satmpc_bench.reporting.sections import report_notes, sections
+from satmpc_bench.reporting.model import Report
+from satmpc_bench.reporting.sections import Row, RowKind, report_notes, sections
 
 STYLE = """
 body { font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 64em;
@@ -30,13 +31,13 @@ pre { background: #f6f6f6; padding: .8em; overflow-x: auto; font-size: .85em; }
 """
 
 
-def _table(columns: Sequence[str], rows: Sequence[tuple[str, Sequence[Any]]]) -> str:
+def _table(columns: Sequence[str], rows: Sequence[Row]) -> str:
     head = "".join(f"<th>{html.escape(c)}</th>" for c in ("", *columns))
     body = []
-    for label, values in rows:
-        cls = ' class="ci"' if label.strip().startswith("95%") else ""
-        cells = "".join(f"<td>{html.escape(str(v))}</td>" for v in values)
-        body.append(f"<tr{cls}><td>{html.escape(label)}</td>{cells}</tr>")
+    for row in rows:
+        cls = ' class="ci"' if row.kind is RowKind.INTERVAL else ""
+        cells = "".join(f"<td>{html.escape(v)}</td>" for v in row.values)
+        body.append(f"<tr{cls}><td>{html.escape(row.label)}</td>{cells}</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
@@ -70,7 +71,7 @@ def _facts(manifest: Mapping[str, Any]) -> str:
     )
 
 
-def run_page(rep: dict[str, Any], figures: Mapping[str, bytes], manifest: Mapping[str, Any]) -> str:
+def run_page(rep: Report, figures: Mapping[str, bytes], manifest: Mapping[str, Any]) -> str:
     """The page of one run: every report table (paper values beside ours), figures."""
     parts = []
     for s in sections(rep):
@@ -80,8 +81,7 @@ def run_page(rep: dict[str, Any], figures: Mapping[str, bytes], manifest: Mappin
         parts.append("".join(f'<p class="note">{html.escape(n)}</p>' for n in notes))
     parts.append("<h2>Figures</h2>" + _figures(figures))
     parts.append(_facts(manifest))
-    run = rep.get("run") or {}
-    return _page(f"satmpc-bench report: {run.get('path', '')}", parts)
+    return _page(f"satmpc-bench report: {rep.run.path if rep.run else ''}", parts)
 
 
 def sweep_page(

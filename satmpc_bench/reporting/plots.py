@@ -21,6 +21,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from satmpc_bench.core.errors import UserError
+from satmpc_bench.reporting.model import Policies, Report
 from satmpc_bench.storage.runs import read_run
 
 COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
@@ -271,35 +272,36 @@ def plot_run(
     if set(r.trajectories["controller"]) - {"classic", "reuse"}:
         from satmpc_bench.reporting.report import build_report
 
-        rep = build_report(r.samples, r.trajectories, r.manifest)
-        figs["policies"] = policy_figure(rep["policies"])
+        policies = Report.from_json(build_report(r.samples, r.trajectories, r.manifest)).policies
+        if policies is not None:
+            figs["policies"] = policy_figure(policies)
     return _save(figs, out)
 
 
-def policy_figure(pol: dict[str, Any]) -> Figure:
+def policy_figure(pol: Policies) -> Figure:
     """NLP saving against cost change, one point per policy with its 95 % interval bars,
     one panel per scenario; to the right and down is cheaper and better. An open marker
     at the same height shows the solver-time saving, since a policy such as RTI saves
     seconds without skipping NLPs."""
-    scenarios = [s for s in ("nominal", "disturbed") if pol.get(s)]
+    scenarios = [s for s in ("nominal", "disturbed") if pol.by_scenario.get(s)]
     fig, axes = plt.subplots(
         1, len(scenarios), figsize=(COLUMN[0] * 1.1 * len(scenarios), 3.2),
         layout="constrained", squeeze=False,
     )  # fmt: skip
     for ax, scenario in zip(axes[0], scenarios, strict=True):
-        for i, name in enumerate(pol["order"]):
-            r = pol[scenario][name]
-            x, y = r["nlp_saving_pct"], r["cost_change_pct"]
+        for i, name in enumerate(pol.order):
+            r = pol.by_scenario[scenario][name]
+            x, y = r.numbers["nlp_saving_pct"].value, r.numbers["cost_change_pct"].value
             if x is None or y is None:
                 continue
-            xci = r["nlp_saving_pct_ci"] or [x, x]
-            yci = r["cost_change_pct_ci"] or [y, y]
+            xci = r.numbers["nlp_saving_pct"].ci or (x, x)
+            yci = r.numbers["cost_change_pct"].ci or (y, y)
             ax.errorbar(
                 [x], [y], xerr=[[x - xci[0]], [xci[1] - x]], yerr=[[y - yci[0]], [yci[1] - y]],
                 fmt="o", ms=4, capsize=2, color=f"C{i}", label=name,
             )  # fmt: skip
             ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=6)
-            t = r["time_saving_pct"]
+            t = r.numbers["time_saving_pct"].value
             if t is not None:
                 ax.plot([x, t], [y, y], ":", color=f"C{i}", lw=0.8)
                 ax.plot([t], [y], "o", mfc="none", ms=4, color=f"C{i}")

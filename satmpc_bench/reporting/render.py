@@ -1,4 +1,8 @@
-"""A report rendered as text, markdown, LaTeX, CSV, JSON or HTML."""
+"""A report rendered as text, markdown, LaTeX, CSV, JSON or HTML.
+
+JSON is the report document itself (a contract); every other format is laid out from
+its typed form (:class:`~satmpc_bench.reporting.model.Report`), read once.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +10,11 @@ import csv
 import io
 import json
 import textwrap
+from collections.abc import Callable
 from typing import Any
 
 from satmpc_bench.reporting.html import run_page
+from satmpc_bench.reporting.model import Report
 from satmpc_bench.reporting.sections import (
     TEXT_WIDTH,
     fold_paper,
@@ -18,15 +24,15 @@ from satmpc_bench.reporting.sections import (
 )
 
 
-def render_text(rep: dict[str, Any]) -> str:
+def render_text(rep: Report) -> str:
     head = report_header(rep)
     if len(head) > TEXT_WIDTH and " (config " in head:
         where, _, what = head.partition(" (config ")
         head = f"{where}\n  (config {what}"
     lines = [head, ""]
     for s in map(fold_paper, sections(rep)):
-        width = max(len(r[0]) for r in s.rows)
-        colw = [max(len(c), *(len(str(r[1][i])) for r in s.rows)) for i, c in enumerate(s.columns)]
+        width = max(len(r.label) for r in s.rows)
+        colw = [max(len(c), *(len(r.values[i]) for r in s.rows)) for i, c in enumerate(s.columns)]
         lines.append(s.title)
         lines.append(
             "  "
@@ -34,13 +40,13 @@ def render_text(rep: dict[str, Any]) -> str:
             + "  "
             + "  ".join(c.rjust(w) for c, w in zip(s.columns, colw, strict=True))
         )
-        for label, vals in s.rows:
+        for row in s.rows:
             lines.append(
                 (
                     "  "
-                    + label.ljust(width)
+                    + row.label.ljust(width)
                     + "  "
-                    + "  ".join(str(v).rjust(w) for v, w in zip(vals, colw, strict=True))
+                    + "  ".join(v.rjust(w) for v, w in zip(row.values, colw, strict=True))
                 ).rstrip()
             )
         lines.append("")
@@ -51,7 +57,7 @@ def render_text(rep: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render_markdown(rep: dict[str, Any]) -> str:
+def render_markdown(rep: Report) -> str:
     lines = [f"# {report_header(rep)}", ""]
     for s in sections(rep):
         lines += [
@@ -60,9 +66,7 @@ def render_markdown(rep: dict[str, Any]) -> str:
             "| | " + " | ".join(s.columns) + " |",
             "|---|" + "---:|" * len(s.columns),
         ]
-        lines += [
-            f"| {label} | " + " | ".join(str(v) for v in vals) + " |" for label, vals in s.rows
-        ]
+        lines += [f"| {row.label} | " + " | ".join(row.values) + " |" for row in s.rows]
         lines.append("")
     lines += [f"- {n}" for n in report_notes(rep)]
     return "\n".join(lines) + "\n"
@@ -77,7 +81,7 @@ def _tex(s: str) -> str:
     )
 
 
-def render_latex(rep: dict[str, Any]) -> str:
+def render_latex(rep: Report) -> str:
     lines = [f"% {report_header(rep)}"]
     for s in sections(rep):
         lines += [
@@ -90,21 +94,21 @@ def render_latex(rep: dict[str, Any]) -> str:
             r"\midrule",
         ]
         lines += [
-            _tex(label) + " & " + " & ".join(_tex(str(v)) for v in vals) + r" \\"
-            for label, vals in s.rows
+            _tex(row.label) + " & " + " & ".join(_tex(v) for v in row.values) + r" \\"
+            for row in s.rows
         ]
         lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}", ""]
     return "\n".join(lines)
 
 
-def render_csv(rep: dict[str, Any]) -> str:
+def render_csv(rep: Report) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["table", "row", "column", "value"])
     for s in sections(rep):
-        for label, vals in s.rows:
-            for col, v in zip(s.columns, vals, strict=True):
-                w.writerow([s.title, label, col, v])
+        for row in s.rows:
+            for col, v in zip(s.columns, row.values, strict=True):
+                w.writerow([s.title, row.label, col, v])
     return buf.getvalue()
 
 
@@ -112,26 +116,22 @@ def render_json(rep: dict[str, Any]) -> str:
     return json.dumps(rep, indent=2, sort_keys=False) + "\n"
 
 
-RENDERERS = {
-    "text": render_text,
-    "markdown": render_markdown,
-    "latex": render_latex,
-    "csv": render_csv,
-    "json": render_json,
-}
-
-
-def render_html(rep: dict[str, Any]) -> str:
+def render_html(rep: Report) -> str:
     """The self-contained page without figures (``satmpc-bench report`` adds them)."""
     return run_page(rep, {}, {})
 
 
-RENDERERS["html"] = render_html
+LAYOUTS: dict[str, Callable[[Report], str]] = {
+    "text": render_text,
+    "markdown": render_markdown,
+    "latex": render_latex,
+    "csv": render_csv,
+    "html": render_html,
+}
 
 
 def render(rep: dict[str, Any], fmt: str) -> str:
-    """Render the report in one of FORMATS."""
-    return RENDERERS[fmt](rep)
-
-
-# ---------------------------------------------------------------- sweeps
+    """Render the report document ``rep`` in one of FORMATS."""
+    if fmt == "json":
+        return render_json(rep)
+    return LAYOUTS[fmt](Report.from_json(rep))

@@ -4,17 +4,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
+from satmpc_bench.reporting.model import Estimate, Report
 from satmpc_bench.reporting.paper import PAPER_NOTES
 from satmpc_bench.reporting.report import POLICY_FIELDS, SCENARIOS, table_title
+
+
+class RowKind(Enum):
+    """What a row holds, so that renderers style and fold rows without reading labels."""
+
+    VALUE = "value"  # numbers (ours, and the paper's beside them)
+    INTERVAL = "interval"  # the 95 % intervals of the row above
+    PAPER = "paper"  # the paper's numbers of the rows above, on a row of their own
+
+
+@dataclass(frozen=True)
+class Row:
+    label: str
+    values: tuple[str, ...]
+    kind: RowKind = RowKind.VALUE
 
 
 @dataclass(frozen=True)
 class Section:
     title: str
     columns: tuple[str, ...]
-    rows: tuple[tuple[str, tuple[Any, ...]], ...]
+    rows: tuple[Row, ...]
 
 
 def format_value(v: Any, digits: int) -> str:
@@ -25,58 +42,58 @@ def format_value(v: Any, digits: int) -> str:
     return f"{v:.{digits}f}"
 
 
-def format_ci(v: list[float] | None, digits: int) -> str:
+def format_ci(v: tuple[float, float] | list[float] | None, digits: int) -> str:
     return "-" if v is None else f"[{v[0]:.{digits}f}, {v[1]:.{digits}f}]"
 
 
-def _paper(ours: dict[str, Any], theirs: dict[str, Any], field: str, digits: int) -> str:
+def _paper(ours: Estimate, theirs: float | int | None, digits: int) -> str:
     """The paper's value, starred when it lies outside our 95 % interval."""
-    value, ci = theirs.get(field), ours.get(f"{field}_ci")
-    text = format_value(value, digits)
-    if value is not None and ci is not None and not ci[0] <= value <= ci[1]:
+    text = format_value(theirs, digits)
+    if theirs is not None and ours.excludes(float(theirs)):
         text += "*"
     return text
 
 
-def _paper_cell(
-    ours: dict[str, Any], theirs: dict[str, Any], field: str, paper: Any
-) -> tuple[str, ...]:
-    return (_paper(ours, theirs, field, 2),) if paper else ()
+_INTERVAL_LABEL = "  95% CI"
 
 
-def sections(rep: dict[str, Any]) -> list[Section]:
-    """The report as titled tables of (label, values), shared by every text format.
+def sections(rep: Report) -> list[Section]:
+    """The report as titled tables of rows, shared by every text format.
 
     Every number has its 95 % bootstrap interval on the row below ("95% CI"); a paper
     value outside our interval is starred. Paper columns only for the paper's system.
     """
-    paper = rep["paper"]
-    d = rep["distribution"]
-    pd_ = paper["distribution"] if paper else {}
+    paper = rep.paper
+    d = rep.distribution
+    pd_ = paper.distribution if paper else {}
     theirs = ("paper",) if paper else ()
-    shares = [(f"{f[:-4]} %" if "," in f else f"{f[:-4]} bound %", f) for f in d
-              if f.endswith("_pct") and f != "feasible_share_pct"]  # fmt: skip
-    shares = [("other %", f) if f == "other_pct" else (lab, f) for lab, f in shares]
+    shares = [(f"{c} %" if "," in c else f"{c} bound %", c) for c in d.shares]
+    shares = [("other %", c) if c == "other" else (lab, c) for lab, c in shares]
 
-    def paper_of(f: str, digits: int) -> tuple[str, ...]:
-        return (_paper(d, pd_, f, digits),) if paper else ()
+    def paper_of(field: str, ours: Estimate, digits: int) -> tuple[str, ...]:
+        return (_paper(ours, pd_.get(field), digits),) if paper else ()
 
-    dist_rows: list[tuple[str, tuple[Any, ...]]] = [
-        (label, (format_value(d[f], 2), format_ci(d.get(f"{f}_ci"), 2), *paper_of(f, 2)))
-        for label, f in shares
+    dist_rows: list[Row] = [
+        Row(label, (format_value(e.value, 2), format_ci(e.ci, 2), *paper_of(f"{c}_pct", e, 2)))
+        for label, c in shares
+        for e in (d.shares[c],)
     ]
+    no_ci = Estimate(None)
     dist_rows += [
-        ("feasible samples", (format_value(d["n_feasible"], 0), "", *paper_of("n_feasible", 0))),
-        ("draws", (format_value(d["n_draws"], 0), "", *paper_of("n_draws", 0))),
-        (
-            "draws per sample",
-            (format_value(d.get("draws_per_sample"), 2), "", *(("",) if paper else ())),
+        Row(
+            "feasible samples",
+            (format_value(d.n_feasible, 0), "", *paper_of("n_feasible", no_ci, 0)),
         ),
-        (
+        Row("draws", (format_value(d.n_draws, 0), "", *paper_of("n_draws", no_ci, 0))),
+        Row(
+            "draws per sample",
+            (format_value(d.draws_per_sample, 2), "", *(("",) if paper else ())),
+        ),
+        Row(
             "feasible share of box %",
             (
-                format_value(d.get("feasible_share_pct"), 2),
-                format_ci(d.get("feasible_share_pct_ci"), 2),
+                format_value(d.feasible_share_pct.value, 2),
+                format_ci(d.feasible_share_pct.ci, 2),
                 *(("",) if paper else ()),
             ),
         ),
@@ -94,35 +111,38 @@ def sections(rep: dict[str, Any]) -> list[Section]:
         ("solver time s (saved %)", ("time_classic_s", "time_reuse_s", "time_saving_pct"), False),
         ("time per NLP ms", ("time_per_nlp_classic_ms", "time_per_nlp_reuse_ms", None), False),
     )
-    for key in rep["tables"]:
-        t = rep["tables"][key]
-        p = paper["tables"][key] if paper else {}
-        title = f"{table_title(key)} (n = {t['n']}, removed {t['n_removed']})"
-        rows: list[tuple[str, tuple[Any, ...]]] = []
+    for key, t in rep.tables.items():
+        p = paper.tables[key] if paper else {}
+        title = f"{table_title(key)} (n = {t.n}, removed {t.n_removed})"
+        rows: list[Row] = []
         for label, fields, in_paper in triples:
-            ours = tuple(format_value(t[f], 4) if f else "" for f in fields)
-            extra = tuple(_paper(t, p, f, 4) if in_paper and f else "" for f in fields)
-            rows.append((label, ours + (extra if paper else ())))
-            cis = tuple(format_ci(t[f"{f}_ci"], 4) if f else "" for f in fields)
-            rows.append(("  95% CI", cis + (("", "", "") if paper else ())))
+            ours = tuple(format_value(t.numbers[f].value, 4) if f else "" for f in fields)
+            extra = tuple(
+                _paper(t.numbers[f], p.get(f), 4) if in_paper and f else "" for f in fields
+            )
+            rows.append(Row(label, ours + (extra if paper else ())))
+            cis = tuple(format_ci(t.numbers[f].ci, 4) if f else "" for f in fields)
+            rows.append(
+                Row(_INTERVAL_LABEL, cis + (("", "", "") if paper else ()), RowKind.INTERVAL)
+            )
         columns: tuple[str, ...] = ("classic", "reuse", "%")
         if paper:
             columns += ("paper classic", "paper reuse", "paper %")
         out.append(Section(title, columns, tuple(rows)))
-    o = rep["overall"]
-    po = paper["overall"] if paper else {}
+    o = rep.overall
+    po = paper.overall if paper else {}
     if o is not None:
         out.append(
             Section(
                 "Over all feasible samples, nominal (%)",
                 ("ours", "95% CI", *theirs),
                 tuple(
-                    (
+                    Row(
                         label,
                         (
-                            format_value(o[f], 2),
-                            format_ci(o[f"{f}_ci"], 2),
-                            *((_paper(o, po, f, 2),) if paper else ()),
+                            format_value(o[f].value, 2),
+                            format_ci(o[f].ci, 2),
+                            *((_paper(o[f], po.get(f), 2),) if paper else ()),
                         ),
                     )
                     for label, f in (
@@ -138,19 +158,19 @@ def sections(rep: dict[str, Any]) -> list[Section]:
         )
     out += policy_sections(rep)
     rows = []
-    for group, counts in sorted(rep["statuses"]["trajectories"].items()):
+    for group, counts in sorted(rep.trajectory_statuses.items()):
         for st, c in sorted(counts.items()):
-            rows.append((f"{group} {st}", (str(c),)))
-    for st, c in sorted(rep["statuses"]["samples"].items()):
-        rows.append((f"samples {st}", (str(c),)))
-    disturbed = [k for k in rep["tables"] if k.endswith("disturbed")]
-    removed = sum(rep["tables"][k]["n_removed"] for k in disturbed)
-    size = removed + sum(rep["tables"][k]["n"] for k in disturbed)
+            rows.append(Row(f"{group} {st}", (str(c),)))
+    for st, c in sorted(rep.sample_statuses.items()):
+        rows.append(Row(f"samples {st}", (str(c),)))
+    disturbed = [k for k in rep.tables if k.endswith("disturbed")]
+    removed = sum(rep.tables[k].n_removed for k in disturbed)
+    size = removed + sum(rep.tables[k].n for k in disturbed)
     text = f"{removed} of {size}"
     if paper:
-        pr = paper["disturbed_removed"]
-        text += f" (paper: {pr['removed']} of {pr['of']})"
-    rows.append(("disturbed saturated samples removed", (text,)))
+        p_removed, p_of = paper.disturbed_removed
+        text += f" (paper: {p_removed} of {p_of})"
+    rows.append(Row("disturbed saturated samples removed", (text,)))
     out.append(
         Section(
             "Statuses (non-ok trajectories are left out of the class tables)",
@@ -161,31 +181,30 @@ def sections(rep: dict[str, Any]) -> list[Section]:
     return out
 
 
-def policy_sections(rep: dict[str, Any]) -> list[Section]:
+def policy_sections(rep: Report) -> list[Section]:
     """One table per scenario: every policy against classic NMPC on the same samples."""
-    pol = rep.get("policies")
+    pol = rep.policies
     if not pol:
         return []
     out = []
     for scenario in SCENARIOS:
-        rows_of = pol.get(scenario)
+        rows_of = pol.by_scenario.get(scenario)
         if not rows_of:
             continue
-        rows: list[tuple[str, tuple[Any, ...]]] = []
-        for name in pol["order"]:
+        rows: list[Row] = []
+        for name in pol.order:
             r = rows_of[name]
-            rows.append((name, (
-                *(format_value(r[f], 2) for f in POLICY_FIELDS),
-                format_value(r["nlp_reuse"], 2), str(r["n"]), str(r["n_removed"]),
-                str(r["n_fallback"]),
+            rows.append(Row(name, (
+                *(format_value(r.numbers[f].value, 2) for f in POLICY_FIELDS),
+                format_value(r.nlp_reuse, 2), str(r.n), str(r.n_removed), str(r.n_fallback),
             )))  # fmt: skip
-            rows.append(("  95% CI", (*(format_ci(r[f"{f}_ci"], 2) for f in POLICY_FIELDS),
-                                      "", "", "", "")))  # fmt: skip
+            cis = tuple(format_ci(r.numbers[f].ci, 2) for f in POLICY_FIELDS)
+            rows.append(Row(_INTERVAL_LABEL, (*cis, "", "", "", ""), RowKind.INTERVAL))
         classic = next(iter(rows_of.values()))
         out.append(
             Section(
                 f"Policies against classic NMPC, {scenario} (paired; classic "
-                f"{format_value(classic['nlp_classic'], 2)} NLPs per trajectory)",
+                f"{format_value(classic.nlp_classic, 2)} NLPs per trajectory)",
                 (
                     "NLP saving %",
                     "time saved %",
@@ -199,10 +218,10 @@ def policy_sections(rep: dict[str, Any]) -> list[Section]:
             )
         )
     gaps = [
-        (f"{name} {scenario}", (format_value(r["u_gap_mean"], 5), format_value(r["u_gap_max"], 5)))
+        Row(f"{name} {scenario}", (format_value(r.u_gap_mean, 5), format_value(r.u_gap_max, 5)))
         for scenario in SCENARIOS
-        for name, r in (pol.get(scenario) or {}).items()
-        if "u_gap_max" in r
+        for name, r in (pol.by_scenario.get(scenario) or {}).items()
+        if r.u_gap_max is not None
     ]
     if gaps:
         out.append(
@@ -215,29 +234,24 @@ def policy_sections(rep: dict[str, Any]) -> list[Section]:
     return out
 
 
-def report_notes(rep: dict[str, Any]) -> list[str]:
-    if rep["paper"] is None:
+def report_notes(rep: Report) -> list[str]:
+    if rep.paper is None:
         return []
-    flagged = rep.get("flags") or []
     star = (
-        "* paper value outside our 95 % bootstrap interval: " + ", ".join(flagged)
-        if flagged
+        "* paper value outside our 95 % bootstrap interval: " + ", ".join(rep.flags)
+        if rep.flags
         else "every paper value lies inside our 95 % bootstrap interval"
     )
     return [star, *PAPER_NOTES]
 
 
-def report_header(rep: dict[str, Any]) -> str:
-    run = rep.get("run") or {}
-    if not run:
+def report_header(rep: Report) -> str:
+    run = rep.run
+    if run is None:
         return "satmpc-bench report"
-    cfg = run.get("config", {})
-    wall = run.get("wall_seconds")
-    wall_s = f", wall {wall:.1f} s" if isinstance(wall, int | float) else ""
-    return (
-        f"satmpc-bench report: {run.get('path', '?')} (config {cfg.get('name', '?')!r}, "
-        f"seed {cfg.get('sampling', {}).get('seed', '?')}{wall_s})"
-    )
+    wall_s = f", wall {run.wall_seconds:.1f} s" if run.wall_seconds is not None else ""
+    seed = run.seed if run.seed is not None else "?"
+    return f"satmpc-bench report: {run.path} (config {run.name!r}, seed {seed}{wall_s})"
 
 
 TEXT_WIDTH = 100  # the text report fits a 100-column terminal
@@ -253,15 +267,15 @@ def fold_paper(s: Section) -> Section:
     ours, theirs = s.columns[:n], s.columns[n:]
     if n == 0 or len(s.columns) != 2 * n or theirs != tuple(f"paper {c}" for c in ours):
         return s
-    rows: list[tuple[str, tuple[Any, ...]]] = []
-    waiting: tuple[Any, ...] | None = None
-    for label, vals in s.rows:
-        if waiting is not None and not label.startswith("  "):
-            rows.append(("  paper", waiting))
+    rows: list[Row] = []
+    waiting: tuple[str, ...] | None = None
+    for row in s.rows:
+        if waiting is not None and row.kind is RowKind.VALUE:
+            rows.append(Row("  paper", waiting, RowKind.PAPER))
             waiting = None
-        rows.append((label, vals[:n]))
-        if any(str(v) for v in vals[n:]):
-            waiting = vals[n:]
+        rows.append(Row(row.label, row.values[:n], row.kind))
+        if any(str(v) for v in row.values[n:]):
+            waiting = row.values[n:]
     if waiting is not None:
-        rows.append(("  paper", waiting))
+        rows.append(Row("  paper", waiting, RowKind.PAPER))
     return Section(s.title, ours, tuple(rows))

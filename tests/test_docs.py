@@ -48,6 +48,8 @@ def _ids(blocks: list[tuple[str, str]]) -> list[str]:
 
 
 PYTHON, YAML, TOML, SH = (_blocks(k) for k in ("python", "yaml", "toml", "sh"))
+# Run with stronger assertions on what it leaves behind by tests/test_api.py.
+NOTEBOOK_EXAMPLE = "getting-started.md#1"
 
 
 def test_the_docs_have_examples_of_every_kind() -> None:
@@ -58,6 +60,9 @@ def test_the_docs_have_examples_of_every_kind() -> None:
 def test_python_example_runs(
     where: str, code: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    if where == NOTEBOOK_EXAMPLE:
+        assert "run_study(" in code  # the example test_api.py runs
+        return
     (tmp_path / "configs").symlink_to(ROOT / "configs")
     monkeypatch.chdir(tmp_path)
     exec(compile(code, where, "exec"), {"__name__": "docs_example"})

@@ -32,7 +32,9 @@ def _run(*args: str | Path, cwd: Path, env: dict[str, str] | None = None) -> str
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The venv's bin folder, with the wheel installed."""
     tmp = tmp_path_factory.mktemp("wheel")
-    _run(sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", tmp / "dist", ROOT, cwd=tmp)
+    # This environment has the build backend (dev extras): no isolated build environment.
+    _run(sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+         "-w", tmp / "dist", ROOT, cwd=tmp)  # fmt: skip
     wheels = list((tmp / "dist").glob("satmpc_bench-*.whl"))
     assert len(wheels) == 1
     venv = tmp / "venv"

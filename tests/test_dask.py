@@ -21,6 +21,7 @@ from satmpc_bench.storage.runs import read_run
 from tests.helpers import CONFIGS, ROOT, assert_same_results
 
 pytest.importorskip("distributed")
+pytestmark = pytest.mark.dask
 
 DASK = str(Path(sys.executable).parent / "dask")
 

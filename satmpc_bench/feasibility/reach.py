@@ -11,7 +11,8 @@ Used on the feasibility lattice, where most points lie far outside the feasible 
 the quick test spends a millisecond each finding no certificate: on the paper's system
 this rules out 2156 of its 3268 infeasible lattice points (measured: 0 of its 453
 feasible ones, as it must). A lattice point it rules out is infeasible; one it does not
-goes to the quick test as before, so the lattice's values do not change.
+goes to the quick test, which decides it as it decides any point: the lattice's values are
+the same with or without the bound.
 
 Soundness: interval arithmetic contains every real trajectory (each operation's bounds
 contain its values over the argument boxes; anything not bounded here, such as an

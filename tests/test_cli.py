@@ -179,3 +179,30 @@ def test_plot_via_cli(tmp_path: Path) -> None:
     r = runner.invoke(app, ["plot", str(fixture), "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "fig1-feasible-set.png").is_file()
+
+
+def test_bench_times_a_config_against_its_baseline(tmp_path: Path) -> None:
+    out = tmp_path / "figures" / "bench.json"
+    r = runner.invoke(
+        app, ["bench", "smoke", "--samples", "2", "--jobs", "1", "--json", str(out), "--quiet"]
+    )
+    assert r.exit_code == 0, r.output
+    result = json.loads(out.read_text())
+    fast, base = result["setups"]["fast"], result["setups"]["baseline"]
+    assert result["speedup"] == pytest.approx(base["wall_seconds"] / fast["wall_seconds"])
+    # the same two samples, decided alike, the same classes and trajectories
+    assert result["agreement"]["same_samples"] is True
+    assert result["agreement"]["samples_with_all_decisions_agreeing_share"] == 1.0
+    assert result["agreement"]["same_class_share"] == 1.0
+    assert result["agreement"]["trajectories_agreeing_share"] == 1.0
+    assert fast["feasibility_decisions"] == base["feasibility_decisions"] >= 2
+    assert "ratio (baseline wall / fast wall)" in r.output
+
+
+def test_bench_refuses_an_unwritable_json_path_before_running() -> None:
+    r = runner.invoke(app, ["bench", "smoke", "--json", "/proc/nonesuch/bench.json"])
+    assert r.exit_code == 2
+    assert (
+        r.output.strip()
+        == "error: /proc/nonesuch/bench.json: cannot write: No such file or directory"
+    )

@@ -13,8 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmarks.bench import agreement_of, baseline_of
 from satmpc_bench.config.models import Experiment
+from satmpc_bench.execution.bench import agreement_of, baseline_of
 from satmpc_bench.execution.runner import run_chunk, run_experiment
 from satmpc_bench.native.cache import compiler
 from satmpc_bench.storage.runs import RunWriter, new_meta, read_run

@@ -19,12 +19,14 @@ from satmpc_bench.config import packaged
 from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError
+from satmpc_bench.execution.bench import bench as bench_config
+from satmpc_bench.execution.bench import summary as bench_summary
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.sweep import run_sweep
 from satmpc_bench.reporting.render import render
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.reporting.sweep import render_sweep, sweep_rows
-from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config
+from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config, write_json
 from satmpc_bench.storage.sweeps import is_sweep, read_sweep
 
 DEFAULT_RESULTS = Path("results")
@@ -50,6 +52,35 @@ def init(name: str, dest: Path | None = None, force: bool = False) -> str:
     """Write the packaged config ``name`` out to edit; says where and how to run it."""
     target = packaged.write_out(name, dest, force=force)
     return f"wrote {target} (edit it, then: satmpc-bench run {target})"
+
+
+def bench(
+    config: Path,
+    *,
+    samples: int | None = None,
+    jobs: int | None = None,
+    json_file: Path | None = None,
+    progress: bool = True,
+) -> str:
+    """Run ``config`` with its own settings and with the baseline (IPOPT for every NLP,
+    cold starts, plain rejection sampling) on the same samples; the figures, the ratio and
+    the agreement as text, and as JSON in ``json_file`` when given."""
+    config = packaged.resolve(config)
+    exp = apply_overrides(parse_config(read_yaml(config), config), samples=samples, jobs=jobs)
+    if json_file is not None:  # refused before two runs are spent, not after
+        try:
+            json_file.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise UserError(f"{json_file}: cannot write: {err.strerror or err}") from None
+    try:
+        result = bench_config(exp, progress=progress)
+    except ConfigError as err:  # found while preparing the run (terminal ingredients)
+        raise ConfigError(f"{config}: {err}") from None
+    text = bench_summary(result)
+    if json_file is not None:
+        write_json(json_file, result)
+        text += f"\nwrote {json_file}"
+    return text
 
 
 def run(

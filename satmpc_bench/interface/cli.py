@@ -179,6 +179,30 @@ def compare(
 
 
 @app.command()
+def bench(
+    config: Annotated[Path, typer.Argument(help="Experiment YAML, or a packaged config's name.")],
+    samples: Annotated[int | None, typer.Option(help="Override sampling.n_samples.")] = None,
+    jobs: Annotated[int | None, typer.Option(help="Override parallel.jobs.")] = None,
+    json_file: Annotated[
+        Path | None, typer.Option("--json", help="Also write the figures as JSON here.")
+    ] = None,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Time a config against its baseline (IPOPT for every NLP) on the same samples.
+
+    Both runs happen one after the other on this machine; the ratio of their walls and
+    how far their answers agree (decisions, classes, trajectories) are printed.
+
+    Example: satmpc-bench bench my-reactor.yaml --samples 200 --json bench.json
+    """
+    try:
+        typer.echo(api.bench(config, samples=samples, jobs=jobs, json_file=json_file,
+                             progress=not quiet))  # fmt: skip
+    except UserError as err:
+        raise _fail(err) from None
+
+
+@app.command()
 def validate(
     config: Annotated[
         Path | None, typer.Argument(help="Experiment YAML, or a packaged config's name.")

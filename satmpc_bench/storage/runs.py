@@ -119,6 +119,16 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """A JSON document written atomically (its folder made if missing), or a one-line
+    UserError naming the path and the reason."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
+    except OSError as err:
+        raise UserError(f"{path}: cannot write: {err.strerror or err}") from None
+
+
 def to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Table:
     schema = SCHEMAS[name]
     if len(df) == 0:  # an empty frame has no element types to convert from

@@ -1,0 +1,202 @@
+"""A config against its baseline: the same experiment run twice on the same samples, once
+with its own solver settings and once with IPOPT for every NLP from cold starts and
+plain rejection sampling; the ratio of the walls and how far the answers agree.
+
+Both runs happen one after the other in this process tree, so the ratio is measured on
+one machine state (2-core machines are noisy: a ratio from two sessions means little).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.reporting.report import build_report
+from satmpc_bench.storage.runs import read_run
+
+
+def baseline_of(exp: Experiment) -> Experiment:
+    """The same experiment with IPOPT for every NLP, cold starts, plain rejection sampling."""
+    data = exp.model_dump(mode="json")
+    data["solver"] = {
+        **data["solver"],
+        "feasibility": {**data["solver"]["feasibility"], "method": "ipopt", "grid": 0},
+        "first": "ipopt",
+        "closed_loop": "ipopt",
+        "warm_start": False,
+    }
+    return Experiment.model_validate(data)
+
+
+def _pss_bytes(pid: int) -> int:
+    # Proportional set size: shared library pages split among the processes using them,
+    # so a tree of processes that all import casadi is not counted several times over.
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def _tree_pss_bytes(root: int) -> int:
+    """Memory (PSS) of a process and all its descendants (Linux /proc; 0 elsewhere)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return 0
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(entry))
+    total, stack = 0, [root]
+    while stack:
+        pid = stack.pop()
+        total += _pss_bytes(pid)
+        stack.extend(children.get(pid, []))
+    return total
+
+
+class PeakMemory:
+    """Polls the memory (PSS) of this process tree in a thread; ``peak`` in bytes."""
+
+    def __init__(self, interval: float = 0.1, root: int | None = None) -> None:
+        self.peak = 0
+        self.root = os.getpid() if root is None else root
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
+
+    def _poll(self, interval: float) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, _tree_pss_bytes(self.root))
+            self._stop.wait(interval)
+
+    def __enter__(self) -> PeakMemory:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
+    """What one setup's run cost: wall, memory, solves and the median solve of each kind."""
+    r = read_run(run_dir)
+    s, t = r.samples, r.trajectories
+    solved = t[~t["copied"]]
+    n_solves = int(solved["n_nlp"].sum()) + int(s["n_draws"].sum())
+    per_traj = solved["solve_seconds"] / solved["n_nlp"].where(solved["n_nlp"] > 0)
+    return {
+        "wall_seconds": wall,
+        "peak_memory_mb": peak / 2**20,
+        "solves": n_solves,
+        "solves_per_second": n_solves / wall,
+        "samples_per_second": len(s) / wall,
+        "feasibility_decisions": int(s["n_draws"].sum()),
+        "median_decision_ms": 1e3 * float((s["decide_seconds"] / s["n_draws"]).median()),
+        "median_first_solve_ms": 1e3 * float(s["first_seconds"].median()),
+        "median_closed_loop_solve_ms": 1e3 * float(per_traj.median()),
+        "fallbacks": int(solved["n_fallback"].sum()),
+    }
+
+
+def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
+    """How far two runs of one experiment agree: samples, decisions, classes, trajectories
+    (status, NLP count, cost within 1e-6 relative) and the table numbers."""
+    a, b = read_run(fast), read_run(base)
+    sa, sb = a.samples.set_index("sample_id"), b.samples.set_index("sample_id")
+    same_x0 = bool(all(np.array_equal(x, y) for x, y in zip(sa["x0"], sb["x0"], strict=True)))
+    # A sample's draws were decided alike exactly when it took as many draws to the same x0.
+    same_draws = [
+        bool(np.array_equal(x, y)) and da == db
+        for x, y, da, db in zip(sa["x0"], sb["x0"], sa["n_draws"], sb["n_draws"], strict=True)
+    ]
+    same_class = float(((sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])).mean())
+    keys = ["sample_id", "controller", "scenario"]
+    m = pd.merge(a.trajectories, b.trajectories, on=keys, suffixes=("_f", "_b"), how="outer")
+    cost_ok = np.isclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
+    same = (m["status_f"] == m["status_b"]) & (m["n_nlp_f"] == m["n_nlp_b"]) & cost_ok
+    ra, rb = build_report(a.samples, a.trajectories), build_report(b.samples, b.trajectories)
+    pp = 0.0
+    for key in sorted(set(ra["tables"]) | set(rb["tables"])):
+        if key not in ra["tables"] or key not in rb["tables"]:
+            pp = float("inf")  # a class in one run only
+            continue
+        for f in ("cost_change_pct", "nlp_saving_pct"):
+            x, y = ra["tables"][key][f], rb["tables"][key][f]
+            if x is not None and y is not None:
+                pp = max(pp, abs(x - y))
+    for f in ra["distribution"]:
+        x, y = ra["distribution"][f], rb["distribution"].get(f)
+        if f.endswith("_pct") and isinstance(x, float) and isinstance(y, float):
+            pp = max(pp, abs(x - y))
+    return {
+        "same_samples": same_x0,
+        "samples_with_all_decisions_agreeing_share": float(np.mean(same_draws)),
+        "draws": [int(sa["n_draws"].sum()), int(sb["n_draws"].sum())],
+        "same_class_share": same_class,
+        "trajectories_agreeing_share": float(same.mean()),
+        "trajectories_compared": len(m),
+        "max_table_difference_pp": pp,
+    }
+
+
+def compare_setups(setups: list[tuple[str, Experiment]], progress: bool = True) -> dict[str, Any]:
+    """Run each (name, experiment) in turn into a temporary folder; the first two are
+    compared: ``speedup`` is the second's wall over the first's."""
+    figures: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="satmpc-bench-") as tmp:
+        dirs = {}
+        for name, exp in setups:
+            dirs[name] = Path(tmp) / name
+            with PeakMemory() as mem:
+                t0 = time.perf_counter()
+                run_experiment(exp, dirs[name], progress=progress)
+                wall = time.perf_counter() - t0
+            figures[name] = run_figures(dirs[name], wall, mem.peak)
+        (a, _), (b, _) = setups[0], setups[1]
+        agreement = agreement_of(dirs[a], dirs[b])
+    return {
+        "samples": setups[0][1].sampling.n_samples,
+        "jobs": setups[0][1].parallel.jobs,
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "setups": figures,
+        "speedup": figures[b]["wall_seconds"] / figures[a]["wall_seconds"],
+        "agreement": agreement,
+    }
+
+
+def bench(exp: Experiment, progress: bool = True) -> dict[str, Any]:
+    """``exp`` with its own settings ("fast") against its baseline, on the same samples."""
+    return compare_setups([("fast", exp), ("baseline", baseline_of(exp))], progress=progress)
+
+
+def summary(result: dict[str, Any]) -> str:
+    """The bench's figures side by side, the ratio and the agreement, as text."""
+    names = list(result["setups"])
+    a, b = names[0], names[1]
+    fa, fb = result["setups"][a], result["setups"][b]
+    lines = [f"{'':32s}{a:>14s}{b:>14s}"]
+    lines += [f"{c:32s}{fa[c]:14.3f}{fb[c]:14.3f}" for c in fa]
+    lines.append(f"ratio ({b} wall / {a} wall): {result['speedup']:.2f}x")
+    lines += [f"{k}: {v}" for k, v in result["agreement"].items()]
+    return "\n".join(lines)

@@ -13,6 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from satmpc_bench.reporting.report import POLICY_FIELDS, TABLE_FIELDS, TIME_FIELDS
+
 CI_SUFFIX = "_ci"
 
 
@@ -55,20 +57,8 @@ class Distribution:
         )
 
 
-# The numbers of one classic/reuse table (Tables 2-5), in the report's order.
-PAIR_TABLE_NUMBERS = (
-    "cost_classic",
-    "cost_reuse",
-    "cost_change_pct",
-    "nlp_classic",
-    "nlp_reuse",
-    "nlp_saving_pct",
-    "time_classic_s",
-    "time_reuse_s",
-    "time_saving_pct",
-    "time_per_nlp_classic_ms",
-    "time_per_nlp_reuse_ms",
-)
+# The numbers of one classic/reuse table (Tables 2-5), as the report computes them.
+PAIR_TABLE_NUMBERS = tuple(f for f in TABLE_FIELDS if f not in ("n", "n_removed")) + TIME_FIELDS
 
 
 @dataclass(frozen=True)
@@ -118,14 +108,11 @@ class PaperValues:
         )
 
 
-POLICY_NUMBERS = ("nlp_saving_pct", "time_saving_pct", "cost_change_pct")
-
-
 @dataclass(frozen=True)
 class PolicyRow:
     """One policy against classic NMPC in one scenario, paired."""
 
-    numbers: dict[str, Estimate]  # POLICY_NUMBERS
+    numbers: dict[str, Estimate]  # POLICY_FIELDS
     nlp_classic: float | None
     nlp_reuse: float | None
     n: int
@@ -137,7 +124,7 @@ class PolicyRow:
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> PolicyRow:
         return cls(
-            numbers={f: Estimate.of(d, f) for f in POLICY_NUMBERS},
+            numbers={f: Estimate.of(d, f) for f in POLICY_FIELDS},
             nlp_classic=d.get("nlp_classic"),
             nlp_reuse=d.get("nlp_reuse"),
             n=int(d["n"]),

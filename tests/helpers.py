@@ -76,6 +76,9 @@ def two_inputs_config(tmp: Path) -> Path:
 
 BAD: list[tuple[str, Any, str]] = [
     ("horizonn", 12, r"horizonn: Extra inputs are not permitted"),
+    # the paper's config states the fast solvers: the baseline preset cannot take them
+    ("solver.preset", "baseline", r"solver: .*preset baseline sets first: ipopt; remove first"),
+    ("solver.preset", "fast", r"solver\.preset: Input should be 'baseline'"),
     ("sampling.n_sample", 5, r"sampling\.n_sample: Extra inputs are not permitted"),
     ("horizon", "twelve", r"horizon: Input should be a valid integer"),
     ("horizon", 0, r"horizon: Input should be greater than or equal to 1"),

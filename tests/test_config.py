@@ -10,7 +10,8 @@ import yaml
 
 from satmpc_bench.config.models import Experiment, apply_overrides, load_config
 from satmpc_bench.core.errors import ConfigError
-from tests.helpers import BAD, base_config, set_dotted
+from satmpc_bench.execution.bench import baseline_of
+from tests.helpers import BAD, CONFIGS, base_config, set_dotted
 
 
 def test_paper_config_states_the_paper(paper_exp: Experiment) -> None:
@@ -80,3 +81,16 @@ def test_yaml_tags_are_not_executed(tmp_path: Path) -> None:
     p.write_text("name: !!python/object/apply:os.system ['echo hacked']\n")
     with pytest.raises(ConfigError, match="malformed YAML"):
         load_config(p)
+
+
+def test_the_baseline_preset_is_ipopt_everywhere_in_one_line() -> None:
+    exp = load_config(CONFIGS / "paper-baseline.yaml")
+    s = exp.solver
+    assert s.preset == "baseline"
+    assert (s.first, s.closed_loop, s.warm_start) == ("ipopt", "ipopt", False)
+    assert (s.feasibility.method, s.feasibility.grid) == ("ipopt", 0)
+    # the resolved config (as a manifest records it) reads back to the same experiment
+    assert Experiment.model_validate(exp.model_dump(mode="json")) == exp
+    # and it is the experiment the bench compares against: the paper's with IPOPT
+    paper = load_config(CONFIGS / "paper.yaml")
+    assert baseline_of(paper).solver.model_dump() == s.model_dump()

@@ -411,12 +411,37 @@ class SolverConfig(_Model):
     ``sqp`` solve falls back to the reference whenever it does not converge.
     """
 
+    # ``preset: baseline``: IPOPT for every NLP from cold starts and plain rejection
+    # sampling, in one line; the settings it fixes may be stated only with its values.
+    preset: Literal["baseline"] | None = None
     reference: IpoptConfig = Field(default_factory=IpoptConfig)
     feasibility: FeasibilityConfig = Field(default_factory=FeasibilityConfig)
     first: Literal["ipopt", "sqp"] = "ipopt"
     closed_loop: Literal["ipopt", "sqp"] = "ipopt"
     warm_start: bool = False
     sqp: SqpConfig = Field(default_factory=SqpConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("preset") != "baseline":
+            return data
+        fixed: dict[str, Any] = {"first": "ipopt", "closed_loop": "ipopt", "warm_start": False}
+        for key, value in fixed.items():
+            if key in data and data[key] != value:
+                raise ValueError(
+                    f"preset baseline sets {key}: {str(value).lower()}; remove {key} or the preset"
+                )
+        feasibility = data.get("feasibility") or {}
+        if not isinstance(feasibility, dict):
+            return data  # the field's own validation says what is wrong
+        for key, value in (("method", "ipopt"), ("grid", 0)):
+            if key in feasibility and feasibility[key] != value:
+                raise ValueError(
+                    f"preset baseline sets feasibility.{key}: {value}; remove "
+                    f"feasibility.{key} or the preset"
+                )
+        return {**data, **fixed, "feasibility": {**feasibility, "method": "ipopt", "grid": 0}}
 
 
 class ParallelConfig(_Model):

@@ -32,14 +32,11 @@ closed_loop:
 saturation:
   tol: 1.0e-6              # |u - bound| <= tol counts as saturated
 solver:
-  reference:               # IPOPT for every NLP
+  preset: baseline         # IPOPT for every NLP from cold starts; a draw is feasible
+                           # when IPOPT solves its OCP
+  reference:
     tol: 1.0e-10           # converge tightly before classifying saturation
-    max_iter: 200          # feasible OCPs converge in < 30 iterations; see README
-  feasibility:
-    method: ipopt          # a draw is feasible when IPOPT solves its OCP
-  first: ipopt
-  closed_loop: ipopt       # the baseline: IPOPT for every NLP, cold start
-  warm_start: false
+    max_iter: 200          # feasible OCPs converge in < 30 iterations
 parallel:
   jobs: 2
   chunk_size: 100

@@ -30,6 +30,7 @@ def baseline_of(exp: Experiment) -> Experiment:
     data = exp.model_dump(mode="json")
     data["solver"] = {
         **data["solver"],
+        "preset": "baseline",
         "feasibility": {**data["solver"]["feasibility"], "method": "ipopt", "grid": 0},
         "first": "ipopt",
         "closed_loop": "ipopt",

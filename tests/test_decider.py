@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from satmpc_bench.config.models import load_config
+from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.execution.runner import iter_chunks
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.decider import FeasibilityGrid
 from tests.helpers import CONFIGS
@@ -63,3 +64,38 @@ def test_the_quick_tests_qp_solver_follows_the_qp_size() -> None:
     assert SqpFeasibility(long).qp_solver == "qrqp"
     x = np.array([0.5, -0.5])  # feasible at both horizons, decided alike by both QPs
     assert SqpFeasibility(pb).test(x)[0] == SqpFeasibility(long).test(x)[0] == "feasible"
+
+
+class _Bar:
+    """What a progress bar is told, in order."""
+
+    def __init__(self) -> None:
+        self.desc = "paper"
+        self.calls: list[tuple[str, str]] = []
+
+    def set_description(self, desc: str, refresh: bool = True) -> None:
+        self.desc = desc
+        self.calls.append(("desc", desc))
+
+    def set_postfix_str(self, s: str, refresh: bool = True) -> None:
+        self.calls.append(("postfix", s))
+
+    def update(self, n: int) -> None:
+        self.calls.append(("update", str(n)))
+
+
+def test_the_lattice_phase_is_named_on_the_progress_bar() -> None:
+    exp = apply_overrides(load_config(CONFIGS / "paper.yaml"), samples=1, jobs=1)
+    data = exp.model_dump(mode="json")
+    data["solver"]["feasibility"]["grid"] = 5
+    exp = Experiment.model_validate(data)
+    bar = _Bar()
+    clock: dict[str, object] = {}
+    assert [n for n, _ in iter_chunks(exp, {0: [0]}, timings=clock, bar=bar)] == [0]
+    assert bar.calls[0] == ("desc", "paper (feasibility lattice)")
+    rows = [s for kind, s in bar.calls if kind == "postfix" and s]
+    assert rows == [f"lattice rows {k}/5" for k in range(1, 6)]
+    # the phase's name is gone before the first sample is counted
+    first_update = next(i for i, (kind, _) in enumerate(bar.calls) if kind == "update")
+    assert ("desc", "paper") in bar.calls[:first_update] and bar.desc == "paper"
+    assert clock["grid_seconds"] > 0

@@ -114,12 +114,14 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
 
 
 def _decide_grid(
-    exp: Experiment, exp_data: dict[str, Any], executor: Executor
+    exp: Experiment, exp_data: dict[str, Any], executor: Executor, bar: Any
 ) -> tuple[GridValues, list[int]]:
     """The feasibility lattice, one row of points per task, split among the workers.
 
     A row whose task killed its workers is unknown (``None``): no draw near it is trusted
     to the grid, the quick test decides there instead. Returns (values, failed rows).
+    The progress bar names the phase while it runs: a fixed cost before the first sample,
+    which a user should not wait through without knowing why.
     """
     points = exp.solver.feasibility.grid
     pb = problem_of(exp)
@@ -130,6 +132,8 @@ def _decide_grid(
     ]
     rows: dict[int, list[bool | None]] = {}
     failed = []
+    desc = bar.desc
+    bar.set_description(f"{desc} (feasibility lattice)", refresh=False)
     for key, result in executor.run(tasks):
         n = int(cast(int, key))
         if isinstance(result, TaskFailed):
@@ -137,6 +141,9 @@ def _decide_grid(
             rows[n] = [None] * points
         else:
             rows[n] = list(result)
+        bar.set_postfix_str(f"lattice rows {len(rows)}/{len(tasks)}")
+    bar.set_postfix_str("", refresh=False)
+    bar.set_description(desc)
     return [rows[n] for n in sorted(rows)], sorted(failed)
 
 
@@ -201,7 +208,7 @@ def iter_chunks(
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
             if exp.solver.feasibility.grid and chunks:
-                grid, failed_rows = _decide_grid(exp, exp_data, executor)
+                grid, failed_rows = _decide_grid(exp, exp_data, executor, bar)
                 if failed_rows:
                     clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0

@@ -5,6 +5,7 @@ after the quick test; the decision and the first solution must not change."""
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
 from satmpc_bench.config.models import Experiment, apply_overrides, load_config
 from satmpc_bench.execution.runner import iter_chunks
@@ -69,11 +70,13 @@ def test_the_quick_tests_qp_solver_follows_the_qp_size() -> None:
 class _Bar:
     """What a progress bar is told, in order."""
 
+    disable = False
+
     def __init__(self) -> None:
         self.desc = "paper"
         self.calls: list[tuple[str, str]] = []
 
-    def set_description(self, desc: str, refresh: bool = True) -> None:
+    def set_description_str(self, desc: str, refresh: bool = True) -> None:
         self.desc = desc
         self.calls.append(("desc", desc))
 
@@ -99,3 +102,12 @@ def test_the_lattice_phase_is_named_on_the_progress_bar() -> None:
     first_update = next(i for i, (kind, _) in enumerate(bar.calls) if kind == "update")
     assert ("desc", "paper") in bar.calls[:first_update] and bar.desc == "paper"
     assert clock["grid_seconds"] > 0
+
+
+def test_a_quiet_bar_is_left_alone() -> None:
+    exp = apply_overrides(load_config(CONFIGS / "paper.yaml"), samples=1, jobs=1)
+    data = exp.model_dump(mode="json")
+    data["solver"]["feasibility"]["grid"] = 3
+    bar = tqdm(total=1, disable=True)  # as --quiet or a non-terminal stderr makes it
+    got = list(iter_chunks(Experiment.model_validate(data), {0: [0]}, bar=bar))
+    assert [n for n, _ in got] == [0]

@@ -132,8 +132,10 @@ def _decide_grid(
     ]
     rows: dict[int, list[bool | None]] = {}
     failed = []
-    desc = bar.desc
-    bar.set_description(f"{desc} (feasibility lattice)", refresh=False)
+    shown = not getattr(bar, "disable", False)  # a quiet bar keeps no description
+    desc = bar.desc if shown else ""
+    if shown:
+        bar.set_description_str(f"{desc.removesuffix(': ')} (feasibility lattice)")
     for key, result in executor.run(tasks):
         n = int(cast(int, key))
         if isinstance(result, TaskFailed):
@@ -141,9 +143,11 @@ def _decide_grid(
             rows[n] = [None] * points
         else:
             rows[n] = list(result)
-        bar.set_postfix_str(f"lattice rows {len(rows)}/{len(tasks)}")
-    bar.set_postfix_str("", refresh=False)
-    bar.set_description(desc)
+        if shown:
+            bar.set_postfix_str(f"lattice rows {len(rows)}/{len(tasks)}")
+    if shown:
+        bar.set_postfix_str("", refresh=False)
+        bar.set_description_str(desc)
     return [rows[n] for n in sorted(rows)], sorted(failed)
 
 

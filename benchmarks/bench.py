@@ -1,10 +1,10 @@
 """``make bench``: the fast setup against the IPOPT baseline, same samples, same process tree.
 
 Both setups run the same experiment (configs/paper.yaml vs configs/paper-baseline.yaml,
-``--samples`` of them; with ``--system NAME`` configs/systems/NAME.yaml against the same
-config with IPOPT for every NLP, cold starts and plain rejection sampling), one after
-the other in this process tree, and the figures are ratios measured in the same run
-(the machines are noisy). Writes results/bench/*.json.
+``--samples`` of them), one after the other in this process tree, and the figures are
+ratios measured in the same run (the machines are noisy); also the horizons, memory and
+Dask benches. Any other config: ``satmpc-bench bench CONFIG`` (``make bench SYSTEM=NAME``).
+Writes results/bench/*.json.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from satmpc_bench.config.models import Experiment, apply_overrides, load_config
 from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.bench import (
     PeakMemory,
-    baseline_of,
     compare_setups,
     run_figures,
     summary,
@@ -116,7 +115,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--dask", action="store_true", help="compare loky with a 2-worker Dask LocalCluster"
     )
-    ap.add_argument("--system", help="a library system: configs/systems/SYSTEM.yaml")
     ap.add_argument(
         "--horizons", type=_ints, help="e.g. 6,12,24,48: the fast setup at each horizon N"
     )
@@ -136,24 +134,22 @@ def main(argv: list[str] | None = None) -> None:
     # setup on loky against the same on Dask.
     if args.dask:
         setups = [("loky", "paper.yaml", "loky"), ("dask", "paper.yaml", "dask")]
-    elif args.system:
-        file = f"systems/{args.system}.yaml"
-        setups = [("fast", file, "loky"), ("baseline", f"{file}#baseline", "loky")]
     else:
         setups = [("fast", "paper.yaml", "loky"), ("baseline", "paper-baseline.yaml", "loky")]
-    exps = []
-    for name, file, backend in setups:
-        name_of, _, variant = file.partition("#")
-        base = load_config(args.configs / name_of)
-        exp = apply_overrides(
-            baseline_of(base) if variant == "baseline" else base,
-            samples=args.samples,
-            jobs=args.jobs,
-            backend=backend,
+    exps = [
+        (
+            name,
+            apply_overrides(
+                load_config(args.configs / file),
+                samples=args.samples,
+                jobs=args.jobs,
+                backend=backend,
+            ),
         )
-        exps.append((name, exp))
+        for name, file, backend in setups
+    ]
     out = compare_setups(exps)
-    kind = "dask" if args.dask else f"bench-{args.system}" if args.system else "bench"
+    kind = "dask" if args.dask else "bench"
     path = _write(args, kind, out)
     print(summary(out))
     print(f"wrote {path}")

@@ -400,6 +400,12 @@ class FeasibilityConfig(_Model):
         return self
 
 
+# What ``solver: {preset: baseline}`` fixes: IPOPT for every NLP from cold starts, a draw
+# feasible when IPOPT solves its OCP (no lattice).
+BASELINE_FIXES: dict[str, Any] = {"first": "ipopt", "closed_loop": "ipopt", "warm_start": False}
+BASELINE_FEASIBILITY_FIXES: dict[str, Any] = {"method": "ipopt", "grid": 0}
+
+
 class SolverConfig(_Model):
     """Which solver answers which NLP.
 
@@ -426,7 +432,7 @@ class SolverConfig(_Model):
     def _preset(cls, data: Any) -> Any:
         if not isinstance(data, dict) or data.get("preset") != "baseline":
             return data
-        fixed: dict[str, Any] = {"first": "ipopt", "closed_loop": "ipopt", "warm_start": False}
+        fixed = BASELINE_FIXES
         for key, value in fixed.items():
             if key in data and data[key] != value:
                 raise ValueError(
@@ -435,13 +441,13 @@ class SolverConfig(_Model):
         feasibility = data.get("feasibility") or {}
         if not isinstance(feasibility, dict):
             return data  # the field's own validation says what is wrong
-        for key, value in (("method", "ipopt"), ("grid", 0)):
+        for key, value in BASELINE_FEASIBILITY_FIXES.items():
             if key in feasibility and feasibility[key] != value:
                 raise ValueError(
                     f"preset baseline sets feasibility.{key}: {value}; remove "
                     f"feasibility.{key} or the preset"
                 )
-        return {**data, **fixed, "feasibility": {**feasibility, "method": "ipopt", "grid": 0}}
+        return {**data, **fixed, "feasibility": {**feasibility, **BASELINE_FEASIBILITY_FIXES}}
 
 
 class ParallelConfig(_Model):

@@ -19,23 +19,25 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.models import (
+    BASELINE_FEASIBILITY_FIXES,
+    BASELINE_FIXES,
+    Experiment,
+)
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.storage.runs import read_run
 
 
 def baseline_of(exp: Experiment) -> Experiment:
-    """The same experiment with IPOPT for every NLP, cold starts, plain rejection sampling."""
+    """The same experiment under ``solver: {preset: baseline}`` (IPOPT for every NLP, cold
+    starts, plain rejection sampling): the preset is the one definition of the baseline."""
     data = exp.model_dump(mode="json")
-    data["solver"] = {
-        **data["solver"],
-        "preset": "baseline",
-        "feasibility": {**data["solver"]["feasibility"], "method": "ipopt", "grid": 0},
-        "first": "ipopt",
-        "closed_loop": "ipopt",
-        "warm_start": False,
+    solver = {k: v for k, v in data["solver"].items() if k not in BASELINE_FIXES}
+    solver["feasibility"] = {
+        k: v for k, v in solver["feasibility"].items() if k not in BASELINE_FEASIBILITY_FIXES
     }
+    data["solver"] = {**solver, "preset": "baseline"}
     return Experiment.model_validate(data)
 
 

@@ -353,10 +353,16 @@ class SaturationConfig(_Model):
 
 
 class IpoptConfig(_Model):
-    """The reference solver, converged tightly so bound activity is unambiguous."""
+    """The reference solver, converged tightly so bound activity is unambiguous.
+
+    ``retry``: before an NLP counts as infeasible, the phase-1 problem and IPOPT from
+    other starts are tried (``feasibility/rescue.py``), in the fast setup and the
+    baseline alike: IPOPT's "infeasible" from one start is a local verdict.
+    """
 
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
     max_iter: PosInt = 200
+    retry: bool = True
 
 
 class SqpConfig(_Model):
@@ -383,19 +389,23 @@ class FeasibilityConfig(_Model):
     Without a grid, a state the quick test cannot certify is decided by the phase-1
     (minimum-violation) problem, ``confirm: phase1``, in any dimension; ``none`` trusts
     the quick test's "infeasible" (faster, not as strong as IPOPT's verdict).
+    ``outer: auto`` (with ``method: sqp`` and no grid) first rules out the draws outside
+    a proven outer bound of the feasible set, built once per run in about a second (any
+    dimension; see ``feasibility/outer.py``): a proof, so the verdicts are unchanged.
     """
 
-    method: Literal["ipopt", "sqp"] = "ipopt"
+    method: Literal["auto", "ipopt", "sqp"] = "auto"
     max_iter: PosInt = 15
     tol: Annotated[float, Field(gt=0.0)] = 1e-8
     grid: Annotated[int, Field(ge=0)] = 0
     confirm: Literal["phase1", "none"] = "phase1"
+    outer: Literal["auto", "off"] = "auto"
 
     @model_validator(mode="after")
     def _grid(self) -> FeasibilityConfig:
         if 0 < self.grid < 3:
             raise ValueError(f"grid must be 0 (off) or >= 3 points per axis, got {self.grid}")
-        if self.grid and self.method != "sqp":
+        if self.grid and self.method == "ipopt":
             raise ValueError("grid needs method: sqp (it is decided by the quick test)")
         return self
 
@@ -409,9 +419,11 @@ BASELINE_FEASIBILITY_FIXES: dict[str, Any] = {"method": "ipopt", "grid": 0}
 class SolverConfig(_Model):
     """Which solver answers which NLP.
 
-    IPOPT (``reference``) is the baseline for every NLP. ``first`` solves the NLP at
-    x0, which classifies the sample: ``ipopt``, or ``sqp`` warm-started from the
-    feasibility certificate (cold where the lattice vouches for the state).
+    IPOPT (``reference``) is the baseline for every NLP. ``auto`` (the default of
+    ``first``, ``closed_loop`` and ``feasibility.method``) is the fast setup, chosen by
+    :func:`resolve_solver`. ``first`` solves the NLP at x0, which classifies the sample:
+    ``ipopt``, or ``sqp`` warm-started from the feasibility certificate (cold where the
+    lattice vouches for the state).
     ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start unless ``warm_start``)
     or ``sqp``, warm-started from the shifted previous solution and multipliers. Every
     ``sqp`` solve falls back to the reference whenever it does not converge.
@@ -422,8 +434,9 @@ class SolverConfig(_Model):
     preset: Literal["baseline"] | None = None
     reference: IpoptConfig = Field(default_factory=IpoptConfig)
     feasibility: FeasibilityConfig = Field(default_factory=FeasibilityConfig)
-    first: Literal["ipopt", "sqp"] = "ipopt"
-    closed_loop: Literal["ipopt", "sqp"] = "ipopt"
+    # auto: the fast setup (see resolve_solver); ipopt / sqp as stated.
+    first: Literal["auto", "ipopt", "sqp"] = "auto"
+    closed_loop: Literal["auto", "ipopt", "sqp"] = "auto"
     warm_start: bool = False
     sqp: SqpConfig = Field(default_factory=SqpConfig)
 
@@ -448,6 +461,50 @@ class SolverConfig(_Model):
                     f"feasibility.{key} or the preset"
                 )
         return {**data, **fixed, "feasibility": {**feasibility, **BASELINE_FEASIBILITY_FIXES}}
+
+
+FAST_SETUP = (
+    "SQP for the first and the closed-loop NLPs (warm-started; IPOPT as reference and "
+    "fallback, retried from other starts before any NLP counts as infeasible), feasibility "
+    "by a quick SQP test whose certificate is a feasible plan, a proven outer bound of F "
+    "and the phase-1 problem; compiled C where a compiler is found"
+)
+
+
+def resolve_solver(exp: Experiment) -> tuple[Experiment, str | None]:
+    """The experiment with every ``auto`` solver choice made, and the one line saying
+    which setup was chosen and why (None where the config chose everything itself).
+
+    The fast setup gives the baseline's answers by construction where it can (a
+    feasible verdict needs a certificate, an infeasible one a proof or the phase-1
+    problem IPOPT's own verdict rests on, every failed SQP solve is answered by IPOPT)
+    and measured everywhere else (``satmpc-bench bench CONFIG`` runs both and counts
+    every disagreement). ``sqp.compiled`` and ``sqp.condensed`` are ``auto`` already:
+    chosen per machine and problem where the solvers are built (the manifest records it).
+    """
+    s = exp.solver
+    auto = [k for k in ("first", "closed_loop") if getattr(s, k) == "auto"]
+    if s.feasibility.method == "auto":
+        auto.append("feasibility.method")
+    if not auto:
+        return exp, None
+    method = "sqp" if s.feasibility.method == "auto" else s.feasibility.method
+    first = s.first if s.first != "auto" else ("sqp" if method == "sqp" else "ipopt")
+    closed_loop = s.closed_loop if s.closed_loop != "auto" else "sqp"
+    feasibility = s.feasibility.model_copy(update={"method": method})
+    solver = s.model_copy(
+        update={"first": first, "closed_loop": closed_loop, "feasibility": feasibility}
+    )
+    resolved = exp.model_copy(update={"solver": solver})
+    if len(auto) == 3:
+        line = (
+            f"setup: fast, the default ({FAST_SETUP}); solver: {{preset: baseline}} asks for "
+            "IPOPT everywhere"
+        )
+    else:
+        chosen = ", ".join(f"{k}: {'sqp' if k != 'first' else first}" for k in auto)
+        line = f"setup: {chosen} (auto: the fast choice where the config leaves it open)"
+    return resolved, line
 
 
 class ParallelConfig(_Model):
@@ -535,7 +592,7 @@ class Experiment(_Model):
             raise ValueError(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")
         if self.solver.feasibility.grid and n != 2:
             raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
-        if self.solver.first == "sqp" and self.solver.feasibility.method != "sqp":
+        if self.solver.first == "sqp" and self.solver.feasibility.method == "ipopt":
             raise ValueError("solver.first: sqp needs solver.feasibility.method: sqp")
         if len(self.disturbance.bound) != n:
             raise ValueError(

@@ -85,6 +85,9 @@ class Solution:
     lam_g: FloatArray | None = None  # inputs' activity, and the next solve's warm start
     # Answered by the reference after the fast solver failed (``solver`` is the reference).
     fallback: bool = False
+    # Retried from other starts before counting as infeasible (feasibility.rescue); a
+    # converged retry's status names the start.
+    rescued: bool = False
 
 
 class OCPSolver(Protocol):

@@ -23,7 +23,7 @@ import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
-from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.models import Experiment, resolve_solver
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.execution.backends import Executor, Task, TaskFailed, make_executor
 from satmpc_bench.execution.worker import (
@@ -40,6 +40,7 @@ from satmpc_bench.execution.worker import (
     grid_row,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
+from satmpc_bench.feasibility.outer import build_outer
 from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table
 from satmpc_bench.storage.schema import TABLES
 
@@ -113,8 +114,34 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
     return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
 
 
+def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """The proven outer bound of the feasible set (plain data for the workers) and what
+    the manifest says about it; named on the bar while it is built (a fixed cost)."""
+    f = exp.solver.feasibility
+    # With a lattice its trusted blocks already answer the draws far from F at a lookup
+    # (paper: the bound's 0.25 s bought nothing measurable), so auto builds it without one.
+    if f.method != "sqp" or f.outer != "auto" or f.grid:
+        return None, {}
+    shown = not getattr(bar, "disable", False)
+    desc = bar.desc if shown else ""
+    if shown:
+        bar.set_description_str(f"{desc.removesuffix(': ')} (proving an outer bound of F)")
+        bar.refresh()
+    t0 = time.perf_counter()
+    outer = build_outer(problem_of(exp))
+    seconds = time.perf_counter() - t0
+    if shown:
+        bar.set_description_str(desc)
+    record = {"cells_per_axis": outer.cells, "share_of_X": outer.share, "seconds": seconds}
+    return outer.to_data(), record
+
+
 def _decide_grid(
-    exp: Experiment, exp_data: dict[str, Any], executor: Executor, bar: Any
+    exp: Experiment,
+    exp_data: dict[str, Any],
+    executor: Executor,
+    bar: Any,
+    outer: dict[str, Any] | None = None,
 ) -> tuple[GridValues, list[int]]:
     """The feasibility lattice, one row of points per task, split among the workers.
 
@@ -127,7 +154,7 @@ def _decide_grid(
     pb = problem_of(exp)
     lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
     tasks = [
-        Task(n, grid_row, (exp_data, n, lattice[i : i + points]))
+        Task(n, grid_row, (exp_data, n, lattice[i : i + points], outer))
         for n, i in enumerate(range(0, len(lattice), points))
     ]
     rows: dict[int, list[bool | None]] = {}
@@ -211,12 +238,17 @@ def iter_chunks(
     try:
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
+            outer: dict[str, Any] | None = None
+            if chunks:
+                outer, clock["outer"] = _outer_bound(exp, bar)
             if exp.solver.feasibility.grid and chunks:
-                grid, failed_rows = _decide_grid(exp, exp_data, executor, bar)
+                grid, failed_rows = _decide_grid(exp, exp_data, executor, bar, outer)
                 if failed_rows:
                     clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0
-            tasks = [Task(n, chunk_rows, (exp_data, variants, c, grid)) for n, c in chunks.items()]
+            tasks = [
+                Task(n, chunk_rows, (exp_data, variants, c, grid, outer)) for n, c in chunks.items()
+            ]
             for key, result in executor.run(tasks):
                 number = int(cast(int, key))
                 indices = chunks[number]
@@ -315,14 +347,20 @@ def run_shared(
     if len({share_key(e) for e in exps}) != 1:
         raise ValueError("run_shared: the experiments differ beyond the reuse options")
     t0 = time.perf_counter()
-    # The terminal ingredients do not depend on the reuse options: resolved once.
+    # The terminal ingredients do not depend on the reuse options: resolved once; so is
+    # the solver setup (the manifest keeps the config as given, and the choice).
     resolved, terminal = resolve_terminal(exps[0])
+    resolved, setup = resolve_solver(resolved)
+    if setup is not None and progress and bar is None:
+        print(setup, file=sys.stderr)
     problem = problem_record(resolved, terminal)
     terminal_seconds = time.perf_counter() - t0
     writers, metas = [], []
     for i, (exp, out) in enumerate(zip(exps, outs, strict=True)):
         meta = new_meta(exp.model_dump(mode="json"), command or [])
         meta["problem"] = problem
+        if setup is not None:
+            meta["setup"] = setup
         if len(exps) > 1:
             meta["shared_with"] = [str(o) for o in outs if o != out]
         writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))

@@ -19,7 +19,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from satmpc_bench.config.models import ClosedLoopConfig, Experiment
+from satmpc_bench.config.models import ClosedLoopConfig, Experiment, resolve_solver
 from satmpc_bench.config.problem import problem_of
 from satmpc_bench.core.policies import (
     Classic,
@@ -33,6 +33,7 @@ from satmpc_bench.core.policies import (
 )
 from satmpc_bench.core.problem import OCPSolver, Solution
 from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
+from satmpc_bench.feasibility.rescue import Rescue
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.simulation.sampling import (
@@ -56,6 +57,7 @@ class Worker:
     """Everything a worker process builds once: the problem and its solvers."""
 
     def __init__(self, exp: Experiment) -> None:
+        exp = resolve_solver(exp)[0]  # the driver resolved it already; a test may not have
         self.exp = exp
         self.problem = problem_of(exp)
         s = exp.solver
@@ -63,6 +65,13 @@ class Worker:
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
         )
+        f = s.feasibility
+        # One phase-1 problem serves the feasibility decision and the retries before
+        # "infeasible" (the same computation: both setups reach the same verdict).
+        phase1_any = Phase1(self.problem) if s.reference.retry or f.confirm == "phase1" else None
+        self.rescue: Rescue | None = None
+        if s.reference.retry and phase1_any is not None:
+            self.rescue = Rescue(self.problem, self.reference, phase1_any)
         # One SQP solver serves the first and the closed-loop NLPs (same NLP, same options).
         sqp = (
             SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter, compiled=compiled)
@@ -77,28 +86,38 @@ class Worker:
             cl_sqp = sqp  # narrowed: not None here
             if s.sqp.condensed == "auto":
                 cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference)
+            self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
             if cl_sqp.generated is not None:
                 self.fast_loop = CompiledLoop.build(
                     self.problem, cl_sqp.generated, *cl_sqp.tolerances, self.reference
                 )
+                if self.fast_loop is not None:
+                    self.fast_loop.rescue = self.rescue
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
-        f = s.feasibility
         quick = (
             SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)
             if f.method == "sqp"
             else None
         )
-        phase1 = Phase1(self.problem) if quick is not None and f.confirm == "phase1" else None
+        phase1 = phase1_any if quick is not None and f.confirm == "phase1" else None
         self.first_solver: OCPSolver = self.reference
         if sqp is not None and s.first == "sqp":
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
             self.first_solver = FallbackSolver(
-                sqp, self.reference, weak_bounds_of=(self.problem, exp.saturation.tol)
+                sqp,
+                self.reference,
+                weak_bounds_of=(self.problem, exp.saturation.tol),
+                rescue=self.rescue,
             )
         self.decide = Decider(
-            self.problem, self.reference, self.first_solver, quick, phase1, s.first == "sqp"
+            self.problem,
+            self.reference,
+            self.first_solver,
+            quick,
+            phase1,
+            s.first == "sqp",
+            rescue=self.rescue,
         )
 
         def path(kind: str, fast: SqpSolver | SqpFeasibility | None) -> str:
@@ -239,6 +258,7 @@ class Worker:
             first=first,
             warm_start=self.warm_start or rti,
             converged=self.closed_loop_solver,
+            rescue=self.rescue,
         )
 
 
@@ -374,11 +394,13 @@ def chunk_rows(
     variants: Sequence[dict[str, Any]] | None,
     indices: Sequence[int],
     grid: GridValues | None = None,
+    outer: dict[str, Any] | None = None,
 ) -> tuple[ChunkRows, dict[str, str]]:
     """A chunk once per closed-loop variant (plain dicts), sharing samples and classic
     loops: its rows per variant, and which solver ran each kind of NLP."""
     worker = _worker_for(exp_data)
     worker.decide.use_grid(grid)
+    worker.decide.use_outer(outer)
     loops = None if variants is None else [ClosedLoopConfig.model_validate(v) for v in variants]
     n = 1 if loops is None else len(loops)
     acc = [_empty_rows() for _ in range(n)]
@@ -390,7 +412,14 @@ def chunk_rows(
     return acc, dict(worker.solvers)
 
 
-def grid_row(exp_data: dict[str, Any], row: int, points: list[list[float]]) -> list[bool]:
+def grid_row(
+    exp_data: dict[str, Any],
+    row: int,
+    points: list[list[float]],
+    outer: dict[str, Any] | None = None,
+) -> list[bool]:
     """The quick feasibility test at one row of lattice points (a task of the grid phase)."""
     _maybe_die(row, "grid")
-    return _worker_for(exp_data).decide.lattice_row(points)
+    decide = _worker_for(exp_data).decide
+    decide.use_outer(outer)
+    return decide.lattice_row(points)

@@ -9,6 +9,8 @@ fast path decides with the same verdicts:
 - **infeasible**, in any dimension, only when the minimum-violation (phase-1) problem,
   solved by IPOPT, leaves a violation no OCP solver could call feasible
   (:class:`Phase1`), which is what IPOPT's own infeasibility verdict rests on;
+- **infeasible** without a solve where a proven outer bound of the feasible set
+  (:mod:`satmpc_bench.feasibility.outer`, built once per run) rules the state out;
 - with 2 states, a lattice decided once (:class:`FeasibilityGrid`) answers draws whose
   whole neighbourhood agrees; lattice points an interval bound on the reachable states
   rules out (:mod:`satmpc_bench.feasibility.reach`) are infeasible without a solve;
@@ -29,9 +31,11 @@ import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
+from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.native.cache import passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.nlp import build_nlp
 
 
@@ -51,8 +55,10 @@ def violation(problem: Problem, xs: FloatArray) -> float:
     """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
     if not np.all(np.isfinite(xs)):
         return float("inf")
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge state: a huge violation
+        terminal = float(xs[-1] @ problem.P @ xs[-1] - problem.alpha)
     box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
-    return max(box, float(xs[-1] @ problem.P @ xs[-1] - problem.alpha))
+    return max(box, terminal if math.isfinite(terminal) else float("inf"))
 
 
 Verdict = Literal["feasible", "infeasible", "unsure"]
@@ -276,15 +282,18 @@ class Phase1:
         }
         self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
         self._u0 = np.zeros((N, m))
+        self._last: tuple[bytes, float, FloatArray | None] | None = None
 
-    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> float:
+    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
         pb = self.problem
-        over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
-        s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
+        with np.errstate(over="ignore", invalid="ignore"):  # a start guess: inf is fine
+            over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
+            s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
         res = self._solver(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
                            lbg=self._lbg, ubg=self._ubg)  # fmt: skip
         value = float(res["f"])
-        return value if np.isfinite(value) else float("inf")
+        w = np.asarray(res["x"], dtype=float).ravel()[: pb.horizon * pb.layout.block]
+        return (value if np.isfinite(value) else float("inf")), w
 
     def violation(self, x0: FloatArray) -> float:
         """The smallest total violation found for x0 (0 when feasible).
@@ -293,13 +302,27 @@ class Phase1:
         so that the local minimum found is the one IPOPT's verdict rests on; and, if
         that one leaves a violation, the rollout of zero inputs. The smaller counts.
         """
+        return self.solve_at(x0)[0]
+
+    def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
+        """(violation, the decision vector w of the better start, seconds), remembered for
+        the last state asked: the feasibility decision and the retries of
+        :mod:`satmpc_bench.feasibility.rescue` ask for the same state one after the other."""
+        key = np.asarray(x0, dtype=float).tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1], self._last[2], 0.0
+        t0 = time.perf_counter()
         pb = self.problem
-        best = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
+        best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
         if best > self.infeasible_above:
             xs = rollout(pb, x0, self._u0)
             xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
-            best = min(best, self._solve(x0, xs, self._u0))
-        return best
+            other, w2 = self._solve(x0, xs, self._u0)
+            if other < best:
+                best, w = other, w2
+        good = w if np.all(np.isfinite(w)) else None
+        self._last = (key, best, good)
+        return best, good, time.perf_counter() - t0
 
 
 @dataclass(frozen=True)
@@ -334,8 +357,11 @@ class Decider:
         quick: SqpFeasibility | None,
         phase1: Phase1 | None,
         warm_first: bool = True,
+        rescue: RescueFn | None = None,
     ) -> None:
         self.problem = problem
+        # Retries before "infeasible" (feasibility.rescue) for the reference's own solves.
+        self.rescue = rescue
         # Start the first NLP from the certificate (SQP), or cold as the baseline does
         # (IPOPT: with several local optima the start decides which one is found).
         self.warm_first = warm_first
@@ -344,7 +370,18 @@ class Decider:
         self.quick = quick
         self.phase1 = phase1
         self.grid: FeasibilityGrid | None = None
+        self.outer: OuterSet | None = None
+        self._outer_data: object = None
         self._reach: ReachBound | None = None  # built with the first lattice row
+
+    def use_outer(self, data: dict[str, Any] | None) -> None:
+        """The proven outer bound of F to rule draws out with (plain data, every chunk
+        brings it; an unchanged one is kept)."""
+        if data is None:
+            self.outer = None
+        elif data != self._outer_data:  # ~1 ms for 65k cells, against a rebuild
+            self.outer = OuterSet.from_data(data)
+        self._outer_data = data
 
     def use_grid(self, values: list[list[bool | None]] | None) -> None:
         """The lattice to trust; every chunk brings it, so an unchanged one is kept (its
@@ -367,10 +404,10 @@ class Decider:
         ruled_out = self._reach.infeasible(np.array(points, dtype=float)).tolist()
         out = []
         for x, infeasible in zip(points, ruled_out, strict=True):
-            if infeasible:
+            xa = np.array(x, dtype=float)
+            if infeasible or (self.outer is not None and self.outer.excludes(xa)):
                 out.append(False)
                 continue
-            xa = np.array(x, dtype=float)
             verdict = self.quick.test(xa)[0]
             if verdict == "unsure":
                 out.append(self.reference.solve(xa).success)
@@ -378,15 +415,23 @@ class Decider:
                 out.append(verdict == "feasible")
         return out
 
-    def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
+    def _reference(
+        self, x0: FloatArray, t0: float, how: str = "reference", guess: Solution | None = None
+    ) -> Decision:
         sol = self.reference.solve(x0)
+        if not sol.success and self.rescue is not None:
+            sol = self.rescue(x0, sol, [("quick test's iterate", guess)])
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
 
     def __call__(self, x0: FloatArray) -> Decision:
         t0 = time.perf_counter()
         if self.quick is None:
             sol = self.reference.solve(x0)
+            if not sol.success and self.rescue is not None:
+                sol = self.rescue(x0, sol, [])
             return Decision(sol.success, sol.seconds, sol if sol.success else None, "reference")
+        if self.outer is not None and self.outer.excludes(x0):
+            return Decision(False, time.perf_counter() - t0, None, "proof")
         trusted = self.grid.lookup(x0) if self.grid is not None else None
         if trusted is False:
             return Decision(False, time.perf_counter() - t0, None, "grid")

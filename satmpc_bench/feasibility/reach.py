@@ -236,7 +236,6 @@ class ReachBound:
         self.problem = problem
         self.margin = margin
         self.map = IntervalFunction(map_function(problem))
-        self._lam_min = float(np.linalg.eigvalsh(problem.P)[0])
 
     def infeasible(self, points: FloatArray) -> BoolArray:
         """For each state (rows of ``points``): is it infeasible by the bound? (False: unknown.)"""
@@ -256,20 +255,21 @@ class ReachBound:
                 lo, hi = np.maximum(lo, x_lo[i]), np.minimum(hi, x_hi[i])
                 dead |= lo > hi
                 x.append((lo, hi))
-        return dead | (self._terminal_lower_bound(x) > pb.alpha + eps)
+        return dead | (terminal_lower_bound(pb.P, x) > pb.alpha + eps)
 
-    def _terminal_lower_bound(self, x: list[Box]) -> FloatArray:
-        """A lower bound of x'Px over the box of x(N): the larger of lambda_min |x|^2 at
-        the box's point nearest 0 and the interval value of sum_ij P_ij x_i x_j."""
-        P = self.problem.P
-        near = np.stack([np.clip(0.0, lo, hi) for lo, hi in x])
-        bound_a = self._lam_min * (near * near).sum(axis=0)
-        total: Box = (np.zeros_like(bound_a), np.zeros_like(bound_a))
-        for i in range(len(x)):
-            for j in range(i, len(x)):
-                term = _square(x[i]) if i == j else _mul(x[i], x[j])
-                c = P[i, i] if i == j else P[i, j] + P[j, i]
-                scaled = (c * term[0], c * term[1]) if c >= 0 else (c * term[1], c * term[0])
-                total = _clean(total[0] + scaled[0], total[1] + scaled[1])
-        lower: FloatArray = np.maximum(bound_a, total[0])
-        return lower
+
+def terminal_lower_bound(P: FloatArray, x: list[Box]) -> FloatArray:
+    """A lower bound of x'Px over boxes of x: the larger of lambda_min |x|^2 at the box's
+    point nearest 0 and the interval value of sum_ij P_ij x_i x_j."""
+    lam_min = float(np.linalg.eigvalsh(P)[0])
+    near = np.stack([np.clip(0.0, lo, hi) for lo, hi in x])
+    bound_a = lam_min * (near * near).sum(axis=0)
+    total: Box = (np.zeros_like(bound_a), np.zeros_like(bound_a))
+    for i in range(len(x)):
+        for j in range(i, len(x)):
+            term = _square(x[i]) if i == j else _mul(x[i], x[j])
+            c = P[i, i] if i == j else P[i, j] + P[j, i]
+            scaled = (c * term[0], c * term[1]) if c >= 0 else (c * term[1], c * term[0])
+            total = _clean(total[0] + scaled[0], total[1] + scaled[1])
+    lower: FloatArray = np.maximum(bound_a, total[0])
+    return lower

@@ -26,6 +26,7 @@ from satmpc_bench.core.policies import (
     SolveInfo,
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution
+from satmpc_bench.solvers.fallback import RescueFn
 
 Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"]
 STATUSES: tuple[Status, ...] = (
@@ -130,6 +131,7 @@ def closed_loop(
     first: Solution | None = None,
     warm_start: bool = False,
     converged: OCPSolver | None = None,
+    rescue: RescueFn | None = None,
 ) -> Trajectory:
     """Simulate one policy's closed loop from ``x0`` (``"classic"`` / ``"reuse"``: the
     paper's two, with the reuse options given here).
@@ -143,6 +145,9 @@ def closed_loop(
     ``converged`` as the converged one: its fallback where an iteration is not finite,
     and (with the ``suboptimality`` option) solved beside it at every step, untimed and
     uncounted, for the gap between the applied and the converged u(0).
+
+    ``rescue`` retries a failed NLP from other starts (the shifted previous plan first)
+    before the trajectory ends ``infeasible`` (see :mod:`satmpc_bench.feasibility.rescue`).
     """
     n, m, N = problem.n, problem.m, problem.horizon
     policy = _as_policy(controller, reuse_rule, min_run, max_reuse, N)
@@ -163,6 +168,7 @@ def closed_loop(
     cost = 0.0
     status: Status = "ok"
     detail = ""
+    retried: list[str] = []  # NLPs answered by a retry from another start, and which
     prev: Solution | None = None
     plan_u: FloatArray | None = None  # the inputs of the current plan
     plan_len = 0  # how many of them may be applied
@@ -203,8 +209,9 @@ def closed_loop(
                 u = plan_u[j]
                 j += 1
                 solved = False
-                if warm_start and prev is not None:
-                    # Keep the warm start aligned with the open-loop plan being applied.
+                if (warm_start or rescue is not None) and prev is not None:
+                    # Keep the warm start (and a rescue's start) aligned with the open-loop
+                    # plan being applied.
                     prev = shifted_guess(problem, prev, x)
             else:
                 if k == 0 and first is not None:
@@ -214,6 +221,11 @@ def closed_loop(
                     sol = solver.solve(x, guess)
                     if rti:
                         sol = _rti_answer(sol, x, guess, converged, check, gaps)
+                    if not sol.success and rescue is not None and not sol.rescued:
+                        plan = guess or (shifted_guess(problem, prev, x) if prev else None)
+                        sol = rescue(x, sol, [("shifted plan", plan)])
+                if sol.rescued and sol.success and sol is not first:  # first: samples table
+                    retried.append(f"NLP {len(secs) + 1}{sol.status[sol.status.find(' (') :]}")
                 secs.append(sol.seconds)
                 iters.append(sol.iterations)
                 names.append(sol.solver)
@@ -257,7 +269,7 @@ def closed_loop(
         nlp=np.array(flags, dtype=bool),
         solve_seconds=np.array(secs, dtype=float),
         iterations=np.array(iters, dtype=np.int64),
-        detail=detail,
+        detail=detail or "; ".join(retried),
         solvers=names,
         fallbacks=np.array(fell, dtype=bool),
         u_gaps=np.array(gaps, dtype=float),

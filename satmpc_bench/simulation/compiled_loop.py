@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import threading
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from satmpc_bench.core.policies import (
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
+from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.nlp import map_function
 
 # The C function's arguments: integers, doubles and pointers, by name. Python and C
@@ -89,6 +91,7 @@ class CompiledLoop:
     ) -> None:
         self.problem = problem
         self.reference = reference
+        self.rescue: RescueFn | None = None  # retries before "infeasible" (set by the worker)
         self._lib = lib
         self._loop = lib.satmpc_loop
         self._loop.restype = ctypes.c_int
@@ -270,6 +273,7 @@ class CompiledLoop:
         fell: dict[int, bool] = {0: first.fallback}
         status: Status = "ok"
         detail = ""
+        retried: list[str] = []  # as closed_loop's: NLPs a retry answered, and from where
         while True:
             code = self._loop(iv.ctypes.data, dv.ctypes.data, self._ptrs)
             if code == DONE:
@@ -279,6 +283,14 @@ class CompiledLoop:
             i = int(iv[idx("n_nlp")])
             x = fx["x"].copy()
             ref = self.reference.solve(x)
+            if not ref.success and self.rescue is not None:
+                # The shifted previous plan, as the Python loop's warm start would be.
+                w = pb.layout.shift(fx["wp"].copy(), pb.step)
+                u_p, x_p = pb.layout.split(w, x)
+                plan = Solution(u_p, x_p, True, "guess", 0, 0.0, "shift", w=w)
+                ref = self.rescue(x, replace(ref, fallback=True), [("shifted plan", plan)])
+                if ref.success:
+                    retried.append(f"NLP {i + 1}{ref.status[ref.status.find(' (') :]}")
             out["secs"][i] += ref.seconds
             iterations[i] = ref.iterations
             names[i] = ref.solver
@@ -313,7 +325,7 @@ class CompiledLoop:
             nlp=out["flags"][:k].astype(bool),
             solve_seconds=out["secs"][:n_nlp].copy(),
             iterations=iters,
-            detail=detail,
+            detail=detail or "; ".join(retried),
             solvers=solvers,
             fallbacks=fallbacks,
         )

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution
+
+# Retries before "infeasible" (feasibility.rescue.Rescue): x0, the failed solve, starts.
+RescueFn = Callable[[FloatArray, Solution, Sequence[tuple[str, Solution | None]]], Solution]
 
 # IPOPT leaves an active bound s = mu / z away: with its final mu ~ 1e-11, a bound whose
 # multiplier z is below ~1e-5 ends more than 1e-6 away, i.e. unsaturated for the
@@ -35,8 +40,10 @@ class FallbackSolver:
         fast: OCPSolver,
         reference: OCPSolver,
         weak_bounds_of: tuple[Problem, float] | None = None,
+        rescue: RescueFn | None = None,
     ) -> None:
         self.fast = fast
+        self.rescue = rescue
         self.reference = reference
         # (problem, saturation tol): also ask the reference when a bound is weakly active.
         self.weak_bounds_of = weak_bounds_of
@@ -51,7 +58,7 @@ class FallbackSolver:
         if sol.success and not weak:
             return sol
         ref = self.reference.solve(x0)
-        return Solution(
+        out = Solution(
             ref.u,
             ref.x,
             ref.success,
@@ -61,3 +68,6 @@ class FallbackSolver:
             ref.solver,
             fallback=True,
         )
+        if out.success or self.rescue is None:
+            return out
+        return self.rescue(x0, out, [("warm start", guess), ("fast iterate", sol)])

@@ -25,6 +25,7 @@ from satmpc_bench.config.models import (
     Experiment,
 )
 from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.feasibility.rescue import RETRY
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.storage.runs import read_run
 
@@ -119,6 +120,10 @@ def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
         "median_first_solve_ms": 1e3 * float(s["first_seconds"].median()),
         "median_closed_loop_solve_ms": 1e3 * float(per_traj.median()),
         "fallbacks": int(solved["n_fallback"].sum()),
+        # NLPs answered only by a retry from another start (feasibility.rescue): what the
+        # retry rule costs and finds, in either setup.
+        "retried_first_nlps": int(s["first_status"].fillna("").str.contains(RETRY).sum()),
+        "retried_closed_loop_nlps": int(solved["detail"].fillna("").str.count(RETRY).sum()),
     }
 
 
@@ -137,7 +142,9 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
     keys = ["sample_id", "controller", "scenario"]
     m = pd.merge(a.trajectories, b.trajectories, on=keys, suffixes=("_f", "_b"), how="outer")
     cost_ok = np.isclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
-    same = (m["status_f"] == m["status_b"]) & (m["n_nlp_f"] == m["n_nlp_b"]) & cost_ok
+    same_status = m["status_f"] == m["status_b"]
+    same_nlp = m["n_nlp_f"] == m["n_nlp_b"]
+    same = same_status & same_nlp & cost_ok
     ra, rb = build_report(a.samples, a.trajectories), build_report(b.samples, b.trajectories)
     pp = 0.0
     for key in sorted(set(ra["tables"]) | set(rb["tables"])):
@@ -152,7 +159,22 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         x, y = ra["distribution"][f], rb["distribution"].get(f)
         if f.endswith("_pct") and isinstance(x, float) and isinstance(y, float):
             pp = max(pp, abs(x - y))
+    class_ok = (sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])
+
+    def where(mask: Any) -> list[str]:
+        rows = m[~mask]
+        return [f"{r.sample_id}/{r.controller}/{r.scenario}" for r in rows.itertuples()]
+
+    # Every disagreement by kind, with the samples: a finding to explain, not noise.
+    disagreements = {
+        "decision": [int(i) for i, ok in zip(sa.index, same_draws, strict=True) if not ok],
+        "class": [int(i) for i in sa.index[~class_ok.to_numpy()]],
+        "trajectory_status": where(same_status),
+        "nlp_count": where(same_nlp | ~same_status),
+        "cost": where(cost_ok | ~same_status | ~same_nlp),
+    }
     return {
+        "disagreements": disagreements,
         "same_samples": same_x0,
         "samples_with_all_decisions_agreeing_share": float(np.mean(same_draws)),
         "draws": [int(sa["n_draws"].sum()), int(sb["n_draws"].sum())],
@@ -163,17 +185,20 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
     }
 
 
-def compare_setups(setups: list[tuple[str, Experiment]], progress: bool = True) -> dict[str, Any]:
-    """Run each (name, experiment) in turn into a temporary folder; the first two are
-    compared: ``speedup`` is the second's wall over the first's."""
+def compare_setups(
+    setups: list[tuple[str, Experiment]], progress: bool = True, keep: Path | None = None
+) -> dict[str, Any]:
+    """Run each (name, experiment) in turn into a temporary folder (``keep``: this one,
+    kept, to look into the disagreements); the first two are compared: ``speedup`` is
+    the second's wall over the first's."""
     figures: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="satmpc-bench-") as tmp:
         dirs = {}
         for name, exp in setups:
-            dirs[name] = Path(tmp) / name
+            dirs[name] = (keep if keep is not None else Path(tmp)) / name
             with PeakMemory() as mem:
                 t0 = time.perf_counter()
-                run_experiment(exp, dirs[name], progress=progress)
+                run_experiment(exp, dirs[name], progress=progress, force=keep is not None)
                 wall = time.perf_counter() - t0
             figures[name] = run_figures(dirs[name], wall, mem.peak)
         (a, _), (b, _) = setups[0], setups[1]
@@ -188,9 +213,10 @@ def compare_setups(setups: list[tuple[str, Experiment]], progress: bool = True) 
     }
 
 
-def bench(exp: Experiment, progress: bool = True) -> dict[str, Any]:
+def bench(exp: Experiment, progress: bool = True, keep: Path | None = None) -> dict[str, Any]:
     """``exp`` with its own settings ("fast") against its baseline, on the same samples."""
-    return compare_setups([("fast", exp), ("baseline", baseline_of(exp))], progress=progress)
+    setups = [("fast", exp), ("baseline", baseline_of(exp))]
+    return compare_setups(setups, progress=progress, keep=keep)
 
 
 def summary(result: dict[str, Any]) -> str:
@@ -201,5 +227,10 @@ def summary(result: dict[str, Any]) -> str:
     lines = [f"{'':32s}{a:>14s}{b:>14s}"]
     lines += [f"{c:32s}{fa[c]:14.3f}{fb[c]:14.3f}" for c in fa]
     lines.append(f"ratio ({b} wall / {a} wall): {result['speedup']:.2f}x")
-    lines += [f"{k}: {v}" for k, v in result["agreement"].items()]
+    for k, v in result["agreement"].items():
+        if k != "disagreements":
+            lines.append(f"{k}: {v}")
+    for kind, where in result["agreement"].get("disagreements", {}).items():
+        shown = ", ".join(map(str, where[:10])) + (" ..." if len(where) > 10 else "")
+        lines.append(f"disagreements, {kind}: {len(where)}" + (f" ({shown})" if where else ""))
     return "\n".join(lines)

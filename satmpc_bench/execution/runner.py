@@ -249,7 +249,13 @@ def iter_chunks(
             tasks = [
                 Task(n, chunk_rows, (exp_data, variants, c, grid, outer)) for n, c in chunks.items()
             ]
+            shown = own and not getattr(bar, "disable", False)
+            if shown:  # until the first chunk: workers start, a new problem compiles
+                bar.set_postfix_str("starting workers (a new problem's solvers compile once)")
             for key, result in executor.run(tasks):
+                if shown:
+                    bar.set_postfix_str("", refresh=False)
+                    shown = False
                 number = int(cast(int, key))
                 indices = chunks[number]
                 if isinstance(result, TaskFailed):

@@ -60,6 +60,7 @@ def bench(
     samples: int | None = None,
     jobs: int | None = None,
     json_file: Path | None = None,
+    keep: Path | None = None,
     progress: bool = True,
 ) -> str:
     """Run ``config`` with its own settings and with the baseline (IPOPT for every NLP,
@@ -73,7 +74,7 @@ def bench(
         except OSError as err:
             raise UserError(f"{json_file}: cannot write: {err.strerror or err}") from None
     try:
-        result = bench_config(exp, progress=progress)
+        result = bench_config(exp, progress=progress, keep=keep)
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
         raise ConfigError(f"{config}: {err}") from None
     text = bench_summary(result)

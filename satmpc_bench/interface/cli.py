@@ -186,6 +186,10 @@ def bench(
     json_file: Annotated[
         Path | None, typer.Option("--json", help="Also write the figures as JSON here.")
     ] = None,
+    keep: Annotated[
+        Path | None,
+        typer.Option(help="Keep both run directories here (DIR/fast, DIR/baseline)."),
+    ] = None,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Time a config against its baseline (IPOPT for every NLP) on the same samples.
@@ -197,7 +201,7 @@ def bench(
     """
     try:
         typer.echo(api.bench(config, samples=samples, jobs=jobs, json_file=json_file,
-                             progress=not quiet))  # fmt: skip
+                             keep=keep, progress=not quiet))  # fmt: skip
     except UserError as err:
         raise _fail(err) from None
 

@@ -1,0 +1,77 @@
+"""The proven outer bound of the feasible set: it never rules out a feasible state, it
+matches a hand-derived feasible set, and it rules out most infeasible draws.
+
+Soundness is checked against independent evidence: the committed paper run's 5000
+feasible initial states (each with a converged IPOPT or SQP solve), and a 1-D system whose
+feasible set follows by hand.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from satmpc_bench.config.models import parse_config
+from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.feasibility.outer import OuterSet, build_outer
+from satmpc_bench.solvers.ipopt import IpoptSolver
+from tests.helpers import ROOT
+
+
+def test_no_feasible_paper_state_is_ruled_out(problem: Problem) -> None:
+    outer = build_outer(problem)
+    x0 = np.stack(pd.read_parquet(ROOT / "results/paper/samples.parquet")["x0"].to_numpy())
+    assert len(x0) == 5000
+    assert not any(outer.excludes(x) for x in x0)
+    # The paper run took 39,813 draws for its 5000 feasible states: F is 12.6 % of X, and
+    # the bound must hold at least that much (it does, with cells on F's edge to spare).
+    assert 5000 / 39813 <= outer.share <= 0.25
+
+
+def test_ruled_out_states_are_infeasible_for_ipopt(problem: Problem, ipopt: IpoptSolver) -> None:
+    outer = build_outer(problem)
+    rng = np.random.default_rng(11)
+    states = rng.uniform(problem.x_min, problem.x_max, size=(600, 2))
+    out = np.array([outer.excludes(x) for x in states])
+    assert 0.6 < out.mean() < 0.9
+    for x in states[out][:30]:
+        assert not ipopt.solve(x).success, x
+
+
+def _integrator(horizon: int) -> dict[str, Any]:
+    # x+ = x + u, |u| <= 0.1, X = [-1, 1], T = {x^2 <= 0.01} = [-0.1, 0.1]: the states that
+    # reach T in N steps are |x| <= 0.1 (N + 1), by hand.
+    return {
+        "name": "integrator",
+        "system": {"name": "integrator", "states": ["x"], "inputs": ["u"], "map": ["x + u"]},
+        "constraints": {"x_min": [-1.0], "x_max": [1.0], "u_min": [-0.1], "u_max": [0.1]},
+        "cost": {"Q": [[1.0]], "R": 1.0, "P": [[1.0]], "alpha": 0.01},
+        "horizon": horizon,
+        "disturbance": {"enabled": False, "bound": [0.0]},
+    }
+
+
+def test_a_hand_derived_feasible_set() -> None:
+    for horizon in (1, 3, 6):
+        exp = parse_config(_integrator(horizon), ROOT / "test")
+        pb = problem_of(resolve_terminal(exp)[0])
+        outer = build_outer(pb)
+        edge = 0.1 * (horizon + 1)
+        xs = np.linspace(-1.0, 1.0, 2001)
+        kept = np.array([not outer.excludes(np.array([x])) for x in xs])
+        assert kept[np.abs(xs) <= edge].all()  # sound: all of F kept
+        # Tight: beyond F by at most what the margins allow (1e-4 on x^2 <= 0.01 at the
+        # end, 1e-4 on every step's image) and a cell per step for the grid's rounding.
+        cell = 2.0 / outer.cells
+        slack = (np.sqrt(0.01 + 1e-4) - 0.1) + horizon * (1e-4 + cell) + cell
+        assert not kept[np.abs(xs) > edge + slack].any(), horizon
+
+
+def test_plain_data_round_trip(problem: Problem) -> None:
+    outer = build_outer(problem, cells=64)
+    again = OuterSet.from_data(outer.to_data())
+    assert np.array_equal(again.possible, outer.possible)
+    assert np.array_equal(again.x_min, outer.x_min) and np.array_equal(again.x_max, outer.x_max)

@@ -9,6 +9,7 @@ one machine state (2-core machines are noisy: a ratio from two sessions means li
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import threading
 import time
@@ -122,8 +123,12 @@ def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
         "fallbacks": int(solved["n_fallback"].sum()),
         # NLPs answered only by a retry from another start (feasibility.rescue): what the
         # retry rule costs and finds, in either setup.
-        "retried_first_nlps": int(s["first_status"].fillna("").str.contains(RETRY).sum()),
-        "retried_closed_loop_nlps": int(solved["detail"].fillna("").str.count(RETRY).sum()),
+        "retried_first_nlps": int(
+            s["first_status"].fillna("").str.contains(RETRY, regex=False).sum()
+        ),
+        "retried_closed_loop_nlps": int(
+            solved["detail"].fillna("").str.count(re.escape(RETRY)).sum()
+        ),
     }
 
 

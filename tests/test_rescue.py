@@ -80,3 +80,21 @@ def test_a_closed_loop_keeps_going_after_a_rescued_nlp(stiff: Problem) -> None:
 
 def problem_terminal(pb: Problem, x: np.ndarray) -> bool:
     return bool(x @ pb.P @ x <= pb.alpha + 1e-9)
+
+
+def test_a_proven_infeasible_state_is_not_retried(problem: Problem) -> None:
+    from satmpc_bench.feasibility.outer import build_outer
+
+    ipopt = IpoptSolver(problem)
+    x = np.array([1.9, 1.9])
+    cold = ipopt.solve(x)
+
+    class NoPhase1(Phase1):
+        def solve_at(self, x0: np.ndarray) -> tuple[float, np.ndarray | None, float]:
+            raise AssertionError("phase-1 solved at a state the outer bound rules out")
+
+    rescue = Rescue(problem, ipopt, NoPhase1(problem))
+    rescue.outer = build_outer(problem)
+    assert rescue.outer.excludes(x)
+    sol = rescue(x, cold)
+    assert not sol.success and sol.rescued and sol.seconds == cold.seconds

@@ -389,9 +389,9 @@ class FeasibilityConfig(_Model):
     Without a grid, a state the quick test cannot certify is decided by the phase-1
     (minimum-violation) problem, ``confirm: phase1``, in any dimension; ``none`` trusts
     the quick test's "infeasible" (faster, not as strong as IPOPT's verdict).
-    ``outer: auto`` (with ``method: sqp`` and no grid) first rules out the draws outside
-    a proven outer bound of the feasible set, built once per run in about a second (any
-    dimension; see ``feasibility/outer.py``): a proof, so the verdicts are unchanged.
+    ``outer: auto`` (with ``method: sqp``, no grid and at most 3 states) first rules out
+    the draws outside a proven outer bound of the feasible set, built once per run in
+    about a second (see ``feasibility/outer.py``): a proof, so the verdicts are unchanged.
     """
 
     method: Literal["auto", "ipopt", "sqp"] = "auto"

@@ -118,9 +118,15 @@ def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict
     """The proven outer bound of the feasible set (plain data for the workers) and what
     the manifest says about it; named on the bar while it is built (a fixed cost)."""
     f = exp.solver.feasibility
-    # With a lattice its trusted blocks already answer the draws far from F at a lookup
-    # (paper: the bound's 0.25 s bought nothing measurable), so auto builds it without one.
-    if f.method != "sqp" or f.outer != "auto" or f.grid:
+    # Used for draws by the fast setup without a lattice (with one, its trusted blocks
+    # already answer the draws far from F at a lookup: on the paper's system the bound's
+    # 0.25 s bought nothing measurable), and by the baseline to spare the retries before
+    # "infeasible" at states it proves infeasible (its verdicts are IPOPT's either way).
+    # Beyond 3 states the cells are too coarse to rule much out: on the library's 4-state
+    # systems (13-16 cells per axis) the bound kept 79-100 % of X and cost 1.2-1.6 s.
+    fast = f.method == "sqp" and not f.grid
+    baseline = f.method == "ipopt" and exp.solver.reference.retry
+    if f.outer != "auto" or not (fast or baseline) or problem_of(exp).n > 3:
         return None, {}
     shown = not getattr(bar, "disable", False)
     desc = bar.desc if shown else ""

@@ -139,6 +139,13 @@ class Worker:
         self.rti_solver: OCPSolver | None = None  # built when a policy needs it
         self._policies: dict[str, list[tuple[str, str, Policy]]] = {}
 
+    def use_outer(self, data: dict[str, Any] | None) -> None:
+        """The proven outer bound of F (plain data): the fast setup's draws outside it
+        are infeasible without a solve, and no NLP at a state outside it is retried."""
+        self.decide.use_outer(data)
+        if self.rescue is not None:
+            self.rescue.outer = self.decide.outer
+
     def run_sample(
         self, index: int, variants: Sequence[ClosedLoopConfig] | None = None
     ) -> list[tuple[Rows, Rows, Rows]]:
@@ -400,7 +407,7 @@ def chunk_rows(
     loops: its rows per variant, and which solver ran each kind of NLP."""
     worker = _worker_for(exp_data)
     worker.decide.use_grid(grid)
-    worker.decide.use_outer(outer)
+    worker.use_outer(outer)
     loops = None if variants is None else [ClosedLoopConfig.model_validate(v) for v in variants]
     n = 1 if loops is None else len(loops)
     acc = [_empty_rows() for _ in range(n)]
@@ -420,6 +427,6 @@ def grid_row(
 ) -> list[bool]:
     """The quick feasibility test at one row of lattice points (a task of the grid phase)."""
     _maybe_die(row, "grid")
-    decide = _worker_for(exp_data).decide
-    decide.use_outer(outer)
-    return decide.lattice_row(points)
+    worker = _worker_for(exp_data)
+    worker.use_outer(outer)
+    return worker.decide.lattice_row(points)

@@ -6,6 +6,9 @@ model its local minimum of the constraint violation is not the global one. A ver
 backed by a feasible point beats it. So before any NLP counts as infeasible, in the fast
 setup and in the baseline alike, :class:`Rescue`:
 
+0. takes a proof as the verdict: a state outside the proven outer bound of F
+   (:mod:`satmpc_bench.feasibility.outer`, where the run built one) is infeasible and
+   nothing is retried;
 1. solves the phase-1 (minimum-violation) problem (:class:`~satmpc_bench.feasibility.
    decider.Phase1`, the same computation the fast path's feasibility decision uses, so
    both setups reach the same verdict by construction): a violation above its threshold
@@ -30,6 +33,7 @@ from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, split_w
 from satmpc_bench.core.systems.terminal import dlqr, linearise
 from satmpc_bench.feasibility.decider import Phase1
+from satmpc_bench.feasibility.outer import OuterSet
 
 RETRY = " (retry from "  # a rescued solve's status: "<status> (retry from <start>)"
 
@@ -53,6 +57,7 @@ class Rescue:
         self.reference = reference
         self.phase1 = phase1
         self.K = lqr_gain(problem)
+        self.outer: OuterSet | None = None  # set per run (Worker.use_outer)
 
     def lqr_start(self, x0: FloatArray) -> Solution | None:
         """The closed loop of u = -K x clipped to U, predicted over the horizon."""
@@ -81,6 +86,8 @@ class Rescue:
         if failed.success or failed.rescued:
             return failed
         x0 = np.asarray(x0, dtype=float)
+        if self.outer is not None and self.outer.excludes(x0):
+            return replace(failed, rescued=True)  # proven infeasible: nothing to retry
         spent = 0.0
         value, w, seconds = self.phase1.solve_at(x0)
         spent += seconds

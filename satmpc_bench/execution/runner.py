@@ -15,6 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -38,6 +39,7 @@ from satmpc_bench.execution.worker import (
     append_row,
     chunk_rows,
     grid_row,
+    warm_up,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
 from satmpc_bench.feasibility.outer import build_outer
@@ -114,9 +116,8 @@ def chunk_indices(n_samples: int, chunk_size: int) -> list[list[int]]:
     return [list(range(a, min(a + chunk_size, n_samples))) for a in range(0, n_samples, chunk_size)]
 
 
-def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """The proven outer bound of the feasible set (plain data for the workers) and what
-    the manifest says about it; named on the bar while it is built (a fixed cost)."""
+def _needs_outer(exp: Experiment) -> bool:
+    """Does this run build the proven outer bound of F? (See the reasons inside.)"""
     f = exp.solver.feasibility
     # Used for draws by the fast setup without a lattice (with one, its trusted blocks
     # already answer the draws far from F at a lookup: on the paper's system the bound's
@@ -126,8 +127,12 @@ def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict
     # systems (13-16 cells per axis) the bound kept 79-100 % of X and cost 1.2-1.6 s.
     fast = f.method == "sqp" and not f.grid
     baseline = f.method == "ipopt" and exp.solver.reference.retry
-    if f.outer != "auto" or not (fast or baseline) or problem_of(exp).n > 3:
-        return None, {}
+    return f.outer == "auto" and (fast or baseline) and problem_of(exp).n <= 3
+
+
+def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """The proven outer bound of the feasible set (plain data for the workers) and what
+    the manifest says about it; named on the bar while it is built (a fixed cost)."""
     shown = not getattr(bar, "disable", False)
     desc = bar.desc if shown else ""
     if shown:
@@ -245,8 +250,16 @@ def iter_chunks(
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
             outer: dict[str, Any] | None = None
-            if chunks:
-                outer, clock["outer"] = _outer_bound(exp, bar)
+            if chunks and _needs_outer(exp):
+                # Built here while the workers start and build their solvers (a warm-up
+                # task each): the two fixed costs overlap instead of adding up.
+                with ThreadPoolExecutor(1) as pool:
+                    pending = pool.submit(_outer_bound, exp, bar)
+                    jobs = exp.parallel.jobs if exp.parallel.jobs > 0 else (os.cpu_count() or 1)
+                    warm = [Task(("warm", i), warm_up, (exp_data,)) for i in range(jobs)]
+                    for _ in executor.run(warm):
+                        pass  # a warm-up lost with its worker costs nothing: chunks retry
+                    outer, clock["outer"] = pending.result()
             if exp.solver.feasibility.grid and chunks:
                 grid, failed_rows = _decide_grid(exp, exp_data, executor, bar, outer)
                 if failed_rows:

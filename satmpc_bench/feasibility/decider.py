@@ -249,7 +249,9 @@ class Phase1:
     infeasibility, as IPOPT's own verdict is a local minimum of the violation.
     """
 
-    def __init__(self, problem: Problem, infeasible_above: float = 1e-4) -> None:
+    def __init__(
+        self, problem: Problem, infeasible_above: float = 1e-4, ipopt: dict[str, Any] | None = None
+    ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
         n, N = problem.n, problem.horizon
@@ -278,7 +280,7 @@ class Phase1:
             "print_time": False,
             "show_eval_warnings": False,  # NaN outside the domain: a failed solve
             "error_on_fail": False,
-            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200},
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200, **(ipopt or {})},
         }
         self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
         self._u0 = np.zeros((N, m))

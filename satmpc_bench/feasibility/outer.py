@@ -100,7 +100,16 @@ class OuterSet:
 
 
 def grid_size(problem: Problem) -> tuple[int, int]:
-    """(cells per state axis, pieces per input axis) for about TARGET_PAIRS pairs."""
+    """(cells per state axis, pieces per input axis) for about TARGET_PAIRS pairs.
+
+    Up to 2 states U is split (paper's system at 1024 cells: a share of 0.218 of X kept
+    with U whole, 0.194 at 512 cells with U in 4 pieces, in half the time); from 3 states
+    on the cells' width matters more (a 3-state, 2-input system at 64 cells: 0.63 with U
+    whole in 0.46 s, 0.60 with U in 2 x 2 pieces in 2.1 s), so U stays whole and the
+    pairs go to cells (2 TARGET_PAIRS: 80 cells per axis at 3 states, 0.54 in 1.2 s).
+    """
+    if problem.n >= 3:
+        return max(int((2 * TARGET_PAIRS) ** (1.0 / problem.n)), 4), 1
     pieces = 4 if problem.m == 1 else 3 if problem.m == 2 else 2
     cells = int((TARGET_PAIRS / pieces**problem.m) ** (1.0 / problem.n))
     return max(cells, 4), pieces

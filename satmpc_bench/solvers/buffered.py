@@ -59,8 +59,13 @@ class SqpBuffers:
         self.fingerprint = ""  # of the compiled solver's self-check, once checked
 
     def _converged(self) -> bool:
-        """sqpmethod's convergence test on the compiled solver's returned iterate."""
-        return bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
+        """sqpmethod's convergence test on the compiled solver's returned iterate, which
+        must be finite: the generated code runs on through a NaN evaluation (the library
+        solver stops), and the test's fmax over NaN entries ignores them, so a NaN iterate
+        passed it; on a 3-state system that made the self-check reject the compiled
+        solver at a state where both fail."""
+        finite = bool(np.isfinite(self.w).all() and np.isfinite(self.g).all())
+        return finite and bool(self._kkt[0] < self.tol_pr and self._kkt[1] < self.tol_du)
 
     def _library_stats(self) -> tuple[bool, str, int]:
         raise NotImplementedError  # only a library solver has statistics

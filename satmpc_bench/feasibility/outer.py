@@ -106,10 +106,12 @@ def grid_size(problem: Problem) -> tuple[int, int]:
     with U whole, 0.194 at 512 cells with U in 4 pieces, in half the time); from 3 states
     on the cells' width matters more (a 3-state, 2-input system at 64 cells: 0.63 with U
     whole in 0.46 s, 0.60 with U in 2 x 2 pieces in 2.1 s), so U stays whole and the
-    pairs go to cells (2 TARGET_PAIRS: 80 cells per axis at 3 states, 0.54 in 1.2 s).
+    pairs go to cells (4 TARGET_PAIRS: 101 cells per axis at 3 states, 0.43 of X kept in
+    ~1.5 s, where 80 cells kept 0.54 in 0.8 s: each draw of the difference would have cost
+    a phase-1 solve of ~15 ms).
     """
     if problem.n >= 3:
-        return max(int((2 * TARGET_PAIRS) ** (1.0 / problem.n)), 4), 1
+        return max(int((4 * TARGET_PAIRS) ** (1.0 / problem.n) + 1e-9), 4), 1
     pieces = 4 if problem.m == 1 else 3 if problem.m == 2 else 2
     cells = int((TARGET_PAIRS / pieces**problem.m) ** (1.0 / problem.n))
     return max(cells, 4), pieces
@@ -128,7 +130,7 @@ def build_outer(
     grids twice as fine, each evaluating only the cells inside a coarser cell that was
     possible at some step (a cell ruled out at every step stays ruled out in its parts),
     while the pairs to evaluate stay within ``budget``. On the paper's system the share
-    of X left falls from 0.24 (256 cells) to 0.17 (1024), against F's 0.126.
+    of X left falls from 0.24 (256 cells) to 0.19 (512, ~0.2 s), against F's 0.126.
     """
     g, s = grid_size(problem)
     g, s = cells or g, pieces or s
@@ -195,11 +197,23 @@ def _level(
     here: BoolArray = np.asarray(terminal_lower_bound(problem.P, boxes) <= problem.alpha + margin)
     union = np.zeros(g**n, dtype=bool)
     possible = np.zeros(g**n, dtype=bool)
+    # The pairs whose image stays in X, and the summed-area table's entries at the 2^n
+    # corners of each one's index box (the same at every step: computed once).
+    pair = np.flatnonzero(~empty.ravel())
+    owner = pair // n_pieces
+    lo_i = [first[i].ravel()[pair] for i in range(n)]
+    hi_i = [last[i].ravel()[pair] + 1 for i in range(n)]
+    corners = [
+        ((-1) ** (n - sum(bits)), np.ravel_multi_index(
+            tuple(hi_i[i] if bit else lo_i[i] for i, bit in enumerate(bits)), (g + 1,) * n
+        ))
+        for bits in itertools.product((0, 1), repeat=n)
+    ]  # fmt: skip
     for _ in range(problem.horizon):
         possible[:] = False
         possible[flat] = here
         union |= possible
-        here = _preimage(possible.reshape((g,) * n), first, last, empty)
+        here = _preimage(possible.reshape((g,) * n), corners, owner, n_cells)
     possible[:] = False
     possible[flat] = here
     union |= possible
@@ -207,18 +221,25 @@ def _level(
     return OuterSet(lo_x.copy(), hi_x.copy(), possible.reshape(shape)), union.reshape(shape)
 
 
-def _preimage(target: BoolArray, first: IntArray, last: IntArray, empty: BoolArray) -> BoolArray:
-    """Cells with some piece of U whose image meets a ``target`` cell (summed-area counts)."""
+def _preimage(
+    target: BoolArray, corners: list[tuple[int, IntArray]], owner: IntArray, n_cells: int
+) -> BoolArray:
+    """Cells with some piece of U whose image meets a ``target`` cell: the count of
+    target cells in each image's index box, by inclusion-exclusion over the corners of
+    a summed-area table (``corners``: sign and flat table index per pair; ``owner``: the
+    evaluated cell of each pair)."""
     n = target.ndim
-    table = np.zeros(tuple(s + 1 for s in target.shape), dtype=np.int64)
+    table = np.zeros(tuple(s + 1 for s in target.shape), dtype=np.int32)
     table[(slice(1, None),) * n] = target
     for axis in range(n):
-        table = np.cumsum(table, axis=axis)
-    count = np.zeros(first.shape[1:], dtype=np.int64)
-    for corner in itertools.product((0, 1), repeat=n):
-        # Inclusion-exclusion over the 2^n corners of the index box [first, last].
-        where = tuple(last[i] + 1 if bit else first[i] for i, bit in enumerate(corner))
-        sign = (-1) ** (n - sum(corner))
-        count += sign * table[where]
-    hit: BoolArray = np.asarray(((count > 0) & ~empty).any(axis=1))
+        np.cumsum(table, axis=axis, out=table)
+    flat = table.ravel()
+    count = np.zeros(owner.size, dtype=np.int32)
+    for sign, index in corners:
+        if sign > 0:
+            count += flat[index]
+        else:
+            count -= flat[index]
+    hit = np.zeros(n_cells, dtype=bool)
+    hit[owner[count > 0]] = True
     return hit

@@ -39,6 +39,7 @@ from satmpc_bench.execution.worker import (
     append_row,
     chunk_rows,
     grid_row,
+    warm_up,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
 from satmpc_bench.feasibility.outer import build_outer
@@ -249,54 +250,42 @@ def iter_chunks(
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
             outer: dict[str, Any] | None = None
-            early: list[int] = []  # chunks sent before the outer bound is ready
-            pool: ThreadPoolExecutor | None = None
             if chunks and _needs_outer(exp):
-                # The bound only spares solves (what it rules out is proven infeasible, the
-                # verdict every setup reaches), so the first chunk of each worker runs
-                # without it while it is built here: neither waits for the other.
-                jobs = exp.parallel.jobs if exp.parallel.jobs > 0 else (os.cpu_count() or 1)
-                early = list(chunks)[:jobs]
-                pool = ThreadPoolExecutor(1)
-                pending = pool.submit(_outer_bound, exp, bar)
+                # Built here while the workers start and build their solvers (a warm-up
+                # task each): the two fixed costs overlap instead of adding up.
+                with ThreadPoolExecutor(1) as pool:
+                    pending = pool.submit(_outer_bound, exp, bar)
+                    jobs = exp.parallel.jobs if exp.parallel.jobs > 0 else (os.cpu_count() or 1)
+                    warm = [Task(("warm", i), warm_up, (exp_data,)) for i in range(jobs)]
+                    for _ in executor.run(warm):
+                        pass  # a warm-up lost with its worker costs nothing: chunks retry
+                    outer, clock["outer"] = pending.result()
             if exp.solver.feasibility.grid and chunks:
                 grid, failed_rows = _decide_grid(exp, exp_data, executor, bar, outer)
                 if failed_rows:
                     clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0
+            tasks = [
+                Task(n, chunk_rows, (exp_data, variants, c, grid, outer)) for n, c in chunks.items()
+            ]
             shown = own and not getattr(bar, "disable", False)
             if shown:  # until the first chunk: workers start, a new problem compiles
                 bar.set_postfix_str("starting workers (a new problem's solvers compile once)")
-
-            def consume(numbers: list[int]) -> Iterator[tuple[int, list[ChunkTables]]]:
-                nonlocal shown
-                tasks = [
-                    Task(n, chunk_rows, (exp_data, variants, chunks[n], grid, outer))
-                    for n in numbers
-                ]
-                for key, result in executor.run(tasks):
-                    if shown:
-                        bar.set_postfix_str("", refresh=False)
-                        shown = False
-                    number = int(cast(int, key))
-                    indices = chunks[number]
-                    if isinstance(result, TaskFailed):
-                        result = [_failed_tables(indices, result.reason)] * copies
-                    else:
-                        result = arrow_tables(cast(tuple[ChunkRows, dict[str, str]], result))
-                    seen = clock.setdefault("solvers", {})
-                    for kind, name in (result[0].solvers or {}).items():
-                        seen.setdefault(kind, set()).add(name)
-                    bar.update(len(indices) * copies)
-                    yield number, result
-
-            if pool is not None:
-                try:
-                    yield from consume(early)
-                    outer, clock["outer"] = pending.result()
-                finally:
-                    pool.shutdown()
-            yield from consume([n for n in chunks if n not in early])
+            for key, result in executor.run(tasks):
+                if shown:
+                    bar.set_postfix_str("", refresh=False)
+                    shown = False
+                number = int(cast(int, key))
+                indices = chunks[number]
+                if isinstance(result, TaskFailed):
+                    result = [_failed_tables(indices, result.reason)] * copies
+                else:
+                    result = arrow_tables(cast(tuple[ChunkRows, dict[str, str]], result))
+                seen = clock.setdefault("solvers", {})
+                for kind, name in (result[0].solvers or {}).items():
+                    seen.setdefault(kind, set()).add(name)
+                bar.update(len(indices) * copies)
+                yield number, result
             clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
     finally:
         executor.close()

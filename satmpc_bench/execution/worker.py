@@ -419,6 +419,11 @@ def chunk_rows(
     return acc, dict(worker.solvers)
 
 
+def warm_up(exp_data: dict[str, Any]) -> None:
+    """Build this worker's solvers now (a task sent while the driver prepares the run)."""
+    _worker_for(exp_data)
+
+
 def grid_row(
     exp_data: dict[str, Any],
     row: int,

@@ -68,7 +68,11 @@ class Worker:
         f = s.feasibility
         # One phase-1 problem serves the feasibility decision and the retries before
         # "infeasible" (the same computation: both setups reach the same verdict).
-        phase1_any = Phase1(self.problem) if s.reference.retry or f.confirm == "phase1" else None
+        phase1_any = (
+            Phase1(self.problem, compiled=compiled)
+            if s.reference.retry or f.confirm == "phase1"
+            else None
+        )
         self.rescue: Rescue | None = None
         if s.reference.retry and phase1_any is not None:
             self.rescue = Rescue(self.problem, self.reference, phase1_any)

@@ -63,6 +63,31 @@ def violation(problem: Problem, xs: FloatArray) -> float:
 
 Verdict = Literal["feasible", "infeasible", "unsure"]
 
+# The phase-1 problem's compiled SQP: its verdict counts only when it converges to a
+# violation this many times the threshold (else IPOPT solves it, as before), within this
+# many iterations.
+PHASE1_SQP_CLEAR = 10.0
+PHASE1_SQP_MAX_ITER = 30
+# Its Hessian: the terminal constraint's curvature (where its multiplier is positive)
+# plus this multiple of the identity. The objective sum(s) is linear, so without it each
+# QP is an LP, and qrqp took 46 ms per state on a 3-state system; with 0.1, 4.5 ms (0.01:
+# 5.5 ms, 1e-4: 7.5 ms), converged at 59 of 60 states near F, every verdict IPOPT's.
+# (DAQP, dense, was slower here: 21-34 ms.) The term shapes the steps, not the KKT
+# conditions a converged point meets.
+PHASE1_SQP_REGULARIZATION = 0.1
+
+
+def _phase1_hessian(prob: dict[str, ca.SX]) -> ca.Function:
+    w, p, g = prob["x"], prob["p"], prob["g"]
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    h = ca.fmax(lam_g[-1], 0) * ca.hessian(g[-1], w)[0]
+    h += PHASE1_SQP_REGULARIZATION * ca.SX.eye(w.shape[0])
+    return ca.Function(
+        "nlp_hess_l", [w, p, lam_f, lam_g], [h], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
+    )
+
+
 # The quick test's QPs: from far outside the feasible set their linearisations are
 # infeasible and qrqp spends its iteration limit on them. 20 iterations instead of 200
 # gave the same verdict at every one of the 3721 lattice points of the paper's system
@@ -250,7 +275,11 @@ class Phase1:
     """
 
     def __init__(
-        self, problem: Problem, infeasible_above: float = 1e-4, ipopt: dict[str, Any] | None = None
+        self,
+        problem: Problem,
+        infeasible_above: float = 1e-4,
+        ipopt: dict[str, Any] | None = None,
+        compiled: bool = False,
     ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
@@ -285,12 +314,35 @@ class Phase1:
         self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
         self._u0 = np.zeros((N, m))
         self._last: tuple[bytes, float, FloatArray | None] | None = None
+        # The same problem by a convex-Hessian SQP in generated C, tried first: where it
+        # converges to a violation well above the threshold, that is the verdict (IPOPT
+        # would take ~15 ms to say the same); anything else goes to IPOPT as before.
+        self._sqp: BufferedSqp | None = None
+        if compiled:
+            bounds = {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
+            sqp = BufferedSqp(
+                problem, "phase1_sqp", compiled=True, nlp_bounds=(prob, bounds),
+                start=self._cold_start, hess_lag=_phase1_hessian(prob),
+                max_iter=PHASE1_SQP_MAX_ITER, tol_pr=1e-8, tol_du=1e-8,
+            )  # fmt: skip
+            self._sqp = sqp if sqp.compiled else None  # the library SQP is no faster
 
-    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
+    def _cold_start(self, x0: FloatArray) -> FloatArray:
+        """IPOPT's cold start for the OCP with the slacks that make it feasible."""
+        xs = np.tile(x0, (self.problem.horizon + 1, 1))
+        start: FloatArray = np.r_[join_w(self._u0, xs), self._slacks(xs)]
+        return start
+
+    def _slacks(self, xs: FloatArray) -> FloatArray:
         pb = self.problem
         with np.errstate(over="ignore", invalid="ignore"):  # a start guess: inf is fine
             over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
-            s0 = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
+            slacks: FloatArray = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
+        return slacks
+
+    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
+        pb = self.problem
+        s0 = self._slacks(xs)
         res = self._solver(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
                            lbg=self._lbg, ubg=self._ubg)  # fmt: skip
         value = float(res["f"])
@@ -315,6 +367,14 @@ class Phase1:
             return self._last[1], self._last[2], 0.0
         t0 = time.perf_counter()
         pb = self.problem
+        if self._sqp is not None:
+            start = self._cold_start(x0)
+            w_all, ok, _, _, _ = self._sqp(start, x0)
+            nw = pb.horizon * pb.layout.block
+            value = float(np.sum(w_all[nw:])) if ok else math.nan
+            if ok and value > PHASE1_SQP_CLEAR * self.infeasible_above:
+                self._last = (key, value, w_all[:nw].copy())
+                return value, w_all[:nw].copy(), time.perf_counter() - t0
         best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
         if best > self.infeasible_above:
             xs = rollout(pb, x0, self._u0)

@@ -7,6 +7,7 @@ and then called with plain arrays.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -122,9 +123,14 @@ class BufferedSqp(SqpBuffers):
         compiled: bool = False,
         qp_max_iter: int = 200,
         iterate_check: bool = False,
+        nlp_bounds: tuple[dict[str, ca.SX], dict[str, FloatArray]] | None = None,
+        start: Callable[[FloatArray], FloatArray] | None = None,
         **options: Any,
     ) -> None:
-        nlp, bounds = build_nlp(problem)
+        # Another NLP of the same problem (the phase-1 problem) with ``nlp_bounds``, and
+        # ``start``: its cold start at x0 for the self-check (default: the OCP's).
+        nlp, bounds = nlp_bounds if nlp_bounds is not None else build_nlp(problem)
+        self._start = start if start is not None else (lambda x0: cold_guess(problem, x0))
         quiet = {"print_iter": False, "print_header": False, "print_info": False}
         opts: dict[str, Any] = {
             **SQPMETHOD_QUIET,
@@ -198,7 +204,7 @@ class BufferedSqp(SqpBuffers):
         compared on its iterates, since neither converges).
         """
         for x0 in check_states(problem):
-            self.w0[:] = cold_guess(problem, x0)
+            self.w0[:] = self._start(x0)
             self.p[:] = x0
             self.lam_w0[:] = 0.0
             self.lam_g0[:] = 0.0

@@ -12,10 +12,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from satmpc_bench.config.models import parse_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem
+from satmpc_bench.feasibility.decider import Phase1, SqpFeasibility
 from satmpc_bench.feasibility.outer import OuterSet, build_outer
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from tests.helpers import ROOT
@@ -75,3 +77,28 @@ def test_plain_data_round_trip(problem: Problem) -> None:
     again = OuterSet.from_data(outer.to_data())
     assert np.array_equal(again.possible, outer.possible)
     assert np.array_equal(again.x_min, outer.x_min) and np.array_equal(again.x_max, outer.x_max)
+
+
+@pytest.mark.native
+def test_the_compiled_phase1_sqp_gives_ipopts_verdicts(problem: Problem) -> None:
+    """Near F (inside the outer bound, no certificate) the phase-1 problem decides; its
+    compiled SQP answers where it converges clearly above the threshold, IPOPT elsewhere:
+    the verdicts must be those of the phase-1 problem by IPOPT alone."""
+    outer = build_outer(problem)
+    quick = SqpFeasibility(problem, compiled=True)
+    rng = np.random.default_rng(5)
+    near = [
+        x
+        for x in rng.uniform(problem.x_min, problem.x_max, size=(2000, 2))
+        if not outer.excludes(x) and quick.test(x)[0] != "feasible"
+    ][:40]
+    assert len(near) == 40
+    fast, plain = Phase1(problem, compiled=True), Phase1(problem)
+    assert fast._sqp is not None and fast._sqp.compiled
+    by_sqp = 0
+    for x in near:
+        v_fast, _, _ = fast.solve_at(x)
+        v_plain = plain.violation(x)
+        assert (v_fast > fast.infeasible_above) == (v_plain > plain.infeasible_above), x
+        by_sqp += v_fast != v_plain  # the SQP's own value: IPOPT was not asked
+    assert by_sqp >= 20  # the compiled path answered most of them

@@ -198,6 +198,13 @@ def compare_setups(
     the second's wall over the first's."""
     figures: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="satmpc-bench-") as tmp:
+        # Untimed, a run of 2 samples per setup first: solvers a new problem needs are
+        # compiled once per machine (seconds), a fixed cost the timed runs should not
+        # measure as the setup's speed.
+        for name, exp in setups:
+            small = exp.model_copy(update={"sampling": exp.sampling.model_copy(
+                update={"n_samples": min(2, exp.sampling.n_samples)})})  # fmt: skip
+            run_experiment(small, Path(tmp) / f"warm-{name}", progress=False)
         dirs = {}
         for name, exp in setups:
             dirs[name] = (keep if keep is not None else Path(tmp)) / name

@@ -355,6 +355,9 @@ class Phase1:
         Two starts: IPOPT's own cold start for the OCP (zero inputs, every state at x0),
         so that the local minimum found is the one IPOPT's verdict rests on; and, if
         that one leaves a violation, the rollout of zero inputs. The smaller counts.
+        Where the compiled SQP (``compiled=True``) converges from the first start to a
+        violation PHASE1_SQP_CLEAR times the threshold, that value is the answer and
+        IPOPT is not asked.
         """
         return self.solve_at(x0)[0]
 
@@ -477,12 +480,10 @@ class Decider:
                 out.append(verdict == "feasible")
         return out
 
-    def _reference(
-        self, x0: FloatArray, t0: float, how: str = "reference", guess: Solution | None = None
-    ) -> Decision:
+    def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
         sol = self.reference.solve(x0)
         if not sol.success and self.rescue is not None:
-            sol = self.rescue(x0, sol, [("quick test's iterate", guess)])
+            sol = self.rescue(x0, sol, [])
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
 
     def __call__(self, x0: FloatArray) -> Decision:

@@ -57,3 +57,14 @@ def test_the_default_gives_the_baselines_answers(tmp_path: Path) -> None:
     assert agree["same_samples"]
     assert all(not where for where in agree["disagreements"].values()), agree
     assert agree["trajectories_agreeing_share"] == 1.0
+
+
+def test_the_benchmarked_user_configs_have_no_solver_block() -> None:
+    # docs/performance.md's "Fast by default" figures come from these: the defaults.
+    for name in ("oscillator", "three_state"):
+        path = ROOT / "benchmarks" / "configs" / f"{name}.yaml"
+        data = yaml.safe_load(path.read_text())
+        assert "solver" not in data
+        resolved, line = resolve_solver(parse_config(data, path))
+        assert line is not None and line.startswith("setup: fast")
+        assert resolved.solver.closed_loop == "sqp"

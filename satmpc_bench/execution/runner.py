@@ -124,7 +124,7 @@ def _needs_outer(exp: Experiment) -> bool:
     # 0.25 s bought nothing measurable), and by the baseline to spare the retries before
     # "infeasible" at states it proves infeasible (its verdicts are IPOPT's either way).
     # Beyond 3 states the cells are too coarse to rule much out: on the library's 4-state
-    # systems (13-16 cells per axis) the bound kept 79-100 % of X and cost 1.2-1.6 s.
+    # systems (32 cells per axis) the bound kept 71-100 % of X and cost 3.1-4.0 s.
     fast = f.method == "sqp" and not f.grid
     baseline = f.method == "ipopt" and exp.solver.reference.retry
     return f.outer == "auto" and (fast or baseline) and problem_of(exp).n <= 3

@@ -134,8 +134,8 @@ def build_outer(
     """
     g, s = grid_size(problem)
     g, s = cells or g, pieces or s
-    evaluate: BoolArray | None = None  # None: every cell
-    outer, union = _level(problem, g, s, margin, evaluate)
+    image = IntervalFunction(map_function(problem))  # the model's map on boxes, once
+    outer, union = _level(problem, image, g, s, margin, None)  # None: every cell
     n = problem.n
     while True:
         fine = union
@@ -144,11 +144,16 @@ def build_outer(
         if int(fine.sum()) * s**problem.m > budget:
             return outer
         g *= 2
-        outer, union = _level(problem, g, s, margin, fine)
+        outer, union = _level(problem, image, g, s, margin, fine)
 
 
 def _level(
-    problem: Problem, g: int, s: int, margin: float, evaluate: BoolArray | None
+    problem: Problem,
+    image: IntervalFunction,
+    g: int,
+    s: int,
+    margin: float,
+    evaluate: BoolArray | None,
 ) -> tuple[OuterSet, BoolArray]:
     """The bound on one grid, and the cells possible at some step (for the next level)."""
     n, m = problem.n, problem.m
@@ -167,7 +172,6 @@ def _level(
     u_lo = np.array([[edges[j][c[j]] for j in range(m)] for c in combos])
     u_hi = np.array([[edges[j][c[j] + 1] for j in range(m)] for c in combos])
     n_cells, n_pieces = cell_lo.shape[1], len(combos)
-    image = IntervalFunction(map_function(problem))
     # Index ranges of the image of each (cell, piece) in the grid: [first, last] per axis.
     first = np.zeros((n, n_cells, n_pieces), dtype=np.int64)
     last = np.zeros((n, n_cells, n_pieces), dtype=np.int64)

@@ -38,6 +38,12 @@ from satmpc_bench.feasibility.outer import OuterSet
 RETRY = " (retry from "  # a rescued solve's status: "<status> (retry from <start>)"
 
 
+def retry_note(nlp: int, sol: Solution) -> str:
+    """A trajectory's note of its NLP number ``nlp`` answered by a retry: "NLP 4 (retry
+    from shifted plan)" (the closed loops' ``detail``)."""
+    return f"NLP {nlp}{sol.status[sol.status.index(RETRY) :]}"
+
+
 def lqr_gain(problem: Problem) -> FloatArray | None:
     """The discrete LQR gain of the linearisation at the operating point (u = -K x), or
     None where it has none (an uncontrollable linearisation: that start is skipped)."""

@@ -26,6 +26,7 @@ from satmpc_bench.core.policies import (
     SolveInfo,
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution
+from satmpc_bench.feasibility.rescue import retry_note
 from satmpc_bench.solvers.fallback import RescueFn
 
 Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"]
@@ -225,7 +226,7 @@ def closed_loop(
                         plan = guess or (shifted_guess(problem, prev, x) if prev else None)
                         sol = rescue(x, sol, [("shifted plan", plan)])
                 if sol.rescued and sol.success and sol is not first:  # first: samples table
-                    retried.append(f"NLP {len(secs) + 1}{sol.status[sol.status.find(' (') :]}")
+                    retried.append(retry_note(len(secs) + 1, sol))
                 secs.append(sol.seconds)
                 iters.append(sol.iterations)
                 names.append(sol.solver)

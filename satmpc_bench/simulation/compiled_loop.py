@@ -41,6 +41,7 @@ from satmpc_bench.core.policies import (
     ReuseOptions,
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
+from satmpc_bench.feasibility.rescue import retry_note
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
 from satmpc_bench.solvers.fallback import RescueFn
@@ -290,7 +291,7 @@ class CompiledLoop:
                 plan = Solution(u_p, x_p, True, "guess", 0, 0.0, "shift", w=w)
                 ref = self.rescue(x, replace(ref, fallback=True), [("shifted plan", plan)])
                 if ref.success:
-                    retried.append(f"NLP {i + 1}{ref.status[ref.status.find(' (') :]}")
+                    retried.append(retry_note(i + 1, ref))
             out["secs"][i] += ref.seconds
             iterations[i] = ref.iterations
             names[i] = ref.solver

@@ -5,6 +5,7 @@ after the quick test; the decision and the first solution must not change."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from tqdm import tqdm
 
 from satmpc_bench.config.models import Experiment, apply_overrides, load_config
@@ -22,6 +23,70 @@ def test_corner_hint_on_a_hand_made_grid() -> None:
     assert not grid.corners_feasible(np.array([1.5, 0.5]))  # cell (1, 0): v[2, 0] = 0
     assert grid.corners_feasible(np.array([1.5, 1.5]))
     assert grid.lookup(np.array([0.5, 0.5])) is None  # the 3 x 3 lattice is mixed
+
+
+def test_the_batch_screen_is_the_grids_lookup() -> None:
+    """Rejection sampling screens a batch of draws at once (``rules_out``): it must say
+    "infeasible" exactly where :meth:`FeasibilityGrid.lookup` trusts False, also on
+    lattice lines and outside the box (clamped to the edge cells)."""
+    rng = np.random.default_rng(5)
+    v = (rng.random((9, 9)) < 0.5).astype(float)
+    v[:4, :4] = 0.0  # a block trusted infeasible
+    v[5:, 5:] = 1.0  # and one trusted feasible
+    v[4, 8] = np.nan  # an undecided point
+    lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 3.0])
+    grid = FeasibilityGrid(lo, hi, v)
+    lines = lo + (hi - lo) * rng.integers(0, 9, (300, 2)) / 8
+    xs = np.r_[rng.uniform(lo - 0.3, hi + 0.3, (3000, 2)), lines]
+    assert grid.rules_out(xs).tolist() == [grid.lookup(x) is False for x in xs]
+    assert grid.rules_out(xs).any()
+
+
+def test_batched_draws_are_the_one_at_a_time_draws(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Draws come in batches and a screen may skip some: the accepted state, the number
+    of draws and every state offered to the decision are those of one draw at a time."""
+    from satmpc_bench.feasibility.decider import Decision
+    from satmpc_bench.simulation import sampling
+
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+
+    def accept(x: np.ndarray) -> bool:
+        return bool(x @ x < 0.05)  # ~1 % of the box: a few batches per sample
+
+    def run(first_batch: int, screened: bool) -> tuple[list[np.ndarray], sampling.Draw]:
+        monkeypatch.setattr(sampling, "FIRST_BATCH", first_batch)
+        asked: list[np.ndarray] = []
+
+        def decide(x: np.ndarray) -> Decision:
+            asked.append(x)
+            return Decision(accept(x), 0.0)
+
+        def screen(xs: np.ndarray) -> np.ndarray:
+            return np.array([x[0] > 1.0 for x in xs])  # rules out infeasible draws only
+
+        draw = sampling.draw_feasible(
+            np.random.default_rng(9), lo, hi, decide, 100_000, screen if screened else None
+        )
+        return asked, draw
+
+    rng = np.random.default_rng(9)
+    sequential = []
+    while True:
+        x = rng.uniform(lo, hi)
+        sequential.append(x)
+        if accept(x):
+            break
+    for first_batch, screened in [(1, False), (16, False), (16, True), (3, True)]:
+        asked, draw = run(first_batch, screened)
+        assert draw.x0 is not None and np.array_equal(draw.x0, sequential[-1])
+        assert draw.n_draws == len(sequential) > 16  # several batches were drawn
+        expected = [x for x in sequential if not (screened and x[0] > 1.0)]
+        assert len(asked) == len(expected)
+        assert all(np.array_equal(a, b) for a, b in zip(asked, expected, strict=True))
+    never = sampling.draw_feasible(
+        np.random.default_rng(9), lo, hi, lambda x: Decision(False, 0.0), 37
+    )
+    assert never.x0 is None and never.n_draws == 37  # max_draws is kept across batches
 
 
 def test_cell_first_route_decides_as_the_quick_test_route() -> None:

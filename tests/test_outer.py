@@ -102,3 +102,15 @@ def test_the_compiled_phase1_sqp_gives_ipopts_verdicts(problem: Problem) -> None
         assert (v_fast > fast.infeasible_above) == (v_plain > plain.infeasible_above), x
         by_sqp += v_fast != v_plain  # the SQP's own value: IPOPT was not asked
     assert by_sqp >= 20  # the compiled path answered most of them
+
+
+def test_the_vectorised_exclusion_is_the_pointwise_one(problem: Problem) -> None:
+    """Rejection sampling screens a batch of draws at once (``excludes_many``); each
+    verdict must be :meth:`OuterSet.excludes`'s, also on cell edges and outside X."""
+    outer = build_outer(problem, cells=64)
+    rng = np.random.default_rng(11)
+    edges = problem.x_min + (problem.x_max - problem.x_min) * rng.integers(0, 65, (400, 2)) / 64
+    xs = np.r_[rng.uniform(problem.x_min - 0.5, problem.x_max + 0.5, (4000, 2)), edges]
+    many = outer.excludes_many(xs)
+    assert many.tolist() == [outer.excludes(x) for x in xs]
+    assert 0 < many.sum() < len(xs)  # both verdicts occur

@@ -52,6 +52,10 @@ class Problem:
         """Nominal dynamics f(x, u) on floats."""
         return self.model.step(x, u)
 
+    def rollout(self, x0: FloatArray, u: FloatArray) -> FloatArray:
+        """States (N+1, n) from applying ``u`` open loop at x0 (NaN past the domain)."""
+        return self.model.rollout(x0, u)
+
     def in_terminal_set(self, x: FloatArray) -> bool:
         """x'Px <= alpha, summed in a fixed order (the C loop's, compiled_loop.satmpc_quad):
         an open-loop plan that ends on the terminal constraint (periodic every N, nominal)

@@ -93,6 +93,20 @@ def _settle(
             raise err  # a bug in the task: keep its traceback
 
 
+def _collect(
+    settled: Iterator[tuple[Hashable, Any]],
+) -> tuple[list[tuple[Hashable, Any]], BaseException | None]:
+    """The results of :func:`_settle` as a list, and the bug that stopped it, if any
+    (raised by the caller after the results that came before it are handed over)."""
+    results: list[tuple[Hashable, Any]] = []
+    try:
+        for item in settled:
+            results.append(item)
+    except Exception as err:  # a bug in a task: its traceback travels with it
+        return results, err
+    return results, None
+
+
 def _has_live_workers(pool: Any) -> bool:
     """Is the executor still working: its manager thread and a worker process alive?
 
@@ -175,7 +189,14 @@ class LokyExecutor:
                         inflight.clear()
                     continue
                 broken: list[tuple[Task, BaseException]] = []
-                yield from _settle({f: inflight.pop(f) for f in done}, broken)
+                results, bug = _collect(_settle({f: inflight.pop(f) for f in done}, broken))
+                if not broken and bug is None:
+                    # The next tasks first, then the results: the caller writes each
+                    # chunk (~10 ms), and a worker should not wait for that.
+                    self._fill(pool, queue, inflight, strikes)
+                yield from results
+                if bug is not None:
+                    raise bug
                 if not broken:
                     continue
                 # The pool is gone: every task still in flight fails the same way soon.

@@ -56,13 +56,13 @@ def _pss_bytes(pid: int) -> int:
     return 0
 
 
-def _tree_pss_bytes(root: int) -> int:
-    """Memory (PSS) of a process and all its descendants (Linux /proc; 0 elsewhere)."""
+def _tree_pids(root: int) -> list[int]:
+    """A process and all its descendants (Linux /proc; just ``root`` elsewhere)."""
     children: dict[int, list[int]] = {}
     try:
         entries = os.listdir("/proc")
     except OSError:
-        return 0
+        return [root]
     for entry in entries:
         if not entry.isdigit():
             continue
@@ -72,26 +72,39 @@ def _tree_pss_bytes(root: int) -> int:
         except (OSError, IndexError, ValueError):
             continue
         children.setdefault(ppid, []).append(int(entry))
-    total, stack = 0, [root]
+    pids, stack = [], [root]
     while stack:
         pid = stack.pop()
-        total += _pss_bytes(pid)
+        pids.append(pid)
         stack.extend(children.get(pid, []))
-    return total
+    return pids
 
 
 class PeakMemory:
     """Polls the memory (PSS) of this process tree in a thread; ``peak`` in bytes."""
 
-    def __init__(self, interval: float = 0.1, root: int | None = None) -> None:
+    def __init__(self, interval: float = 0.25, root: int | None = None) -> None:
         self.peak = 0
         self.root = os.getpid() if root is None else root
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
 
+    #: The process tree is listed again every this many polls: listing it reads every
+    #: process's /proc entry (~4 ms on a quiet machine), while the workers of a run rarely
+    #: change. Each poll reads each process's PSS (~1.8 ms for a worker of ~300 MB, in
+    #: the kernel): polled every 0.1 s, tree and PSS took ~5 % of a 2-core paper run's
+    #: wall; every 0.25 s with the tree every 1 s, ~1 %. The poller is measurement
+    #: overhead, and the fast setup's short runs felt it most.
+    TREE_EVERY = 4
+
     def _poll(self, interval: float) -> None:
+        polls = 0
+        pids: list[int] = []
         while not self._stop.is_set():
-            self.peak = max(self.peak, _tree_pss_bytes(self.root))
+            if polls % self.TREE_EVERY == 0:
+                pids = _tree_pids(self.root)
+            self.peak = max(self.peak, sum(_pss_bytes(pid) for pid in pids))
+            polls += 1
             self._stop.wait(interval)
 
     def __enter__(self) -> PeakMemory:

@@ -163,7 +163,9 @@ class Worker:
         exp, pb = self.exp, self.problem
         loops = list(variants) if variants is not None else [exp.closed_loop]
         rng_x = state_rng(exp.sampling.seed, index)
-        draw = draw_feasible(rng_x, pb.box_min, pb.box_max, self.decide, exp.sampling.max_draws)
+        draw = draw_feasible(
+            rng_x, pb.box_min, pb.box_max, self.decide, exp.sampling.max_draws, self.decide.screen
+        )
         out: list[tuple[Rows, Rows, Rows]] = [_empty_rows() for _ in loops]
         if draw.x0 is None or draw.solution is None:
             row = _sample_row(index, "no_feasible_draw", None, None, draw, pb.horizon)

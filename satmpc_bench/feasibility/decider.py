@@ -28,6 +28,7 @@ from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
@@ -41,23 +42,21 @@ from satmpc_bench.solvers.nlp import build_nlp
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
     """States (N+1, n) from applying the inputs ``u`` (clipped to U) open loop at x0."""
-    xs = np.full((u.shape[0] + 1, problem.n), np.nan)
-    xs[0] = x0
-    for k in range(u.shape[0]):
-        try:
-            xs[k + 1] = problem.step(xs[k], u[k])
-        except (OverflowError, ValueError, ZeroDivisionError):
-            break  # outside the model's domain (sqrt of a negative level, ...): NaN rest
-    return xs
+    return problem.rollout(x0, u)
 
 
 def violation(problem: Problem, xs: FloatArray) -> float:
     """Largest violation of x(1..N) in X and x(N) in T (<= 0 when all are met)."""
-    if not np.all(np.isfinite(xs)):
+    big = float(np.abs(xs).max())  # NaN when any state is
+    if not big < math.inf:
         return float("inf")
-    with np.errstate(over="ignore", invalid="ignore"):  # a huge state: a huge violation
-        terminal = float(xs[-1] @ problem.P @ xs[-1] - problem.alpha)
-    box = max(float(np.max(problem.x_min - xs[1:])), float(np.max(xs[1:] - problem.x_max)))
+    x = xs[-1]
+    if big < 1e150:  # (np.errstate costs as much as the rest of this function)
+        terminal = float(x @ problem.P @ x - problem.alpha)
+    else:
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge state: a huge violation
+            terminal = float(x @ problem.P @ x - problem.alpha)
+    box = max(float((problem.x_min - xs[1:]).max()), float((xs[1:] - problem.x_max).max()))
     return max(box, terminal if math.isfinite(terminal) else float("inf"))
 
 
@@ -218,6 +217,19 @@ class FeasibilityGrid:
         j = min(max(math.floor((float(x[1]) - lo[1]) / step[1]), 0), p - 2)
         answer: bool | None = trust[i][j]
         return answer
+
+    def rules_out(self, xs: FloatArray) -> NDArray[np.bool_]:
+        """Where :meth:`lookup` answers False, for each row of ``xs`` (vectorised)."""
+        p = self.values.shape[0]
+        lo, step, _ = self._cells
+        i = np.clip(np.floor((xs[:, 0] - lo[0]) / step[0]), 0, p - 2).astype(np.int64)
+        j = np.clip(np.floor((xs[:, 1] - lo[1]) / step[1]), 0, p - 2).astype(np.int64)
+        out: NDArray[np.bool_] = self._infeasible[i, j]
+        return out
+
+    @cached_property
+    def _infeasible(self) -> NDArray[np.bool_]:
+        return np.array([[t is False for t in row] for row in self._cells[2]], dtype=bool)
 
     def corners_feasible(self, x: FloatArray) -> bool:
         """Are the four corners of ``x``'s own cell all feasible? A hint, not an answer:
@@ -485,6 +497,20 @@ class Decider:
         if not sol.success and self.rescue is not None:
             sol = self.rescue(x0, sol, [])
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
+
+    def screen(self, xs: FloatArray) -> NDArray[np.bool_] | None:
+        """Which of the draws ``xs`` (rows) this decider rules out without a solve (the
+        outer bound's proof, the grid's trusted "infeasible"), all at once: the same
+        verdicts :meth:`__call__` gives them, for the price of a few array operations
+        instead of a Python call per draw. None when nothing can be ruled out so."""
+        if self.quick is None or (self.outer is None and self.grid is None):
+            return None
+        out = np.zeros(xs.shape[0], dtype=bool)
+        if self.outer is not None:
+            out |= self.outer.excludes_many(xs)
+        if self.grid is not None:
+            out |= self.grid.rules_out(xs)
+        return out
 
     def __call__(self, x0: FloatArray) -> Decision:
         t0 = time.perf_counter()

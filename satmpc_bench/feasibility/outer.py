@@ -79,6 +79,15 @@ class OuterSet:
             index.append(min(int((v - lo) / (hi - lo) * g), g - 1))
         return not bool(self.possible[tuple(index)])
 
+    def excludes_many(self, xs: FloatArray) -> BoolArray:
+        """:meth:`excludes` for each row of ``xs`` (the same arithmetic, vectorised)."""
+        lo, hi, g = self.x_min, self.x_max, self.cells
+        inside = np.all((xs >= lo) & (xs <= hi), axis=1)
+        index = np.minimum(((xs - lo) / (hi - lo) * g).astype(np.int64), g - 1)
+        index = np.where(inside[:, None], index, 0)
+        out: BoolArray = inside & ~self.possible[tuple(index.T)]
+        return out
+
     def to_data(self) -> dict[str, list[float] | list[int] | int]:
         """Plain data for a worker: the bounds and the flat indices of possible cells."""
         return {

@@ -8,10 +8,12 @@ feasible draw of its stream, so the accepted states are uniform on the feasible 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Solution
@@ -49,19 +51,41 @@ class Draw:
     solution: Solution | None  # the reference NLP at x0
 
 
+# Draws are taken in batches, growing from FIRST_BATCH to MAX_BATCH: a batch of 16 costs
+# about what one draw costs (~17 us per call to the generator), and a batch's values are
+# the draws one at a time would give, so the states, and which draw is accepted, do not
+# depend on it. The paper's system needs ~8 draws per sample.
+FIRST_BATCH = 16
+MAX_BATCH = 256
+
+
 def draw_feasible(
     rng: np.random.Generator,
     x_min: FloatArray,
     x_max: FloatArray,
     decide: Callable[[FloatArray], Decision],
     max_draws: int,
+    screen: Callable[[FloatArray], NDArray[np.bool_] | None] | None = None,
 ) -> Draw:
-    """Draw uniformly in the box until ``decide`` accepts a state (at most ``max_draws``)."""
+    """Draw uniformly in the box until ``decide`` accepts a state (at most ``max_draws``).
+
+    ``screen`` (optional) marks, for a batch of draws at once, those known infeasible
+    without a solve; it must give the verdicts ``decide`` would give them.
+    """
     spent = 0.0
-    for n in range(1, max_draws + 1):
-        x = rng.uniform(x_min, x_max)
-        d = decide(x)
-        spent += d.seconds
-        if d.feasible:
-            return Draw(x, n, spent, d.solution)
+    n = 0
+    batch = FIRST_BATCH
+    while n < max_draws:
+        k = min(batch, max_draws - n)
+        xs = rng.uniform(x_min, x_max, size=(k, x_min.size))
+        t0 = time.perf_counter()
+        ruled_out = screen(xs) if screen is not None else None
+        spent += time.perf_counter() - t0
+        for j in range(k) if ruled_out is None else np.flatnonzero(~ruled_out).tolist():
+            d = decide(xs[j].copy())
+            spent += d.seconds
+            if d.feasible:
+                return Draw(xs[j].copy(), n + j + 1, spent, d.solution)
+        n += k
+        batch = min(2 * batch, MAX_BATCH)
     return Draw(None, max_draws, spent, None)

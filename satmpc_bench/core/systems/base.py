@@ -123,6 +123,23 @@ class Model:
         """One nominal step on floats (the simulation's hot path)."""
         return np.array(self.map(x.tolist(), u.tolist(), FLOAT_OPS), dtype=float)
 
+    def rollout(self, x0: FloatArray, u: FloatArray) -> FloatArray:
+        """States (N+1, n) from the inputs ``u`` open loop: :meth:`step`'s arithmetic on
+        plain lists (bit for bit the same states, a third of the time: the quick
+        feasibility test rolls out twice per draw). Outside the model's domain (sqrt of
+        a negative level, an overflow) the rest is NaN."""
+        xs = np.full((u.shape[0] + 1, len(x0)), np.nan)
+        x = x0.tolist()
+        rows = [x]
+        for uk in u.tolist():
+            try:
+                x = self.map(x, uk, FLOAT_OPS)
+            except (OverflowError, ValueError, ZeroDivisionError):
+                break
+            rows.append(x)
+        xs[: len(rows)] = rows
+        return xs
+
     def record(self) -> dict[str, Any]:
         """What the manifest says about the model."""
         return {

@@ -423,7 +423,11 @@ class Decider:
     needs a converged first solve (SQP from the certificate, else IPOPT), or it is
     rejected after all. Without a grid, a state the quick test cannot certify goes to
     the phase-1 problem, and a small violation to the reference; with the grid (2-D),
-    the grid and the quick test must agree on "infeasible", else the reference decides.
+    the grid and the quick test must agree on "infeasible", else the phase-1 problem and
+    then the reference decide as without a grid (the phase-1 problem first: a state the
+    quick test calls unsure is mostly infeasible, and IPOPT on the OCP took 10-70 ms to
+    fail there, then the retries asked the phase-1 problem anyway; the paper's run is
+    identical either way).
     """
 
     def __init__(
@@ -551,7 +555,8 @@ class Decider:
         if self.grid is not None:
             if verdict == "infeasible" and trusted is None:
                 return Decision(False, time.perf_counter() - t0, None, "quick test")
-            return self._reference(x0, t0)  # unsure, or the grid and the test disagree
+            if self.phase1 is None:
+                return self._reference(x0, t0)  # unsure, or the grid and the test disagree
         if self.phase1 is not None:
             v = self.phase1.violation(x0)
             if v > self.phase1.infeasible_above:

@@ -77,3 +77,51 @@ def test_infeasible_state_fails_in_both(problem: Problem, ipopt: IpoptSolver) ->
     x = np.array([2.0, 2.0])
     sol = FallbackSolver(SqpSolver(problem, max_iter=5), ipopt).solve(x)
     assert not sol.success
+
+
+def test_a_stalled_iterate_converged_to_precision_is_accepted() -> None:
+    """sqpmethod's dual test is absolute (1e-10); on the cart-pendulum (objective gradient
+    ~3e3) its stalled iterates at KKT points failed it and went to IPOPT. The scaled test
+    accepts a dual residual up to 1e-10 max(1, |grad f|) and nothing else: here checked
+    at a converged SQP solution, with its multipliers moved by hand."""
+    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.solvers.buffered import BufferedSqp
+    from tests.helpers import CONFIGS
+
+    exp, _ = resolve_terminal(load_config(CONFIGS / "systems/cart_pendulum.yaml"))
+    pb = problem_of(exp)
+    sqp = BufferedSqp(pb, "ocp_sqp", hessian_approximation="exact", tol_pr=1e-10,
+                      tol_du=1e-10, max_iter=50, min_step_size=1e-20)  # fmt: skip
+    x0 = np.array([0.25, -0.12, 0.1, 0.1])
+    ipopt = IpoptSolver(pb)
+    ref = ipopt.solve(x0)
+    assert ref.success and ref.w is not None
+    _, ok, status, _, _ = sqp(ref.w, x0)
+    assert ok and status == "Solve_Succeeded"  # converged by sqpmethod's own test
+    assert sqp._converged_to_precision()
+    assert sqp._scaled_test is not None
+
+    def residuals() -> tuple[float, float, float]:
+        assert sqp._scaled_test is not None
+        out = np.asarray(sqp._scaled_test(sqp.w, sqp.p, sqp.g, sqp.lam_w, sqp.lam_g), float)
+        return tuple(out.ravel().tolist())  # type: ignore[return-value]
+
+    primal, dual, grad = residuals()
+    assert primal < 1e-10 and dual < 1e-10 and grad > 1e3  # a big gradient, as claimed
+    # The Lagrangian gradient is linear in lam_w: a shift of d in one entry moves the
+    # dual residual by d there.
+    lam = sqp.lam_w.copy()
+    sqp.lam_w[0] = lam[0] + 1e-8  # absolute test fails (1e-8 > 1e-10), scaled passes
+    assert residuals()[1] == pytest.approx(1e-8, rel=1e-2)
+    assert sqp._converged_to_precision()
+    sqp.lam_w[0] = lam[0] + 1e-10 * grad * 2  # twice the scaled threshold: rejected
+    assert not sqp._converged_to_precision()
+    sqp.lam_w[0] = lam[0]
+    assert sqp._converged_to_precision()
+    sqp.g[0] += 1e-9  # a dynamics residual of 1e-9: the primal test stays absolute
+    assert residuals()[0] == pytest.approx(1e-9, rel=1e-2)
+    assert not sqp._converged_to_precision()
+    sqp.g[0] -= 1e-9
+    sqp.w[0] = np.nan
+    assert not sqp._converged_to_precision()

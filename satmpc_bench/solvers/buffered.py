@@ -103,6 +103,13 @@ class SqpBuffers:
         return w, ok, status, iters, seconds
 
 
+# sqpmethod's status where its step has become too small to move the iterate, and ours
+# for such an iterate that passes the convergence test with a scaled dual test (see
+# BufferedSqp._converged_to_precision).
+STALLED = "Search_Direction_Becomes_Too_Small"
+CONVERGED_TO_PRECISION = "Solve_Succeeded (to precision: scaled dual test)"
+
+
 class BufferedSqp(SqpBuffers):
     """CasADi ``sqpmethod`` + ``qrqp`` called through preallocated buffers.
 
@@ -146,6 +153,8 @@ class BufferedSqp(SqpBuffers):
         )
         self._iterate_check = iterate_check
         self.solver = ca.nlpsol(name, "sqpmethod", nlp, opts)
+        self._scaled_test: ca.Function | None = None
+        self._nlp_bounds = (nlp, bounds)  # for the scaled test, built when first needed
         args = [
             self.w0,
             self.p,
@@ -255,4 +264,34 @@ class BufferedSqp(SqpBuffers):
 
     def _library_stats(self) -> tuple[bool, str, int]:
         stats = self.solver.stats(self._mem)
-        return bool(stats["success"]), str(stats["return_status"]), int(stats.get("iter_count", -1))
+        ok, status = bool(stats["success"]), str(stats["return_status"])
+        if not ok and status == STALLED and self._converged_to_precision():
+            ok, status = True, CONVERGED_TO_PRECISION
+        return ok, status, int(stats.get("iter_count", -1))
+
+    def _converged_to_precision(self) -> bool:
+        """Is a stalled iterate a KKT point to the tolerances, with the dual test scaled?
+
+        sqpmethod's dual test is absolute: the Lagrangian gradient below ``tol_du``. On a
+        model whose objective gradient is ~1e3 (the cart-pendulum's weights are 2e3) a
+        gradient of 1e-10 is 1e-13 relative, below what double precision resolves, and
+        sqpmethod stops with "Search_Direction_Becomes_Too_Small" at a point that is
+        converged in every sense but that one. There the primal test stays absolute and
+        the dual test is taken relative to max(1, |grad f|): where |grad f| <= 1 it is
+        sqpmethod's own test.
+        """
+        if self._scaled_test is None:
+            nlp, bounds = self._nlp_bounds
+            test = convergence_test(nlp, bounds)
+            nw, ng, n = self.w.size, self.g.size, self.p.size
+            W, P, G = ca.MX.sym("w", nw), ca.MX.sym("p", n), ca.MX.sym("g", ng)
+            LW, LG = ca.MX.sym("lam_w", nw), ca.MX.sym("lam_g", ng)
+            grad_f = ca.Function("grad_f", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"])])
+            out = ca.vertcat(test(W, P, G, LW, LG), ca.norm_inf(grad_f(W, P)))
+            self._scaled_test = ca.Function("scaled_test", [W, P, G, LW, LG], [out])
+        if not (np.isfinite(self.w).all() and np.isfinite(self.g).all()):
+            return False
+        primal, dual, grad = np.asarray(
+            self._scaled_test(self.w, self.p, self.g, self.lam_w, self.lam_g), dtype=float
+        ).ravel()
+        return bool(primal < self.tol_pr and dual < self.tol_du * max(1.0, grad))

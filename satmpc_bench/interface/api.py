@@ -274,6 +274,161 @@ def compare(run_a: Path, run_b: Path, fmt: str = "text") -> str:
     return render_compare(result, (str(run_a), str(run_b)), fmt)
 
 
+@dataclass(frozen=True)
+class CheckOutcome:
+    """What ``check`` prints, the JUnit XML when asked for, and the exit code (0 / 1)."""
+
+    text: str
+    junit: str
+    code: int
+
+
+def check(
+    run_dir: Path,
+    against: str,
+    *,
+    rtol: float | None = None,
+    alpha: float | None = None,
+    tols: Mapping[str, float] | None = None,
+    checks: Path | None = None,
+    fmt: str = "text",
+) -> CheckOutcome:
+    """Check a run's table numbers against a reference run, a report JSON or the paper."""
+    from satmpc_bench.reporting import check as ck
+
+    settings = _check_settings(checks) if checks is not None else {}
+    rtol = rtol if rtol is not None else float(settings.get("rtol", ck.DEFAULT_RTOL))
+    alpha = alpha if alpha is not None else float(settings.get("alpha", ck.DEFAULT_ALPHA))
+    if not 0.0 < alpha < 1.0:
+        raise UserError(f"--alpha: {alpha:g} is not between 0 and 1")
+    if not rtol >= 0.0:
+        raise UserError(f"--rtol: {rtol:g} is not a tolerance >= 0")
+    tolerances = {**settings.get("tolerances", {}), **(tols or {})}
+    run = _checked_run(run_dir)
+    rep = build_report(run.samples, run.trajectories, _meta(run))
+    numbers = ck.report_numbers(rep)
+    for key, value in tolerances.items():
+        where = (
+            f"{checks}: tolerances" if checks is not None and key not in (tols or {}) else "--tol"
+        )
+        if ck.is_timing(key):
+            raise UserError(f"{where}: {key}: timings are never checked (not a table number)")
+        if key not in numbers:
+            raise UserError(f"{where}: {key}: not a number of this run (see check's output)")
+        if not value >= 0.0:
+            raise UserError(f"{where}: {key}: {value:g} is not a tolerance >= 0")
+    if against == "paper":
+        if rep.get("paper") is None:
+            raise UserError(f"{run_dir}: not the paper's system: --against paper does not apply")
+        n = int(rep["distribution"]["n_feasible"])
+        result = ck.against_paper(numbers, ck.report_intervals(rep), n, alpha, tolerances)
+    else:
+        ref_path = Path(against)
+        same, ref_numbers, ref_rep = _reference(ref_path, run)
+        if same:
+            result = ck.exact(numbers, ref_numbers, rtol, tolerances)
+        elif ref_rep is not None:
+            result = ck.from_intervals(numbers, ck.report_intervals(rep), ref_numbers,
+                                       ck.report_intervals(ref_rep), alpha, tolerances)  # fmt: skip
+        else:
+            ref_run = read_run(ref_path)
+            a = ck.sample_sums(ref_run.samples, ref_run.trajectories)
+            b = ck.sample_sums(run.samples, run.trajectories)
+            if a.keys != b.keys:
+                raise UserError(
+                    f"check: {run_dir} has tables {list(b.keys)}, {ref_path} {list(a.keys)}: "
+                    "not the same experiment's numbers"
+                )
+            result = ck.permutation(b, a, alpha, tolerances)
+    if fmt == "json":
+        text = json.dumps(ck.to_json(result), indent=2) + "\n"
+    else:
+        text = ck.render_text(result, markdown=fmt == "markdown")
+    return CheckOutcome(text, ck.to_junit(result), 1 if result.failed else 0)
+
+
+def write_text(path: Path, text: str) -> None:
+    """A report file the user asked for (``--junit``), or a one-line reason it cannot be."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise UserError(f"{path}: cannot write: {err.strerror or err}") from None
+
+
+def _checked_run(path: Path) -> Run:
+    if is_sweep(path):
+        raise UserError(f"{path}: a sweep directory: check one of its points/<slug> runs")
+    return read_run(path)
+
+
+def _resolved(config: Any) -> Any:
+    """A recorded config as the current code resolves it (defaults filled in), less the
+    execution settings: what decides whether two runs must give the same numbers."""
+    from satmpc_bench.config.models import Experiment
+    from satmpc_bench.storage.runs import results_config
+
+    try:
+        data = Experiment.model_validate(config).model_dump(mode="json")
+    except Exception:  # an older or foreign config: compared as recorded
+        data = config
+    return results_config(data)
+
+
+def _reference(path: Path, run: Run) -> tuple[bool, dict[str, float | None], dict[str, Any] | None]:
+    """(same resolved config as the run, the reference's numbers, its report when the
+    reference is a report JSON rather than a run directory)."""
+    from satmpc_bench.reporting.check import report_numbers
+
+    mine = _resolved(run.manifest.get("config"))
+    system = ((run.manifest.get("config") or {}).get("system") or {}).get("name")
+    if path.is_dir():
+        ref = _checked_run(path)
+        theirs = ref.manifest.get("config")
+        other = (theirs or {}).get("system", {}).get("name")
+        if other != system:
+            raise UserError(
+                f"check: {path} is system {other!r}, the run is {system!r}: "
+                "numbers of different systems are not comparable"
+            )
+        ref_rep = build_report(ref.samples, ref.trajectories, _meta(ref))
+        return _resolved(theirs) == mine, report_numbers(ref_rep), None
+    if not path.is_file():
+        raise UserError(f"--against: {path}: no such run directory or report file (or 'paper')")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserError(f"--against: {path}: not a report JSON: {err}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("distribution"), dict):
+        raise UserError(f"--against: {path}: not a report JSON (satmpc-bench report --format json)")
+    theirs = (doc.get("run") or {}).get("config")
+    return (theirs is not None and _resolved(theirs) == mine), report_numbers(doc), doc
+
+
+def _check_settings(path: Path) -> dict[str, Any]:
+    """A checks file: ``tolerances: {number: value}``, optionally ``alpha`` and ``rtol``."""
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a checks file is a mapping (tolerances, alpha, rtol)")
+    unknown = set(data) - {"tolerances", "alpha", "rtol"}
+    if unknown:
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown key (tolerances, alpha, rtol)")
+    for key in ("alpha", "rtol"):
+        if key in data and not _is_number(data[key]):
+            raise ConfigError(f"{path}: {key}: {data[key]!r} is not a number")
+    tolerances = data.get("tolerances") or {}
+    if not isinstance(tolerances, dict):
+        raise ConfigError(f"{path}: tolerances: a mapping of number name to tolerance")
+    for key, value in tolerances.items():
+        if not _is_number(value):
+            raise ConfigError(f"{path}: tolerances.{key}: {value!r} is not a number")
+    return {**data, "tolerances": {str(k): float(v) for k, v in tolerances.items()}}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def plot(
     run_dir: Path | None, out: Path, sample: int | None = None, states: str | None = None
 ) -> list[Path]:

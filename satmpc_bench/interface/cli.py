@@ -179,6 +179,66 @@ def compare(
 
 
 @app.command()
+def check(
+    run_dir: Annotated[Path, typer.Argument(help="The run directory to check.")],
+    against: Annotated[
+        str,
+        typer.Option("--against", help="A reference run directory, a report JSON, or 'paper'."),
+    ],
+    rtol: Annotated[
+        float | None, typer.Option(help="Exact mode: relative tolerance [default 1e-9].")
+    ] = None,
+    alpha: Annotated[
+        float | None,
+        typer.Option(help="Statistical modes: family-wise error over all numbers [0.01]."),
+    ] = None,
+    tol: Annotated[
+        list[str] | None,
+        typer.Option("--tol", help="KEY=VALUE: a move of at most VALUE in KEY is fine."),
+    ] = None,
+    checks: Annotated[
+        Path | None,
+        typer.Option(help="YAML with tolerances: {KEY: VALUE}, and alpha, rtol."),
+    ] = None,
+    format: Annotated[
+        str, typer.Option("--format", "-f", help="One of text, markdown, json.")
+    ] = "text",
+    junit: Annotated[
+        Path | None, typer.Option(help="Also write JUnit XML here (one case per number).")
+    ] = None,
+) -> None:
+    """Gate a run's table numbers: exit 0 when they hold, 1 on a regression, 2 on bad input.
+
+    The same resolved config and seed as the reference: every number must come out again
+    (exact). Otherwise a permutation test per number, Holm over all (statistical); against
+    a report JSON, a z-test from both reports' intervals. Timings are never checked.
+    Example: satmpc-bench check results/new --against results/paper
+    """
+    if format not in ("text", "markdown", "json"):
+        typer.echo(f"error: --format: {format!r} is not one of text, markdown, json", err=True)
+        raise typer.Exit(code=2)
+    tols: dict[str, float] = {}
+    for item in tol or []:
+        key, sep, value = item.partition("=")
+        try:
+            tols[key.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not key.strip():
+            typer.echo(f"error: --tol: {item!r} is not KEY=VALUE with a number", err=True)
+            raise typer.Exit(code=2) from None
+    try:
+        outcome = api.check(run_dir, against, rtol=rtol, alpha=alpha, tols=tols,
+                            checks=checks, fmt=format)  # fmt: skip
+        if junit is not None:
+            api.write_text(junit, outcome.junit)
+    except UserError as err:
+        raise _fail(err) from None
+    typer.echo(outcome.text, nl=False)
+    raise typer.Exit(code=outcome.code)
+
+
+@app.command()
 def bench(
     config: Annotated[Path, typer.Argument(help="Experiment YAML, or a packaged config's name.")],
     samples: Annotated[int | None, typer.Option(help="Override sampling.n_samples.")] = None,

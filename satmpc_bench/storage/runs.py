@@ -198,8 +198,8 @@ class RunWriter:
     def _resume(self, meta: dict[str, Any]) -> dict[str, Any]:
         path = self.path
         old = _resumable_meta(path)
-        diff = _first_difference(_results_config(old.get("config")),
-                                 _results_config(meta["config"]), "config")  # fmt: skip
+        diff = _first_difference(results_config(old.get("config")),
+                                 results_config(meta["config"]), "config")  # fmt: skip
         if diff is not None:
             raise UserError(
                 f"{path}: cannot resume: {diff} differs from the interrupted run "
@@ -331,7 +331,7 @@ def recorded_config(path: Path) -> tuple[Any, Path]:
     return meta.get("config"), path / (MANIFEST if (path / MANIFEST).is_file() else RUN_START)
 
 
-def _results_config(config: Any) -> Any:
+def results_config(config: Any) -> Any:
     """The config less what cannot change a number (how many workers, which backend)."""
     if not isinstance(config, dict) or not isinstance(config.get("parallel"), dict):
         return config

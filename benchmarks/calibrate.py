@@ -117,8 +117,10 @@ def main() -> None:
         "alarms": alarms,
         "changes": caught,
         "coverage": coverage,
-        "coverage_total": {"held": sum(c["held"] for c in coverage.values()),
-                           "of": sum(c["of"] for c in coverage.values())},  # fmt: skip
+        "coverage_total": {
+            "held": sum(c["held"] for c in coverage.values()),
+            "of": sum(c["of"] for c in coverage.values()),
+        },
         "seconds": time.perf_counter() - t0,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

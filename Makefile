@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory golden paper systems sweeps policies clean
+.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory calibrate golden paper systems sweeps policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -41,6 +41,9 @@ bench-dask: $(STAMP)
 
 bench-horizons: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --samples 1000 --horizons 6,12,24,48
+
+calibrate: $(STAMP)
+	$(BIN)/python -m benchmarks.calibrate
 
 bench-memory: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --memory 20000,100000

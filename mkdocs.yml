@@ -19,6 +19,7 @@ nav:
   - Results format: results.md
   - Running on a cluster: cluster.md
   - Performance: performance.md
+  - Use in CI: ci.md
   - Findings: findings.md
   - Architecture: architecture.md
   - API reference: api.md

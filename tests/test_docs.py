@@ -102,11 +102,29 @@ def _unknown_keys(data: Any, model: type[BaseModel], where: str) -> list[str]:
     return bad
 
 
+# YAML blocks that are not experiment configs say so in their first line, by the file
+# they are: CI workflows and check's checks file (docs/ci.md). They must parse.
+NOT_CONFIGS = ("# .github/workflows/", "# .gitlab-ci.yml", "# ci/checks.yaml")
+
+
 @pytest.mark.parametrize(("where", "text"), YAML, ids=_ids(YAML))
 def test_yaml_example_uses_only_config_keys(where: str, text: str) -> None:
     data = yaml.safe_load(text)
     assert isinstance(data, dict)
+    if text.startswith(NOT_CONFIGS):
+        return
     assert _unknown_keys(data, Experiment, "config") == []
+
+
+def test_a_checks_file_example_is_what_check_reads(tmp_path: Path) -> None:
+    """The checks file in docs/ci.md is read by check as written."""
+    from satmpc_bench.interface.api import _check_settings
+
+    blocks = [t for _, t in YAML if t.startswith("# ci/checks.yaml")]
+    assert blocks
+    path = tmp_path / "checks.yaml"
+    path.write_text(blocks[0])
+    assert _check_settings(path)["tolerances"]
 
 
 def test_the_yaml_check_sees_a_stale_key() -> None:

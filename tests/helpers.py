@@ -99,6 +99,16 @@ BAD: list[tuple[str, Any, str]] = [
     ),
     ("system.name", "vdp", r"system: .*unknown system 'vdp'"),
     ("system.params", {"g": 9.81}, r"unknown parameter\(s\) \['g'\]"),
+    # values, not just types: no boolean for a number, nothing infinite, sane sizes
+    ("horizon", True, r"horizon: a boolean \(true/false\) is not a number"),
+    ("horizon", 1_000_000_000, r"horizon: 1000000000 is more than 1000 \(the NLP is built"),
+    ("constraints.x_min", [-2.0, True], r"constraints\.x_min\[1\]: a boolean"),
+    ("system.params", {"h": True, "mu": 0.5}, r"system\.params\.h: a boolean"),
+    ("cost.Q", [[float("inf"), 0.0], [0.0, 0.05]], r"cost\.Q\.0\.0: Input should be a finite"),
+    ("cost.alpha", float("nan"), r"cost\.alpha: Input should be a finite number"),
+    ("disturbance.bound", [0.01, float("inf")], r"disturbance\.bound\.1: .*finite"),
+    ("sampling.n_samples", 10_000_000, r"step rows per controller, more than 1000000000"),
+    ("closed_loop.max_steps", 1_000_000, r"closed_loop\.max_steps: 1000000 is more than"),
 ]
 
 

@@ -106,6 +106,25 @@ def test_bad_sweeps_are_one_line_exit_2(
     assert not (tmp_path / "out" / "points").exists()
 
 
+def test_a_huge_sweep_is_refused_before_any_point_is_built(tmp_path: Path) -> None:
+    """Two long axes, ~2 million points: validate and run refuse at once (the count
+    comes from the axes' lengths), with --yes too (beyond the hard limit)."""
+    import time
+
+    axes = {"horizon": list(range(2, 1416)), "closed_loop.max_reuse": list(range(1415))}
+    path = _sweep(tmp_path, {"axes": axes})
+    for args in (["validate", str(path)], ["run", str(path), "--yes", "--quiet",
+                                           "--out", str(tmp_path / "o")]):  # fmt: skip
+        t0 = time.perf_counter()
+        r = runner.invoke(app, args)
+        assert time.perf_counter() - t0 < 30  # no hang (a bound, not a benchmark)
+        assert r.exit_code == 2, r.output
+        assert "2000810 points" in r.output and "\n" not in r.output.strip()
+    small = _sweep(tmp_path, {"axes": {"horizon": [4, 6, 8]}, "max_points": 2})
+    r = runner.invoke(app, ["validate", str(small)])
+    assert r.exit_code == 2 and "--yes" in r.output
+
+
 def test_report_of_a_partial_sweep_names_the_point(tmp_path: Path) -> None:
     path = _sweep(tmp_path, {"axes": {"horizon": [10, 12]}})
     out = tmp_path / "out"

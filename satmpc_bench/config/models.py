@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import yaml
@@ -38,9 +38,63 @@ from satmpc_bench.core.systems.user import user_system
 
 PosInt = Annotated[int, Field(ge=1)]
 
+# Sizes checked before anything is allocated: the NLP is built symbolically (N = 1e9
+# hung `run` building it), and the step table holds a row per sample and step.
+MAX_HORIZON = 1000
+MAX_NLP_VARIABLES = 50_000  # N (n + m)
+MAX_SAMPLES = 10_000_000
+MAX_STEPS = 100_000
+MAX_STEP_ROWS = 1_000_000_000  # n_samples (max_steps + 1): ~40 GB of steps per controller
+
+
+def _number_leaves(annotation: Any) -> tuple[bool, bool]:
+    """(a number is expected somewhere in this annotation, a boolean is allowed there)."""
+    if annotation is bool:
+        return False, True
+    if annotation in (int, float):
+        return True, False
+    number = boolean = False
+    for arg in get_args(annotation):
+        a, b = _number_leaves(arg)
+        number, boolean = number or a, boolean or b
+    return number, boolean
+
+
+def _first_bool(value: Any, where: str) -> str | None:
+    """Where in ``value`` (a dotted path from ``where``) the first boolean is, if any."""
+    if isinstance(value, bool):
+        return where
+    items: Any = ()
+    if isinstance(value, list | tuple):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(value))
+    elif isinstance(value, dict):
+        items = ((f"{where}.{k}", v) for k, v in value.items())
+    for path, v in items:
+        found = _first_bool(v, path)
+        if found is not None:
+            return found
+    return None
+
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    # Lax where YAML needs it (1.1 reads 7.2e10 as a string, which parses as a number),
+    # but no infinite or NaN number anywhere (a cost matrix with .inf was accepted and
+    # made every draw infeasible), and no boolean where a number is expected (pydantic
+    # reads true as 1: `horizon: true` ran with N = 1).
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, info in cls.model_fields.items():
+                if name not in data:
+                    continue
+                number, boolean = _number_leaves(info.annotation)
+                found = _first_bool(data[name], name) if number and not boolean else None
+                if found is not None:
+                    raise ValueError(f"{found}: a boolean (true/false) is not a number")
+        return data
 
 
 class DiscretizationConfig(_Model):
@@ -226,7 +280,8 @@ class CostConfig(_Model):
     @classmethod
     def _scalar_r(cls, data: Any) -> Any:
         # R = 0.1 for a single input is how the paper writes it.
-        if isinstance(data, dict) and isinstance(data.get("R"), int | float):
+        r = data.get("R") if isinstance(data, dict) else None
+        if isinstance(r, int | float) and not isinstance(r, bool):
             return {**data, "R": [[float(data["R"])]]}
         return data
 
@@ -594,6 +649,26 @@ class Experiment(_Model):
             raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
         if self.solver.first == "sqp" and self.solver.feasibility.method == "ipopt":
             raise ValueError("solver.first: sqp needs solver.feasibility.method: sqp")
+        N = self.horizon
+        if N > MAX_HORIZON:
+            raise ValueError(f"horizon: {N} is more than {MAX_HORIZON} (the NLP is built "
+                             "symbolically: such a horizon would take hours and GBs)")  # fmt: skip
+        if N * (n + m) > MAX_NLP_VARIABLES:
+            raise ValueError(
+                f"horizon: N (n + m) = {N * (n + m)} NLP variables, more than "
+                f"{MAX_NLP_VARIABLES}: a shorter horizon, or fewer states"
+            )
+        samples, steps = self.sampling.n_samples, self.closed_loop.max_steps
+        if samples > MAX_SAMPLES:
+            raise ValueError(f"sampling.n_samples: {samples} is more than {MAX_SAMPLES}")
+        if steps > MAX_STEPS:
+            raise ValueError(f"closed_loop.max_steps: {steps} is more than {MAX_STEPS}")
+        if samples * (steps + 1) > MAX_STEP_ROWS:
+            raise ValueError(
+                f"sampling.n_samples x (closed_loop.max_steps + 1) = {samples * (steps + 1)}"
+                f" step rows per controller, more than {MAX_STEP_ROWS} (tens of GB of "
+                "results): fewer samples or steps, or several runs"
+            )
         if len(self.disturbance.bound) != n:
             raise ValueError(
                 f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"
@@ -636,6 +711,9 @@ def format_error(path: Path, err: ValidationError) -> str:
     loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
     more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    field = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)([.\[][^:]*)?: ", msg)
+    if loc and field:  # a model's own check naming its field: one dotted path
+        return f"{path}: {loc}.{msg}{more}"
     # Whole-experiment checks name their field in the message ("cost.Q is not ...").
     return f"{path}: {loc}: {msg}{more}" if loc else f"{path}: {msg}{more}"
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -40,7 +41,11 @@ class SweepConfig(BaseModel):
 
     combine: Literal["grid", "zip"] = "grid"
     axes: dict[str, list[Any]]
-    max_points: Annotated[int, Field(ge=1)] = 50
+    max_points: Annotated[int, Field(ge=1, le=10_000)] = 50
+
+
+# A sweep's points are run directories: beyond this many, no --yes builds them.
+HARD_MAX_POINTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -82,8 +87,11 @@ def _slug(values: dict[str, Any]) -> str:
     return "__".join(f"{path.split('.')[-1]}={_slug_value(v)}" for path, v in values.items())
 
 
-def expand(data: dict[str, Any], source: Path, **overrides: Any) -> tuple[SweepConfig, list[Point]]:
-    """The validated points of a sweep config (CLI overrides apply to every point)."""
+def expand(
+    data: dict[str, Any], source: Path, yes: bool = False, **overrides: Any
+) -> tuple[SweepConfig, list[Point]]:
+    """The validated points of a sweep config (CLI overrides apply to every point); more
+    than ``sweep.max_points`` only with ``yes``."""
     base = {k: v for k, v in data.items() if k != "sweep"}
     try:
         sweep = SweepConfig.model_validate(data["sweep"])
@@ -108,6 +116,19 @@ def expand(data: dict[str, Any], source: Path, **overrides: Any) -> tuple[SweepC
     if sweep.combine == "zip" and len({len(v) for _, v in axes}) > 1:
         sizes = ", ".join(f"{p} {len(v)}" for p, v in axes)
         raise ConfigError(f"{source}: sweep: zip axes differ in length ({sizes})")
+    # The count from the axes' lengths, before any point is built: a sweep of two long
+    # axes (millions of points) is refused at once, not after building them.
+    count = len(axes[0][1]) if sweep.combine == "zip" else math.prod(len(v) for _, v in axes)
+    if count > HARD_MAX_POINTS:
+        raise ConfigError(
+            f"{source}: sweep: {count} points, more than the {HARD_MAX_POINTS} a sweep can "
+            "hold (each point is a run directory): split it"
+        )
+    if count > sweep.max_points and not yes:
+        raise ConfigError(
+            f"{source}: sweep has {count} points, more than sweep.max_points = "
+            f"{sweep.max_points}: raise sweep.max_points, or pass --yes to run them all"
+        )
     combos = (
         list(zip(*(v for _, v in axes), strict=True))
         if sweep.combine == "zip"

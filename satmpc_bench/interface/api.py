@@ -121,7 +121,7 @@ def run(
         config = packaged.resolve(config)
         data, source = read_yaml(config), config
         if isinstance(data, dict) and "sweep" in data:
-            sweep, points = expand(data, config, **overrides)
+            sweep, points = expand(data, config, yes=yes, **overrides)
             out = out or _default_out(f"{config.stem}-sweep")
             with _interruptible(out, resume_command(out, config)):
                 run_sweep(sweep, points, out, source=config, force=force, resume=resume,

@@ -118,13 +118,13 @@ def test_yaml_example_uses_only_config_keys(where: str, text: str) -> None:
 
 def test_a_checks_file_example_is_what_check_reads(tmp_path: Path) -> None:
     """The checks file in docs/ci.md is read by check as written."""
-    from satmpc_bench.interface.api import _check_settings
+    from satmpc_bench.interface.api import read_checks
 
     blocks = [t for _, t in YAML if t.startswith("# ci/checks.yaml")]
     assert blocks
     path = tmp_path / "checks.yaml"
     path.write_text(blocks[0])
-    assert _check_settings(path)["tolerances"]
+    assert read_checks(path)["tolerances"]
 
 
 def test_the_yaml_check_sees_a_stale_key() -> None:

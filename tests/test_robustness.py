@@ -399,3 +399,62 @@ def test_two_threads_with_their_own_solvers_equal_one(smoke_exp: Any) -> None:
             fa, fb = getattr(a, name), getattr(b, name)
             keep = [c for c in fa.columns if c not in TIMING]
             pd.testing.assert_frame_equal(fa[keep], fb[keep], check_exact=True, obj=name)
+
+
+# ------------------------------------------------------------------ one writer per run
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path: Path) -> None:
+    """While a process holds a run directory's lock, another run there (even --force)
+    is refused in one line that names the holder, and nothing in it is touched."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("the first run's files")
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         "import fcntl, json, os, sys, time\n"
+         f"fd = os.open({str(out / '.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
+         "fcntl.flock(fd, fcntl.LOCK_EX)\n"
+         "os.write(fd, json.dumps({'pid': os.getpid(), 'host': 'elsewhere', "
+         "'since': 'noon'}).encode())\n"
+         "print('locked', flush=True)\n"
+         "time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--force",
+                                "--samples", "2", "--quiet"])  # fmt: skip
+        assert r.exit_code == 2, r.output
+        line = r.output.strip()
+        assert "\n" not in line and "Traceback" not in line
+        assert f"another run is writing here (process {holder.pid} on elsewhere" in line
+        assert (out / "keep.txt").read_text() == "the first run's files"
+    finally:
+        holder.kill()
+        holder.wait()
+        if holder.stdout is not None:
+            holder.stdout.close()
+
+
+def test_a_stale_lock_is_taken_over_and_says_so(tmp_path: Path) -> None:
+    """A lock file whose process is gone (SIGKILL, OOM) holds no flock: the next run
+    takes it over, says whose it was, and leaves no lock behind when done."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".lock").write_text(json.dumps({"pid": 4_999_999, "host": "h", "since": "t"}))
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", str(out),
+                            "--samples", "2", "--jobs", "1", "--quiet"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "took over the lock of process 4999999 on h" in r.output
+    assert not (out / ".lock").exists()
+    assert (out / "manifest.json").is_file()
+
+
+def test_an_output_directory_that_cannot_be_made_is_one_line(tmp_path: Path) -> None:
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", "/proc/satmpc/x",
+                            "--samples", "2", "--quiet"])  # fmt: skip
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert line.startswith("error: /proc/satmpc/x: cannot create the output directory")

@@ -380,7 +380,8 @@ def run_shared(
         print(setup, file=sys.stderr)
     problem = problem_record(resolved, terminal)
     terminal_seconds = time.perf_counter() - t0
-    writers, metas = [], []
+    writers: list[RunWriter] = []
+    metas: list[dict[str, Any]] = []
     for i, (exp, out) in enumerate(zip(exps, outs, strict=True)):
         meta = new_meta(exp.model_dump(mode="json"), command or [])
         meta["problem"] = problem
@@ -388,7 +389,14 @@ def run_shared(
             meta["setup"] = setup
         if len(exps) > 1:
             meta["shared_with"] = [str(o) for o in outs if o != out]
-        writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))
+        try:
+            writer = RunWriter(out, meta, force=force, resume=bool(resume and resume[i]))
+        except BaseException:
+            for w in writers:
+                w.release()
+            raise
+        if writer.lock.note:
+            print(writer.lock.note, file=sys.stderr)
         writers.append(writer)
         metas.append(writer.meta)
     exp = exps[0]
@@ -402,11 +410,16 @@ def run_shared(
     base = resolved
     if variants is not None:  # the worker's own closed loop is the first variant's
         base = resolved.model_copy(update={"closed_loop": exps[0].closed_loop})
-    for number, results in iter_chunks(
-        base, todo, progress=progress, timings=phases, bar=bar, variants=variants
-    ):
-        for writer, result in zip(writers, results, strict=True):
-            writer.write_chunk(number, result.tables)
+    try:
+        for number, results in iter_chunks(
+            base, todo, progress=progress, timings=phases, bar=bar, variants=variants
+        ):
+            for writer, result in zip(writers, results, strict=True):
+                writer.write_chunk(number, result.tables)
+    except BaseException:  # interrupted or failed: the chunks stay, the locks go
+        for writer in writers:
+            writer.release()
+        raise
     wall = time.perf_counter() - t0
     manifests = []
     for writer, meta in zip(writers, metas, strict=True):

@@ -296,7 +296,7 @@ def check(
     """Check a run's table numbers against a reference run, a report JSON or the paper."""
     from satmpc_bench.reporting import check as ck
 
-    settings = _check_settings(checks) if checks is not None else {}
+    settings = read_checks(checks) if checks is not None else {}
     rtol = rtol if rtol is not None else float(settings.get("rtol", ck.DEFAULT_RTOL))
     alpha = alpha if alpha is not None else float(settings.get("alpha", ck.DEFAULT_ALPHA))
     if not 0.0 < alpha < 1.0:
@@ -405,7 +405,7 @@ def _reference(path: Path, run: Run) -> tuple[bool, dict[str, float | None], dic
     return (theirs is not None and _resolved(theirs) == mine), report_numbers(doc), doc
 
 
-def _check_settings(path: Path) -> dict[str, Any]:
+def read_checks(path: Path) -> dict[str, Any]:
     """A checks file: ``tolerances: {number: value}``, optionally ``alpha`` and ``rtol``."""
     data = read_yaml(path)
     if not isinstance(data, dict):

@@ -10,6 +10,7 @@ of its directory still says what produced it.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import platform
@@ -166,11 +167,80 @@ CHUNK_COMPRESSION = "none"
 RUN_START = "run.json"
 
 
+LOCK = ".lock"
+
+
+class DirectoryLock:
+    """One writer per run directory: an exclusive ``flock`` on ``<dir>/.lock``, which
+    names its holder (process, host, start time).
+
+    The kernel drops the lock when its process ends, however it ends (SIGKILL, the OOM
+    killer), so a lock file whose process is gone is simply taken over; ``note`` then
+    says whose it was. On a file system without ``flock`` (some network mounts) the
+    lock is not enforced (``note`` says so).
+    """
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self.note = ""
+        self._fd: int | None = None
+        file = directory / LOCK
+        fd = os.open(file, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _holder(file)
+            os.close(fd)
+            raise UserError(
+                f"{directory}: another run is writing here ({holder}): wait for it to "
+                "finish or stop it; nothing was changed"
+            ) from None
+        except OSError as err:  # no flock here: go on unprotected, and say so
+            self.note = f"{directory}: cannot lock ({err.strerror}): one writer at a time, please"
+        old = _holder(file)
+        if old and f"process {os.getpid()} " not in f"{old} ":
+            self.note = f"{directory}: took over the lock of {old} (that process is gone)"
+        info = {"pid": os.getpid(), "host": platform.node(),
+                "since": datetime.now(UTC).isoformat(timespec="seconds")}  # fmt: skip
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Let the next writer in (the lock file goes, then the lock)."""
+        if self._fd is None:
+            return
+        (self.directory / LOCK).unlink(missing_ok=True)
+        os.close(self._fd)
+        self._fd = None
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def _holder(file: Path) -> str:
+    """Who a lock file names, in words ("" when it names no one)."""
+    try:
+        info = json.loads(file.read_text(encoding="utf-8") or "{}")
+    except (OSError, ValueError):
+        return ""
+    if not isinstance(info, dict) or "pid" not in info:
+        return ""
+    return f"process {info.get('pid')} on {info.get('host', '?')} since {info.get('since', '?')}"
+
+
+def _entries(path: Path) -> list[Path]:
+    """A directory's entries but its lock file."""
+    return [p for p in path.iterdir() if p.name != LOCK]
+
+
 class RunWriter:
     """Writes one run directory: chunks as they arrive, then the final tables.
 
     ``run.json`` (the metadata, written first) marks a run in progress; ``resume`` picks
     such a directory up again, refusing when its config differs from the one given.
+    The directory is locked (:class:`DirectoryLock`) from before anything in it is
+    touched until the run is finalized or :meth:`release` is called.
     """
 
     def __init__(
@@ -178,19 +248,42 @@ class RunWriter:
     ) -> None:
         self.path = path
         self.chunks = path / CHUNK_DIR
+        if path.exists() and not path.is_dir():
+            raise UserError(f"{path}: exists and is not a directory")
+        if resume and not path.is_dir():
+            raise UserError(f"{path}: no such run directory")
+        if not resume and path.is_dir() and _entries(path) and not force:
+            raise UserError(
+                f"{path}: output directory exists and is not empty "
+                "(use --resume to finish an interrupted run, --force to replace it, "
+                "or choose another --out)"
+            )
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise UserError(f"{path}: cannot create the output directory: {err.strerror}") from None
+        self.lock = DirectoryLock(path)
+        try:
+            self._open(meta, force, resume)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def release(self) -> None:
+        """Unlock the directory (after finalize, or when a run stops early)."""
+        self.lock.release()
+
+    def _open(self, meta: dict[str, Any], force: bool, resume: bool) -> None:
+        path = self.path
         if resume:
             self.meta = self._resume(meta)
             return
-        if path.exists() and not path.is_dir():
-            raise UserError(f"{path}: exists and is not a directory")
-        if path.exists() and any(path.iterdir()):
-            if not force:
-                raise UserError(
-                    f"{path}: output directory exists and is not empty "
-                    "(use --resume to finish an interrupted run, --force to replace it, "
-                    "or choose another --out)"
-                )
-            shutil.rmtree(path)
+        if _entries(path):  # --force: everything but our lock goes
+            for entry in _entries(path):
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry)
+                else:
+                    entry.unlink()
         self.chunks.mkdir(parents=True, exist_ok=True)
         self.meta = meta
         atomic_write_bytes(path / RUN_START, (json.dumps(meta, indent=2) + "\n").encode())
@@ -286,6 +379,7 @@ class RunWriter:
         atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)
         (self.path / RUN_START).unlink(missing_ok=True)
+        self.release()
         return manifest
 
 

@@ -22,7 +22,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import apply_overrides
+from satmpc_bench.config.models import Experiment, apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_chunk, run_experiment
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import SCHEMA_VERSION
@@ -113,8 +113,65 @@ def test_report_on_corrupt_parquet(smoke_run: Path, tmp_path: Path) -> None:
     d = _copy(smoke_run, tmp_path)
     (d / "samples.parquet").write_bytes(b"not parquet at all")
     r = _report(d)
+    # the manifest's checksum sees it first ...
+    assert r.exit_code == 2 and "samples.parquet: damaged (its checksum differs" in r.output
+    assert "Traceback" not in r.output
+    # ... and a run written before checksums were recorded still gets one line
+    manifest = json.loads((d / "manifest.json").read_text())
+    del manifest["sha256"]
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    r = _report(d)
     assert r.exit_code == 2 and "samples.parquet: not a readable Parquet file" in r.output
     assert "Traceback" not in r.output
+
+
+def test_a_bit_flip_in_a_finished_table_is_caught(smoke_run: Path, tmp_path: Path) -> None:
+    """A damaged file that is still valid Parquet (one flipped byte in a value) is not
+    read into a report: its checksum differs from the manifest's."""
+    d = _copy(smoke_run, tmp_path)
+    data = bytearray((d / "trajectories.parquet").read_bytes())
+    data[len(data) // 3] ^= 0x01
+    (d / "trajectories.parquet").write_bytes(bytes(data))
+    r = _report(d)
+    assert r.exit_code == 2 and "trajectories.parquet: damaged" in r.output
+
+
+def test_resume_recomputes_a_damaged_chunk_and_says_which(smoke_exp: Any, tmp_path: Path) -> None:
+    """An interrupted run's chunks, one truncated and one with a flipped byte (still
+    Parquet): --resume names both, computes them again, never reads them, and ends with
+    the uninterrupted run's results."""
+    from satmpc_bench.execution.runner import chunk_indices
+    from satmpc_bench.storage.runs import RunWriter, new_meta
+
+    data = apply_overrides(smoke_exp, samples=12, jobs=1).model_dump(mode="json")
+    data["parallel"]["chunk_size"] = 4
+    # No lattice or outer bound, which a run computes before its chunks and a chunk
+    # computed here would lack (their routes give the same verdicts, not the same bits).
+    data["solver"]["feasibility"].update(grid=0, outer="off")
+    exp = Experiment.model_validate(data)
+    ref = tmp_path / "ref"
+    run_experiment(exp, ref, progress=False)
+    # The interrupted run: its run.json and all three chunks, as a run leaves them.
+    out = tmp_path / "run"
+    writer = RunWriter(out, new_meta(data, ["test"]))
+    for number, indices in enumerate(chunk_indices(12, 4)):
+        result = run_chunk(data, indices)
+        writer.write_chunk(number, {"samples": result.samples,
+                                    "trajectories": result.trajectories,
+                                    "steps": result.steps})  # fmt: skip
+    writer.release()
+    c0 = out / "chunks" / "trajectories-000000.parquet"
+    c0.write_bytes(c0.read_bytes()[: c0.stat().st_size // 2])  # truncated
+    c2 = out / "chunks" / "samples-000002.parquet"
+    flipped = bytearray(c2.read_bytes())
+    flipped[len(flipped) // 2] ^= 0x01
+    c2.write_bytes(bytes(flipped))
+    r = runner.invoke(app, ["run", "--out", str(out), "--resume", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert "chunk 0: trajectories-000000.parquet has" in r.output
+    assert "chunk 2: samples-000002.parquet's checksum differs" in r.output
+    assert r.output.count("computed again") == 2
+    assert_same_results(ref, out)
 
 
 @pytest.mark.parametrize("text", ["{not json", "[1, 2]"])

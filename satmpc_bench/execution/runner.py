@@ -402,6 +402,9 @@ def run_shared(
     exp = exps[0]
     chunks = chunk_indices(exp.sampling.n_samples, exp.parallel.chunk_size)
     done = set.intersection(*(w.done_chunks() for w in writers))
+    for w in writers:
+        for number, why in w.damaged:
+            print(f"{w.path}: chunk {number}: {why}: computed again", file=sys.stderr)
     todo = {n: c for n, c in enumerate(chunks) if n not in done}
     phases: dict[str, Any] = {"terminal_seconds": terminal_seconds}
     if bar is not None:  # a sweep's bar: this point's finished chunks are done already

@@ -11,6 +11,7 @@ of its directory still says what produced it.
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import platform
@@ -153,10 +154,56 @@ def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> None:
+def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> dict[str, Any]:
+    """Write a table atomically; its record: rows, bytes and SHA-256 of the file."""
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression=compression)
-    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    data = sink.getvalue().to_pybytes()
+    atomic_write_bytes(path, data)
+    return {"rows": table.num_rows, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def file_digest(path: Path) -> tuple[int, str]:
+    """(bytes, SHA-256) of a file."""
+    h = hashlib.sha256()
+    size = 0
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            size += len(block)
+    return size, h.hexdigest()
+
+
+def chunk_damage(chunks: Path, number: int) -> str | None:
+    """Why chunk ``number`` cannot be used (None: every table verifies against the
+    record written with it: bytes, SHA-256 and, read back, the row count)."""
+    record_file = chunks / f"chunk-{number:06d}.json"
+    try:
+        record = json.loads(record_file.read_text(encoding="utf-8"))
+        tables = record["tables"]
+    except FileNotFoundError:
+        return "no record of it was written (cut short)"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "its record is damaged"
+    for name in TABLES:
+        file = chunks / f"{name}-{number:06d}.parquet"
+        want = tables.get(name) if isinstance(tables, dict) else None
+        if not isinstance(want, dict):
+            return f"its record has no {name} table"
+        if not file.is_file():
+            return f"{file.name} is missing"
+        size, digest = file_digest(file)
+        if size != want.get("bytes"):
+            return f"{file.name} has {size} bytes, {want.get('bytes')} were written"
+        if digest != want.get("sha256"):
+            return f"{file.name}'s checksum differs from the one written"
+        try:
+            rows = pq.ParquetFile(file).metadata.num_rows
+        except (pa.ArrowInvalid, OSError):
+            return f"{file.name} is not readable Parquet"
+        if rows != want.get("rows"):
+            return f"{file.name} has {rows} rows, {want.get('rows')} were written"
+    return None
 
 
 # Chunk files live until the run is assembled: written and read once, uncompressed
@@ -248,6 +295,8 @@ class RunWriter:
     ) -> None:
         self.path = path
         self.chunks = path / CHUNK_DIR
+        self.checksums: dict[str, str] = {}
+        self.damaged: list[tuple[int, str]] = []
         if path.exists() and not path.is_dir():
             raise UserError(f"{path}: exists and is not a directory")
         if resume and not path.is_dir():
@@ -321,29 +370,53 @@ class RunWriter:
         chunk_of = samples["sample_id"] // size
         failed = set(chunk_of[samples["status"] == "worker_failed"])
         self.chunks.mkdir(parents=True, exist_ok=True)
+        records: dict[int, dict[str, Any]] = {}
         for name, table in tables.items():
             ids = table.column("sample_id").to_numpy() // size
             for number in sorted(set(chunk_of) - failed):
                 part = table.filter(pa.array(ids == number)).replace_schema_metadata(None)
-                _write_table(self.chunks / f"{name}-{number:06d}.parquet", part)
+                file = self.chunks / f"{name}-{number:06d}.parquet"
+                records.setdefault(number, {})[name] = _write_table(file, part)
+        for number, record in records.items():
+            doc = (json.dumps({"chunk": number, "tables": record}) + "\n").encode()
+            atomic_write_bytes(self.chunks / f"chunk-{number:06d}.json", doc)
         old = {k: v for k, v in manifest.items() if k not in ("complete", "rows")}
         atomic_write_bytes(self.path / RUN_START, (json.dumps(old, indent=2) + "\n").encode())
         (self.path / MANIFEST).unlink()
         return old
 
     def done_chunks(self) -> set[int]:
-        """Chunk numbers whose every table is on disk."""
-        done: set[int] | None = None
-        for name in TABLES:
-            nums = {int(f.stem.rsplit("-", 1)[1]) for f in self.chunks.glob(f"{name}-*.parquet")}
-            done = nums if done is None else done & nums
-        return done or set()
+        """Chunk numbers whose every table is on disk and verifies against its record.
+
+        A chunk that does not (truncated by a failing disk or a partial copy, altered,
+        or cut short before its record) is removed and listed in ``damaged`` with the
+        reason: it is computed again, and a damaged file is never read into the results.
+        """
+        self.damaged = []
+        seen = {int(f.stem.rsplit("-", 1)[1]) for f in self.chunks.glob("*-*.parquet")}
+        seen |= {int(f.stem.rsplit("-", 1)[1]) for f in self.chunks.glob("chunk-*.json")}
+        done = set()
+        for number in sorted(seen):
+            why = chunk_damage(self.chunks, number)
+            if why is None:
+                done.add(number)
+                continue
+            self.damaged.append((number, why))
+            for f in self.chunks.glob(f"*-{number:06d}.*"):
+                f.unlink()
+        return done
 
     def write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
+        """The chunk's tables, then its record (rows, bytes, SHA-256 of each): a chunk
+        without a verifying record does not count as done."""
+        record: dict[str, Any] = {}
         for name in TABLES:
             frame = frames[name]
             table = frame if isinstance(frame, pa.Table) else to_table(name, frame, None)
-            _write_table(self.chunks / f"{name}-{number:06d}.parquet", table, CHUNK_COMPRESSION)
+            file = self.chunks / f"{name}-{number:06d}.parquet"
+            record[name] = _write_table(file, table, CHUNK_COMPRESSION)
+        doc = (json.dumps({"chunk": number, "tables": record}) + "\n").encode()
+        atomic_write_bytes(self.chunks / f"chunk-{number:06d}.json", doc)
 
     def _assemble(self, name: str, meta: dict[str, Any]) -> int:
         """Stream one table's chunks into its final file, one chunk in memory at a time.
@@ -366,6 +439,7 @@ class RunWriter:
             if not files:
                 writer.write_table(schema.empty_table())
         os.replace(tmp, target)
+        self.checksums[name] = file_digest(target)[1]
         return rows
 
     def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
@@ -375,7 +449,8 @@ class RunWriter:
         with ThreadPoolExecutor(len(TABLES)) as pool:
             counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
                               strict=True))  # fmt: skip
-        manifest = {**meta, "complete": True, "rows": counts}
+        manifest = {**meta, "complete": True, "rows": counts,
+                    "sha256": {name: self.checksums[name] for name in TABLES}}  # fmt: skip
         atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())
         shutil.rmtree(self.chunks)
         (self.path / RUN_START).unlink(missing_ok=True)
@@ -495,9 +570,27 @@ def read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
+def verify_tables(path: Path, manifest: Mapping[str, Any]) -> None:
+    """Each final table against the checksum its manifest recorded (runs written since
+    the checksums were recorded; older ones have none to check)."""
+    sums = manifest.get("sha256")
+    if not isinstance(sums, dict):
+        return
+    for name, want in sums.items():
+        file = path / f"{name}.parquet"
+        if not file.is_file():
+            raise ResultsError(f"{file}: missing (the run directory is incomplete)")
+        if file_digest(file)[1] != want:
+            raise ResultsError(
+                f"{file}: damaged (its checksum differs from the manifest's): restore it, "
+                "or compute the run again"
+            )
+
+
 def read_run(path: Path) -> Run:
     """Read a complete run directory (samples and trajectories; steps on demand)."""
     manifest = read_manifest(path)
+    verify_tables(path, manifest)
     return Run(path, manifest, _read_table(path, "samples"), _read_table(path, "trajectories"))
 
 

@@ -515,3 +515,57 @@ def test_an_output_directory_that_cannot_be_made_is_one_line(tmp_path: Path) -> 
     line = r.output.strip()
     assert "\n" not in line and "Traceback" not in line
     assert line.startswith("error: /proc/satmpc/x: cannot create the output directory")
+
+
+# ------------------------------------------------------------------ no orphans
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(stat[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_driver_killed_with_sigkill_leaves_no_process_behind(tmp_path: Path) -> None:
+    """SIGKILL (the OOM killer, a CI timeout) gives the driver no chance to stop its
+    workers: they notice it is gone and exit, and loky's resource trackers with them."""
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "satmpc_bench", "run", str(CONFIGS / "smoke.yaml"),
+         "--samples", "4000", "--out", str(out), "--quiet"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # workers started and a chunk written
+            if len(_children(p.pid)) >= 3 and any((out / "chunks").glob("chunk-*.json")):
+                break
+            time.sleep(0.2)
+        kids = _children(p.pid)
+        assert len(kids) >= 3, "the run did not start its workers"
+    finally:
+        p.kill()
+        p.wait()
+    deadline = time.monotonic() + 15  # "within a few seconds" (a bound, not a benchmark)
+    while time.monotonic() < deadline and any(_running(k) for k in kids):
+        time.sleep(0.2)
+    alive = [k for k in kids if _running(k)]
+    for k in alive:  # leave the machine clean whatever the outcome
+        os.kill(k, signal.SIGKILL)
+    assert alive == []
+    # and what the run finished is kept: resume completes it
+    assert any((out / "chunks").glob("chunk-*.json"))

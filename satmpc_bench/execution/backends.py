@@ -18,6 +18,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Hashable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
@@ -127,6 +128,28 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+#: A worker checks this often that its driver is still there.
+ORPHAN_CHECK_SECONDS = 1.0
+
+
+def _worker_init(driver: int) -> None:
+    """Every loky worker: ignore Ctrl-C (above), and exit when the driver is gone.
+
+    A driver killed with SIGKILL (the OOM killer, a CI timeout) cannot stop its workers;
+    they were seen still alive 13 minutes later, and with them loky's resource tracker,
+    which waits for every holder of its pipe. Each worker watches its parent instead: when
+    it is no longer the driver (the worker was re-parented), the worker exits at once.
+    """
+    _ignore_sigint()
+
+    def watch() -> None:
+        while os.getppid() == driver:
+            time.sleep(ORPHAN_CHECK_SECONDS)
+        os._exit(3)  # orphaned: no one is left to take the results
+
+    threading.Thread(target=watch, name="satmpc-orphan-watch", daemon=True).start()
+
+
 #: loky's resource tracker (its own process, started with this interpreter's ``-W``
 #: options) warns at exit about locks a worker killed mid-task left registered, which
 #: it then removes itself (or finds already gone): noise after an interrupt, not a leak.
@@ -166,7 +189,8 @@ class LokyExecutor:
         self._pool = get_reusable_executor(
             max_workers=self.jobs,
             timeout=self.IDLE_SECONDS,
-            initializer=_ignore_sigint,
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
             env=_worker_env(),
         )
         return self._pool

@@ -569,3 +569,51 @@ def test_a_driver_killed_with_sigkill_leaves_no_process_behind(tmp_path: Path) -
     assert alive == []
     # and what the run finished is kept: resume completes it
     assert any((out / "chunks").glob("chunk-*.json"))
+
+
+# ------------------------------------------------------------------ environment failures
+
+
+def test_a_full_disk_is_one_line_and_the_run_resumes_to_the_same_result(
+    smoke_run: Path, tmp_path: Path
+) -> None:
+    """Writing chunk 3 fails with ENOSPC (the writer's fault hook, as a full disk
+    does): one line naming the directory, the reason and the resume command, exit 2,
+    the finished chunks kept; the resume (disk free again) equals an uninterrupted run."""
+    from satmpc_bench.storage.runs import WRITE_FAULT_ENV
+
+    out = tmp_path / "full"
+    p = _cli("run", str(CONFIGS / "smoke.yaml"), "--out", str(out), "--quiet",
+             env={WRITE_FAULT_ENV: "3"})  # fmt: skip
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"error: {out}: cannot write chunk 3: No space left on device")
+    assert f"finish with: satmpc-bench run --out {out} --resume" in lines[0]
+    assert any((out / "chunks").glob("chunk-*.json"))  # kept
+    assert not (out / ".lock").exists()  # and the directory is free again
+    p = _cli("run", "--out", str(out), "--resume", "--quiet")
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err
+    assert_same_results(out, smoke_run)
+
+
+def test_numerical_overflow_is_data_not_a_warning() -> None:
+    """A diverging rollout (huge states) is a huge violation: no NumPy warning."""
+    import warnings
+
+    import numpy as np
+
+    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.problem import problem_of
+    from satmpc_bench.feasibility.decider import rollout, violation
+
+    pb = problem_of(load_config(CONFIGS / "paper.yaml"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for scale in (1e100, 1e155, 1e200, 1e307):
+            xs = np.full((pb.horizon + 1, 2), scale)
+            assert violation(pb, xs) >= scale  # a huge violation (inf once x'Px overflows)
+        xs = rollout(pb, np.array([1e300, -1e300]), np.full((pb.horizon, 1), 0.5))
+        assert violation(pb, xs) == float("inf")

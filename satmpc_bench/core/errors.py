@@ -16,3 +16,8 @@ class ConfigError(UserError):
 
 class ResultsError(UserError):
     """A run directory that is missing, incomplete, corrupt or of an unknown schema."""
+
+
+class WriteError(UserError):
+    """A run directory that cannot be written (a full disk, a permission, a vanished
+    mount): the chunks already written are kept, and the run can be resumed."""

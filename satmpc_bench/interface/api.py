@@ -18,7 +18,7 @@ import pandas as pd
 from satmpc_bench.config import packaged
 from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
-from satmpc_bench.core.errors import ConfigError, UserError
+from satmpc_bench.core.errors import ConfigError, UserError, WriteError
 from satmpc_bench.execution.bench import bench as bench_config
 from satmpc_bench.execution.bench import summary as bench_summary
 from satmpc_bench.execution.runner import run_experiment
@@ -157,6 +157,8 @@ def _interruptible(out: Path, command: str) -> Iterator[None]:
         yield
     except KeyboardInterrupt:
         raise InterruptedRunError(out, command) from None
+    except WriteError as err:  # a full disk: say how to finish once there is room
+        raise WriteError(f"{err}; when it can be written again, finish with: {command}") from None
     finally:
         signal.signal(signal.SIGTERM, previous)
 

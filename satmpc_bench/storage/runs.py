@@ -10,6 +10,7 @@ of its directory still says what produced it.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
@@ -31,7 +32,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from satmpc_bench.core.errors import ResultsError, UserError
+from satmpc_bench.core.errors import ResultsError, UserError, WriteError
 from satmpc_bench.storage.schema import COLUMNS, FLOAT_LIST, SORT_KEYS, TABLES
 
 # 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
@@ -215,6 +216,8 @@ RUN_START = "run.json"
 
 
 LOCK = ".lock"
+# Fault injection for the disk-full test: writing chunk number N fails with ENOSPC.
+WRITE_FAULT_ENV = "SATMPC_BENCH_ENOSPC_AT"
 
 
 class DirectoryLock:
@@ -409,6 +412,17 @@ class RunWriter:
     def write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
         """The chunk's tables, then its record (rows, bytes, SHA-256 of each): a chunk
         without a verifying record does not count as done."""
+        try:
+            self._write_chunk(number, frames)
+        except OSError as err:
+            raise WriteError(
+                f"{self.path}: cannot write chunk {number}: {err.strerror or err}; the "
+                "finished chunks are kept"
+            ) from None
+
+    def _write_chunk(self, number: int, frames: Mapping[str, pd.DataFrame | pa.Table]) -> None:
+        if os.environ.get(WRITE_FAULT_ENV) == str(number):  # the disk-full test's hook
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         record: dict[str, Any] = {}
         for name in TABLES:
             frame = frames[name]
@@ -444,6 +458,15 @@ class RunWriter:
 
     def finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         """Assemble the tables from the chunks, write the manifest last, drop the chunks."""
+        try:
+            return self._finalize(meta)
+        except OSError as err:
+            raise WriteError(
+                f"{self.path}: cannot write the final tables: {err.strerror or err}; every "
+                "chunk is kept"
+            ) from None
+
+    def _finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         # One thread per table: Arrow reads, sorts, compresses and writes without the GIL
         # (the run's last serial step, so its wall time is the run's tail).
         with ThreadPoolExecutor(len(TABLES)) as pool:

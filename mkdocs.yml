@@ -20,6 +20,7 @@ nav:
   - Running on a cluster: cluster.md
   - Performance: performance.md
   - Use in CI: ci.md
+  - Reliability: reliability.md
   - Findings: findings.md
   - Architecture: architecture.md
   - API reference: api.md

@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from typer.testing import CliRunner
 
 from satmpc_bench.config.models import apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_experiment
+from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import read_run
 from tests.helpers import CONFIGS, ROOT, assert_same_results
 
@@ -158,3 +160,14 @@ def test_worker_killed_mid_run_loses_nothing(
     _, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
     assert_same_results(out, smoke_run)
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path: Path) -> None:
+    """Nothing listens at the address: one line naming it and the reason, exit 2."""
+    r = CliRunner().invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--samples", "2",
+                                 "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
+                                 "--out", str(tmp_path / "o"), "--quiet"])  # fmt: skip
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert line.startswith("error: parallel.scheduler: cannot reach tcp://127.0.0.1:9")

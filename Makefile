@@ -40,7 +40,7 @@ bench-dask: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --dask --samples $(BENCH_SAMPLES)
 
 bench-horizons: $(STAMP)
-	$(BIN)/python -m benchmarks.bench --samples 1000 --horizons 6,12,24,48
+	$(BIN)/python -m benchmarks.bench --samples $(if $(SYSTEM),200,1000) --horizons 6,12,24,48 $(if $(SYSTEM),--system $(SYSTEM))
 
 calibrate: $(STAMP)
 	$(BIN)/python -m benchmarks.calibrate

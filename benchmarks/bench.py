@@ -32,13 +32,15 @@ from satmpc_bench.execution.worker import Worker
 
 
 def _horizons(args: argparse.Namespace) -> dict[str, Any]:
-    """The fast setup on the paper's system at several horizons: how the cost grows."""
+    """The fast setup at several horizons, on the paper's system or a library system
+    (``--system``): how the cost of a closed-loop solve grows with N."""
     rows: dict[str, Any] = {}
-    base = load_config(args.configs / "paper.yaml")
+    file = f"systems/{args.system}.yaml" if args.system else "paper.yaml"
+    base = load_config(args.configs / file)
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.horizons:
             data = apply_overrides(base, samples=args.samples, jobs=args.jobs).model_dump()
-            exp = Experiment.model_validate({**data, "horizon": n, "name": f"paper-N{n}"})
+            exp = Experiment.model_validate({**data, "horizon": n, "name": f"{base.name}-N{n}"})
             out = Path(tmp) / f"N{n}"
             # Compile this horizon's solvers first (once per machine, cached): the study's
             # time below is a run on a machine that has them, the compile time its own row.
@@ -119,9 +121,12 @@ def main(argv: list[str] | None = None) -> None:
         "--horizons", type=_ints, help="e.g. 6,12,24,48: the fast setup at each horizon N"
     )
     ap.add_argument("--memory", type=_ints, help="e.g. 20000,100000: peak memory of run and report")
+    ap.add_argument("--system", help="--horizons on this library system (configs/systems/)")
     args = ap.parse_args(argv)
     if args.horizons or args.memory:
         kind = "horizons" if args.horizons else "memory"
+        if args.horizons and args.system:
+            kind = f"horizons-{args.system}"
         rows = _horizons(args) if args.horizons else _memory(args)
         extra = {"samples": args.memory or args.samples, "jobs": args.jobs}
         when = {"date": datetime.now(UTC).isoformat(timespec="seconds")}

@@ -8,6 +8,7 @@ The calibration over 20 seeds is ``make calibrate`` (docs: Use in CI).
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import xml.etree.ElementTree as ET
@@ -22,7 +23,7 @@ from satmpc_bench.interface import api
 from satmpc_bench.interface.cli import app
 from satmpc_bench.reporting import check as ck
 from satmpc_bench.reporting.report import build_report
-from satmpc_bench.storage.runs import read_run
+from satmpc_bench.storage.runs import file_digest, read_run
 from tests.helpers import ROOT
 
 runner = CliRunner()
@@ -162,6 +163,10 @@ def _doctored(src: Path, dest: Path, factor: float) -> Path:
     t = pd.read_parquet(dest / "trajectories.parquet")
     t.loc[t["controller"] == "reuse", "cost"] *= factor
     t.to_parquet(dest / "trajectories.parquet")
+    manifest = json.loads((dest / "manifest.json").read_text())
+    if "sha256" in manifest:  # as a run that computed these costs would have recorded
+        manifest["sha256"]["trajectories"] = file_digest(dest / "trajectories.parquet")[1]
+        (dest / "manifest.json").write_text(json.dumps(manifest))
     return dest
 
 

@@ -162,8 +162,13 @@ def test_worker_killed_mid_run_loses_nothing(
     assert_same_results(out, smoke_run)
 
 
-def test_an_unreachable_scheduler_is_one_line(tmp_path: Path) -> None:
+def test_an_unreachable_scheduler_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Nothing listens at the address: one line naming it and the reason, exit 2."""
+    from satmpc_bench.execution.backends import DaskExecutor
+
+    monkeypatch.setattr(DaskExecutor, "CONNECT_TIMEOUT", "1s")  # not the 10 s of a real run
     r = CliRunner().invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--samples", "2",
                                  "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
                                  "--out", str(tmp_path / "o"), "--quiet"])  # fmt: skip

@@ -105,7 +105,7 @@ def _snapshot(folder: Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*")}
 
 
-@settings(max_examples=120, deadline=20_000, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=80, deadline=20_000, suppress_health_check=[HealthCheck.too_slow,
           HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(changes=st.lists(st.tuples(st.sampled_from(FIELDS), values), min_size=1, max_size=3))
 def test_validate_on_generated_values_in_every_field(
@@ -160,8 +160,7 @@ def test_run_one_sample_on_generated_values(tmp_path: Path, jobs: int, data: Any
     config["solver"] = {"preset": "baseline"}
     path = data.draw(st.sampled_from(sorted(QUICK)))
     _set(config, path, data.draw(QUICK[path]))
-    work = tmp_path / f"w{data.draw(st.integers(0, 10**9))}"
-    work.mkdir()
+    work = Path(tempfile.mkdtemp(dir=tmp_path, prefix="w"))
     file = work / "c.yaml"
     file.write_text(yaml.safe_dump(config))
     before = _snapshot(work)

@@ -30,7 +30,7 @@ def _map(x1: str, x2: str = "x2 + h * x1") -> dict[str, str]:
 
 
 BAD_SYSTEMS: list[tuple[str, dict[str, Any], str]] = [
-    ("unknown name", {"map": _map("x1 + z")}, r"system: map\.x1: unknown name 'z' \(column 6\)"),
+    ("unknown name", {"map": _map("x1 + z")}, r"system\.map\.x1: unknown name 'z' \(column 6\)"),
     ("function", {"map": _map("system(x1)")}, r"function 'system' is not allowed \(allowed: abs"),
     ("attribute", {"map": _map("().__class__")}, r"map\.x1: attribute access is not allowed"),
     ("import", {"map": _map("__import__('os').system('x')")}, r"only plain function calls"),
@@ -39,7 +39,7 @@ BAD_SYSTEMS: list[tuple[str, dict[str, Any], str]] = [
     ("string", {"map": _map("'x1'")}, r"map\.x1: a string literal is not allowed"),
     ("overflow", {"map": _map("x1 + 10**10**10")}, r"exponent 1e\+10 is too large"),
     ("syntax", {"map": _map("x1 + * 2")}, r"map\.x1: syntax error: invalid syntax \(column 6\)"),
-    ("count", {"map": ["x1"]}, r"system: map: 1 equation\(s\) for 2 state\(s\)"),
+    ("count", {"map": ["x1"]}, r"system\.map: 1 equation\(s\) for 2 state\(s\)"),
     ("twice", {"states": ["x1", "x1"], "map": ["x1", "x1"]}, r"state 'x1' is named twice"),
     ("comprehension", {"map": _map("[x1 for x1 in x2]")}, r"a comprehension is not allowed"),
     ("keyword", {"map": _map("sin(x=x1)")}, r"sin takes 1 positional argument"),

@@ -301,6 +301,9 @@ class DaskExecutor:
     builds its own solvers (see ``runner``).
     """
 
+    #: How long to try to reach an external scheduler before saying it cannot be.
+    CONNECT_TIMEOUT = "10s"
+
     def __init__(self, jobs: int, scheduler: str | None) -> None:
         try:
             from dask.distributed import Client, LocalCluster
@@ -311,7 +314,7 @@ class DaskExecutor:
         self.cluster: Any = None
         if scheduler is not None:
             try:
-                self.client: Any = Client(scheduler, timeout="10s")
+                self.client: Any = Client(scheduler, timeout=self.CONNECT_TIMEOUT)
             except OSError as err:
                 raise UserError(f"parallel.scheduler: cannot reach {scheduler}: {err}") from None
         else:

@@ -186,11 +186,11 @@ def check(
         typer.Option("--against", help="A reference run directory, a report JSON, or 'paper'."),
     ],
     rtol: Annotated[
-        float | None, typer.Option(help="Exact mode: relative tolerance [default 1e-9].")
+        float | None, typer.Option(help="Exact mode: relative tolerance (default 1e-9).")
     ] = None,
     alpha: Annotated[
         float | None,
-        typer.Option(help="Statistical modes: family-wise error over all numbers [0.01]."),
+        typer.Option(help="Statistical modes: family-wise error over all numbers (default 0.01)."),
     ] = None,
     tol: Annotated[
         list[str] | None,

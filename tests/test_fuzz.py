@@ -122,6 +122,17 @@ def test_validate_on_generated_values_in_every_field(
     _one_line_or_ok(_invoke(["validate", str(file)], 20))
 
 
+def test_a_control_character_in_a_key_stays_on_one_line(tmp_path: Path) -> None:
+    """Found by the fuzz test above: a key holding \x1e (str.splitlines breaks there)."""
+    data = copy.deepcopy(PAPER)
+    data["system"] = {"\x1e": None, "bad\nkey": 1}
+    file = tmp_path / "fuzz.yaml"
+    file.write_text(yaml.safe_dump(data))
+    r = _invoke(["validate", str(file)], 20)
+    _one_line_or_ok(r)
+    assert r.exit_code == 2 and "\\x1e" in r.output
+
+
 @settings(max_examples=60, deadline=10_000, suppress_health_check=[HealthCheck.too_slow,
           HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(text=st.one_of(

@@ -587,7 +587,8 @@ def test_a_full_disk_is_one_line_and_the_run_resumes_to_the_same_result(
              env={WRITE_FAULT_ENV: "3"})  # fmt: skip
     _, err = p.communicate(timeout=180)
     assert p.returncode == 2, err
-    lines = err.strip().splitlines()
+    # one error line (after the tool's own notes, e.g. "no C compiler found")
+    lines = [line for line in err.strip().splitlines() if not line.startswith("satmpc-bench: ")]
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith(f"error: {out}: cannot write chunk 3: No space left on device")
     assert f"finish with: satmpc-bench run --out {out} --resume" in lines[0]

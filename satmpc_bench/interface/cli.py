@@ -21,8 +21,14 @@ app = typer.Typer(
 )
 
 
+def one_line(text: str) -> str:
+    """``text`` as one printable line: a config key or a value may hold a line break or a
+    control character (str.splitlines breaks at \x1c-\x1e too), which is shown escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _fail(err: UserError) -> typer.Exit:
-    typer.echo(f"error: {err}", err=True)
+    typer.echo(f"error: {one_line(str(err))}", err=True)
     return typer.Exit(code=2)
 
 

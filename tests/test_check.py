@@ -252,3 +252,15 @@ def test_todays_code_gives_the_reference_run_and_the_papers_numbers(tmp_path: Pa
     assert exact.code == 0, exact.text
     paper = api.check(out, "paper")
     assert paper.code == 0, paper.text
+
+
+def test_the_documented_paper_disagreement_is_reported_as_known() -> None:
+    """The lower-bound cost penalty (docs/findings.md) is named as a known disagreement,
+    with whether it is significant, and does not fail the gate."""
+    out = api.check(ROOT / "results/paper", "paper", fmt="json")
+    doc = json.loads(out.text)
+    rows = {r["number"]: r for r in doc["numbers"]}
+    known = rows["tables.lower/nominal.cost_change_pct"]
+    assert known["verdict"] == "known" and "docs/findings.md" in known["reason"]
+    assert out.code == 0 and doc["passed"]
+    assert sum(r["verdict"] == "known" for r in doc["numbers"]) == 2

@@ -527,9 +527,13 @@ def against_paper(
     out = []
     for r in checked:
         known = KNOWN_PAPER_DISAGREEMENTS.get(r.number)
-        if known is not None and r.verdict == "regression":
+        if known is not None:  # reported as what it is, significant or not; never a failure
+            significant = r.verdict == "regression"
+            how = (f"significant here (Holm p = {r.adjusted:.2g})" if significant else
+                   f"within the paper's rounding and sampling error here (Holm p = "
+                   f"{r.adjusted:.2g})")  # fmt: skip
             r = Row(r.number, r.reference, r.run, r.difference, r.interval, r.p_value,
-                    r.adjusted, r.tolerance, "known", known)  # fmt: skip
+                    r.adjusted, r.tolerance, "known", f"{known}; {how}")  # fmt: skip
         out.append(r)
     how = (
         "against the paper's published values: distance to the band their rounding allows, "

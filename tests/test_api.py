@@ -21,6 +21,7 @@ def _example() -> str:
     return match.group(1)
 
 
+@pytest.mark.slow  # ~11 s: keeps make test within its 5-minute budget
 def test_docs_notebook_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     (tmp_path / "configs").mkdir()
     (tmp_path / "configs" / "smoke.yaml").write_text((ROOT / "configs" / "smoke.yaml").read_text())

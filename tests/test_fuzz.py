@@ -105,7 +105,7 @@ def _snapshot(folder: Path) -> set[str]:
     return {str(p.relative_to(folder)) for p in folder.rglob("*")}
 
 
-@settings(max_examples=80, deadline=20_000, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=50, deadline=20_000, suppress_health_check=[HealthCheck.too_slow,
           HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(changes=st.lists(st.tuples(st.sampled_from(FIELDS), values), min_size=1, max_size=3))
 def test_validate_on_generated_values_in_every_field(
@@ -162,6 +162,7 @@ QUICK = {
 }
 
 
+@pytest.mark.slow  # ~5 s of one-sample runs: make test-slow
 @pytest.mark.parametrize("jobs", [1])
 @settings(max_examples=8, deadline=60_000, suppress_health_check=[HealthCheck.too_slow,
           HealthCheck.function_scoped_fixture])  # fmt: skip

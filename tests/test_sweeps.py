@@ -125,6 +125,7 @@ def test_a_huge_sweep_is_refused_before_any_point_is_built(tmp_path: Path) -> No
     assert r.exit_code == 2 and "--yes" in r.output
 
 
+@pytest.mark.slow  # ~8 s: keeps make test within its 5-minute budget
 def test_report_of_a_partial_sweep_names_the_point(tmp_path: Path) -> None:
     path = _sweep(tmp_path, {"axes": {"horizon": [10, 12]}})
     out = tmp_path / "out"

@@ -24,7 +24,11 @@ def test_every_system_has_a_config_and_a_smoke_config() -> None:
     assert {"chen_allgower", "cstr", "cart_pendulum", "quadruple_tank"} <= systems
 
 
-@pytest.mark.parametrize("name", SMOKE)
+# The slowest system's end-to-end smoke run is in make test-slow (the 5-minute budget);
+# its solvers and config are checked in make test by test_systems.py.
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n == "cart_pendulum" else n for n in SMOKE]
+)
 def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
     exp = load_config(CONFIGS / "smoke" / f"{name}.yaml")
     out = tmp_path / name

@@ -618,3 +618,14 @@ def test_numerical_overflow_is_data_not_a_warning() -> None:
             assert violation(pb, xs) >= scale  # a huge violation (inf once x'Px overflows)
         xs = rollout(pb, np.array([1e300, -1e300]), np.full((pb.horizon, 1), 0.5))
         assert violation(pb, xs) == float("inf")
+
+
+def test_a_directory_that_cannot_be_written_is_one_line_and_untouched() -> None:
+    """--force on a directory nothing can be written to (procfs, as a read-only mount
+    is): refused at the lock, before anything in it would be removed."""
+    r = runner.invoke(app, ["run", str(CONFIGS / "smoke.yaml"), "--out", "/proc/self",
+                            "--force", "--samples", "2", "--quiet"])  # fmt: skip
+    assert r.exit_code == 2, r.output
+    line = r.output.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert line.startswith("error: /proc/self: cannot write here")

@@ -235,7 +235,10 @@ class DirectoryLock:
         self.note = ""
         self._fd: int | None = None
         file = directory / LOCK
-        fd = os.open(file, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(file, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:  # a read-only directory, a permission
+            raise UserError(f"{directory}: cannot write here: {err.strerror or err}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -317,6 +320,9 @@ class RunWriter:
         self.lock = DirectoryLock(path)
         try:
             self._open(meta, force, resume)
+        except OSError as err:  # a full disk or a permission before the first chunk
+            self.lock.release()
+            raise UserError(f"{path}: cannot write: {err.strerror or err}") from None
         except BaseException:
             self.lock.release()
             raise

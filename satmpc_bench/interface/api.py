@@ -393,8 +393,10 @@ def _reference(path: Path, run: Run) -> tuple[bool, dict[str, float | None], dic
                 f"check: {path} is system {other!r}, the run is {system!r}: "
                 "numbers of different systems are not comparable"
             )
+        if _resolved(theirs) != mine:  # statistical: the samples are what is compared
+            return False, {}, None
         ref_rep = build_report(ref.samples, ref.trajectories, _meta(ref))
-        return _resolved(theirs) == mine, report_numbers(ref_rep), None
+        return True, report_numbers(ref_rep), None
     if not path.is_file():
         raise UserError(f"--against: {path}: no such run directory or report file (or 'paper')")
     try:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -412,8 +412,7 @@ def _holm(rows: list[Row], alpha: float) -> list[Row]:
         else:
             verdict = "regression"
             reason = f"moved by {d:+.4g}, Holm-adjusted p = {adj:.2g} < {alpha:g}"
-        out.append(Row(r.number, r.reference, r.run, r.difference, r.interval, r.p_value,
-                       adj, r.tolerance, verdict, reason))  # fmt: skip
+        out.append(replace(r, adjusted=adj, verdict=verdict, reason=reason))
     return out
 
 
@@ -532,8 +531,7 @@ def against_paper(
             how = (f"significant here (Holm p = {r.adjusted:.2g})" if significant else
                    f"within the paper's rounding and sampling error here (Holm p = "
                    f"{r.adjusted:.2g})")  # fmt: skip
-            r = Row(r.number, r.reference, r.run, r.difference, r.interval, r.p_value,
-                    r.adjusted, r.tolerance, "known", f"{known}; {how}")  # fmt: skip
+            r = replace(r, verdict="known", reason=f"{known}; {how}")
         out.append(r)
     how = (
         "against the paper's published values: distance to the band their rounding allows, "

@@ -177,7 +177,7 @@ def file_digest(path: Path) -> tuple[int, str]:
 
 def chunk_damage(chunks: Path, number: int) -> str | None:
     """Why chunk ``number`` cannot be used (None: every table verifies against the
-    record written with it: bytes, SHA-256 and, read back, the row count)."""
+    record written with it: its bytes and SHA-256, so the rows recorded are the file's)."""
     record_file = chunks / f"chunk-{number:06d}.json"
     try:
         record = json.loads(record_file.read_text(encoding="utf-8"))
@@ -198,12 +198,6 @@ def chunk_damage(chunks: Path, number: int) -> str | None:
             return f"{file.name} has {size} bytes, {want.get('bytes')} were written"
         if digest != want.get("sha256"):
             return f"{file.name}'s checksum differs from the one written"
-        try:
-            rows = pq.ParquetFile(file).metadata.num_rows
-        except (pa.ArrowInvalid, OSError):
-            return f"{file.name} is not readable Parquet"
-        if rows != want.get("rows"):
-            return f"{file.name} has {rows} rows, {want.get('rows')} were written"
     return None
 
 
@@ -242,7 +236,7 @@ class DirectoryLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = _holder(file)
+            holder = _describe(_holder(file))
             os.close(fd)
             raise UserError(
                 f"{directory}: another run is writing here ({holder}): wait for it to "
@@ -251,8 +245,10 @@ class DirectoryLock:
         except OSError as err:  # no flock here: go on unprotected, and say so
             self.note = f"{directory}: cannot lock ({err.strerror}): one writer at a time, please"
         old = _holder(file)
-        if old and f"process {os.getpid()} " not in f"{old} ":
-            self.note = f"{directory}: took over the lock of {old} (that process is gone)"
+        if old is not None and old.get("pid") != os.getpid():
+            self.note = (
+                f"{directory}: took over the lock of {_describe(old)} (that process is gone)"
+            )
         info = {"pid": os.getpid(), "host": platform.node(),
                 "since": datetime.now(UTC).isoformat(timespec="seconds")}  # fmt: skip
         os.ftruncate(fd, 0)
@@ -271,14 +267,18 @@ class DirectoryLock:
         self.release()
 
 
-def _holder(file: Path) -> str:
-    """Who a lock file names, in words ("" when it names no one)."""
+def _holder(file: Path) -> dict[str, Any] | None:
+    """What a lock file says of its holder (None when it names no one)."""
     try:
         info = json.loads(file.read_text(encoding="utf-8") or "{}")
     except (OSError, ValueError):
-        return ""
-    if not isinstance(info, dict) or "pid" not in info:
-        return ""
+        return None
+    return info if isinstance(info, dict) and "pid" in info else None
+
+
+def _describe(info: dict[str, Any] | None) -> str:
+    if info is None:
+        return "a process that did not say who it is"
     return f"process {info.get('pid')} on {info.get('host', '?')} since {info.get('since', '?')}"
 
 

@@ -134,6 +134,42 @@ def test_large_sources_are_not_compiled(
     assert capsys.readouterr().err == ""  # the designed path for large problems: no note
 
 
+def test_a_large_source_compiles_at_O1_only_where_the_run_asks(
+    problem: Problem,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The paper's solver stands in for a 4-state one: everything above 1000 bytes is large.
+    monkeypatch.setattr(compiled, "SMALL_SOURCE", 1000)
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
+    calls: list[list[str]] = []
+    run = compiled.subprocess.run
+
+    def spy(cmd: list[str], **kwargs: object) -> object:
+        calls.append(cmd)
+        return run(cmd, **kwargs)  # type: ignore[call-overload]
+
+    monkeypatch.setattr(compiled.subprocess, "run", spy)
+    with compiled.large_sources(False):  # a short run: not worth its compile
+        assert not SqpSolver(problem, compiled=True).compiled
+    assert calls == [] and not list((tmp_path / "cache").glob("*.so"))
+    assert capsys.readouterr().err == ""  # a choice, not a problem: no note
+    with compiled.large_sources(True):
+        gen = SqpSolver(problem, compiled=True)
+    assert gen.compiled and len(calls) == 1
+    assert "-O1" in calls[0] and "-O3" not in calls[0] and "-ffp-contract=off" in calls[0]
+    with compiled.large_sources(False):  # in the cache now: a short run uses it too
+        again = SqpSolver(problem, compiled=True)
+    assert again.compiled and len(calls) == 1
+    lib = SqpSolver(problem)
+    for x0 in STATES:
+        a, b = lib.solve(np.array(x0)), again.solve(np.array(x0))
+        assert a.success and b.success
+        # -O1 against the library: the same algorithm and arithmetic (no contraction).
+        np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-12)  # type: ignore[arg-type]
+
+
 def test_a_disagreeing_compiled_solver_is_not_used(
     problem: Problem, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

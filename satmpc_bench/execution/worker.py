@@ -34,6 +34,7 @@ from satmpc_bench.core.policies import (
 from satmpc_bench.core.problem import OCPSolver, Solution
 from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
+from satmpc_bench.native.cache import large_sources
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.simulation.sampling import (
@@ -53,11 +54,25 @@ ChunkRows = list[tuple[Rows, Rows, Rows]]
 GridValues = list[list[bool | None]]
 
 
+# Samples from which a run compiles its large generated solvers (above
+# native.cache.SMALL_SOURCE: the 4-state systems' at N = 20, 10-30 s of gcc -O1 each,
+# once per machine); shorter runs use CasADi's library solver (the same answers) unless
+# the compiled one is in the cache already. The closed loop of a 4-state sample costs
+# 20-100 ms in the library and 2-4 times less compiled, so 100 samples save about as
+# much as one compile costs.
+LARGE_COMPILE_MIN_SAMPLES = 100
+
+
 class Worker:
     """Everything a worker process builds once: the problem and its solvers."""
 
     def __init__(self, exp: Experiment) -> None:
         exp = resolve_solver(exp)[0]  # the driver resolved it already; a test may not have
+        self._large = exp.sampling.n_samples >= LARGE_COMPILE_MIN_SAMPLES
+        with large_sources(self._large):
+            self._build(exp)
+
+    def _build(self, exp: Experiment) -> None:
         self.exp = exp
         self.problem = problem_of(exp)
         s = exp.solver
@@ -232,7 +247,8 @@ class Worker:
 
     def _make_rti(self) -> RtiSolver:
         s = self.exp.solver
-        return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled == "auto")
+        with large_sources(self._large):
+            return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled == "auto")
 
     @staticmethod
     def _may_reuse(run: int, o: ReuseOptions) -> bool:

@@ -25,7 +25,8 @@ import subprocess
 import sys
 import tempfile
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextvars import ContextVar
 from pathlib import Path
 
 import casadi as ca
@@ -34,16 +35,48 @@ CACHE_ENV = "SATMPC_BENCH_CACHE"
 # Generated code keeps one static memory block per thread that evaluates it at once;
 # compiled without this, a second memory slot (a second buffer, a second thread) crashes.
 MAX_THREADS = 64
-MAX_SOURCE = 500_000  # bytes of generated C compiled at most (see load_with_path)
+# Bytes of generated C: up to SMALL_SOURCE it is compiled with -O3; larger sources (the
+# 4-state systems' solvers, 1.2-2.7 MB at N = 20) with -O1, and only where the run asks
+# for it (see large_sources) or the library is in the cache already; nothing above
+# MAX_SOURCE. Measured on this machine (gcc 12, the OCP's sqpmethod at N = 20): -O1
+# compiles in 40 % of -O3's time (quadruple_tank 7.7 s against 19.0 s, van de Vusse 11.8
+# against 36.9, cart-pendulum 8.8 against 32.8) for 85-93 % of its speed (median cold
+# solve 1.33 against 1.12 ms, 1.79 against 1.65, 68 against 61) and bit-identical
+# iterates; -O0 compiles in 2.5 s but solves 4x slower than -O3.
+SMALL_SOURCE = 500_000
+MAX_SOURCE = 8_000_000
 # -ffp-contract=off: no fused multiply-adds (GCC contracts by default where the target
 # has them, e.g. aarch64), so the C loop's arithmetic is the Python loop's everywhere.
 FLAGS = (
     "-O3", "-fPIC", "-shared", "-pthread", "-ffp-contract=off",
     f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}",
 )  # fmt: skip
+LARGE_FLAGS = ("-O1", *FLAGS[1:])
+# May a source above SMALL_SOURCE be compiled now? Set by large_sources() around the
+# building of a worker's solvers (a context variable: per thread, as workers build).
+_LARGE: ContextVar[bool] = ContextVar("satmpc_bench_large_sources", default=True)
+
+
+@contextlib.contextmanager
+def large_sources(allowed: bool) -> Iterator[None]:
+    """Within this block, compile sources above SMALL_SOURCE only if ``allowed`` (else
+    such a solver is loaded from the cache when it is there, and is the library solver
+    when not): a compile of up to ~30 s pays only in a run that is long enough."""
+    token = _LARGE.set(allowed)
+    try:
+        yield
+    finally:
+        _LARGE.reset(token)
+
+
+def flags_for(code: bytes) -> tuple[str, ...]:
+    """The compiler flags for this much generated C (see SMALL_SOURCE)."""
+    return FLAGS if len(code) <= SMALL_SOURCE else LARGE_FLAGS
+
 
 CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
 _NOTED: set[str] = set()
+_SOURCE_BYTES: dict[Path, int] = {}  # per library built or loaded here: its C's size
 _LOCK = threading.Lock()
 
 
@@ -98,10 +131,11 @@ def _compile(cc: str, source: Path, target: Path) -> str | None:
     """Compile ``source`` into ``target`` atomically; the compiler's first error line."""
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
-    link = _link_flags(source.read_bytes())
+    code = source.read_bytes()
+    link = _link_flags(code)
     try:
         proc = subprocess.run(
-            [cc, *FLAGS, str(source), "-o", tmp, *link, "-lm"],
+            [cc, *flags_for(code), str(source), "-o", tmp, *link, "-lm"],
             capture_output=True,
             text=True,
             check=False,
@@ -159,13 +193,16 @@ def library(
         src.write_bytes(code)
         # DAQP's paths are the venv's, not part of the key: its headers and library come
         # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
-        flags = " ".join((*FLAGS, "daqp" if _link_flags(code) else "")).encode()
+        flags = " ".join((*flags_for(code), "daqp" if _link_flags(code) else "")).encode()
         parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
         key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
         target = folder / f"{name}-{key}.so"
+        if len(code) > SMALL_SOURCE and not _LARGE.get() and not target.exists():
+            return None  # not worth its compile in this run: the library solver (no note)
         lock_file = folder / f"{name}-{key}.lock"
         if not _ensure(cc, src, target, lock_file, replace=replace):
             return None
+        _SOURCE_BYTES[target] = len(code)
         return target
 
 
@@ -187,6 +224,11 @@ def generated_code(
         gen.generate(f"{tmp}{os.sep}")  # a folder prefix; the file name must be plain C
         code = src.read_bytes()
     return code if len(code) <= max_source else None
+
+
+def source_bytes(target: Path) -> int | None:
+    """How large the generated C of a library this process built or loaded was."""
+    return _SOURCE_BYTES.get(target)
 
 
 def include_flags(code: bytes) -> tuple[str, ...]:
@@ -243,10 +285,13 @@ def load_with_path(
 
     Processes on one machine share the cache: a lock file makes one of them compile
     while the others wait for it, then load the same file. A source larger than
-    ``max_source`` bytes is not compiled (silently: the library solver is the designed
-    answer there): ``gcc -O3`` takes ~10 s per MB of it (measured: 141 KB 1 s, 1.5 MB
-    31 s, 2.7 MB 30 s), and on the one large problem we timed it lost: van de Vusse
-    (2.7 MB), cold solves 20 ms compiled against 3.4 ms in the library, on other iterates.
+    ``max_source`` bytes is not compiled, nor one above SMALL_SOURCE outside
+    :func:`large_sources` (silently: the library solver is the designed answer there).
+    An earlier note here said the generated van de Vusse solver (2.7 MB) took other
+    iterates than the library's (cold solves 20 ms against 3.4 ms); not reproducible on
+    today's code (2026-12-17: 40 random cold starts, every iterate within 1e-8 of the
+    library's, median 1.7 ms compiled against 6.7 ms), and the self-check
+    (BufferedSqp._agrees) still decides per machine and problem.
     """
     name = function.name()
     try:

@@ -37,7 +37,12 @@ import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem, cold_guess
-from satmpc_bench.native.cache import daqp_available, fingerprint, passes_self_check
+from satmpc_bench.native.cache import (
+    daqp_available,
+    fingerprint,
+    passes_self_check,
+    source_bytes,
+)
 from satmpc_bench.native.cache import load_with_path as compiled_solver
 from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
 from satmpc_bench.solvers.nlp import (
@@ -207,6 +212,11 @@ def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> Conde
     """The compiled condensed solver beside the compiled multiple-shooting ``ms``, or None
     (no DAQP to compile against, source too large, compile failed, or it disagrees)."""
     if not ms.compiled or ms.kkt_function is None or not daqp_available():
+        return None
+    ms_bytes = source_bytes(ms.generated) if ms.generated is not None else None
+    if ms_bytes is None or ms_bytes > MAX_SOURCE:
+        # The condensed source is larger than the multiple-shooting one it contains:
+        # not worth building (~1.3 s of CasADi on a 4-state system) to throw away.
         return None
     got = compiled_solver(condensed_function(problem, ms, tol, max_iter), MAX_SOURCE)
     if got is None:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench.core.problem import Problem
+from satmpc_bench.core.problem import Problem, cold_guess
 from satmpc_bench.native import cache as compiled
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.solvers import buffered
@@ -134,7 +134,7 @@ def test_large_sources_are_not_compiled(
     assert capsys.readouterr().err == ""  # the designed path for large problems: no note
 
 
-def test_a_large_source_compiles_at_O1_only_where_the_run_asks(
+def test_a_large_source_compiles_at_o1_only_where_the_run_asks(
     problem: Problem,
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
@@ -168,6 +168,48 @@ def test_a_large_source_compiles_at_O1_only_where_the_run_asks(
         assert a.success and b.success
         # -O1 against the library: the same algorithm and arithmetic (no contraction).
         np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-12)  # type: ignore[arg-type]
+
+
+def test_a_compiled_solve_that_stalls_at_a_kkt_point_is_accepted_as_the_library_accepts_it(
+    problem: Problem,
+) -> None:
+    """The library accepts a stalled iterate whose dual residual is small relative to the
+    objective's gradient (BufferedSqp._converged_to_precision); generated code reports
+    no stall, so such an iterate is handed to the library solver to confirm."""
+    # The paper's OCP with weights 100 times larger: gradients above 1, as the pendulum's.
+    big = dataclasses.replace(
+        problem, Q=problem.Q * 1e2, R=problem.R * 1e2, P=problem.P * 1e2, alpha=problem.alpha * 1e2
+    )
+    opts = {"hessian_approximation": "exact", "tol_pr": 1e-10, "tol_du": 1e-10,
+            "min_step_size": 1e-20}  # fmt: skip
+    sqp = BufferedSqp(big, "ocp_sqp", compiled=True, **opts)
+    assert sqp.compiled and sqp.stall_check is sqp
+    # Scaling the objective (and the terminal constraint x'Px <= alpha with it) keeps
+    # the minimiser and scales the multipliers but the terminal one's: the paper's
+    # solution is the scaled problem's.
+    x0 = np.array(STATES[0])
+    own = BufferedSqp(problem, "ocp_sqp", **opts)
+    w, ok, *_ = own(cold_guess(problem, x0), x0)
+    assert ok
+    lam_w, lam_g, g = own.lam_w * 1e2, own.lam_g * 1e2, own.g * 1.0
+    lam_g[-1], g[-1] = own.lam_g[-1], own.g[-1] * 1e2
+    kkt = np.array([0.0, 1.0])  # as the compiled test left it: the absolute dual test failed
+    # A dual residual of 1e-9 on one input: fails the absolute test (1e-10), passes
+    # the scaled one (1e-10 |grad f|, |grad f| > 10): the library, warm there, accepts it.
+    moved = lam_w.copy()
+    moved[0] += 1e-9
+    assert sqp.confirms_stall(w, g, moved, lam_g, kkt, x0)
+    np.testing.assert_allclose(sqp.w, w, rtol=0, atol=1e-9)  # the library's answer: w
+    # Too far from stationarity for the scaled test: refused without a solve.
+    moved[0] = lam_w[0] + 1e-3
+    assert not sqp.confirms_stall(w, g, moved, lam_g, kkt, x0)
+    # A primal violation, or a non-finite iterate, is never accepted.
+    assert not sqp.confirms_stall(w, g, lam_w, lam_g, np.array([1e-6, 0.0]), x0)
+    bad = w.copy()
+    bad[0] = np.nan
+    assert not sqp.confirms_stall(bad, g, lam_w, lam_g, kkt, x0)
+    # The library solver itself has no one to ask.
+    assert BufferedSqp(big, "ocp_sqp", **opts).stall_check is None
 
 
 def test_a_disagreeing_compiled_solver_is_not_used(

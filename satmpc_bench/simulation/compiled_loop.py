@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ctypes
 import threading
+import time
 from dataclasses import replace
 from importlib import resources
 from pathlib import Path
@@ -44,6 +45,7 @@ from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
 from satmpc_bench.feasibility.rescue import retry_note
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
+from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.nlp import map_function
 
@@ -93,6 +95,9 @@ class CompiledLoop:
         self.problem = problem
         self.reference = reference
         self.rescue: RescueFn | None = None  # retries before "infeasible" (set by the worker)
+        # Confirms a compiled solve that stalled at a KKT point, as the library solver
+        # accepts it (BufferedSqp.confirms_stall; set by the worker).
+        self.stall_check: BufferedSqp | None = None
         self._lib = lib
         self._loop = lib.satmpc_loop
         self._loop.restype = ctypes.c_int
@@ -280,9 +285,21 @@ class CompiledLoop:
             if code == DONE:
                 status = STATUS_OF[int(iv[idx("status")])]
                 break
-            # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             i = int(iv[idx("n_nlp")])
             x = fx["x"].copy()
+            check = self.stall_check
+            t0 = time.perf_counter()
+            if check is not None and check.confirms_stall(
+                fx["wout"], fx["gout"], fx["lwout"], fx["lgout"], fx["kkt"], x
+            ):  # as the solver's own call would accept it: the SQP's answer
+                out["secs"][i] += time.perf_counter() - t0
+                fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = check.w, check.lam_w, check.lam_g
+                iv[idx("have_lam")] = 1
+                iv[idx("n_nlp")] = i + 1
+                iv[idx("pending")] = 1
+                continue
+            out["secs"][i] += time.perf_counter() - t0
+            # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             ref = self.reference.solve(x)
             if not ref.success and self.rescue is not None:
                 # The shifted previous plan, as the Python loop's warm start would be.

@@ -58,6 +58,8 @@ class SqpBuffers:
         self.generated: Path | None = None
         self.kkt_function: ca.Function | None = None  # what a condensed solver falls back on
         self.fingerprint = ""  # of the compiled solver's self-check, once checked
+        # Whose library solver confirms a compiled solve's stall (see stall_check).
+        self._stall_of: BufferedSqp | None = None
 
     def _converged(self) -> bool:
         """sqpmethod's convergence test on the compiled solver's returned iterate, which
@@ -70,6 +72,12 @@ class SqpBuffers:
 
     def _library_stats(self) -> tuple[bool, str, int]:
         raise NotImplementedError  # only a library solver has statistics
+
+    @property
+    def stall_check(self) -> BufferedSqp | None:
+        """The library solver that confirms a compiled solve stalled at a KKT point (see
+        :meth:`BufferedSqp.confirms_stall`); None where there is none to ask."""
+        return self._stall_of
 
     def __call__(
         self,
@@ -91,9 +99,19 @@ class SqpBuffers:
         t0 = time.perf_counter()
         self._trigger()
         if self.compiled:
-            seconds = time.perf_counter() - t0
             ok = self._converged()
             status, iters = ("Solve_Succeeded" if ok else "not_converged"), -1
+            check = self.stall_check
+            if (
+                not ok
+                and check is not None
+                and check.confirms_stall(self.w, self.g, self.lam_w, self.lam_g, self._kkt, x0)
+            ):
+                ok, status = True, CONVERGED_TO_PRECISION
+                if check is not self:
+                    self.w[:], self.g[:] = check.w, check.g
+                    self.lam_w[:], self.lam_g[:] = check.lam_w, check.lam_g
+            seconds = time.perf_counter() - t0
         else:
             seconds = time.perf_counter() - t0
             ok, status, iters = self._library_stats()
@@ -168,6 +186,7 @@ class BufferedSqp(SqpBuffers):
         res = [self.w, np.zeros(1), self.g, self.lam_w, self.lam_g, np.zeros(problem.n)]
         self._keep += [args, res]
         self._buf, self._trigger = bind(self.solver, args, res)
+        self._library_trigger: Any = self._trigger  # stays the library's when compiled
         self._mem = self._find_buffer_memory()
         kkt = self._with_kkt(nlp, bounds) if compiled else None
         self.kkt_function = kkt
@@ -247,6 +266,49 @@ class BufferedSqp(SqpBuffers):
             [W0, P, L0, G0],
             [sol["x"], sol["g"], sol["lam_x"], sol["lam_g"], kkt],
         )
+
+    @property
+    def stall_check(self) -> BufferedSqp | None:
+        """Itself where it runs compiled (its library solver is kept; no reference cycle:
+        a solver's generated library must be unloadable when the solver goes)."""
+        return self if self.compiled else None
+
+    def confirms_stall(
+        self,
+        w: FloatArray,
+        g: FloatArray,
+        lam_w: FloatArray,
+        lam_g: FloatArray,
+        kkt: FloatArray,
+        x0: FloatArray,
+    ) -> bool:
+        """Did a compiled solve of this NLP that returned (w, g, lam_w, lam_g) with the
+        test values ``kkt`` stop where the library solver stops with
+        :data:`CONVERGED_TO_PRECISION`? If so, this solver's arrays hold the library's
+        answer (the same iterate) and True is returned.
+
+        Generated code reports no status: it returns its last iterate whether sqpmethod
+        stopped on the KKT test, on a step too small to move it, or at the iteration
+        limit, and only the first passes the compiled test. The library accepts the
+        second where the scaled dual test holds (``_converged_to_precision``). So an
+        iterate that fails the absolute test but passes the scaled one is handed to the
+        library solver, warm in primal and dual variables: at such a point its step is
+        too small to move the iterate (below double precision), and it returns the same
+        iterate with the verdict a library solve that stalled there gets. An iterate
+        that fails the scaled test costs one gradient evaluation here.
+        """
+        if not (np.isfinite(w).all() and np.isfinite(g).all() and kkt[0] < self.tol_pr):
+            return False
+        self.w[:], self.g[:], self.lam_w[:], self.lam_g[:] = w, g, lam_w, lam_g
+        self.p[:] = x0
+        if not self._converged_to_precision():
+            return False
+        self.w0[:], self.lam_w0[:], self.lam_g0[:] = w, lam_w, lam_g
+        self._library_trigger()
+        stats = self.solver.stats(self._mem)
+        if bool(stats["success"]):
+            return True
+        return str(stats["return_status"]) == STALLED and self._converged_to_precision()
 
     def _find_buffer_memory(self) -> int:
         # A buffer evaluates in its own memory slot, so stats() of slot 0 never see it.

@@ -191,6 +191,7 @@ class CondensedSqp(SqpBuffers):
         self.compiled = True
         self.generated = path
         self.kkt_function = external
+        self._stall_of = ms.stall_check  # the multiple-shooting library solver
 
 
 def agrees(problem: Problem, ms: BufferedSqp, condensed: CondensedSqp) -> bool:

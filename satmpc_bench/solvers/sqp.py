@@ -70,6 +70,12 @@ class SqpSolver:
         return None if path is None else (path, self._sqp.function_name)
 
     @property
+    def stall_check(self) -> BufferedSqp | None:
+        """The library solver that confirms a compiled solve's stall (see
+        :meth:`BufferedSqp.confirms_stall`), where it runs compiled."""
+        return self._sqp.stall_check
+
+    @property
     def tolerances(self) -> tuple[float, float]:
         """(primal, dual) convergence tolerances of the compiled solver's test."""
         return self._sqp.tol_pr, self._sqp.tol_du

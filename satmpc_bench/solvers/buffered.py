@@ -126,6 +126,15 @@ class SqpBuffers:
 # BufferedSqp._converged_to_precision).
 STALLED = "Search_Direction_Becomes_Too_Small"
 CONVERGED_TO_PRECISION = "Solve_Succeeded (to precision: scaled dual test)"
+# qrqp's active-set iterations per QP. A QP of these OCPs (<= 50k variables, warm SQP
+# iterates) that needs more is one whose SQP does not converge: on the cart-pendulum the
+# failing warm solves ran 35-50 SQP iterations at ~10 ms each (QPs up to the old limit of
+# 200), 0.4 s per failure, 65 % of the study's solve time before IPOPT answered. At 50:
+# cart-pendulum, 200 samples, the same status and NLP count for all 672 trajectories,
+# costs within 2.2e-9 relative, 105 instead of 109 fallbacks (4 QPs that used to fail
+# now solve), solve time 68 -> 26 s; van de Vusse, quadruple tank (200 samples each) and
+# the paper's study (every column of every table) unchanged.
+QP_MAX_ITER = 50
 
 
 class BufferedSqp(SqpBuffers):
@@ -146,7 +155,7 @@ class BufferedSqp(SqpBuffers):
         problem: Problem,
         name: str,
         compiled: bool = False,
-        qp_max_iter: int = 200,
+        qp_max_iter: int = QP_MAX_ITER,
         iterate_check: bool = False,
         nlp_bounds: tuple[dict[str, ca.SX], dict[str, FloatArray]] | None = None,
         start: Callable[[FloatArray], FloatArray] | None = None,

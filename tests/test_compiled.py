@@ -159,6 +159,9 @@ def test_a_large_source_compiles_at_o1_only_where_the_run_asks(
         gen = SqpSolver(problem, compiled=True)
     assert gen.compiled and len(calls) == 1
     assert "-O1" in calls[0] and "-O3" not in calls[0] and "-ffp-contract=off" in calls[0]
+    said = capsys.readouterr().err.splitlines()  # a long wait is named, in one line
+    assert len(said) == 1 and said[0].startswith("satmpc-bench: compiling ocp_sqp_kkt (")
+    assert "MB of generated C" in said[0] and said[0].endswith("once per machine)")
     with compiled.large_sources(False):  # in the cache now: a short run uses it too
         again = SqpSolver(problem, compiled=True)
     assert again.compiled and len(calls) == 1

@@ -160,6 +160,15 @@ def _ensure(cc: str, src: Path, target: Path, lock_file: Path, replace: bool = F
             target.unlink(missing_ok=True)
         if target.exists():
             return True
+        size = src.stat().st_size
+        if size > SMALL_SOURCE:  # a wait of its own: say what it is (small ones take ~1 s)
+            seconds = 6 * size / 1e6  # measured at -O1: 4.4-6.6 s per MB
+            print(
+                f"satmpc-bench: compiling {target.name.split('-')[0]} ({size / 1e6:.1f} MB of "
+                f"generated C, {Path(cc).name} -O1, about {seconds:.0f} s; once per machine)",
+                file=sys.stderr,
+                flush=True,
+            )
         error = _compile(cc, src, target)
     if error is not None:
         note(f"compiling the generated solver failed ({error})")

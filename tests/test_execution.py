@@ -10,7 +10,9 @@ from typing import Any
 
 import pytest
 
+from satmpc_bench.config.models import Experiment, load_config
 from satmpc_bench.execution.backends import LokyExecutor, Task
+from tests.helpers import CONFIGS
 
 
 class _StalledPool:
@@ -86,3 +88,36 @@ def test_workers_run_one_blas_thread_unless_told_otherwise(
     finally:
         ex.close()
     assert got == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "3"}
+
+
+@pytest.mark.parametrize(
+    ("samples", "compiled", "expected"),
+    [(499, "auto", False), (500, "auto", True), (6, "always", True), (5000, "off", False)],
+)
+def test_large_solvers_compile_only_in_runs_long_enough_to_pay(
+    samples: int, compiled: str, expected: bool
+) -> None:
+    from satmpc_bench.execution.worker import LARGE_COMPILE_MIN_SAMPLES, compiles_large
+
+    assert LARGE_COMPILE_MIN_SAMPLES == 500  # the measured break-even (see worker.py)
+    data = load_config(CONFIGS / "systems" / "quadruple_tank.yaml").model_dump()
+    data["sampling"]["n_samples"] = samples
+    data["solver"]["sqp"]["compiled"] = compiled
+    assert compiles_large(Experiment.model_validate(data)) is expected
+
+
+def test_the_bench_compiles_every_solver_before_it_times_anything() -> None:
+    from satmpc_bench.execution.bench import warm_up_config
+    from satmpc_bench.execution.worker import compiles_large
+
+    exp = load_config(CONFIGS / "systems" / "quadruple_tank.yaml")
+    warm = warm_up_config(exp)
+    assert warm.sampling.n_samples == 2 and compiles_large(warm)
+    assert warm.model_dump(exclude={"sampling", "solver"}) == exp.model_dump(
+        exclude={"sampling", "solver"}
+    )
+    off = exp.model_copy(
+        update={"solver": exp.solver.model_copy(
+            update={"sqp": exp.solver.sqp.model_copy(update={"compiled": "off"})})}
+    )  # fmt: skip
+    assert warm_up_config(off).solver.sqp.compiled == "off"  # never compiles what is off

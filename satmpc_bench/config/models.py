@@ -426,8 +426,11 @@ class SqpConfig(_Model):
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
     max_iter: PosInt = 50
     # auto: the solver as generated C, compiled once per machine (same iterates, no
-    # timers); the library solver where no C compiler is found. off: the library solver.
-    compiled: Literal["auto", "off"] = "auto"
+    # timers); the library solver where no C compiler is found. A large solver (over
+    # 500 KB of C: 4-state systems) is compiled only in runs long enough to pay for it,
+    # else loaded from the cache if there. always: compile it in any run. off: the
+    # library solver.
+    compiled: Literal["auto", "always", "off"] = "auto"
     # auto: warm-started closed-loop NLPs are solved in condensed form (inputs only, QPs
     # by DAQP), multiple shooting where that does not converge; needs the compiled path.
     # off: multiple shooting + qrqp only. Same solutions either way (see condensed.py).

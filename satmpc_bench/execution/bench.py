@@ -203,6 +203,15 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
     }
 
 
+def warm_up_config(exp: Experiment) -> Experiment:
+    """``exp`` with 2 samples, its solvers compiled whatever their size (see above)."""
+    sqp = exp.solver.sqp
+    compiled = "always" if sqp.compiled == "auto" else sqp.compiled
+    solver = exp.solver.model_copy(update={"sqp": sqp.model_copy(update={"compiled": compiled})})
+    sampling = exp.sampling.model_copy(update={"n_samples": min(2, exp.sampling.n_samples)})
+    return exp.model_copy(update={"sampling": sampling, "solver": solver})
+
+
 def compare_setups(
     setups: list[tuple[str, Experiment]], progress: bool = True, keep: Path | None = None
 ) -> dict[str, Any]:
@@ -212,11 +221,11 @@ def compare_setups(
     figures: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="satmpc-bench-") as tmp:
         # Untimed, a run of 2 samples per setup first: solvers a new problem needs are
-        # compiled once per machine (seconds), a fixed cost the timed runs should not
-        # measure as the setup's speed.
+        # compiled once per machine (seconds; up to a minute for a 4-state system, which
+        # this short run compiles too: "always"), a fixed cost the timed runs should
+        # not measure as the setup's speed. The timed runs then load them from the cache.
         for name, exp in setups:
-            small = exp.model_copy(update={"sampling": exp.sampling.model_copy(
-                update={"n_samples": min(2, exp.sampling.n_samples)})})  # fmt: skip
+            small = warm_up_config(exp)
             run_experiment(small, Path(tmp) / f"warm-{name}", progress=False)
         dirs = {}
         for name, exp in setups:

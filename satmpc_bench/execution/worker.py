@@ -55,12 +55,23 @@ GridValues = list[list[bool | None]]
 
 
 # Samples from which a run compiles its large generated solvers (above
-# native.cache.SMALL_SOURCE: the 4-state systems' at N = 20, 10-30 s of gcc -O1 each,
-# once per machine); shorter runs use CasADi's library solver (the same answers) unless
-# the compiled one is in the cache already. The closed loop of a 4-state sample costs
-# 20-100 ms in the library and 2-4 times less compiled, so 100 samples save about as
-# much as one compile costs.
-LARGE_COMPILE_MIN_SAMPLES = 100
+# native.cache.SMALL_SOURCE: the 4-state systems' at N = 20, three solvers of 0.5-2.7 MB,
+# 25-36 s of gcc -O1 in all, once per machine); shorter runs use CasADi's library solver
+# (the same answers) unless the compiled ones are in the cache already, or the config
+# says ``solver.sqp.compiled: always``. Where a compile pays within one run (measured,
+# 200 samples each, library against compiled): quadruple tank 27 ms saved per sample
+# against ~28 s of compiling (~1000 samples), van de Vusse 78 ms against ~36 s (~460),
+# cart-pendulum 155 ms against ~30 s (~200). 500 is the middle of that: a first short
+# run is not kept waiting, a study of the library's size (2000) pays it back.
+LARGE_COMPILE_MIN_SAMPLES = 500
+
+
+def compiles_large(exp: Experiment) -> bool:
+    """Does a run of ``exp`` compile its large generated solvers (see above)?"""
+    sqp = exp.solver.sqp
+    if sqp.compiled == "off":
+        return False
+    return sqp.compiled == "always" or exp.sampling.n_samples >= LARGE_COMPILE_MIN_SAMPLES
 
 
 class Worker:
@@ -68,7 +79,7 @@ class Worker:
 
     def __init__(self, exp: Experiment) -> None:
         exp = resolve_solver(exp)[0]  # the driver resolved it already; a test may not have
-        self._large = exp.sampling.n_samples >= LARGE_COMPILE_MIN_SAMPLES
+        self._large = compiles_large(exp)
         with large_sources(self._large):
             self._build(exp)
 
@@ -76,7 +87,7 @@ class Worker:
         self.exp = exp
         self.problem = problem_of(exp)
         s = exp.solver
-        compiled = s.sqp.compiled == "auto"
+        compiled = s.sqp.compiled != "off"
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
         )
@@ -249,7 +260,7 @@ class Worker:
     def _make_rti(self) -> RtiSolver:
         s = self.exp.solver
         with large_sources(self._large):
-            return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled == "auto")
+            return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled != "off")
 
     @staticmethod
     def _may_reuse(run: int, o: ReuseOptions) -> bool:

@@ -26,6 +26,7 @@ from satmpc_bench.execution.bench import (
     compare_setups,
     run_figures,
     summary,
+    warm_up_config,
 )
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.worker import Worker
@@ -42,10 +43,11 @@ def _horizons(args: argparse.Namespace) -> dict[str, Any]:
             data = apply_overrides(base, samples=args.samples, jobs=args.jobs).model_dump()
             exp = Experiment.model_validate({**data, "horizon": n, "name": f"{base.name}-N{n}"})
             out = Path(tmp) / f"N{n}"
-            # Compile this horizon's solvers first (once per machine, cached): the study's
-            # time below is a run on a machine that has them, the compile time its own row.
+            # Compile this horizon's solvers first (once per machine, cached; the large
+            # ones too, as the bench's warm-up does): the study's time below is a run on a
+            # machine that has them, the compile time its own row.
             t0 = time.perf_counter()
-            Worker(resolve_terminal(exp)[0])
+            Worker(resolve_terminal(warm_up_config(exp))[0])
             compile_seconds = time.perf_counter() - t0
             with PeakMemory() as mem:
                 t0 = time.perf_counter()

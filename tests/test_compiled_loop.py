@@ -126,3 +126,32 @@ def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
     assert worker.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
     t, _ = rows_of(worker, range(2))
     assert (t["status"] == "ok").all()
+
+
+def test_a_solve_confirmed_after_the_c_test_failed_goes_on_as_a_solved_nlp() -> None:
+    """The C loop hands a solve that fails its test to the worker's stall check (a
+    compiled stall the library accepts) before IPOPT; an accepted answer continues the
+    loop as if the C test had passed. With a C test no solve passes and a check that
+    accepts what the real test accepts, the trajectories are the plain C loop's."""
+    plain = rows_of(worker_for(CONFIGS / "paper.yaml"), range(3))
+    worker = worker_for(CONFIGS / "paper.yaml")
+    loop = worker.fast_loop
+    assert loop is not None and loop.stall_check is not None  # the worker sets it
+    tol_pr = float(loop._dv[DOUBLES.index("tol_pr")])
+    tol_du = float(loop._dv[DOUBLES.index("tol_du")])
+    loop._dv[DOUBLES.index("tol_pr")] = 0.0  # every C solve now returns to Python
+
+    class Accept:
+        calls = 0
+
+        def confirms_stall(self, w, g, lam_w, lam_g, kkt, x0):  # type: ignore[no-untyped-def]
+            Accept.calls += 1
+            if not (kkt[0] < tol_pr and kkt[1] < tol_du and np.isfinite(w).all()):
+                return False
+            self.w, self.lam_w, self.lam_g = w.copy(), lam_w.copy(), lam_g.copy()
+            return True
+
+    loop.stall_check = Accept()  # type: ignore[assignment]
+    confirmed = rows_of(worker, range(3))
+    assert Accept.calls > 20
+    _assert_same(confirmed, plain)

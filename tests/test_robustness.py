@@ -136,6 +136,27 @@ def test_a_bit_flip_in_a_finished_table_is_caught(smoke_run: Path, tmp_path: Pat
     assert r.exit_code == 2 and "trajectories.parquet: damaged" in r.output
 
 
+def test_a_run_kept_without_its_steps_reports_and_a_damaged_steps_table_is_caught(
+    smoke_run: Path, tmp_path: Path
+) -> None:
+    """The repository keeps the library systems' reference runs without steps.parquet
+    (the largest table): report and check read only samples and trajectories and must
+    work there; what reads the steps (plot) names the missing or damaged file in one
+    line."""
+    d = _copy(smoke_run, tmp_path)
+    steps = d / "steps.parquet"
+    data = bytearray(steps.read_bytes())
+    steps.unlink()
+    r = _report(d)
+    assert r.exit_code == 0 and "Table" in r.output
+    r = runner.invoke(app, ["plot", str(d), "--out", str(tmp_path / "fig")])
+    assert r.exit_code == 2 and "steps.parquet: missing" in r.output
+    data[len(data) // 3] ^= 0x01  # still Parquet, other values
+    steps.write_bytes(bytes(data))
+    r = runner.invoke(app, ["plot", str(d), "--out", str(tmp_path / "fig")])
+    assert r.exit_code == 2 and "steps.parquet: damaged" in r.output
+
+
 def test_resume_recomputes_a_damaged_chunk_and_says_which(smoke_exp: Any, tmp_path: Path) -> None:
     """An interrupted run's chunks, one truncated and one with a flipped byte (still
     Parquet): --resume names both, computes them again, never reads them, and ends with

@@ -66,7 +66,10 @@ class Run:
     trajectories: pd.DataFrame
 
     def steps(self) -> pd.DataFrame:
-        """Per-step data, read on demand (it is the largest table)."""
+        """Per-step data, read on demand (it is the largest table; a reference run may
+        be kept without it, as the library systems' are in the repository), checked
+        against the manifest's checksum when it is read."""
+        verify_tables(self.path, self.manifest, ("steps",))
         return _read_table(self.path, "steps")
 
 
@@ -599,13 +602,17 @@ def read_manifest(path: Path) -> dict[str, Any]:
     return manifest
 
 
-def verify_tables(path: Path, manifest: Mapping[str, Any]) -> None:
-    """Each final table against the checksum its manifest recorded (runs written since
-    the checksums were recorded; older ones have none to check)."""
+def verify_tables(
+    path: Path, manifest: Mapping[str, Any], names: Sequence[str] | None = None
+) -> None:
+    """Each final table (of ``names``; default all) against the checksum its manifest
+    recorded (runs written since the checksums were recorded; older ones have none)."""
     sums = manifest.get("sha256")
     if not isinstance(sums, dict):
         return
     for name, want in sums.items():
+        if names is not None and name not in names:
+            continue
         file = path / f"{name}.parquet"
         if not file.is_file():
             raise ResultsError(f"{file}: missing (the run directory is incomplete)")
@@ -619,7 +626,7 @@ def verify_tables(path: Path, manifest: Mapping[str, Any]) -> None:
 def read_run(path: Path) -> Run:
     """Read a complete run directory (samples and trajectories; steps on demand)."""
     manifest = read_manifest(path)
-    verify_tables(path, manifest)
+    verify_tables(path, manifest, ("samples", "trajectories"))
     return Run(path, manifest, _read_table(path, "samples"), _read_table(path, "trajectories"))
 
 

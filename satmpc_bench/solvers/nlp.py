@@ -36,8 +36,27 @@ def map_function(problem: Problem, name: str = "map") -> ca.Function:
     return ca.Function(name, [x, u], [ca.densify(out)])
 
 
+# The NLPs built, per problem object (held, so that its id is not reused): a worker's
+# solvers (closed loop, quick test, phase-1 problem, IPOPT) each start from the same
+# expressions, which on a 4-state system take ~0.12 s to build (4 builds: 0.48 s of a
+# 1.0 s worker build). SX expressions are immutable; the bounds are copied per call.
+_NLPS: dict[int, tuple[Problem, dict[str, ca.SX], dict[str, FloatArray]]] = {}
+_NLPS_KEPT = 8
+
+
 def build_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
     """Symbolic NLP and its bounds; decision vector w = [u(0), x(1), u(1), x(2), ...]."""
+    hit = _NLPS.get(id(problem))
+    if hit is None or hit[0] is not problem:
+        if len(_NLPS) >= _NLPS_KEPT:
+            _NLPS.pop(next(iter(_NLPS)))
+        hit = (problem, *_new_nlp(problem))
+        _NLPS[id(problem)] = hit
+    _, nlp, bounds = hit
+    return dict(nlp), {k: v.copy() for k, v in bounds.items()}
+
+
+def _new_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]:
     n, m, N = problem.n, problem.m, problem.horizon
     p = ca.SX.sym("x0", n)
     U = [ca.SX.sym(f"u{k}", m) for k in range(N)]

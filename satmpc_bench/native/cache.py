@@ -127,15 +127,15 @@ def _link_flags(code: bytes) -> tuple[str, ...]:
     return (f"-I{include}", str(lib))
 
 
-def _compile(cc: str, source: Path, target: Path) -> str | None:
+def _compile(
+    cc: str, source: Path, target: Path, flags: Sequence[str], link: Sequence[str]
+) -> str | None:
     """Compile ``source`` into ``target`` atomically; the compiler's first error line."""
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
-    code = source.read_bytes()
-    link = _link_flags(code)
     try:
         proc = subprocess.run(
-            [cc, *flags_for(code), str(source), "-o", tmp, *link, "-lm"],
+            [cc, *flags, str(source), "-o", tmp, *link, "-lm"],
             capture_output=True,
             text=True,
             check=False,
@@ -151,25 +151,34 @@ def _compile(cc: str, source: Path, target: Path) -> str | None:
             os.unlink(tmp)
 
 
-def _ensure(cc: str, src: Path, target: Path, lock_file: Path, replace: bool = False) -> bool:
-    """``target`` compiled from ``src`` (anew with ``replace``), by one process at a time;
-    False, with a note, when the compiler fails."""
+def _ensure(
+    cc: str,
+    src: Path,
+    target: Path,
+    lock_file: Path,
+    flags: Sequence[str],
+    link: Sequence[str],
+    replace: bool = False,
+) -> bool:
+    """``target`` compiled from ``src`` with ``flags`` and ``link`` (anew with ``replace``),
+    by one process at a time; False, with a note, when the compiler fails."""
     with open(lock_file, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
         if replace:
             target.unlink(missing_ok=True)
         if target.exists():
             return True
-        size = src.stat().st_size
-        if size > SMALL_SOURCE:  # a wait of its own: say what it is (small ones take ~1 s)
+        if tuple(flags) == LARGE_FLAGS:  # a wait of its own: say what it is (~1 s otherwise)
+            size = src.stat().st_size
             seconds = 6 * size / 1e6  # measured at -O1: 4.4-6.6 s per MB
             print(
                 f"satmpc-bench: compiling {target.name.split('-')[0]} ({size / 1e6:.1f} MB of "
-                f"generated C, {Path(cc).name} -O1, about {seconds:.0f} s; once per machine)",
+                f"generated C, {Path(cc).name} {flags[0]}, about {seconds:.0f} s; once per "
+                "machine)",
                 file=sys.stderr,
                 flush=True,
             )
-        error = _compile(cc, src, target)
+        error = _compile(cc, src, target, flags, link)
     if error is not None:
         note(f"compiling the generated solver failed ({error})")
         return False
@@ -202,14 +211,15 @@ def library(
         src.write_bytes(code)
         # DAQP's paths are the venv's, not part of the key: its headers and library come
         # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
-        flags = " ".join((*flags_for(code), "daqp" if _link_flags(code) else "")).encode()
-        parts = [code, flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
+        flags, link = flags_for(code), _link_flags(code)
+        key_flags = " ".join((*flags, "daqp" if link else "")).encode()
+        parts = [code, key_flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
         key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
         target = folder / f"{name}-{key}.so"
         if len(code) > SMALL_SOURCE and not _LARGE.get() and not target.exists():
             return None  # not worth its compile in this run: the library solver (no note)
         lock_file = folder / f"{name}-{key}.lock"
-        if not _ensure(cc, src, target, lock_file, replace=replace):
+        if not _ensure(cc, src, target, lock_file, flags, link, replace=replace):
             return None
         _SOURCE_BYTES[target] = len(code)
         return target

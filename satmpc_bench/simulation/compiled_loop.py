@@ -289,16 +289,17 @@ class CompiledLoop:
             x = fx["x"].copy()
             check = self.stall_check
             t0 = time.perf_counter()
-            if check is not None and check.confirms_stall(
+            confirmed = check is not None and check.confirms_stall(
                 fx["wout"], fx["gout"], fx["lwout"], fx["lgout"], fx["kkt"], x
-            ):  # as the solver's own call would accept it: the SQP's answer
-                out["secs"][i] += time.perf_counter() - t0
+            )
+            out["secs"][i] += time.perf_counter() - t0
+            if confirmed:  # as the solver's own call would accept it: the SQP's answer
+                assert check is not None
                 fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = check.w, check.lam_w, check.lam_g
                 iv[idx("have_lam")] = 1
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
-            out["secs"][i] += time.perf_counter() - t0
             # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             ref = self.reference.solve(x)
             if not ref.success and self.rescue is not None:

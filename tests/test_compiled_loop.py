@@ -155,3 +155,40 @@ def test_a_solve_confirmed_after_the_c_test_failed_goes_on_as_a_solved_nlp() -> 
     confirmed = rows_of(worker, range(3))
     assert Accept.calls > 20
     _assert_same(confirmed, plain)
+
+
+def test_a_failed_warm_solve_is_restarted_without_multipliers_in_c_as_in_python() -> None:
+    """Before IPOPT, a warm solve that failed with the shifted multipliers of the last
+    plan is tried once more from the same plan without them (fallback.restarts), in the
+    C loop as by FallbackSolver. With a C test no solve passes and no stall check, every
+    later NLP is the restart's answer in C; in Python a fast solver that fails wherever
+    it is given multipliers does the same: the same trajectories, none from IPOPT."""
+    worker = worker_for(CONFIGS / "paper.yaml")
+    loop = worker.fast_loop
+    assert loop is not None and loop.restart is not None  # the worker sets it
+    loop._dv[DOUBLES.index("tol_pr")] = 0.0  # every C solve now returns to Python
+    loop.stall_check = None
+    fast = rows_of(worker, range(3))
+    worker.fast_loop = None
+    solver = worker.closed_loop_solver
+    assert isinstance(solver, FallbackSolver)
+    real = solver.fast
+
+    class FailsWithMultipliers:
+        name = real.name
+        calls = 0
+
+        def solve(self, x0: np.ndarray, guess: Solution | None = None) -> Solution:
+            sol = real.solve(x0, guess)
+            if guess is not None and guess.lam_w is not None:
+                FailsWithMultipliers.calls += 1
+                return replace(sol, success=False, status="failed on purpose")
+            return sol
+
+    solver.fast = FailsWithMultipliers()
+    slow = rows_of(worker, range(3))
+    assert FailsWithMultipliers.calls > 20
+    _assert_same(fast, slow)
+    t = fast[0]
+    solved = t[(t["n_nlp"] > 1) & ~t["copied"]]
+    assert len(solved) > 0 and (solved["n_fallback"] == 0).all()

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -10,6 +13,7 @@ from satmpc_bench.core.problem import Problem
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.ipopt import IpoptSolver
+from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
 from tests.helpers import STATES
 
@@ -125,3 +129,39 @@ def test_a_stalled_iterate_converged_to_precision_is_accepted() -> None:
     sqp.g[0] -= 1e-9
     sqp.w[0] = np.nan
     assert not sqp._converged_to_precision()
+
+
+def test_a_warm_solve_that_fails_with_its_multipliers_is_restarted_without_them() -> None:
+    """Van de Vusse near its operating point: from the shifted plan and multipliers
+    sqpmethod stalls after 2 iterations (a recorded closed-loop warm start); the
+    fallback solver tries the same plan without multipliers before IPOPT, which
+    converges, to IPOPT's own cold-start answer (an independent solver and start)."""
+    import json
+
+    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.core.problem import Solution
+    from tests.helpers import CONFIGS
+
+    exp, _ = resolve_terminal(load_config(CONFIGS / "systems/van_de_vusse.yaml"))
+    pb = problem_of(exp)
+    data = json.loads((Path(__file__).parent / "data/vdv_restart.json").read_text())
+    x0, w = np.array(data["x"]), np.array(data["w"])
+    u, x = pb.layout.split(w, x0)
+    warm = Solution(u, x, True, "guess", 0, 0.0, "shift", w=w,
+                    lam_w=np.array(data["lam_w"]), lam_g=np.array(data["lam_g"]))  # fmt: skip
+    sqp = SqpSolver(pb)  # the library solver: its status says why it stopped
+    stalled = sqp.solve(x0, warm)
+    assert not stalled.success and stalled.status == "Search_Direction_Becomes_Too_Small"
+    ipopt = IpoptSolver(pb)
+    sol = FallbackSolver(sqp, ipopt).solve(x0, warm)
+    assert sol.success and sol.solver == "sqp" and not sol.fallback, sol.status
+    assert sol.seconds > stalled.seconds * 0.5  # both attempts' time
+    ref = ipopt.solve(x0)
+    assert ref.success, ref.status
+    assert sol.w is not None and ref.w is not None
+    scale = np.maximum(1.0, np.abs(ref.w))  # inputs in the thousands (kJ/h)
+    np.testing.assert_allclose(sol.w / scale, ref.w / scale, rtol=0, atol=1e-6)
+    nlp, _ = build_nlp(pb)
+    cost = ca.Function("J", [nlp["x"], nlp["p"]], [nlp["f"]])
+    assert float(cost(sol.w, x0)) == pytest.approx(float(cost(ref.w, x0)), rel=1e-9)

@@ -124,6 +124,7 @@ class Worker:
                 if self.fast_loop is not None:
                     self.fast_loop.rescue = self.rescue
                     self.fast_loop.stall_check = cl_sqp.stall_check
+                    self.fast_loop.restart = cl_sqp
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         quick = (
             SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)

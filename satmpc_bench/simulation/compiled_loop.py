@@ -98,6 +98,9 @@ class CompiledLoop:
         # Confirms a compiled solve that stalled at a KKT point, as the library solver
         # accepts it (BufferedSqp.confirms_stall; set by the worker).
         self.stall_check: BufferedSqp | None = None
+        # The closed loop's own solver, for the restart without multipliers a failed warm
+        # solve gets before IPOPT (fallback.restarts; set by the worker).
+        self.restart: OCPSolver | None = None
         self._lib = lib
         self._loop = lib.satmpc_loop
         self._loop.restype = ctypes.c_int
@@ -300,6 +303,24 @@ class CompiledLoop:
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
+            restart = self.restart
+            if restart is not None and iv[idx("have_lam")]:
+                # As FallbackSolver: once more from the same primal start, no multipliers.
+                w0 = fx["w0"].copy()
+                u0, x0s = pb.layout.split(w0, x)
+                again = restart.solve(x, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
+                out["secs"][i] += again.seconds
+                if again.success:
+                    assert again.w is not None
+                    assert again.lam_w is not None and again.lam_g is not None
+                    fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = again.w, again.lam_w, again.lam_g
+                    iterations[i] = again.iterations
+                    names[i] = again.solver
+                    fell[i] = False
+                    iv[idx("have_lam")] = 1
+                    iv[idx("n_nlp")] = i + 1
+                    iv[idx("pending")] = 1
+                    continue
             # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             ref = self.reference.solve(x)
             if not ref.success and self.rescue is not None:

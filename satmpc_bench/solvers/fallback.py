@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -29,10 +30,33 @@ def weakly_active(problem: Problem, sol: Solution, sat_tol: float) -> bool:
     return bool(np.any(on_bound & (np.abs(lam_u) < WEAK_MULTIPLIER)))
 
 
+def without_duals(guess: Solution) -> Solution:
+    """The same primal warm start with no multipliers (the solver starts them at zero)."""
+    return replace(guess, lam_w=None, lam_g=None)
+
+
+def restarts(guess: Solution | None) -> bool:
+    """Is a failed warm solve from ``guess`` tried once more, from its primal start alone?
+
+    The shifted multipliers of the previous plan are a good start almost everywhere
+    (a quarter less solver time) and a bad one in a few places: on van de Vusse's
+    reactor near its operating point the Hessian they weight makes the second QP fail,
+    sqpmethod stops with "Search_Direction_Becomes_Too_Small" after 2 iterations, and
+    IPOPT answered (~20 ms). From the same primal start with zero multipliers the SQP
+    converged in 3 iterations at each of 12 such solves (60 samples), to IPOPT's own
+    cold-start answer (w within 3e-8 relative, cost 1e-13); on the cart-pendulum at 9 of
+    20 (the other 11 stall again and IPOPT answers, as before). A converged restart is a
+    KKT point to the same tolerances as any SQP answer.
+    """
+    return guess is not None and guess.lam_w is not None and guess.lam_g is not None
+
+
 class FallbackSolver:
     """Try a fast solver; when it does not converge, the reference answers instead.
 
-    The returned solution's ``seconds`` include the failed attempt, so timings stay honest.
+    A warm start that carried multipliers is first tried once more without them (see
+    :func:`restarts`). The returned solution's ``seconds`` include every failed attempt,
+    so timings stay honest.
     """
 
     def __init__(
@@ -49,14 +73,24 @@ class FallbackSolver:
         self.weak_bounds_of = weak_bounds_of
         self.name = f"{fast.name}+{reference.name}"
 
+    def _weak(self, sol: Solution) -> bool:
+        if self.weak_bounds_of is None:
+            return False
+        problem, sat_tol = self.weak_bounds_of
+        return weakly_active(problem, sol, sat_tol)
+
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         sol = self.fast.solve(x0, guess)
-        weak = False
-        if self.weak_bounds_of is not None:
-            problem, sat_tol = self.weak_bounds_of
-            weak = weakly_active(problem, sol, sat_tol)
+        weak = self._weak(sol)
         if sol.success and not weak:
             return sol
+        if not sol.success and restarts(guess):
+            assert guess is not None
+            again = self.fast.solve(x0, without_duals(guess))
+            again = replace(again, seconds=again.seconds + sol.seconds)
+            if again.success and not self._weak(again):
+                return again
+            sol = again
         ref = self.reference.solve(x0)
         out = Solution(
             ref.u,

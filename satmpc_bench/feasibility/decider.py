@@ -74,6 +74,14 @@ PHASE1_SQP_MAX_ITER = 30
 # (DAQP, dense, was slower here: 21-34 ms.) The term shapes the steps, not the KKT
 # conditions a converged point meets.
 PHASE1_SQP_REGULARIZATION = 0.1
+# ... and only up to this many states. On 2- and 3-state systems it settles most
+# infeasible states in 7-25 iterations (the oscillator and 3-state benchmarks, library
+# solver: 57 of 60 and 60 of 60); on the 4-state systems it settled none: 0 of 20 on the
+# quadruple tank (30 iterations, 17 ms each, before IPOPT's 2 x 17 ms) and 0 of 22 on the
+# cart-pendulum (14-135 ms each), 12-13 % of a worker's time spent for nothing, besides
+# compiling its 1.3 MB of C. (Its convex Hessian leaves out the dynamics' curvature, which
+# RK4 through 4 nonlinear states makes matter: the steps are poor, convergence linear.)
+PHASE1_SQP_MAX_STATES = 3
 
 
 def _phase1_hessian(prob: dict[str, ca.SX]) -> ca.Function:
@@ -330,7 +338,7 @@ class Phase1:
         # converges to a violation well above the threshold, that is the verdict (IPOPT
         # would take ~15 ms to say the same); anything else goes to IPOPT as before.
         self._sqp: BufferedSqp | None = None
-        if compiled:
+        if compiled and problem.n <= PHASE1_SQP_MAX_STATES:
             bounds = {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
             sqp = BufferedSqp(
                 problem, "phase1_sqp", compiled=True, nlp_bounds=(prob, bounds),

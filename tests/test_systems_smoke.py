@@ -31,6 +31,12 @@ def test_every_system_has_a_config_and_a_smoke_config() -> None:
 )
 def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
     exp = load_config(CONFIGS / "smoke" / f"{name}.yaml")
+    if name == "chen_allgower":
+        # The library solvers: the paper's system runs compiled in many tests of make
+        # test, and its computed terminal set here is another problem, whose five
+        # solvers this session's fresh compile cache would spend ~12 s of gcc on.
+        sqp = exp.solver.sqp.model_copy(update={"compiled": "off"})
+        exp = exp.model_copy(update={"solver": exp.solver.model_copy(update={"sqp": sqp})})
     out = tmp_path / name
     manifest = run_experiment(exp, out, progress=False)
     r = read_run(out)

@@ -187,11 +187,27 @@ def test_resume_recomputes_a_damaged_chunk_and_says_which(smoke_exp: Any, tmp_pa
     flipped = bytearray(c2.read_bytes())
     flipped[len(flipped) // 2] ^= 0x01
     c2.write_bytes(bytes(flipped))
+    # Chunk 1 as an older version wrote it: rows in the order computed, not the final
+    # one, and a record that does not say "sorted" (its checksums verify): it is used,
+    # and sorted when the final tables are assembled.
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    c1 = out / "chunks" / "steps-000001.parquet"
+    table = pq.read_table(c1)
+    pq.write_table(table.take(list(range(table.num_rows - 1, -1, -1))), c1, compression="none")
+    record_file = out / "chunks" / "chunk-000001.json"
+    record = json.loads(record_file.read_text())
+    data_c1 = c1.read_bytes()
+    record["tables"]["steps"].update(bytes=len(data_c1), sha256=hashlib.sha256(data_c1).hexdigest())
+    del record["sorted"]
+    record_file.write_text(json.dumps(record))
     r = runner.invoke(app, ["run", "--out", str(out), "--resume", "--quiet"])
     assert r.exit_code == 0, r.output
     assert "chunk 0: trajectories-000000.parquet has" in r.output
     assert "chunk 2: samples-000002.parquet's checksum differs" in r.output
-    assert r.output.count("computed again") == 2
+    assert r.output.count("computed again") == 2  # not chunk 1
     assert_same_results(ref, out)
 
 

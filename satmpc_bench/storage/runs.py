@@ -172,7 +172,7 @@ def _in_final_order(name: str, table: pa.Table) -> pa.Table:
 
     Done as each chunk is written, while the workers compute the next ones, so that
     assembling the final tables (the run's serial tail) only reads and writes: on the
-    paper's study the tail went from ~0.30 to ~0.15 s.
+    paper's study the tail went from 0.30-0.34 s to 0.24-0.30 s (two runs each).
     """
     order = [(k, "ascending") for k in SORT_KEYS[name]]
     return table.sort_by(order).cast(SCHEMAS[name])

@@ -52,7 +52,7 @@ golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden
 
 paper: $(STAMP)
-	$(BIN)/satmpc-bench run configs/paper.yaml --out results/paper --force && $(BIN)/satmpc-bench report results/paper --format markdown > results/paper/report.md
+	$(BIN)/satmpc-bench run configs/paper.yaml --out results/paper --force && $(BIN)/satmpc-bench report results/paper --format markdown > results/paper/report.md && $(BIN)/satmpc-bench plot results/paper --out results/paper/figures > /dev/null
 
 SYSTEMS := chen_allgower cstr cart_pendulum quadruple_tank van_de_vusse
 

@@ -113,3 +113,14 @@ def test_the_lattice_is_the_same_with_and_without_the_bound(
     decider._reach = Nothing()  # type: ignore[assignment]
     assert decider.lattice_row(lattice) == with_bound
     assert 0 < sum(with_bound) < len(lattice)
+
+
+def test_the_bound_of_a_whole_lattice_is_the_bound_of_each_row(problem: Problem) -> None:
+    # The driver bounds the lattice at once and hands each row task its slice: the
+    # interval program is elementwise, so batching must not change a single verdict.
+    reach = ReachBound(problem)
+    lattice = FeasibilityGrid.lattice(problem.x_min, problem.x_max, 31)
+    whole = reach.infeasible(lattice)
+    rows = np.concatenate([reach.infeasible(lattice[i : i + 31]) for i in range(0, 961, 31)])
+    assert np.array_equal(whole, rows)
+    assert 0 < whole.sum() < len(whole)

@@ -43,6 +43,7 @@ from satmpc_bench.execution.worker import (
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
 from satmpc_bench.feasibility.outer import build_outer
+from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table
 from satmpc_bench.storage.schema import TABLES
 
@@ -163,10 +164,14 @@ def _decide_grid(
     """
     points = exp.solver.feasibility.grid
     pb = problem_of(exp)
-    lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points).tolist()
+    lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points)
+    # The reachability bound at every point at once (~10 ms for the paper's 3721 points,
+    # against ~4 ms per row of 61 in the workers: its interval program is vectorised).
+    ruled_out = ReachBound(pb).infeasible(lattice).tolist()
+    rows_of = lattice.tolist()
     tasks = [
-        Task(n, grid_row, (exp_data, n, lattice[i : i + points], outer))
-        for n, i in enumerate(range(0, len(lattice), points))
+        Task(n, grid_row, (exp_data, n, rows_of[i : i + points], outer, ruled_out[i : i + points]))
+        for n, i in enumerate(range(0, len(rows_of), points))
     ]
     rows: dict[int, list[bool | None]] = {}
     failed = []

@@ -464,9 +464,11 @@ def grid_row(
     row: int,
     points: list[list[float]],
     outer: dict[str, Any] | None = None,
+    ruled_out: list[bool] | None = None,
 ) -> list[bool]:
-    """The quick feasibility test at one row of lattice points (a task of the grid phase)."""
+    """The quick feasibility test at one row of lattice points (a task of the grid phase);
+    ``ruled_out``: the points the reachability bound rules out, where the driver has it."""
     _maybe_die(row, "grid")
     worker = _worker_for(exp_data)
     worker.use_outer(outer)
-    return worker.decide.lattice_row(points)
+    return worker.decide.lattice_row(points, ruled_out)

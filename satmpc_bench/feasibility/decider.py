@@ -484,13 +484,20 @@ class Decider:
             return
         self.grid = FeasibilityGrid(self.problem.x_min, self.problem.x_max, array)
 
-    def lattice_row(self, points: Sequence[Sequence[float]]) -> list[bool]:
+    def lattice_row(
+        self, points: Sequence[Sequence[float]], ruled_out: Sequence[bool] | None = None
+    ) -> list[bool]:
         """The quick test at lattice points (for the grid), the reference where unsure;
-        points the reachability bound rules out (most of them, far from F) need neither."""
+        points the reachability bound rules out (most of them, far from F) need neither.
+
+        ``ruled_out``: the bound's answer at these points where the caller has it (the
+        driver bounds the whole lattice at once: its interval program costs about as much
+        for 3721 points as for the 61 of one row), else computed here."""
         assert self.quick is not None
-        if self._reach is None:
-            self._reach = ReachBound(self.problem)
-        ruled_out = self._reach.infeasible(np.array(points, dtype=float)).tolist()
+        if ruled_out is None:
+            if self._reach is None:
+                self._reach = ReachBound(self.problem)
+            ruled_out = self._reach.infeasible(np.array(points, dtype=float)).tolist()
         out = []
         for x, infeasible in zip(points, ruled_out, strict=True):
             xa = np.array(x, dtype=float)

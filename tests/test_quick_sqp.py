@@ -83,3 +83,56 @@ def test_long_horizons_keep_the_sparse_solver() -> None:
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))
     long = SqpFeasibility(dataclasses.replace(pb, horizon=24), compiled=True)
     assert not long.condensed and long.compiled and long.qp_solver == "qrqp"
+
+
+def _whole_equals_python(problem: Problem, states: np.ndarray) -> dict[str, int]:
+    """The whole test in C against the Python around the same C SQP, state by state:
+    the same verdict, and for a certificate the same inputs, states and iterations to
+    the last bit (the first NLP starts from them)."""
+    quick = SqpFeasibility(problem, compiled=True)
+    assert quick.condensed and quick._whole  # its self-check passed
+    seen: dict[str, int] = {}
+    for x in states:
+        verdict, sol, _ = quick.test(x)
+        py_verdict, py_sol, _ = quick._test(x)
+        assert verdict == py_verdict, x
+        if sol is not None:
+            assert py_sol is not None
+            assert np.array_equal(sol.u, py_sol.u) and np.array_equal(sol.x, py_sol.x), x
+            assert sol.iterations == py_sol.iterations
+        seen[verdict] = seen.get(verdict, 0) + 1
+    return seen
+
+
+def test_the_whole_test_in_c_is_the_python_test_bit_for_bit(tmp_path: Path) -> None:
+    pb = problem_of(load_config(CONFIGS / "paper.yaml"))
+    seen = _whole_equals_python(pb, FeasibilityGrid.lattice(pb.x_min, pb.x_max, 21))
+    assert seen.get("feasible", 0) > 20 and seen.get("infeasible", 0) > 100
+    # two inputs (the layout's blocks hold two), and RK4 through a rational model
+    two = problem_of(load_config(two_inputs_config(tmp_path)))
+    rng = np.random.default_rng(11)
+    states = two.box_min + (two.box_max - two.box_min) * rng.random((120, two.n))
+    seen = _whole_equals_python(two, states)
+    assert seen.get("feasible", 0) > 5 and seen.get("infeasible", 0) > 5
+    cstr = worker_for(CONFIGS / "systems" / "cstr.yaml").problem
+    states = cstr.box_min + (cstr.box_max - cstr.box_min) * rng.random((60, cstr.n))
+    assert _whole_equals_python(cstr, states).get("feasible", 0) > 30
+
+
+def test_a_whole_test_that_differs_from_python_is_not_used(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    # The bit-for-bit check guards the C path: a model map that rounds otherwise (here a
+    # violation read one ulp off) must leave the test in Python, verdicts unchanged.
+    monkeypatch.setenv("SATMPC_BENCH_CACHE", str(tmp_path / "cache"))
+    pb = problem_of(load_config(CONFIGS / "paper.yaml"))
+    real = quick_sqp.QuickSqp.test
+
+    def off_by_an_ulp(self: quick_sqp.QuickSqp, x0: np.ndarray) -> tuple:  # type: ignore[type-arg]
+        status, u, xs, iters, v = real(self, x0)
+        return status, u, xs, iters, float(np.nextafter(v, np.inf))
+
+    monkeypatch.setattr(quick_sqp.QuickSqp, "test", off_by_an_ulp)
+    quick = SqpFeasibility(pb, compiled=True)
+    assert quick.condensed and not quick._whole
+    assert quick.test(np.array([1.004, -0.6015]))[0] == "feasible"

@@ -57,17 +57,22 @@ class Problem:
         return self.model.rollout(x0, u)
 
     def in_terminal_set(self, x: FloatArray) -> bool:
-        """x'Px <= alpha, summed in a fixed order (the C loop's, compiled_loop.satmpc_quad):
-        an open-loop plan that ends on the terminal constraint (periodic every N, nominal)
-        lands on its boundary to the last bit, where NumPy's BLAS (FMA or not, by machine)
-        and the C loop could otherwise answer differently."""
+        """x'Px <= alpha, summed in a fixed order (see :meth:`terminal_form`)."""
+        return self.terminal_form(x) <= self.alpha
+
+    def terminal_form(self, x: FloatArray) -> float:
+        """x'Px summed in a fixed order (the C loop's, compiled_loop.satmpc_quad, and the
+        compiled quick test's): an open-loop plan that ends on the terminal constraint
+        (periodic every N, nominal) lands on its boundary to the last bit, where NumPy's
+        BLAS (FMA or not, by machine) and the C code could otherwise answer differently."""
         s = 0.0
-        for c, xc in enumerate(x.tolist()):
+        xl = x.tolist()
+        for c, xc in enumerate(xl):
             t = 0.0
-            for r, xr in enumerate(x.tolist()):
+            for r, xr in enumerate(xl):
                 t += xr * float(self.P[r, c])
             s += t * xc
-        return s <= self.alpha
+        return s
 
     def stage_cost(self, x: FloatArray, u: FloatArray) -> float:
         return float(x @ self.Q @ x + u @ self.R @ u)

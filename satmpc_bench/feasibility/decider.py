@@ -37,7 +37,7 @@ from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.native.cache import passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
-from satmpc_bench.solvers.nlp import build_nlp
+from satmpc_bench.solvers.nlp import build_nlp, check_states
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -50,12 +50,8 @@ def violation(problem: Problem, xs: FloatArray) -> float:
     big = float(np.abs(xs).max())  # NaN when any state is
     if not big < math.inf:
         return float("inf")
-    x = xs[-1]
-    if big < 1e150:  # (np.errstate costs as much as the rest of this function)
-        terminal = float(x @ problem.P @ x - problem.alpha)
-    else:
-        with np.errstate(over="ignore", invalid="ignore"):  # a huge state: a huge violation
-            terminal = float(x @ problem.P @ x - problem.alpha)
+    # The quadratic form in a fixed order: the compiled quick test's, to the last bit.
+    terminal = problem.terminal_form(xs[-1]) - problem.alpha
     box = max(float((problem.x_min - xs[1:]).max()), float((xs[1:] - problem.x_max).max()))
     return max(box, terminal if math.isfinite(terminal) else float("inf"))
 
@@ -149,6 +145,7 @@ class SqpFeasibility:
         # The same SQP in C with condensed QPs (quick_sqp), where it builds and agrees
         # with the library solver (built for that check only, once per machine).
         self._c: Any = None
+        self._whole = False
         self._sqp: BufferedSqp | None = None
         if compiled and small:
             from satmpc_bench.feasibility.quick_sqp import build as build_quick
@@ -160,6 +157,11 @@ class SqpFeasibility:
                 lambda: quick.agrees(problem, BufferedSqp(problem, "ocp_feasibility", **options)),
             ):
                 self._c = quick
+                # The whole test in C where it is this one to the last bit (its model map
+                # is CasADi's generated C, this one's is Python's arithmetic).
+                self._whole = passes_self_check(
+                    quick.path, quick.whole_check_key, lambda: self._whole_agrees(problem)
+                )
         if self._c is None:
             self._sqp = BufferedSqp(problem, "ocp_feasibility", compiled=compiled, **options)
 
@@ -175,6 +177,50 @@ class SqpFeasibility:
 
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""
+        if self._whole:
+            t0 = time.perf_counter()
+            status, u, xs, iters, v = self._c.test(x0)
+            if status == "ok":
+                seconds = time.perf_counter() - t0
+                if v <= self.tol:
+                    sol = Solution(u, xs, True, "rollout", iters, seconds, self.name)
+                    return "feasible", sol, seconds
+                return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
+            if status == "unsure":
+                return "unsure", None, time.perf_counter() - t0
+        return self._test(x0)
+
+    def _whole_agrees(self, problem: Problem) -> bool:
+        """Does the whole test in C give this class's Python test bit for bit (verdict,
+        inputs, states, iterations) at the check states and along a line through the
+        sampling box (feasible and infeasible states, certificates and misses)?"""
+        lo, hi = problem.box_min, problem.box_max
+        states = [*check_states(problem), *(lo + (hi - lo) * t for t in np.linspace(0, 1, 13))]
+        for x0 in states:
+            status, u, xs, iters, v = self._c.test(x0)
+            verdict, sol, _ = self._test(x0)
+            if status == "python":
+                continue  # the test stays in Python there anyway
+            if status == "unsure" or status == "failed":
+                if status == "failed" or verdict != "unsure":
+                    return False
+                continue
+            w0 = join_w(self._u0, rollout(problem, x0, self._u0))
+            w, py_iters = self._c(w0, x0)
+            u_py, _ = split_w(problem, w, x0)
+            u_py = np.clip(u_py, problem.u_min, problem.u_max)
+            xs_py = rollout(problem, x0, u_py)
+            v_py = violation(problem, xs_py)
+            same = np.array_equal(u, u_py) and iters == py_iters and v == v_py
+            if same and v < math.inf:  # (a certificate that left the domain: no states)
+                same = np.array_equal(xs, xs_py)
+            if not same:
+                return False
+            if (sol is not None) != (v <= self.tol):
+                return False
+        return True
+
+    def _test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         t0 = time.perf_counter()
         w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
         if self._c is not None:

@@ -259,3 +259,76 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
   free(w);
   return flag;
 }
+
+/* x(0) = x0, x(k+1) = f(x(k), u(k)) through the model's generated map; 1 where a state
+ * left the finite numbers (the rest is then not computed) or the map failed. */
+static int satmpc_rollout(const double *x0, const double *u, double *xs, casadi_int *iw,
+                          casadi_real *w) {
+  const casadi_real *arg[ARG_MAX];
+  casadi_real *res[RES_MAX];
+  memcpy(xs, x0, sizeof(double) * QT_NX);
+  for (int k = 0; k < QT_N; ++k) {
+    for (int i = 0; i < ARG_MAX; ++i) arg[i] = 0;
+    for (int i = 0; i < RES_MAX; ++i) res[i] = 0;
+    arg[0] = xs + k * QT_NX;
+    arg[1] = u + k * QT_NM;
+    res[0] = xs + (k + 1) * QT_NX;
+    if (CALL(satmpc_qdyn, arg, res)) return 1;
+    for (int i = 0; i < QT_NX; ++i)
+      if (!isfinite(xs[(k + 1) * QT_NX + i])) return 1;
+  }
+  return 0;
+}
+
+/* decider.violation: the largest violation of x(1..N) in X and of x(N)'P x(N) <= alpha
+ * (the quadratic form summed in problem.in_terminal_set's order). */
+static double satmpc_violation(const double *xs) {
+  const double *x = xs + QT_N * QT_NX;
+  double s = 0.0;
+  for (int c = 0; c < QT_NX; ++c) {
+    double t = 0.0;
+    for (int r = 0; r < QT_NX; ++r) t += x[r] * PMAT[r * QT_NX + c];
+    s += t * x[c];
+  }
+  double v = s - ALPHA;
+  if (!isfinite(v)) return INFINITY;
+  for (int k = 1; k <= QT_N; ++k)
+    for (int i = 0; i < QT_NX; ++i) {
+      v = fmax(v, X_MIN[i] - xs[k * QT_NX + i]);
+      v = fmax(v, xs[k * QT_NX + i] - X_MAX[i]);
+    }
+  return v;
+}
+
+/* The whole quick test (SqpFeasibility.test) in one call: the guess (the rollout of
+ * u = 0), the SQP, its inputs clipped to U, their rollout (the certificate) and its
+ * largest violation. Returns 0 with u, xs and *viol set; 2 where the guess left the
+ * finite numbers (the caller then tests in Python, which knows the model's errors);
+ * 3 where the SQP's inputs are not finite ("unsure", as in Python); 1 on a failed
+ * evaluation. A certificate that leaves the finite numbers has *viol = INFINITY. */
+int satmpc_quick_test(const double *x0, double *u, double *xs, int *iters, double *viol) {
+  double wz[NW], u0[QT_N * QT_NM];
+  casadi_int iw[SZ_IW + 1];
+  casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + 1));
+  if (!w) return 1;
+  memset(u0, 0, sizeof(u0));
+  if (satmpc_rollout(x0, u0, xs, iw, w)) { free(w); return 2; }
+  for (int k = 0; k < QT_N; ++k) { /* Layout.join: block k is u(k), then x(k+1) */
+    for (int j = 0; j < QT_NM; ++j) wz[k * (QT_NM + QT_NX) + j] = 0.0;
+    for (int i = 0; i < QT_NX; ++i) wz[k * (QT_NM + QT_NX) + QT_NM + i] = xs[(k + 1) * QT_NX + i];
+  }
+  free(w);
+  if (satmpc_quick_sqp(wz, x0, wz, iters)) return 1;
+  for (int k = 0; k < QT_N; ++k)
+    for (int j = 0; j < QT_NM; ++j) {
+      double v = wz[k * (QT_NM + QT_NX) + j]; /* np.clip: NaN stays NaN, inf is clipped */
+      if (!isnan(v)) v = v < U_MIN[j] ? U_MIN[j] : (v > U_MAX[j] ? U_MAX[j] : v);
+      if (!isfinite(v)) return 3;
+      u[k * QT_NM + j] = v;
+    }
+  w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + 1));
+  if (!w) return 1;
+  *viol = satmpc_rollout(x0, u, xs, iw, w) ? INFINITY : satmpc_violation(xs);
+  free(w);
+  return 0;
+}

@@ -32,13 +32,17 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import daqp_available, fingerprint, library
-from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian
+from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian, map_function
 
 _SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
 
 
 def _array(name: str, values: Any, ctype: str) -> str:
     return f"static const {ctype} {name}[] = {{{', '.join(str(int(v)) for v in values)}}};"
+
+
+def _doubles(name: str, values: Any) -> str:
+    return f"static const double {name}[] = {{{', '.join(_c_double(v) for v in values)}}};"
 
 
 def _c_double(v: float) -> str:
@@ -52,13 +56,18 @@ def _c_double(v: float) -> str:
 class QuickSqp:
     """x0, w0 -> the quick test's last iterate w (and its iteration count), in C."""
 
-    def __init__(self, lib: ctypes.CDLL, nw: int, path: Path) -> None:
+    def __init__(self, lib: ctypes.CDLL, nw: int, path: Path, n: int, m: int, N: int) -> None:
         self.path = path
         self._fn = lib.satmpc_quick_sqp
         self._fn.restype = ctypes.c_int
+        self._whole = lib.satmpc_quick_test
+        self._whole.restype = ctypes.c_int
         self._lib = lib
         self._w0 = np.zeros(nw)
         self._out = np.zeros(nw)
+        self._u = np.zeros((N, m))
+        self._xs = np.zeros((N + 1, n))
+        self._viol = ctypes.c_double(0.0)
         self._iters = ctypes.c_int(0)
         self._ptr = ctypes.POINTER(ctypes.c_double)
 
@@ -73,10 +82,32 @@ class QuickSqp:
         )
         return self._out.copy(), int(self._iters.value)
 
+    def test(self, x0: FloatArray) -> tuple[str, FloatArray, FloatArray, int, float]:
+        """The whole quick test in one call (guess, SQP, clipped inputs, their rollout and
+        its largest violation): ``("ok", u, xs, iterations, violation)``; ``"unsure"``
+        where the SQP's inputs are not finite; ``"python"`` where the guess leaves the
+        finite numbers (the model's errors are Python's to name); ``"failed"`` where an
+        evaluation failed. Saves the Python around the SQP, ~40 % of a quick test."""
+        p = np.ascontiguousarray(x0, dtype=float)
+        code = self._whole(
+            p.ctypes.data_as(self._ptr),
+            self._u.ctypes.data_as(self._ptr),
+            self._xs.ctypes.data_as(self._ptr),
+            ctypes.byref(self._iters),
+            ctypes.byref(self._viol),
+        )
+        status = {0: "ok", 2: "python", 3: "unsure"}.get(int(code), "failed")
+        return status, self._u.copy(), self._xs.copy(), int(self._iters.value), self._viol.value
+
     @property
     def check_key(self) -> str:
         """The key under which this library's self-check is remembered."""
         return fingerprint("quick_sqp", self.path.name)
+
+    @property
+    def whole_check_key(self) -> str:
+        """The key under which the whole test's bit-for-bit check is remembered."""
+        return fingerprint("quick_test", self.path.name)
 
     def agrees(self, problem: Problem, library: Any) -> bool:
         """Does it return the library ``sqpmethod``'s iterate (``library``: the quick test's
@@ -109,7 +140,7 @@ def build(problem: Problem, max_iter: int, tol_pr: float, tol_du: float) -> Quic
         lib = ctypes.CDLL(str(path))
     except OSError:
         return None
-    return QuickSqp(lib, nw, path)
+    return QuickSqp(lib, nw, path, problem.n, problem.m, problem.horizon)
 
 
 def program(
@@ -161,7 +192,8 @@ def program(
         ucol_of[int(v)] = j
     lbz = np.r_[bounds["lbx"], bounds["lbg"]]
     ubz = np.r_[bounds["ubx"], bounds["ubg"]]
-    functions = [fgj, fg, hess_fn, qp]
+    dyn = map_function(problem, "satmpc_qdyn")  # the guess's and certificate's rollouts
+    functions = [fgj, fg, hess_fn, qp, dyn]
     sz = [(f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()) for f in functions]
     scratch = (
         6 * (nw + ng) + 5 * nw + ng * nw + nw * nw + nw * nu_ * 2 + nu_ * nu_
@@ -193,6 +225,15 @@ def program(
             _array("STATE_OF_ROW", state_of_row, "int"),
             _array("H_COLIND", h_sp.colind(), "int"),
             _array("H_ROW", h_sp.row(), "int"),
+            f"#define QT_NX {n}",
+            f"#define QT_NM {problem.m}",
+            f"#define QT_N {N}",
+            f"#define ALPHA {float(problem.alpha)!r}",
+            _doubles("PMAT", np.asarray(problem.P, dtype=float).ravel()),
+            _doubles("X_MIN", problem.x_min),
+            _doubles("X_MAX", problem.x_max),
+            _doubles("U_MIN", problem.u_min),
+            _doubles("U_MAX", problem.u_max),
             "static const double LBZ[] = {" + ", ".join(_c_double(v) for v in lbz) + "};",
             "static const double UBZ[] = {" + ", ".join(_c_double(v) for v in ubz) + "};",
         ]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from satmpc_bench.config.models import load_config
-from satmpc_bench.config.problem import problem_of
+from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem, join_w
 from satmpc_bench.feasibility import decider as feasibility
 from satmpc_bench.feasibility import quick_sqp
@@ -114,7 +114,7 @@ def test_the_whole_test_in_c_is_the_python_test_bit_for_bit(tmp_path: Path) -> N
     states = two.box_min + (two.box_max - two.box_min) * rng.random((120, two.n))
     seen = _whole_equals_python(two, states)
     assert seen.get("feasible", 0) > 5 and seen.get("infeasible", 0) > 5
-    cstr = worker_for(CONFIGS / "systems" / "cstr.yaml").problem
+    cstr = problem_of(resolve_terminal(load_config(CONFIGS / "systems" / "cstr.yaml"))[0])
     states = cstr.box_min + (cstr.box_max - cstr.box_min) * rng.random((60, cstr.n))
     assert _whole_equals_python(cstr, states).get("feasible", 0) > 30
 

@@ -313,10 +313,12 @@ def _wait_for_chunks(out: Path, p: subprocess.Popen[Any], n: int) -> None:
 
 
 def _saved_chunks(out: Path) -> int:
-    # A chunk counts as saved once all three of its tables are on disk.
+    # A chunk counts as saved once all three of its tables and then its record are on
+    # disk (an interrupt between the last table and the record leaves it to be computed
+    # again, as RunWriter.write_chunk says: seen once in a full suite run).
     per_table = [
-        {f.name.split("-")[1] for f in (out / "chunks").glob(f"{t}-*.parquet")}
-        for t in ("samples", "trajectories", "steps")
+        {f.name.split("-")[1].split(".")[0] for f in (out / "chunks").glob(f"{t}-*.*")}
+        for t in ("samples", "trajectories", "steps", "chunk")
     ]
     return len(set.intersection(*per_table))
 

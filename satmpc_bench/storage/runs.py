@@ -158,10 +158,16 @@ def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
+# Parquet's dictionary encoding does not pay on these tables: plain pages compress
+# better under zstd and cost less to write (the paper's three tables: 3.3 MB against
+# 4.2 MB, written in 95 ms against 264 ms). The columns read back the same.
+USE_DICTIONARY = False
+
+
 def _write_table(path: Path, table: pa.Table, compression: str = "zstd") -> dict[str, Any]:
     """Write a table atomically; its record: rows, bytes and SHA-256 of the file."""
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, compression=compression)
+    pq.write_table(table, sink, compression=compression, use_dictionary=USE_DICTIONARY)
     data = sink.getvalue().to_pybytes()
     atomic_write_bytes(path, data)
     return {"rows": table.num_rows, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
@@ -218,6 +224,10 @@ def chunk_damage(chunks: Path, number: int) -> str | None:
 # Chunk files live until the run is assembled: written and read once, uncompressed
 # (zstd cost ~3 ms per chunk to write and again to read; the final tables keep it).
 CHUNK_COMPRESSION = "none"
+# Rows per row group of a final table: chunks are gathered to at least this many before
+# they are written (one row group per chunk of 100 samples cost 3x the time to write and
+# made larger files); memory stays one row group, whatever the run's size.
+ROW_GROUP_ROWS = 65536
 
 
 RUN_START = "run.json"
@@ -465,7 +475,10 @@ class RunWriter:
         target = self.path / f"{name}.parquet"
         tmp = target.with_name(f".{target.name}.tmp")
         rows = 0
-        with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        with pq.ParquetWriter(
+            tmp, schema, compression="zstd", use_dictionary=USE_DICTIONARY
+        ) as writer:
+            group: list[pa.Table] = []
             for f in files:
                 # ParquetFile.read: half of read_table's cost on a small file (no dataset
                 # layer). Chunks written sorted say so in their record; older ones (a
@@ -473,10 +486,13 @@ class RunWriter:
                 table = pq.ParquetFile(f).read()
                 if not self._sorted_chunk(f):
                     table = _in_final_order(name, table)
-                writer.write_table(table.cast(schema))
+                group.append(table.cast(schema))
                 rows += table.num_rows
-            if not files:
-                writer.write_table(schema.empty_table())
+                if sum(t.num_rows for t in group) >= ROW_GROUP_ROWS:
+                    writer.write_table(pa.concat_tables(group))
+                    group = []
+            if group or not files:
+                writer.write_table(pa.concat_tables(group) if group else schema.empty_table())
         os.replace(tmp, target)
         self.checksums[name] = file_digest(target)[1]
         return rows

@@ -176,6 +176,11 @@ class LokyExecutor:
     IDLE_SECONDS = 300
     #: With tasks in flight and nothing finished for this long, check the workers live.
     WATCHDOG_SECONDS = 10.0
+    #: Tasks in flight per worker: with one, a worker that finishes waits for the driver
+    #: to receive its result and send the next (~2-3 ms a task: the paper's 61 lattice
+    #: rows took 0.42 s with one, 0.36 s with two, mean of 9 runs each). A task that
+    #: kills its worker still runs alone on its retry (see _fill).
+    PER_WORKER = 2
     #: On an interrupt, running tasks get this long to finish before workers are killed.
     GRACE_SECONDS = 2.0
 
@@ -260,7 +265,7 @@ class LokyExecutor:
         inflight: dict[Future[Any], Task],
         strikes: Counter[Hashable],
     ) -> None:
-        while queue and len(inflight) < self.jobs:
+        while queue and len(inflight) < self.jobs * self.PER_WORKER:
             if any(strikes[t.key] for t in inflight.values()):
                 return  # a suspect runs alone
             if strikes[queue[0].key] and inflight:

@@ -166,9 +166,9 @@ def _quiet_resource_tracker() -> None:
 class LokyExecutor:
     """``jobs`` loky worker processes on this machine, kept across runs of one process.
 
-    At most ``jobs`` tasks are in flight, so when a worker dies the tasks that were
-    running are exactly known: each gets a strike and is run again, a task with a strike
-    alone in the pool. A task whose second run kills its worker again is the culprit and
+    At most ``jobs * PER_WORKER`` tasks are in flight, so when a worker dies the tasks
+    that may have been running are known: each gets a strike and is run again, a task
+    with a strike alone in the pool. A task whose second run kills its worker again is the culprit and
     becomes a :class:`TaskFailed`; the tasks that merely shared the pool with it complete.
     """
 

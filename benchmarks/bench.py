@@ -124,6 +124,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--memory", type=_ints, help="e.g. 20000,100000: peak memory of run and report")
     ap.add_argument("--system", help="--horizons on this library system (configs/systems/)")
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="runs of the first setup, one before the second and the rest after (median)",
+    )
     args = ap.parse_args(argv)
     if args.horizons or args.memory:
         kind = "horizons" if args.horizons else "memory"
@@ -155,7 +161,7 @@ def main(argv: list[str] | None = None) -> None:
         )
         for name, file, backend in setups
     ]
-    out = compare_setups(exps)
+    out = compare_setups(exps, repeats=args.repeats)
     kind = "dask" if args.dask else "bench"
     path = _write(args, kind, out)
     print(summary(out))

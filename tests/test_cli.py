@@ -206,3 +206,18 @@ def test_bench_refuses_an_unwritable_json_path_before_running() -> None:
         r.output.strip()
         == "error: /proc/nonesuch/bench.json: cannot write: No such file or directory"
     )
+
+
+def test_a_repeated_first_setup_takes_the_median_of_its_walls() -> None:
+    from satmpc_bench.config.models import apply_overrides, load_config
+    from satmpc_bench.execution.bench import baseline_of, compare_setups, summary
+
+    exp = apply_overrides(load_config(CONFIGS / "smoke.yaml"), samples=2, jobs=1)
+    result = compare_setups([("fast", exp), ("baseline", baseline_of(exp))], False, None, 3)
+    walls = result["wall_seconds_runs"]["fast"]
+    assert len(walls) == 3 and all(w > 0 for w in walls)
+    fast, base = result["setups"]["fast"], result["setups"]["baseline"]
+    assert fast["wall_seconds"] == sorted(walls)[1]
+    assert result["speedup"] == pytest.approx(base["wall_seconds"] / sorted(walls)[1])
+    assert result["agreement"]["trajectories_agreeing_share"] == 1.0
+    assert "fast walls (first before baseline, the rest after)" in summary(result)

@@ -123,8 +123,11 @@ def test_a_whole_test_that_differs_from_python_is_not_used(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     # The bit-for-bit check guards the C path: a model map that rounds otherwise (here a
-    # violation read one ulp off) must leave the test in Python, verdicts unchanged.
-    monkeypatch.setenv("SATMPC_BENCH_CACHE", str(tmp_path / "cache"))
+    # violation read one ulp off) must leave the test in Python, verdicts unchanged. (A
+    # key of its own: the machine's cache remembers that the real library passed.)
+    monkeypatch.setattr(
+        quick_sqp.QuickSqp, "whole_check_key", property(lambda self: f"ulp-{tmp_path.name}")
+    )
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))
     real = quick_sqp.QuickSqp.test
 

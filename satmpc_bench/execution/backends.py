@@ -168,8 +168,9 @@ class LokyExecutor:
 
     At most ``jobs * PER_WORKER`` tasks are in flight, so when a worker dies the tasks
     that may have been running are known: each gets a strike and is run again, a task
-    with a strike alone in the pool. A task whose second run kills its worker again is the culprit and
-    becomes a :class:`TaskFailed`; the tasks that merely shared the pool with it complete.
+    with a strike alone in the pool. A task whose second run kills its worker again is
+    the culprit and becomes a :class:`TaskFailed`; the tasks that merely shared the pool
+    with it complete.
     """
 
     #: Idle workers stay this many seconds, so runs in one process reuse them.

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
+import statistics
 import tempfile
 import threading
 import time
@@ -213,11 +215,20 @@ def warm_up_config(exp: Experiment) -> Experiment:
 
 
 def compare_setups(
-    setups: list[tuple[str, Experiment]], progress: bool = True, keep: Path | None = None
+    setups: list[tuple[str, Experiment]],
+    progress: bool = True,
+    keep: Path | None = None,
+    repeats: int = 1,
 ) -> dict[str, Any]:
     """Run each (name, experiment) in turn into a temporary folder (``keep``: this one,
     kept, to look into the disagreements); the first two are compared: ``speedup`` is
-    the second's wall over the first's."""
+    the second's wall over the first's.
+
+    ``repeats`` > 1 runs the first setup that many times in all, once before the others
+    and the rest after them, and takes the median wall: the shared machines here drift by
+    1.5-2x within hours, a short run catches one moment of that and a long baseline
+    averages over it; runs on both sides of it meet the baseline's conditions. Every
+    wall is kept (``wall_seconds_runs``); the answers compared are the first run's."""
     figures: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="satmpc-bench-") as tmp:
         # Untimed, a run of 2 samples per setup first: solvers a new problem needs are
@@ -228,6 +239,7 @@ def compare_setups(
             small = warm_up_config(exp)
             run_experiment(small, Path(tmp) / f"warm-{name}", progress=False)
         dirs = {}
+        peaks: dict[str, int] = {}
         for name, exp in setups:
             dirs[name] = (keep if keep is not None else Path(tmp)) / name
             with PeakMemory() as mem:
@@ -235,6 +247,17 @@ def compare_setups(
                 run_experiment(exp, dirs[name], progress=progress, force=keep is not None)
                 wall = time.perf_counter() - t0
             figures[name] = run_figures(dirs[name], wall, mem.peak)
+            peaks[name] = mem.peak
+        first, exp = setups[0]
+        walls = [figures[first]["wall_seconds"]]
+        for k in range(1, repeats):
+            again = Path(tmp) / f"{first}-again-{k}"
+            t0 = time.perf_counter()
+            run_experiment(exp, again, progress=progress)
+            walls.append(time.perf_counter() - t0)
+            shutil.rmtree(again)
+        if repeats > 1:
+            figures[first] = run_figures(dirs[first], statistics.median(walls), peaks[first])
         (a, _), (b, _) = setups[0], setups[1]
         agreement = agreement_of(dirs[a], dirs[b])
     return {
@@ -243,6 +266,8 @@ def compare_setups(
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "setups": figures,
         "speedup": figures[b]["wall_seconds"] / figures[a]["wall_seconds"],
+        # every wall of the first setup: the first run before the others, the rest after
+        "wall_seconds_runs": {a: walls},
         "agreement": agreement,
     }
 
@@ -260,6 +285,10 @@ def summary(result: dict[str, Any]) -> str:
     fa, fb = result["setups"][a], result["setups"][b]
     lines = [f"{'':32s}{a:>14s}{b:>14s}"]
     lines += [f"{c:32s}{fa[c]:14.3f}{fb[c]:14.3f}" for c in fa]
+    runs = result.get("wall_seconds_runs", {}).get(a, [])
+    if len(runs) > 1:
+        shown = ", ".join(f"{w:.2f}" for w in runs)
+        lines.append(f"{a} walls (first before {b}, the rest after): {shown} s; median used")
     lines.append(f"ratio ({b} wall / {a} wall): {result['speedup']:.2f}x")
     for k, v in result["agreement"].items():
         if k != "disagreements":

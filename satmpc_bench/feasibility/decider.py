@@ -177,51 +177,23 @@ class SqpFeasibility:
 
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""
+        t0 = time.perf_counter()
         if self._whole:
-            t0 = time.perf_counter()
-            status, u, xs, iters, v = self._c.test(x0)
+            status, *parts = self._c.test(x0)
             if status == "ok":
-                seconds = time.perf_counter() - t0
-                if v <= self.tol:
-                    sol = Solution(u, xs, True, "rollout", iters, seconds, self.name)
-                    return "feasible", sol, seconds
-                return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
+                return self._verdict(tuple(parts), t0)
             if status == "unsure":
                 return "unsure", None, time.perf_counter() - t0
-        return self._test(x0)
-
-    def _whole_agrees(self, problem: Problem) -> bool:
-        """Does the whole test in C give this class's Python test bit for bit (verdict,
-        inputs, states, iterations) at the check states and along a line through the
-        sampling box (feasible and infeasible states, certificates and misses)?"""
-        lo, hi = problem.box_min, problem.box_max
-        states = [*check_states(problem), *(lo + (hi - lo) * t for t in np.linspace(0, 1, 13))]
-        for x0 in states:
-            status, u, xs, iters, v = self._c.test(x0)
-            verdict, sol, _ = self._test(x0)
-            if status == "python":
-                continue  # the test stays in Python there anyway
-            if status == "unsure" or status == "failed":
-                if status == "failed" or verdict != "unsure":
-                    return False
-                continue
-            w0 = join_w(self._u0, rollout(problem, x0, self._u0))
-            w, py_iters = self._c(w0, x0)
-            u_py, _ = split_w(problem, w, x0)
-            u_py = np.clip(u_py, problem.u_min, problem.u_max)
-            xs_py = rollout(problem, x0, u_py)
-            v_py = violation(problem, xs_py)
-            same = np.array_equal(u, u_py) and iters == py_iters and v == v_py
-            if same and v < math.inf:  # (a certificate that left the domain: no states)
-                same = np.array_equal(xs, xs_py)
-            if not same:
-                return False
-            if (sol is not None) != (v <= self.tol):
-                return False
-        return True
+        return self._verdict(self._python_parts(x0), t0)
 
     def _test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
-        t0 = time.perf_counter()
+        """:meth:`test` with everything around the SQP in Python (the reference of the
+        whole test in C)."""
+        return self._verdict(self._python_parts(x0), time.perf_counter())
+
+    def _python_parts(self, x0: FloatArray) -> tuple[FloatArray, FloatArray, int, float] | None:
+        """(inputs clipped to U, their rollout, SQP iterations, largest violation), or None
+        where the SQP's inputs are not finite."""
         w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
         if self._c is not None:
             w, iters = self._c(w0, x0)
@@ -231,13 +203,43 @@ class SqpFeasibility:
         u, _ = split_w(self.problem, w, x0)
         u = np.clip(u, self.problem.u_min, self.problem.u_max)
         if not np.all(np.isfinite(u)):
-            return "unsure", None, time.perf_counter() - t0
+            return None
         xs = rollout(self.problem, x0, u)
-        v = violation(self.problem, xs)
+        return u, xs, int(iters), violation(self.problem, xs)
+
+    def _verdict(self, parts: Any, t0: float) -> tuple[Verdict, Solution | None, float]:
         seconds = time.perf_counter() - t0
+        if parts is None:
+            return "unsure", None, seconds
+        u, xs, iters, v = parts
         if v <= self.tol:
             return "feasible", Solution(u, xs, True, "rollout", iters, seconds, self.name), seconds
         return ("unsure" if v < self.unsure_below else "infeasible"), None, seconds
+
+    def _whole_agrees(self, problem: Problem) -> bool:
+        """Does the whole test in C give the Python test's parts bit for bit (inputs,
+        states, iterations, violation) at the check states and along a line through the
+        sampling box (feasible and infeasible states, certificates and misses)?"""
+        lo, hi = problem.box_min, problem.box_max
+        states = [*check_states(problem), *(lo + (hi - lo) * t for t in np.linspace(0, 1, 13))]
+        for x0 in states:
+            status, u, xs, iters, v = self._c.test(x0)
+            if status == "python":
+                continue  # the test stays in Python there anyway
+            py = self._python_parts(x0)
+            if status != "ok":
+                if status != "unsure" or py is not None:
+                    return False
+                continue
+            if py is None:
+                return False
+            u_py, xs_py, iters_py, v_py = py
+            same = np.array_equal(u, u_py) and iters == iters_py and v == v_py
+            if same and v < math.inf:  # (a certificate that left the domain: no states)
+                same = np.array_equal(xs, xs_py)
+            if not same:
+                return False
+        return True
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,7 @@ def test_two_thread_worker_equals_loky(smoke_run: Path, tmp_path: Path) -> None:
     assert_same_results(out, smoke_run)
 
 
+@pytest.mark.slow  # 14-20 s; the loky backend's kill-and-retry tests stay in make test
 def test_killed_worker_becomes_failed_rows_and_resume_retries(
     smoke_run: Path, tmp_path: Path
 ) -> None:

@@ -240,24 +240,25 @@ def compare_setups(
             run_experiment(small, Path(tmp) / f"warm-{name}", progress=False)
         dirs = {}
         peaks: dict[str, int] = {}
+        walls: dict[str, float] = {}
         for name, exp in setups:
             dirs[name] = (keep if keep is not None else Path(tmp)) / name
             with PeakMemory() as mem:
                 t0 = time.perf_counter()
                 run_experiment(exp, dirs[name], progress=progress, force=keep is not None)
                 wall = time.perf_counter() - t0
-            figures[name] = run_figures(dirs[name], wall, mem.peak)
-            peaks[name] = mem.peak
+            walls[name], peaks[name] = wall, mem.peak
         first, exp = setups[0]
-        walls = [figures[first]["wall_seconds"]]
+        runs = [walls[first]]
         for k in range(1, repeats):
             again = Path(tmp) / f"{first}-again-{k}"
             t0 = time.perf_counter()
             run_experiment(exp, again, progress=progress)
-            walls.append(time.perf_counter() - t0)
+            runs.append(time.perf_counter() - t0)
             shutil.rmtree(again)
-        if repeats > 1:
-            figures[first] = run_figures(dirs[first], statistics.median(walls), peaks[first])
+        walls[first] = statistics.median(runs)
+        for name, _ in setups:
+            figures[name] = run_figures(dirs[name], walls[name], peaks[name])
         (a, _), (b, _) = setups[0], setups[1]
         agreement = agreement_of(dirs[a], dirs[b])
     return {
@@ -267,7 +268,7 @@ def compare_setups(
         "setups": figures,
         "speedup": figures[b]["wall_seconds"] / figures[a]["wall_seconds"],
         # every wall of the first setup: the first run before the others, the rest after
-        "wall_seconds_runs": {a: walls},
+        "wall_seconds_runs": {a: runs},
         "agreement": agreement,
     }
 

@@ -57,6 +57,9 @@ def violation(problem: Problem, xs: FloatArray) -> float:
 
 
 Verdict = Literal["feasible", "infeasible", "unsure"]
+# What a quick test computes before its verdict: the inputs clipped to U, their rollout,
+# the SQP's iterations and the rollout's largest violation.
+TestParts = tuple[FloatArray, FloatArray, int, float]
 
 # The phase-1 problem's compiled SQP: its verdict counts only when it converges to a
 # violation this many times the threshold (else IPOPT solves it, as before), within this
@@ -181,7 +184,8 @@ class SqpFeasibility:
         if self._whole:
             status, *parts = self._c.test(x0)
             if status == "ok":
-                return self._verdict(tuple(parts), t0)
+                u, xs, iters, v = parts
+                return self._verdict((u, xs, iters, v), t0)
             if status == "unsure":
                 return "unsure", None, time.perf_counter() - t0
         return self._verdict(self._python_parts(x0), t0)
@@ -191,7 +195,7 @@ class SqpFeasibility:
         whole test in C)."""
         return self._verdict(self._python_parts(x0), time.perf_counter())
 
-    def _python_parts(self, x0: FloatArray) -> tuple[FloatArray, FloatArray, int, float] | None:
+    def _python_parts(self, x0: FloatArray) -> TestParts | None:
         """(inputs clipped to U, their rollout, SQP iterations, largest violation), or None
         where the SQP's inputs are not finite."""
         w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
@@ -207,7 +211,9 @@ class SqpFeasibility:
         xs = rollout(self.problem, x0, u)
         return u, xs, int(iters), violation(self.problem, xs)
 
-    def _verdict(self, parts: Any, t0: float) -> tuple[Verdict, Solution | None, float]:
+    def _verdict(
+        self, parts: TestParts | None, t0: float
+    ) -> tuple[Verdict, Solution | None, float]:
         seconds = time.perf_counter() - t0
         if parts is None:
             return "unsure", None, seconds

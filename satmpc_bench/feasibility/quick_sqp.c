@@ -311,24 +311,22 @@ int satmpc_quick_test(const double *x0, double *u, double *xs, int *iters, doubl
   casadi_int iw[SZ_IW + 1];
   casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + 1));
   if (!w) return 1;
+  int code = 0;
   memset(u0, 0, sizeof(u0));
   if (satmpc_rollout(x0, u0, xs, iw, w)) { free(w); return 2; }
   for (int k = 0; k < QT_N; ++k) { /* Layout.join: block k is u(k), then x(k+1) */
     for (int j = 0; j < QT_NM; ++j) wz[k * (QT_NM + QT_NX) + j] = 0.0;
     for (int i = 0; i < QT_NX; ++i) wz[k * (QT_NM + QT_NX) + QT_NM + i] = xs[(k + 1) * QT_NX + i];
   }
-  free(w);
-  if (satmpc_quick_sqp(wz, x0, wz, iters)) return 1;
-  for (int k = 0; k < QT_N; ++k)
+  if (satmpc_quick_sqp(wz, x0, wz, iters)) { free(w); return 1; }
+  for (int k = 0; k < QT_N && !code; ++k)
     for (int j = 0; j < QT_NM; ++j) {
       double v = wz[k * (QT_NM + QT_NX) + j]; /* np.clip: NaN stays NaN, inf is clipped */
       if (!isnan(v)) v = v < U_MIN[j] ? U_MIN[j] : (v > U_MAX[j] ? U_MAX[j] : v);
-      if (!isfinite(v)) return 3;
+      if (!isfinite(v)) { code = 3; break; }
       u[k * QT_NM + j] = v;
     }
-  w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + 1));
-  if (!w) return 1;
-  *viol = satmpc_rollout(x0, u, xs, iw, w) ? INFINITY : satmpc_violation(xs);
+  if (!code) *viol = satmpc_rollout(x0, u, xs, iw, w) ? INFINITY : satmpc_violation(xs);
   free(w);
-  return 0;
+  return code;
 }

@@ -479,6 +479,7 @@ class RunWriter:
             tmp, schema, compression="zstd", use_dictionary=USE_DICTIONARY
         ) as writer:
             group: list[pa.Table] = []
+            grouped = 0
             for f in files:
                 # ParquetFile.read: half of read_table's cost on a small file (no dataset
                 # layer). Chunks written sorted say so in their record; older ones (a
@@ -488,9 +489,10 @@ class RunWriter:
                     table = _in_final_order(name, table)
                 group.append(table.cast(schema))
                 rows += table.num_rows
-                if sum(t.num_rows for t in group) >= ROW_GROUP_ROWS:
+                grouped += table.num_rows
+                if grouped >= ROW_GROUP_ROWS:
                     writer.write_table(pa.concat_tables(group))
-                    group = []
+                    group, grouped = [], 0
             if group or not files:
                 writer.write_table(pa.concat_tables(group) if group else schema.empty_table())
         os.replace(tmp, target)

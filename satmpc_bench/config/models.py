@@ -434,6 +434,11 @@ class SqpConfig(_Model):
     # by DAQP), multiple shooting where that does not converge; needs the compiled path.
     # off: multiple shooting + qrqp only. Same solutions either way (see condensed.py).
     condensed: Literal["auto", "off"] = "auto"
+    # auto: where the condensed solver is not built (larger problems, long horizons),
+    # warm-started closed-loop NLPs are solved by an SQP whose QPs are solved stage by
+    # stage (interior point, Riccati recursion; riccati.py), compiled C; the
+    # multiple-shooting solver where that fails. off: multiple shooting + qrqp.
+    riccati: Literal["auto", "off"] = "auto"
 
 
 class FeasibilityConfig(_Model):

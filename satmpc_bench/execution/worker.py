@@ -66,6 +66,15 @@ GridValues = list[list[bool | None]]
 LARGE_COMPILE_MIN_SAMPLES = 500
 
 
+# The stage-wise (Riccati) SQP runs the closed loop from this many states on, where the
+# condensed solver is not built. Measured per warm solve (closed-loop warm starts, 2026-12-17):
+# quadruple tank 0.26 ms against 0.74 (library multiple shooting; compiled: 0.65 in the
+# bench), cart-pendulum 0.32 against 1.35, van de Vusse 0.82 against 4.3; on the paper's
+# 2-state system 0.09 ms against ~0.04 for compiled multiple shooting: its interior
+# point QPs (7-11 iterations each) cost more than an active-set QP of 2 states.
+RICCATI_MIN_STATES = 4
+
+
 def compiles_large(exp: Experiment) -> bool:
     """Does a run of ``exp`` compile its large generated solvers (see above)?"""
     sqp = exp.solver.sqp
@@ -116,6 +125,13 @@ class Worker:
             cl_sqp = sqp  # narrowed: not None here
             if s.sqp.condensed == "auto":
                 cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            if (
+                s.sqp.riccati == "auto"
+                and compiled
+                and not cl_sqp.is_condensed
+                and self.problem.n >= RICCATI_MIN_STATES
+            ):
+                cl_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
             if cl_sqp.generated is not None:
                 self.fast_loop = CompiledLoop.build(
@@ -124,7 +140,8 @@ class Worker:
                 if self.fast_loop is not None:
                     self.fast_loop.rescue = self.rescue
                     self.fast_loop.stall_check = cl_sqp.stall_check
-                    self.fast_loop.restart = cl_sqp
+                    # A failed Riccati solve is tried once more by multiple shooting.
+                    self.fast_loop.restart = sqp if cl_sqp.is_riccati else cl_sqp
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         quick = (
             SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)
@@ -157,6 +174,8 @@ class Worker:
                 return "ipopt"
             if isinstance(fast, SqpSolver) and fast.is_condensed:
                 return "sqp, condensed + DAQP first (compiled C)"
+            if isinstance(fast, SqpSolver) and fast.is_riccati:
+                return "sqp, stage-wise QPs (interior point, Riccati; compiled C)"
             if isinstance(fast, SqpFeasibility) and fast.condensed:
                 return "sqp, condensed QPs by DAQP (compiled C)"
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"

@@ -18,6 +18,8 @@ from satmpc_bench.core.problem import (
 from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
 from satmpc_bench.solvers.condensed import CondensedSqp
 from satmpc_bench.solvers.condensed import build as build_condensed
+from satmpc_bench.solvers.riccati import RiccatiSqp
+from satmpc_bench.solvers.riccati import build as build_riccati
 
 
 class SqpSolver:
@@ -48,6 +50,7 @@ class SqpSolver:
         )
         self._sqp: SqpBuffers = self._ms  # what solves: multiple shooting, or condensed first
         self._condensed: SqpSolver | None = None
+        self._riccati: SqpSolver | None = None
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)
@@ -98,6 +101,25 @@ class SqpSolver:
     def is_condensed(self) -> bool:
         """Solves with the condensed SQP first."""
         return isinstance(self._sqp, CondensedSqp)
+
+    def riccati(self, tol: float = 1e-10, max_iter: int = 50) -> SqpSolver:
+        """This solver with the stage-wise (Riccati) SQP (:mod:`satmpc_bench.solvers.riccati`)
+        for warm-started solves, built once; itself where that cannot be had."""
+        if self._riccati is None:
+            got = build_riccati(self.problem, self._ms, tol, max_iter)
+            if got is None:
+                self._riccati = self
+            else:
+                view = copy.copy(self)
+                view._sqp = got
+                view._riccati = view
+                self._riccati = view
+        return self._riccati
+
+    @property
+    def is_riccati(self) -> bool:
+        """Solves with the stage-wise (Riccati) SQP."""
+        return isinstance(self._sqp, RiccatiSqp)
 
 
 class RtiSolver:

@@ -1,0 +1,194 @@
+"""The closed-loop NLP solved by SQP whose QPs are solved stage by stage (Riccati).
+
+Why: the multiple-shooting SQP hands ``qrqp`` one sparse QP in all N (n + m) variables
+per iteration and ``qrqp`` refactorises its KKT matrix at every active-set change; the
+condensed form (:mod:`satmpc_bench.solvers.condensed`) is dense in the N m inputs and its
+derivatives grow as N^2. On the 4-state library systems (N = 20) either costs 0.3-2 ms
+per warm solve, and the cost grows faster than N. The QP of an OCP has a chain
+structure: its Newton system is solved by a backward Riccati recursion over the stages,
+O(N (n + m)^3), linear in N. Here each QP is solved by a primal-dual interior point
+method (Mehrotra's predictor-corrector) whose every Newton system is one Riccati
+factorisation and two solves, around an SQP loop like ``sqpmethod``'s (exact Hessian of
+the Lagrangian, l1 merit, Armijo backtracking), all in C (``riccati_sqp.c``); CasADi
+generates only one stage's map, Jacobians and Hessian and the model's map.
+
+A drop-in for the multiple-shooting solver: the same signature (w0, p, lam_w0, lam_g0)
+-> (w, g, lam_w, lam_g, kkt), the multiple-shooting layout and multipliers, and
+``sqpmethod``'s convergence test (largest bound violation of (w, g), infinity norm of
+the Lagrangian's gradient) computed on the returned iterate, plus complementarity: an
+interior point QP leaves multipliers of inactive bounds at ~mu / s, and sqpmethod's test
+(made for active-set QPs, which meet complementarity exactly) does not look at it; an
+iterate counts as converged only where every bound is met to within ``COMP_TOL`` or its
+multiplier is below it. Where the Riccati recursion meets a reduced Hessian that is not
+positive definite it is regularised (a shift of the inputs' block: it changes steps, not
+the KKT conditions a converged point meets); where a QP or the SQP fails, the solve is
+reported not converged and the caller's fallbacks follow (the restart without
+multipliers, IPOPT), as for any SQP failure.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from satmpc_bench.core.arrays import FloatArray
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.native.cache import fingerprint, library, passes_self_check
+from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
+from satmpc_bench.solvers.nlp import bind, check_states, map_function
+
+_SOURCE = (resources.files(__package__) / "riccati_sqp.c").read_text(encoding="utf-8")
+
+# An iterate's complementarity: each bound met to within this, or its multiplier below
+# it. Far below the saturation test's tolerance (1e-6 on the library systems) and the
+# costs' agreement (1e-6 relative), far above what the interior point method reaches
+# (its barrier parameter ends below 1e-15).
+COMP_TOL = 1e-9
+# The interior point method's stopping test: every residual below IPM_TOL_RES (absolute)
+# and the mean complementarity product below IPM_TOL_MU.
+IPM_TOL_RES = 1e-12  # relative to the data's magnitude
+IPM_TOL_MU = 1e-16
+# Where the barrier terms outgrow double precision before IPM_TOL_MU (a factorisation
+# fails late), an iterate that meets the residual test and this one is the answer.
+IPM_TOL_MU_LOOSE = 1e-13
+# ... and residuals within this factor of the test's.
+IPM_LOOSE = 100.0
+IPM_MAX_ITER = 40
+
+
+def _doubles(name: str, values: FloatArray) -> str:
+    def one(v: float) -> str:
+        if np.isposinf(v):
+            return "INFINITY"
+        if np.isneginf(v):
+            return "-INFINITY"
+        return repr(float(v))
+
+    return f"static const double {name}[] = {{{', '.join(one(v) for v in values.ravel())}}};"
+
+
+def _flags(name: str, values: FloatArray) -> str:
+    return f"static const signed char {name}[] = {{{', '.join(str(int(v)) for v in values)}}};"
+
+
+def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Function], str]:
+    """The CasADi functions the solver calls (one stage; the model's map) and its C
+    source (the problem's defines, then ``riccati_sqp.c``)."""
+    n, m, N = problem.n, problem.m, problem.horizon
+    x, u, nu = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("nu", n)
+    f = ca.vertcat(*problem.model.map(ca.vertsplit(x), ca.vertsplit(u)))
+    z = ca.vertcat(x, u)
+    hess = ca.hessian(-ca.dot(nu, f), z)[0]
+    stage = ca.Function(
+        "satmpc_rstage",
+        [x, u, nu],
+        [ca.densify(f), ca.densify(ca.jacobian(f, x)), ca.densify(ca.jacobian(f, u)),
+         ca.densify(hess)],
+    )  # fmt: skip
+    dyn = map_function(problem, "satmpc_rdyn")
+    lbw = np.tile(np.r_[problem.u_min, problem.x_min], N)
+    ubw = np.tile(np.r_[problem.u_max, problem.x_max], N)
+    Q, R, P = (np.asarray(a, dtype=float) for a in (problem.Q, problem.R, problem.P))
+    defines = [
+        f"#define NX {n}",
+        f"#define NM {m}",
+        f"#define NH {N}",
+        f"#define NW {N * (n + m)}",
+        f"#define NG {N * n + 1}",
+        f"#define MAX_ITER {int(max_iter)}",
+        "#define MAX_ITER_LS 8",
+        f"#define TOL_PR {tol!r}",
+        f"#define TOL_DU {tol!r}",
+        f"#define COMP_TOL {COMP_TOL!r}",
+        f"#define IPM_TOL_RES {IPM_TOL_RES!r}",
+        f"#define IPM_TOL_MU {IPM_TOL_MU!r}",
+        f"#define IPM_TOL_MU_LOOSE {IPM_TOL_MU_LOOSE!r}",
+        f"#define IPM_LOOSE {IPM_LOOSE!r}",
+        f"#define IPM_MAX_ITER {IPM_MAX_ITER}",
+        "#define IPM_S0 1.0",
+        "#define IPM_T0 1.0",
+        "#define IPM_TAU 0.995",
+        f"#define ALPHA {float(problem.alpha)!r}",
+        f"#define RS_ARG {max(stage.sz_arg(), 3)}",
+        f"#define RS_RES {max(stage.sz_res(), 4)}",
+        f"#define RD_ARG {max(dyn.sz_arg(), 2)}",
+        f"#define RD_RES {max(dyn.sz_res(), 1)}",
+        f"#define NESTED_IW {max(stage.sz_iw(), dyn.sz_iw(), 1)}",
+        f"#define NESTED_W {max(stage.sz_w(), dyn.sz_w(), 1)}",
+        _doubles("QW", Q),
+        _doubles("RW", R),
+        _doubles("PW", P),
+        _doubles("Q2", Q + Q.T),
+        _doubles("R2", R + R.T),
+        _doubles("P2", P + P.T),
+        _doubles("LBW", lbw),
+        _doubles("UBW", ubw),
+        _flags("HAS_LB", np.isfinite(lbw)),
+        _flags("HAS_UB", np.isfinite(ubw)),
+    ]
+    return [stage, dyn], "\n".join(defines) + "\n" + _SOURCE
+
+
+class RiccatiSqp(SqpBuffers):
+    """The buffered call of the compiled Riccati SQP: the multiple-shooting solver's
+    arrays and results (there is no library path: see the module docstring)."""
+
+    def __init__(
+        self, problem: Problem, external: ca.Function, path: Path, ms: BufferedSqp
+    ) -> None:
+        super().__init__(problem, ms.w.size, ms.g.size, ms.tol_pr, ms.tol_du)
+        self.solver = external
+        self.function_name = external.name()
+        args = [self.w0, self.p, self.lam_w0, self.lam_g0]
+        res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
+        self._keep += [args, res]
+        self._buf, self._trigger = bind(external, args, res)
+        self.compiled = True
+        self.generated = path
+        self.kkt_function = None
+        # A stall at a KKT point (the dual test absolute, gradients ~1e3) is confirmed by
+        # the multiple-shooting library solver, compiled or not.
+        self._stall_of = ms
+
+
+def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:
+    """From the multiple-shooting solution (and multipliers) at the centre of the box and
+    eight seeded random states, perturbed, does the Riccati solver converge to it (w
+    within 1e-8)? A check that the layouts, multipliers and convergence test line up."""
+    from satmpc_bench.core.problem import cold_guess
+
+    rng = np.random.default_rng(1)
+    for x0 in check_states(problem):
+        w, ok, *_ = ms(cold_guess(problem, x0), x0)
+        if not ok:
+            continue
+        lam_w, lam_g = ms.lam_w.copy(), ms.lam_g.copy()
+        w_r, ok_r, *_ = riccati(w, x0, lam_w, lam_g)
+        if not ok_r or not np.allclose(w_r, w, rtol=1e-8, atol=1e-8):
+            return False
+        lo = np.tile(np.r_[problem.u_min, problem.x_min], problem.horizon)
+        hi = np.tile(np.r_[problem.u_max, problem.x_max], problem.horizon)
+        start = np.clip(w + 1e-3 * (hi - lo) * rng.standard_normal(w.size), lo, hi)
+        w_r, ok_r, *_ = riccati(start, x0, lam_w, lam_g)
+        if ok_r and not np.allclose(w_r, w, rtol=1e-7, atol=1e-7):
+            return False
+    return True
+
+
+def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> RiccatiSqp | None:
+    """The compiled Riccati SQP beside the multiple-shooting ``ms``, or None (no compiler,
+    compile failed, or it disagrees with ``ms``)."""
+    functions, source = program(problem, tol, max_iter)
+    path = library("satmpc_riccati", functions, extra=source)
+    if path is None:
+        return None
+    try:
+        external = ca.external("satmpc_riccati", str(path))
+    except RuntimeError:
+        return None
+    solver = RiccatiSqp(problem, external, path, ms)
+    key = fingerprint(ms.fingerprint or "library", "riccati", repr((tol, max_iter)))
+    return solver if passes_self_check(path, key, lambda: agrees(problem, ms, solver)) else None

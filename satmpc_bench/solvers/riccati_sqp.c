@@ -1,0 +1,787 @@
+/* Compiled after CasADi's generated code for this problem (the stage function
+ * satmpc_rstage and the model's map satmpc_rdyn) and the problem's #defines (sizes,
+ * bounds, weights, tolerances), which riccati.py writes before this file. */
+#include <math.h>
+#include <string.h>
+
+/* satmpc-bench: SQP on the multiple-shooting OCP with each QP solved by a primal-dual
+ * interior point method whose Newton systems are solved by a Riccati recursion over the
+ * stages (see riccati.py). Exported with CasADi's calling convention, so that
+ * casadi.external and the closed loop in C call it as they call a generated solver:
+ * (w0, p, lam_w0, lam_g0) -> (w, g, lam_w, lam_g, [primal, dual infeasibility]). */
+
+#define NZ (NX + NM)
+/* max/min without libm's NaN rules (not inlined at -O3): NaNs are tested for explicitly */
+#define RQ_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define RQ_MIN(a, b) ((a) < (b) ? (a) : (b))
+#define NDYN (NH * NX)
+
+/* One stage: x+ = f(x, u), A = df/dx, B = df/du (column-major), H = the Hessian in
+ * z = (x, u) of -nu'f (column-major, symmetric). */
+static int rq_stage(const double *x, const double *u, const double *nu, double *f, double *A,
+                    double *B, double *H, casadi_int *iw, casadi_real *wk) {
+  const casadi_real *arg[RS_ARG];
+  casadi_real *res[RS_RES];
+  arg[0] = x;
+  arg[1] = u;
+  arg[2] = nu;
+  res[0] = f;
+  res[1] = A;
+  res[2] = B;
+  res[3] = H;
+  return satmpc_rstage(arg, res, iw, wk, 0);
+}
+
+static int rq_map(const double *x, const double *u, double *f, casadi_int *iw, casadi_real *wk) {
+  const casadi_real *arg[RD_ARG];
+  casadi_real *res[RD_RES];
+  arg[0] = x;
+  arg[1] = u;
+  res[0] = f;
+  return satmpc_rdyn(arg, res, iw, wk, 0);
+}
+
+/* x'Mx summed in a fixed order, M row-major n x n. */
+static double rq_quad(const double *M, const double *x, int n) {
+  double s = 0.0;
+  for (int c = 0; c < n; ++c) {
+    double t = 0.0;
+    for (int r = 0; r < n; ++r) t += x[r] * M[r * n + c];
+    s += t * x[c];
+  }
+  return s;
+}
+
+/* y = M x, M row-major n x n (symmetric here). */
+static void rq_mv(const double *M, const double *x, double *y, int n) {
+  for (int r = 0; r < n; ++r) {
+    double s = 0.0;
+    for (int c = 0; c < n; ++c) s += M[r * n + c] * x[c];
+    y[r] = s;
+  }
+}
+
+static const double *rq_u(const double *w, int k) { return w + k * NZ; }
+/* x(k), k = 1..N (x(0) is the parameter). */
+static const double *rq_x(const double *w, const double *p, int k) {
+  return k == 0 ? p : w + (k - 1) * NZ + NM;
+}
+
+/* In-place Cholesky of an n x n SPD matrix (row-major, lower triangle used): 0 or -1. */
+static int rq_chol(double *L, int n) {
+  for (int j = 0; j < n; ++j) {
+    double s = L[j * n + j];
+    for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
+    if (!(s > 0.0)) return -1;
+    s = sqrt(s);
+    L[j * n + j] = s;
+    for (int i = j + 1; i < n; ++i) {
+      double t = L[i * n + j];
+      for (int k = 0; k < j; ++k) t -= L[i * n + k] * L[j * n + k];
+      L[i * n + j] = t / s;
+    }
+  }
+  return 0;
+}
+
+/* Solve (L L') x = b in place. */
+static void rq_chol_solve(const double *L, double *b, int n) {
+  for (int i = 0; i < n; ++i) {
+    double s = b[i];
+    for (int k = 0; k < i; ++k) s -= L[i * n + k] * b[k];
+    b[i] = s / L[i * n + i];
+  }
+  for (int i = n - 1; i >= 0; --i) {
+    double s = b[i];
+    for (int k = i + 1; k < n; ++k) s -= L[k * n + i] * b[k];
+    b[i] = s / L[i * n + i];
+  }
+}
+
+/* The workspace of one solve (doubles; the caller's work vector). */
+typedef struct {
+  double *f, *A, *B, *H, *c, *gf, *wc, *lw, *lg, *wt, *ft;
+  double *P, *pv, *L, *K, *Qux, *kk, *Dg, *rho, *rd, *re;
+  double *d, *nu, *sl, *su, *tl, *tu, *lbd, *ubd;
+  double *dd, *dnu, *dsl, *dsu, *dtl, *dtu, *asl, *asu, *atl, *atu;
+  double *tmp, *tmp2, *aT, *HN, *dd2, *dnu2, *e2, *z2;
+  double *nested;
+} rq_ws;
+
+#define WS_DOUBLES                                                                  \
+  (6 * NH * NX + NH * NX * NX + NH * NX * NM + NH * NZ * NZ + NG + 27 * NW + 2 * NH * NX +            \
+   (NH + 1) * NX * NX + (NH + 1) * NX + NH * NM * NM + 2 * NH * NM * NX + NH * NM +     \
+   2 * NZ * NZ + NX + NX * NX)
+
+static void rq_carve(rq_ws *s, double *w) {
+#define TAKE(field, count) (s->field = w, w += (count))
+  TAKE(f, NH * NX);
+  TAKE(A, NH * NX * NX);
+  TAKE(B, NH * NX * NM);
+  TAKE(H, NH * NZ * NZ);
+  TAKE(c, NH * NX);
+  TAKE(gf, NW);
+  TAKE(wc, NW);
+  TAKE(lw, NW);
+  TAKE(lg, NG);
+  TAKE(wt, NW);
+  TAKE(ft, NH * NX);
+  TAKE(P, (NH + 1) * NX * NX);
+  TAKE(pv, (NH + 1) * NX);
+  TAKE(L, NH * NM * NM);
+  TAKE(K, NH * NM * NX);
+  TAKE(Qux, NH * NM * NX);
+  TAKE(kk, NH * NM);
+  TAKE(Dg, NW);
+  TAKE(rho, NW);
+  TAKE(rd, NW);
+  TAKE(re, NH * NX);
+  TAKE(d, NW);
+  TAKE(nu, NH * NX);
+  TAKE(sl, NW);
+  TAKE(su, NW);
+  TAKE(tl, NW);
+  TAKE(tu, NW);
+  TAKE(lbd, NW);
+  TAKE(ubd, NW);
+  TAKE(dd, NW);
+  TAKE(dnu, NH * NX);
+  TAKE(dsl, NW);
+  TAKE(dsu, NW);
+  TAKE(dtl, NW);
+  TAKE(dtu, NW);
+  TAKE(asl, NW);
+  TAKE(asu, NW);
+  TAKE(atl, NW);
+  TAKE(atu, NW);
+  TAKE(tmp, 2 * NZ * NZ);
+  TAKE(tmp2, 2 * NW);
+  TAKE(aT, NX);
+  TAKE(HN, NX * NX);
+  TAKE(dd2, NW);
+  TAKE(dnu2, NH * NX);
+  TAKE(e2, NW);
+  TAKE(z2, NH * NX);
+  s->nested = w;
+#undef TAKE
+}
+
+/* Riccati factorisation of the QP's Newton system: stage Hessians H (with cost) plus the
+ * barrier's diagonal Dg (the terminal row is handled apart, see rq_qp). 0 or -1 (a stage's
+ * reduced Hessian is not positive definite). reg is added to the whole diagonal. */
+static int rq_factor(rq_ws *s, double reg) {
+  double *PN = s->P + NH * NX * NX;
+  /* P_N = H_N (the terminal Hessian, row-major) + diag */
+  for (int r = 0; r < NX; ++r)
+    for (int c = 0; c < NX; ++c) {
+      double v = s->HN[r * NX + c];
+      if (r == c) v += s->Dg[(NH - 1) * NZ + NM + r] + reg;
+      PN[r * NX + c] = v;
+    }
+  for (int k = NH - 1; k >= 0; --k) {
+    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM, *H = s->H + k * NZ * NZ;
+    const double *Pn = s->P + (k + 1) * NX * NX;
+    double *PA = s->tmp, *PB = s->tmp + NX * NX;
+    double *L = s->L + k * NM * NM, *K = s->K + k * NM * NX, *Qux = s->Qux + k * NM * NX;
+    /* PA = P A, PB = P B (row-major results; A, B column-major) */
+    for (int r = 0; r < NX; ++r) {
+      for (int c = 0; c < NX; ++c) {
+        double v = 0.0;
+        for (int i = 0; i < NX; ++i) v += Pn[r * NX + i] * A[i + c * NX];
+        PA[r * NX + c] = v;
+      }
+      for (int c = 0; c < NM; ++c) {
+        double v = 0.0;
+        for (int i = 0; i < NX; ++i) v += Pn[r * NX + i] * B[i + c * NX];
+        PB[r * NM + c] = v;
+      }
+    }
+    /* Quu = Huu + B'PB (+ barrier, reg); Qux = Hux + B'PA */
+    for (int r = 0; r < NM; ++r) {
+      for (int c = 0; c < NM; ++c) {
+        double v = H[(NX + r) + (NX + c) * NZ];
+        for (int i = 0; i < NX; ++i) v += B[i + r * NX] * PB[i * NM + c];
+        L[r * NM + c] = v;
+      }
+      L[r * NM + r] += s->Dg[k * NZ + r] + reg;
+      for (int c = 0; c < NX; ++c) {
+        double v = H[(NX + r) + c * NZ];
+        for (int i = 0; i < NX; ++i) v += B[i + r * NX] * PA[i * NX + c];
+        Qux[r * NX + c] = v;
+      }
+    }
+    if (rq_chol(L, NM) != 0) return -1;
+    /* K = -Quu^-1 Qux, column by column */
+    for (int c = 0; c < NX; ++c) {
+      double col[NM];
+      for (int r = 0; r < NM; ++r) col[r] = Qux[r * NX + c];
+      rq_chol_solve(L, col, NM);
+      for (int r = 0; r < NM; ++r) K[r * NX + c] = -col[r];
+    }
+    if (k == 0) break;
+    /* P_k = Hxx + A'PA + Dg_x + Qux'K */
+    double *Pk = s->P + k * NX * NX;
+    for (int r = 0; r < NX; ++r)
+      for (int c = 0; c <= r; ++c) {
+        double v = H[r + c * NZ];
+        for (int i = 0; i < NX; ++i) v += A[i + r * NX] * PA[i * NX + c];
+        for (int i = 0; i < NM; ++i) v += Qux[i * NX + r] * K[i * NX + c];
+        Pk[r * NX + c] = v;
+        Pk[c * NX + r] = v;
+      }
+    for (int r = 0; r < NX; ++r) Pk[r * NX + r] += s->Dg[(k - 1) * NZ + NM + r] + reg;
+  }
+  return 0;
+}
+
+/* Solve the factorised system for the gradient rho and the dynamics' right-hand sides
+ * -re: fills dd (the step in w) and dnu (the step in the dynamics' multipliers). */
+static void rq_solve(rq_ws *s, const double *rho, const double *re, double *dd, double *dnu) {
+  double *pN = s->pv + NH * NX;
+  for (int r = 0; r < NX; ++r) pN[r] = rho[(NH - 1) * NZ + NM + r];
+  for (int k = NH - 1; k >= 0; --k) {
+    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM;
+    const double *Pn = s->P + (k + 1) * NX * NX, *pn = s->pv + (k + 1) * NX;
+    const double *L = s->L + k * NM * NM, *Qux = s->Qux + k * NM * NX;
+    double *kk = s->kk + k * NM;
+    double Pcp[NX];
+    for (int r = 0; r < NX; ++r) {
+      double v = pn[r];
+      for (int i = 0; i < NX; ++i) v -= Pn[r * NX + i] * re[k * NX + i];
+      Pcp[r] = v; /* P c + p with c = -re */
+    }
+    for (int r = 0; r < NM; ++r) {
+      double v = rho[k * NZ + r];
+      for (int i = 0; i < NX; ++i) v += B[i + r * NX] * Pcp[i];
+      kk[r] = -v;
+    }
+    rq_chol_solve(L, kk, NM);
+    if (k == 0) break;
+    double *pk = s->pv + k * NX;
+    for (int r = 0; r < NX; ++r) {
+      double v = rho[(k - 1) * NZ + NM + r];
+      for (int i = 0; i < NX; ++i) v += A[i + r * NX] * Pcp[i];
+      for (int i = 0; i < NM; ++i) v += Qux[i * NX + r] * kk[i];
+      pk[r] = v;
+    }
+  }
+  double dx[NX], dxn[NX];
+  for (int r = 0; r < NX; ++r) dx[r] = 0.0;
+  for (int k = 0; k < NH; ++k) {
+    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM, *K = s->K + k * NM * NX;
+    double *du = dd + k * NZ;
+    for (int r = 0; r < NM; ++r) {
+      double v = s->kk[k * NM + r];
+      for (int i = 0; i < NX; ++i) v += K[r * NX + i] * dx[i];
+      du[r] = v;
+    }
+    for (int r = 0; r < NX; ++r) {
+      double v = -re[k * NX + r];
+      for (int i = 0; i < NX; ++i) v += A[r + i * NX] * dx[i];
+      for (int i = 0; i < NM; ++i) v += B[r + i * NX] * du[i];
+      dxn[r] = v;
+    }
+    const double *Pn = s->P + (k + 1) * NX * NX, *pn = s->pv + (k + 1) * NX;
+    for (int r = 0; r < NX; ++r) {
+      double v = pn[r];
+      for (int i = 0; i < NX; ++i) v += Pn[r * NX + i] * dxn[i];
+      dnu[k * NX + r] = -v;
+      dd[k * NZ + NM + r] = dxn[r];
+      dx[r] = dxn[r];
+    }
+  }
+}
+
+/* r_d = H d + g + E'nu + (tu - tl) + tT aT, r_e = E d - c (the QP's residuals). */
+static void rq_residuals(rq_ws *s, double tT) {
+  for (int k = 0; k < NH; ++k) {
+    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM, *H = s->H + k * NZ * NZ;
+    const double *nu = s->nu + k * NX;
+    const double *dxk = k == 0 ? NULL : s->d + (k - 1) * NZ + NM;
+    const double *du = s->d + k * NZ;
+    for (int r = 0; r < NM; ++r) {
+      double v = s->gf[k * NZ + r] + s->tu[k * NZ + r] - s->tl[k * NZ + r];
+      for (int c = 0; c < NM; ++c) v += H[(NX + r) + (NX + c) * NZ] * du[c];
+      if (dxk)
+        for (int c = 0; c < NX; ++c) v += H[(NX + r) + c * NZ] * dxk[c];
+      for (int i = 0; i < NX; ++i) v -= B[i + r * NX] * nu[i];
+      s->rd[k * NZ + r] = v;
+    }
+    if (k > 0) {
+      double *rx = s->rd + (k - 1) * NZ + NM; /* x(k) */
+      for (int r = 0; r < NX; ++r) {
+        double v = 0.0;
+        for (int c = 0; c < NX; ++c) v += H[r + c * NZ] * dxk[c];
+        for (int c = 0; c < NM; ++c) v += H[r + (NX + c) * NZ] * du[c];
+        for (int i = 0; i < NX; ++i) v -= A[i + r * NX] * nu[i];
+        rx[r] += v;
+      }
+    }
+    /* x(k+1): its own gradient, bounds and nu(k) (the stage k+1 terms come next) */
+    double *rx = s->rd + k * NZ + NM;
+    int i0 = k * NZ + NM;
+    for (int r = 0; r < NX; ++r) rx[r] = s->gf[i0 + r] + s->tu[i0 + r] - s->tl[i0 + r] + nu[r];
+    /* dynamics */
+    const double *dxn = s->d + k * NZ + NM;
+    for (int r = 0; r < NX; ++r) {
+      double v = dxn[r] - s->c[k * NX + r];
+      if (dxk)
+        for (int i = 0; i < NX; ++i) v -= A[r + i * NX] * dxk[i];
+      for (int i = 0; i < NM; ++i) v -= B[r + i * NX] * du[i];
+      s->re[k * NX + r] = v;
+    }
+  }
+  /* terminal: HN dx(N) + tT aT */
+  double *rx = s->rd + (NH - 1) * NZ + NM;
+  const double *dxN = s->d + (NH - 1) * NZ + NM;
+  for (int r = 0; r < NX; ++r) {
+    double v = tT * s->aT[r];
+    for (int c = 0; c < NX; ++c) v += s->HN[r * NX + c] * dxN[c];
+    rx[r] += v;
+  }
+}
+
+static double rq_amax(const double *v, int n) {
+  double m = 0.0;
+  for (int i = 0; i < n; ++i) m = RQ_MAX(m, fabs(v[i]));
+  return m;
+}
+
+/* Largest step in (0, 1] keeping v + a dv >= 0 where mask holds. */
+static double rq_step(const double *v, const double *dv, const signed char *mask, int n,
+                      double amax) {
+  for (int i = 0; i < n; ++i)
+    if (mask[i] && dv[i] < 0.0) amax = RQ_MIN(amax, -v[i] / dv[i]);
+  return amax;
+}
+
+/* The QP at the current iterate (data in s): min 1/2 d'Hd + gf'd, linearised dynamics,
+ * lbd <= d <= ubd, aT'dx(N) <= bT. Returns 0 (converged: s->d, s->nu, tl, tu, *tT) or -1. */
+static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
+  double sT, tT, dsT = 0.0, dtT = 0.0, asT = 0.0, atT = 0.0;
+  int ncomp = 1;
+  for (int i = 0; i < NW; ++i) ncomp += HAS_LB[i] + HAS_UB[i];
+  /* start: d = 0, multipliers of the dynamics from the SQP's, slacks and multipliers
+     pushed into the interior */
+  memset(s->d, 0, NW * sizeof(double));
+  memcpy(s->nu, s->lg, NDYN * sizeof(double));
+  for (int i = 0; i < NW; ++i) {
+    s->sl[i] = HAS_LB[i] ? RQ_MAX(-s->lbd[i], IPM_S0) : 1.0;
+    s->su[i] = HAS_UB[i] ? RQ_MAX(s->ubd[i], IPM_S0) : 1.0;
+    s->tl[i] = HAS_LB[i] ? IPM_T0 : 0.0;
+    s->tu[i] = HAS_UB[i] ? IPM_T0 : 0.0;
+  }
+  sT = RQ_MAX(bT, IPM_S0);
+  tT = IPM_T0;
+  /* residual tests relative to the data's magnitude (the cart-pendulum's gradients are
+     ~1e3, van de Vusse's heat input ~1e4: absolute 1e-12 is below their rounding) */
+  double sc_d = 1.0, sc_s = 1.0, sc_e = 1.0;
+  for (int i = 0; i < NW; ++i) {
+    sc_d = RQ_MAX(sc_d, fabs(s->gf[i]));
+    if (HAS_LB[i]) sc_s = RQ_MAX(sc_s, fabs(LBW[i]));
+    if (HAS_UB[i]) sc_s = RQ_MAX(sc_s, fabs(UBW[i]));
+    sc_e = RQ_MAX(sc_e, fabs(s->wc[i]));
+  }
+  sc_s = RQ_MAX(sc_s, fabs(ALPHA));
+  const double tol_d = IPM_TOL_RES * sc_d, tol_s = IPM_TOL_RES * sc_s, tol_e = IPM_TOL_RES * sc_e;
+  for (int it = 0; it < IPM_MAX_ITER; ++it) {
+    rq_residuals(s, tT);
+    double mu = sT * tT;
+    for (int i = 0; i < NW; ++i) mu += s->sl[i] * s->tl[i] + s->su[i] * s->tu[i];
+    mu /= ncomp;
+    /* r_s: sl - d + lbd, su + d - ubd, sT + aT'dx(N) - bT */
+    double rs_max = 0.0;
+    for (int i = 0; i < NW; ++i) {
+      s->asl[i] = HAS_LB[i] ? s->sl[i] - s->d[i] + s->lbd[i] : 0.0;
+      s->asu[i] = HAS_UB[i] ? s->su[i] + s->d[i] - s->ubd[i] : 0.0;
+      rs_max = RQ_MAX(rs_max, RQ_MAX(fabs(s->asl[i]), fabs(s->asu[i])));
+    }
+    double adx = 0.0;
+    for (int r = 0; r < NX; ++r) adx += s->aT[r] * s->d[(NH - 1) * NZ + NM + r];
+    double rsT = sT + adx - bT;
+    rs_max = RQ_MAX(rs_max, fabs(rsT));
+    double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
+    *iters = it;
+    if (!isfinite(rd_max + re_max + rs_max + mu)) return -1;
+    if (rd_max <= tol_d && re_max <= tol_e && rs_max <= tol_s && mu <= IPM_TOL_MU) {
+      *tT_out = tT;
+      return 0;
+    }
+    if (it + 1 == IPM_MAX_ITER) {
+      /* the last iteration: its iterate is the answer where it is nearly converged (the
+         SQP's test on the NLP decides convergence, the QP only proposes the step) */
+      if (rd_max <= IPM_LOOSE * tol_d && re_max <= IPM_LOOSE * tol_e &&
+          rs_max <= IPM_LOOSE * tol_s && mu <= IPM_TOL_MU_LOOSE) {
+        *tT_out = tT;
+        return 0;
+      }
+      break;
+    }
+    /* the barrier's diagonal */
+    for (int i = 0; i < NW; ++i)
+      s->Dg[i] = (HAS_LB[i] ? s->tl[i] / s->sl[i] : 0.0) + (HAS_UB[i] ? s->tu[i] / s->su[i] : 0.0);
+    double reg = 0.0;
+    int fact = rq_factor(s, reg);
+    for (int tries = 0; fact != 0 && tries < 17; ++tries) {
+      reg = reg == 0.0 ? 1e-8 : reg * 10.0;
+      fact = rq_factor(s, reg);
+    }
+    if (fact != 0) {
+      /* the barrier's terms have outgrown double precision: the iterate is the answer
+         where it already meets the residual test and a looser complementarity */
+      if (rd_max <= IPM_LOOSE * tol_d && re_max <= IPM_LOOSE * tol_e &&
+          rs_max <= IPM_LOOSE * tol_s && mu <= IPM_TOL_MU_LOOSE) {
+        *tT_out = tT;
+        return 0;
+      }
+      return -1;
+    }
+    /* predictor (sigma = 0), then corrector; the residuals r_s are kept in asl/asu */
+    /* The terminal row is kept out of the factorisation (its barrier term wT a a' grows
+       to 1e20 and more, and added to P(N) it would erase P(N)'s other entries in double
+       precision): its multiplier step is one scalar, found by a Schur complement from the
+       response (dd2, dnu2) of the system to a unit multiplier. */
+    memset(s->e2, 0, NW * sizeof(double));
+    memset(s->z2, 0, NDYN * sizeof(double));
+    for (int r = 0; r < NX; ++r) s->e2[(NH - 1) * NZ + NM + r] = s->aT[r];
+    rq_solve(s, s->e2, s->z2, s->dd2, s->dnu2);
+    double a2 = 0.0;
+    for (int r = 0; r < NX; ++r) a2 += s->aT[r] * s->dd2[(NH - 1) * NZ + NM + r];
+    double sigma_mu = 0.0;
+    for (int pass = 0; pass < 2; ++pass) {
+      /* rho = r_d + [(-rc_u + tu r_su)/su - (-rc_l + tl r_sl)/sl] + aT (-rc_T + tT r_sT)/sT
+         with rc = s t (+ ds_aff dt_aff - sigma mu on the corrector pass) */
+      for (int i = 0; i < NW; ++i) {
+        double v = s->rd[i];
+        if (HAS_UB[i]) {
+          double rc = s->su[i] * s->tu[i];
+          if (pass) rc += s->dsu[i] * s->dtu[i] - sigma_mu;
+          v += (-rc + s->tu[i] * s->asu[i]) / s->su[i];
+        }
+        if (HAS_LB[i]) {
+          double rc = s->sl[i] * s->tl[i];
+          if (pass) rc += s->dsl[i] * s->dtl[i] - sigma_mu;
+          v -= (-rc + s->tl[i] * s->asl[i]) / s->sl[i];
+        }
+        s->rho[i] = v;
+      }
+      double rcT = sT * tT;
+      if (pass) rcT += dsT * dtT - sigma_mu;
+      /* dtT = eT + (tT / sT) a'dx(N), with dd = dd1 + dtT dd2 (the two responses) */
+      rq_solve(s, s->rho, s->re, s->dd, s->dnu);
+      double a1 = 0.0;
+      for (int r = 0; r < NX; ++r) a1 += s->aT[r] * s->dd[(NH - 1) * NZ + NM + r];
+      double eTw = (-rcT + tT * rsT) / tT; /* eT sT / tT */
+      double dtTn = (-eTw - a1) / (a2 - sT / tT);
+      for (int i = 0; i < NW; ++i) s->dd[i] += dtTn * s->dd2[i];
+      for (int i = 0; i < NDYN; ++i) s->dnu[i] += dtTn * s->dnu2[i];
+      /* rq_solve minimises 1/2 dd'H dd + rho'dd with dd(k+1) = A dd(k) + B du - re */
+      double adxd = 0.0;
+      for (int r = 0; r < NX; ++r) adxd += s->aT[r] * s->dd[(NH - 1) * NZ + NM + r];
+      for (int i = 0; i < NW; ++i) {
+        if (HAS_LB[i]) {
+          double rc = s->sl[i] * s->tl[i];
+          if (pass) rc += s->dsl[i] * s->dtl[i] - sigma_mu;
+          double ds = s->dd[i] - s->asl[i];
+          s->atl[i] = (-rc - s->tl[i] * ds) / s->sl[i];
+          s->tmp2[i] = ds;
+        } else {
+          s->atl[i] = 0.0;
+          s->tmp2[i] = 0.0;
+        }
+        if (HAS_UB[i]) {
+          double rc = s->su[i] * s->tu[i];
+          if (pass) rc += s->dsu[i] * s->dtu[i] - sigma_mu;
+          double ds = -s->dd[i] - s->asu[i];
+          s->atu[i] = (-rc - s->tu[i] * ds) / s->su[i];
+          s->tmp2[NW + i] = ds;
+        } else {
+          s->atu[i] = 0.0;
+          s->tmp2[NW + i] = 0.0;
+        }
+      }
+      double nsT = -adxd - rsT;
+      double ntT = dtTn;
+      /* step to the boundary */
+      double a = 1.0;
+      a = rq_step(s->sl, s->tmp2, HAS_LB, NW, a);
+      a = rq_step(s->su, s->tmp2 + NW, HAS_UB, NW, a);
+      a = rq_step(s->tl, s->atl, HAS_LB, NW, a);
+      a = rq_step(s->tu, s->atu, HAS_UB, NW, a);
+      if (nsT < 0.0) a = RQ_MIN(a, -sT / nsT);
+      if (ntT < 0.0) a = RQ_MIN(a, -tT / ntT);
+      if (!pass) {
+        /* predictor: keep its slack and multiplier steps for the corrector */
+        double mu_aff = (sT + a * nsT) * (tT + a * ntT);
+        for (int i = 0; i < NW; ++i) {
+          if (HAS_LB[i]) mu_aff += (s->sl[i] + a * s->tmp2[i]) * (s->tl[i] + a * s->atl[i]);
+          if (HAS_UB[i])
+            mu_aff += (s->su[i] + a * s->tmp2[NW + i]) * (s->tu[i] + a * s->atu[i]);
+        }
+        mu_aff /= ncomp;
+        double ratio = mu_aff / mu;
+        sigma_mu = ratio * ratio * ratio * mu;
+        for (int i = 0; i < NW; ++i) {
+          s->dsl[i] = s->tmp2[i];
+          s->dsu[i] = s->tmp2[NW + i];
+          s->dtl[i] = s->atl[i];
+          s->dtu[i] = s->atu[i];
+        }
+        dsT = nsT;
+        dtT = ntT;
+        continue;
+      }
+      a = RQ_MIN(1.0, IPM_TAU * a);
+      for (int i = 0; i < NW; ++i) {
+        s->d[i] += a * s->dd[i];
+        if (HAS_LB[i]) {
+          s->sl[i] += a * s->tmp2[i];
+          s->tl[i] += a * s->atl[i];
+        }
+        if (HAS_UB[i]) {
+          s->su[i] += a * s->tmp2[NW + i];
+          s->tu[i] += a * s->atu[i];
+        }
+      }
+      for (int i = 0; i < NDYN; ++i) s->nu[i] += a * s->dnu[i];
+      sT += a * nsT;
+      tT += a * ntT;
+    }
+  }
+  *iters = IPM_MAX_ITER;
+  return -1;
+}
+
+/* Evaluate the NLP at w (stage data, constraints g, objective gradient) and its test. */
+static int rq_eval(rq_ws *s, const double *w, const double *p, const double *lam_w,
+                   const double *lam_g, double *g, double *obj, double *pr, double *du,
+                   casadi_int *iw) {
+  double F = 0.0;
+  *pr = 0.0;
+  for (int k = 0; k < NH; ++k) {
+    const double *x = rq_x(w, p, k), *u = rq_u(w, k);
+    double *H = s->H + k * NZ * NZ;
+    if (rq_stage(x, u, lam_g + k * NX, s->f + k * NX, s->A + k * NX * NX,
+                 s->B + k * NX * NM, H, iw, s->nested))
+      return -1;
+    for (int r = 0; r < NX; ++r)
+      for (int c = 0; c < NX; ++c) H[r + c * NZ] += Q2[r * NX + c];
+    for (int r = 0; r < NM; ++r)
+      for (int c = 0; c < NM; ++c) H[(NX + r) + (NX + c) * NZ] += R2[r * NM + c];
+    F += rq_quad(QW, x, NX) + rq_quad(RW, u, NM);
+    const double *xn = rq_x(w, p, k + 1);
+    for (int r = 0; r < NX; ++r) {
+      s->c[k * NX + r] = s->f[k * NX + r] - xn[r];
+      g[k * NX + r] = xn[r] - s->f[k * NX + r];
+      *pr = RQ_MAX(*pr, fabs(g[k * NX + r]));
+    }
+    /* objective gradient */
+    double tq[NX > NM ? NX : NM];
+    rq_mv(R2, u, tq, NM);
+    for (int r = 0; r < NM; ++r) s->gf[k * NZ + r] = tq[r];
+    if (k + 1 < NH) {
+      rq_mv(Q2, xn, tq, NX);
+      for (int r = 0; r < NX; ++r) s->gf[k * NZ + NM + r] = tq[r];
+    }
+  }
+  const double *xN = rq_x(w, p, NH);
+  double T = rq_quad(PW, xN, NX);
+  F += T;
+  g[NDYN] = T;
+  *pr = RQ_MAX(*pr, T - ALPHA);
+  rq_mv(P2, xN, s->aT, NX); /* the terminal row's gradient: 2 P_s x(N) */
+  /* the terminal block of the Lagrangian's Hessian: (1 + mu) 2 P_s */
+  for (int i = 0; i < NX * NX; ++i) s->HN[i] = (1.0 + lam_g[NDYN]) * P2[i];
+  for (int r = 0; r < NX; ++r) s->gf[(NH - 1) * NZ + NM + r] = s->aT[r];
+  for (int i = 0; i < NW; ++i) *pr = RQ_MAX(*pr, RQ_MAX(LBW[i] - w[i], w[i] - UBW[i]));
+  if (*pr < 0.0) *pr = 0.0;
+  /* the Lagrangian's gradient */
+  double dmax = 0.0, mu = lam_g[NDYN];
+  for (int k = 0; k < NH; ++k) {
+    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM;
+    const double *nu = lam_g + k * NX;
+    for (int r = 0; r < NM; ++r) {
+      double v = s->gf[k * NZ + r] + lam_w[k * NZ + r];
+      for (int i = 0; i < NX; ++i) v -= B[i + r * NX] * nu[i];
+      dmax = RQ_MAX(dmax, fabs(v));
+    }
+    for (int r = 0; r < NX; ++r) {
+      int i0 = k * NZ + NM + r;
+      double v = s->gf[i0] + lam_w[i0] + nu[r];
+      if (k + 1 < NH) {
+        const double *An = s->A + (k + 1) * NX * NX;
+        for (int i = 0; i < NX; ++i) v -= An[i + r * NX] * lam_g[(k + 1) * NX + i];
+      } else {
+        v += mu * s->aT[r];
+      }
+      dmax = RQ_MAX(dmax, fabs(v));
+    }
+  }
+  *du = dmax;
+  *obj = F;
+  for (int i = 0; i < NG; ++i)
+    if (!isfinite(g[i])) return -1;
+  return isfinite(F) && isfinite(dmax) ? 0 : -1;
+}
+
+/* Complementarity at an iterate: every bound (and the terminal row) is either met with
+   equality to within COMP_TOL or has a multiplier of at most COMP_TOL of the right sign. */
+static int rq_complementary(const double *w, const double *lam_w, double T, double mu) {
+  for (int i = 0; i < NW; ++i) {
+    double l = lam_w[i];
+    if (l > 0.0 && !(l <= COMP_TOL || UBW[i] - w[i] <= COMP_TOL)) return 0;
+    if (l < 0.0 && !(-l <= COMP_TOL || w[i] - LBW[i] <= COMP_TOL)) return 0;
+  }
+  if (mu > COMP_TOL && ALPHA - T > COMP_TOL) return 0;
+  if (mu < -COMP_TOL) return 0;
+  return 1;
+}
+
+static double rq_l1_infeas(const double *w, const double *g) {
+  double v = 0.0;
+  for (int i = 0; i < NDYN; ++i) v += fabs(g[i]);
+  v += RQ_MAX(g[NDYN] - ALPHA, 0.0);
+  for (int i = 0; i < NW; ++i) v += RQ_MAX(LBW[i] - w[i], 0.0) + RQ_MAX(w[i] - UBW[i], 0.0);
+  return v;
+}
+
+/* Objective and constraints only (a line-search trial). */
+static int rq_trial(rq_ws *s, const double *w, const double *p, double *g, double *obj,
+                    casadi_int *iw) {
+  double F = 0.0;
+  for (int k = 0; k < NH; ++k) {
+    const double *x = rq_x(w, p, k), *u = rq_u(w, k);
+    if (rq_map(x, u, s->ft + k * NX, iw, s->nested)) return -1;
+    F += rq_quad(QW, x, NX) + rq_quad(RW, u, NM);
+    const double *xn = rq_x(w, p, k + 1);
+    for (int r = 0; r < NX; ++r) g[k * NX + r] = xn[r] - s->ft[k * NX + r];
+  }
+  double T = rq_quad(PW, rq_x(w, p, NH), NX);
+  g[NDYN] = T;
+  *obj = F + T;
+  for (int i = 0; i < NDYN + 1; ++i)
+    if (!isfinite(g[i])) return -1;
+  return isfinite(*obj) ? 0 : -1;
+}
+
+
+static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casadi_int *iw,
+                               casadi_real *work) {
+  rq_ws S, *s = &S;
+  rq_carve(s, work);
+  const double *p = arg[1];
+  double g[NG], gt[NG], obj = 0.0, pr = 0.0, du = 0.0, sigma = 0.0;
+  for (int i = 0; i < NW; ++i) s->wc[i] = arg[0] ? arg[0][i] : 0.0;
+  for (int i = 0; i < NW; ++i) s->lw[i] = arg[2] ? arg[2][i] : 0.0;
+  for (int i = 0; i < NG; ++i) s->lg[i] = arg[3] ? arg[3][i] : 0.0;
+  int ok = 0, failed = 0, qp_iters = 0;
+  for (int it = 0; it <= MAX_ITER; ++it) {
+    if (rq_eval(s, s->wc, p, s->lw, s->lg, g, &obj, &pr, &du, iw)) {
+      failed = 1;
+      break;
+    }
+    if (pr < TOL_PR && du < TOL_DU && rq_complementary(s->wc, s->lw, g[NDYN], s->lg[NDYN])) {
+      ok = 1;
+      break;
+    }
+    if (it == MAX_ITER) break;
+    for (int i = 0; i < NW; ++i) {
+      s->lbd[i] = LBW[i] - s->wc[i];
+      s->ubd[i] = UBW[i] - s->wc[i];
+    }
+    double tT = 0.0;
+    if (rq_qp(s, ALPHA - g[NDYN], &tT, &qp_iters) != 0) break;
+    /* penalty and merit (sqpmethod's l1 merit) */
+    double lmax = fabs(tT);
+    for (int i = 0; i < NW; ++i) lmax = RQ_MAX(lmax, fabs(s->tu[i] - s->tl[i]));
+    for (int i = 0; i < NDYN; ++i) lmax = RQ_MAX(lmax, fabs(s->nu[i]));
+    sigma = RQ_MAX(sigma, 1.01 * lmax);
+    double infeas = rq_l1_infeas(s->wc, g);
+    double merit = obj + sigma * infeas;
+    double dirder = -sigma * infeas;
+    for (int i = 0; i < NW; ++i) dirder += s->gf[i] * s->d[i];
+    double t = 1.0;
+    for (int ls = 0; ls < MAX_ITER_LS; ++ls) {
+      for (int i = 0; i < NW; ++i) s->wt[i] = s->wc[i] + t * s->d[i];
+      double ot = 0.0;
+      if (rq_trial(s, s->wt, p, gt, &ot, iw) == 0 &&
+          ot + sigma * rq_l1_infeas(s->wt, gt) <= merit + 1e-4 * t * dirder)
+        break;
+      if (ls + 1 < MAX_ITER_LS) t *= 0.5;
+    }
+    for (int i = 0; i < NW; ++i) {
+      s->wc[i] += t * s->d[i];
+      s->lw[i] += t * ((s->tu[i] - s->tl[i]) - s->lw[i]);
+    }
+    for (int i = 0; i < NDYN; ++i) s->lg[i] += t * (s->nu[i] - s->lg[i]);
+    s->lg[NDYN] += t * (tT - s->lg[NDYN]);
+  }
+  if (failed) {
+    pr = INFINITY;
+    du = INFINITY;
+  } else if (!ok && pr < TOL_PR && du < TOL_DU) {
+    du = INFINITY; /* passes sqpmethod's test but not complementarity: not converged */
+  }
+  if (res[0]) memcpy(res[0], s->wc, NW * sizeof(double));
+  if (res[1]) memcpy(res[1], g, NG * sizeof(double));
+  if (res[2]) memcpy(res[2], s->lw, NW * sizeof(double));
+  if (res[3]) memcpy(res[3], s->lg, NG * sizeof(double));
+  if (res[4]) {
+    res[4][0] = pr;
+    res[4][1] = du;
+  }
+  return 0;
+}
+
+/* CasADi's calling convention (what casadi.external and the C loop look up). */
+static const casadi_int rq_sp_w[3] = {NW, 1, 1};
+static const casadi_int rq_sp_p[3] = {NX, 1, 1};
+static const casadi_int rq_sp_g[3] = {NG, 1, 1};
+static const casadi_int rq_sp_k[3] = {2, 1, 1};
+
+CASADI_SYMBOL_EXPORT int satmpc_riccati(const casadi_real **arg, casadi_real **res,
+                                        casadi_int *iw, casadi_real *w, int mem) {
+  (void)mem;
+  return satmpc_riccati_body(arg, res, iw, w);
+}
+CASADI_SYMBOL_EXPORT int satmpc_riccati_checkout(void) { return 0; }
+CASADI_SYMBOL_EXPORT void satmpc_riccati_release(int mem) { (void)mem; }
+CASADI_SYMBOL_EXPORT void satmpc_riccati_incref(void) {}
+CASADI_SYMBOL_EXPORT void satmpc_riccati_decref(void) {}
+CASADI_SYMBOL_EXPORT casadi_int satmpc_riccati_n_in(void) { return 4; }
+CASADI_SYMBOL_EXPORT casadi_int satmpc_riccati_n_out(void) { return 5; }
+CASADI_SYMBOL_EXPORT const char *satmpc_riccati_name_in(casadi_int i) {
+  static const char *names[] = {"w0", "p", "lam_w0", "lam_g0"};
+  return i >= 0 && i < 4 ? names[i] : 0;
+}
+CASADI_SYMBOL_EXPORT const char *satmpc_riccati_name_out(casadi_int i) {
+  static const char *names[] = {"w", "g", "lam_w", "lam_g", "kkt"};
+  return i >= 0 && i < 5 ? names[i] : 0;
+}
+CASADI_SYMBOL_EXPORT const casadi_int *satmpc_riccati_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return rq_sp_w;
+    case 1: return rq_sp_p;
+    case 2: return rq_sp_w;
+    case 3: return rq_sp_g;
+    default: return 0;
+  }
+}
+CASADI_SYMBOL_EXPORT const casadi_int *satmpc_riccati_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return rq_sp_w;
+    case 1: return rq_sp_g;
+    case 2: return rq_sp_w;
+    case 3: return rq_sp_g;
+    case 4: return rq_sp_k;
+    default: return 0;
+  }
+}
+CASADI_SYMBOL_EXPORT int satmpc_riccati_work(casadi_int *sz_arg, casadi_int *sz_res,
+                                             casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 5;
+  if (sz_iw) *sz_iw = NESTED_IW;
+  if (sz_w) *sz_w = WS_DOUBLES + NESTED_W;
+  return 0;
+}

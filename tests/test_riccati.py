@@ -1,0 +1,167 @@
+"""The stage-wise (Riccati) closed-loop solver against the multiple-shooting solver it
+stands in for, CasADi's library sqpmethod's own test and IPOPT."""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from satmpc_bench.config.models import load_config
+from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.core.problem import Problem
+from satmpc_bench.solvers import riccati
+from satmpc_bench.solvers.ipopt import IpoptSolver
+from satmpc_bench.solvers.nlp import build_nlp
+from satmpc_bench.solvers.sqp import SqpSolver
+from tests.helpers import CONFIGS, rows_of, worker_for
+
+pytestmark = pytest.mark.native  # needs a C compiler: skipped without one
+
+SYSTEMS = CONFIGS / "systems"
+
+
+@cache
+def _problem(name: str) -> Problem:
+    path = CONFIGS / "paper.yaml" if name == "paper" else SYSTEMS / f"{name}.yaml"
+    return problem_of(resolve_terminal(load_config(path))[0])
+
+
+def _warm_starts(problem: Problem, ms: SqpSolver, count: int) -> list[tuple[Any, ...]]:
+    """(x, w0, lam_w0, lam_g0): the shifted multiple-shooting solution one step later, at
+    a perturbed next state, as the closed loop warm-starts (from random x0 of the box),
+    where the multiple-shooting solver converges from it."""
+    rng = np.random.default_rng(11)
+    layout = problem.layout
+    out = []
+    span = problem.box_max - problem.box_min
+    while len(out) < count:
+        x0 = problem.box_min + span * rng.random(problem.n)
+        sol = ms.solve(x0)
+        if not sol.success:
+            continue
+        assert sol.w is not None and sol.lam_w is not None and sol.lam_g is not None
+        x1 = sol.x[1] + 1e-3 * span * rng.uniform(-1, 1, problem.n)
+        w0 = layout.shift(sol.w, problem.step)
+        lam_w0, lam_g0 = layout.shift_duals(sol.lam_w, sol.lam_g)
+        if ms._sqp(w0, x1, lam_w0, lam_g0)[1]:  # x1 may have left the feasible set
+            out.append((x1, w0, lam_w0, lam_g0))
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper", "quadruple_tank", "cart_pendulum"])
+def test_its_answers_are_the_multiple_shooting_solvers(name: str) -> None:
+    """From 12 closed-loop warm starts each: converged (the cart-pendulum: at least 8; at
+    these starts, perturbed by 1e-3 of the box, its interior point QPs fail at 3 of 12, in
+    the bench's closed loops at ~3 % of warm solves, which then go to the
+    multiple-shooting solver and IPOPT), within 1e-8 of the multiple-shooting SQP's answer from the
+    same start, and accepted by CasADi's library sqpmethod before any iteration (its own
+    convergence test, at 1e-9, on our w and multipliers)."""
+    problem = _problem(name)
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    assert rq.is_riccati and rq is not ms
+    nlp, bounds = build_nlp(problem)
+    library = ca.nlpsol(
+        "check", "sqpmethod", nlp,
+        {"qpsol": "qrqp", "print_time": False, "print_header": False,
+         "print_iteration": False, "print_status": False, "error_on_fail": False,
+         "tol_pr": 1e-9, "tol_du": 1e-9,
+         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}},
+    )  # fmt: skip
+    scale = np.maximum(1.0, np.abs(np.r_[bounds["lbx"], bounds["ubx"]]).max())
+    failed = 0
+    for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 12):
+        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        if not ok:
+            failed += 1
+            continue
+        lam_w, lam_g = rq._sqp.lam_w.copy(), rq._sqp.lam_g.copy()
+        w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
+        assert ok_ms
+        np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-8 * scale)
+        library(x0=w, p=x1, lam_x0=lam_w, lam_g0=lam_g, **bounds)
+        stats = library.stats()
+        if name != "cart_pendulum":  # its gradients ~1e3: sqpmethod's absolute test at 1e-9
+            assert stats["success"] and stats["iter_count"] == 0  # is below its rounding
+    assert failed <= (4 if name == "cart_pendulum" else 0)
+
+
+def test_complementarity_holds_at_its_answers() -> None:
+    """An interior point QP leaves multipliers on inactive bounds; an answer counts only
+    where each bound is met to within COMP_TOL or its multiplier is below it (sqpmethod's
+    test does not look at this): checked here on every bound of 12 answers."""
+    problem = _problem("quadruple_tank")
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    _, bounds = build_nlp(problem)
+    active = 0
+    for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 12):
+        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        assert ok
+        lam = rq._sqp.lam_w
+        upper = np.minimum(bounds["ubx"] - w, np.maximum(lam, 0.0))
+        lower = np.minimum(w - bounds["lbx"], np.maximum(-lam, 0.0))
+        assert upper.max() <= riccati.COMP_TOL and lower.max() <= riccati.COMP_TOL
+        active += int(((bounds["ubx"] - w < 1e-9) | (w - bounds["lbx"] < 1e-9)).sum())
+    assert active > 0  # the warm starts do reach bounds (inputs saturate)
+
+
+@pytest.mark.parametrize("name", ["paper", "quadruple_tank"])
+def test_its_answers_are_ipopts_from_a_cold_start(name: str) -> None:
+    """A second formulation: IPOPT's cold-start solution at the same states has the same
+    cost and inputs to 1e-6 (the bench's agreement test: IPOPT's interior point sits
+    ~1e-7 off an active bound, 3e-8 of the cost on the paper's system)."""
+    problem = _problem(name)
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    ref = IpoptSolver(problem, tol=1e-10, max_iter=200)
+    nlp, _ = build_nlp(problem)
+    cost = ca.Function("J", [nlp["x"], nlp["p"]], [nlp["f"]])
+    for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 6):
+        sol = rq.solve(x1, _guess(problem, x1, w0, lw0, lg0))
+        assert sol.success
+        other = ref.solve(x1)
+        assert other.success
+        assert other.w is not None and sol.w is not None
+        j_r, j_i = float(cost(sol.w, x1)), float(cost(other.w, x1))
+        assert abs(j_r - j_i) <= 1e-6 * max(1.0, abs(j_i))
+        np.testing.assert_allclose(sol.u, other.u, rtol=0, atol=1e-6)
+
+
+def _guess(problem: Problem, x: Any, w0: Any, lw0: Any, lg0: Any) -> Any:
+    from satmpc_bench.core.problem import Solution
+
+    u, xs = problem.layout.split(w0, x)
+    return Solution(u, xs, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0)
+
+
+def test_closed_loops_agree_with_multiple_shooting() -> None:
+    """Quadruple tank (4 states, 2 inputs, N = 20), 6 samples, every controller and
+    scenario: the same statuses, NLP counts, steps and copies; costs to the solvers'
+    tolerance. The worker picks the Riccati solver by itself (no condensed solver at this
+    size) and runs its loop in C."""
+    config = SYSTEMS / "quadruple_tank.yaml"
+    fast = worker_for(config)
+    assert fast.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
+    assert fast.fast_loop is not None
+    slow = worker_for(config, riccati="off")
+    assert "stage-wise" not in slow.solvers["closed_loop"]
+    (ta, sa), (tb, sb) = rows_of(fast, range(6)), rows_of(slow, range(6))
+    for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
+        assert ta[col].tolist() == tb[col].tolist(), col
+    np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-8, atol=0)
+    assert sa["nlp"].tolist() == sb["nlp"].tolist()
+    assert len(ta) > 0 and set(ta["scenario"]) == {"nominal", "disturbed"}
+
+
+def test_off_keeps_the_multiple_shooting_solver(tmp_path: Path) -> None:
+    """``solver.sqp.riccati: off`` and ``compiled: off`` both keep multiple shooting."""
+    config = SYSTEMS / "quadruple_tank.yaml"
+    for options in ({"riccati": "off"}, {"compiled": "off"}):
+        w = worker_for(config, **options)
+        assert "stage-wise" not in w.solvers["closed_loop"]

@@ -140,8 +140,10 @@ class Worker:
                 if self.fast_loop is not None:
                     self.fast_loop.rescue = self.rescue
                     self.fast_loop.stall_check = cl_sqp.stall_check
-                    # A failed Riccati solve is tried once more by multiple shooting.
-                    self.fast_loop.restart = sqp if cl_sqp.is_riccati else cl_sqp
+                    self.fast_loop.restart = cl_sqp
+                    # A failed Riccati solve goes to multiple shooting from the same start,
+                    # as RiccatiSqp's own call does on the Python path.
+                    self.fast_loop.second = sqp if cl_sqp.is_riccati else None
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         quick = (
             SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)

@@ -101,6 +101,10 @@ class CompiledLoop:
         # The closed loop's own solver, for the restart without multipliers a failed warm
         # solve gets before IPOPT (fallback.restarts; set by the worker).
         self.restart: OCPSolver | None = None
+        # A second solver tried from the same start, multipliers included, before the
+        # restart (the multiple-shooting one behind the Riccati solver, as its Python call
+        # does: riccati.RiccatiSqp; set by the worker).
+        self.second: OCPSolver | None = None
         self._lib = lib
         self._loop = lib.satmpc_loop
         self._loop.restype = ctypes.c_int
@@ -303,6 +307,26 @@ class CompiledLoop:
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
+            second = self.second
+            if second is not None:
+                w0 = fx["w0"].copy()
+                u0, x0s = pb.layout.split(w0, x)
+                lams = (fx["lw0"].copy(), fx["lg0"].copy()) if iv[idx("have_lam")] else (None, None)
+                start = Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0,
+                                 lam_w=lams[0], lam_g=lams[1])  # fmt: skip
+                again = second.solve(x, start)
+                out["secs"][i] += again.seconds
+                if again.success:
+                    assert again.w is not None
+                    assert again.lam_w is not None and again.lam_g is not None
+                    fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = again.w, again.lam_w, again.lam_g
+                    iterations[i] = again.iterations
+                    names[i] = again.solver
+                    fell[i] = False
+                    iv[idx("have_lam")] = 1
+                    iv[idx("n_nlp")] = i + 1
+                    iv[idx("pending")] = 1
+                    continue
             restart = self.restart
             if restart is not None and iv[idx("have_lam")]:
                 # As FallbackSolver: once more from the same primal start, no multipliers.

@@ -99,7 +99,8 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
         f"#define NW {N * (n + m)}",
         f"#define NG {N * n + 1}",
         f"#define MAX_ITER {int(max_iter)}",
-        "#define MAX_ITER_LS 8",
+        "#define MAX_ITER_LS 3",
+        "#define MAX_REJECTED 3",
         f"#define TOL_PR {tol!r}",
         f"#define TOL_DU {tol!r}",
         f"#define COMP_TOL {COMP_TOL!r}",
@@ -152,6 +153,24 @@ class RiccatiSqp(SqpBuffers):
         # A stall at a KKT point (the dual test absolute, gradients ~1e3) is confirmed by
         # the multiple-shooting library solver, compiled or not.
         self._stall_of = ms
+        self._ms = ms
+
+    def __call__(
+        self,
+        w0: FloatArray,
+        x0: FloatArray,
+        lam_w0: FloatArray | None = None,
+        lam_g0: FloatArray | None = None,
+    ) -> tuple[FloatArray, bool, str, int, float]:
+        """As the multiple-shooting solver's call; where the Riccati SQP does not converge,
+        the multiple-shooting solver runs from the same start (its answer, its arrays)."""
+        w, ok, status, iters, seconds = super().__call__(w0, x0, lam_w0, lam_g0)
+        if ok:
+            return w, ok, status, iters, seconds
+        w, ok, status, iters, more = self._ms(w0, x0, lam_w0, lam_g0)
+        self.w[:], self.g[:] = self._ms.w, self._ms.g
+        self.lam_w[:], self.lam_g[:] = self._ms.lam_w, self._ms.lam_g
+        return w, ok, status, iters, seconds + more
 
 
 def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:

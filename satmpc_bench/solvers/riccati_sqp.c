@@ -211,13 +211,21 @@ static int rq_factor(rq_ws *s, double reg) {
       }
     }
     if (rq_chol(L, NM) != 0) return -1;
-    /* K = -Quu^-1 Qux, column by column */
-    for (int c = 0; c < NX; ++c) {
+    /* L <- Quu^-1 (kept for the solves), K = -Quu^-1 Qux */
+    double inv[NM * NM];
+    for (int c = 0; c < NM; ++c) {
       double col[NM];
-      for (int r = 0; r < NM; ++r) col[r] = Qux[r * NX + c];
+      for (int r = 0; r < NM; ++r) col[r] = r == c ? 1.0 : 0.0;
       rq_chol_solve(L, col, NM);
-      for (int r = 0; r < NM; ++r) K[r * NX + c] = -col[r];
+      for (int r = 0; r < NM; ++r) inv[r * NM + c] = col[r];
     }
+    memcpy(L, inv, sizeof inv);
+    for (int r = 0; r < NM; ++r)
+      for (int c = 0; c < NX; ++c) {
+        double v = 0.0;
+        for (int i = 0; i < NM; ++i) v -= inv[r * NM + i] * Qux[i * NX + c];
+        K[r * NX + c] = v;
+      }
     if (k == 0) break;
     /* P_k = Hxx + A'PA + Dg_x + Qux'K */
     double *Pk = s->P + k * NX * NX;
@@ -250,12 +258,17 @@ static void rq_solve(rq_ws *s, const double *rho, const double *re, double *dd, 
       for (int i = 0; i < NX; ++i) v -= Pn[r * NX + i] * re[k * NX + i];
       Pcp[r] = v; /* P c + p with c = -re */
     }
+    double qu[NM];
     for (int r = 0; r < NM; ++r) {
       double v = rho[k * NZ + r];
       for (int i = 0; i < NX; ++i) v += B[i + r * NX] * Pcp[i];
-      kk[r] = -v;
+      qu[r] = v;
     }
-    rq_chol_solve(L, kk, NM);
+    for (int r = 0; r < NM; ++r) {
+      double v = 0.0;
+      for (int i = 0; i < NM; ++i) v -= L[r * NM + i] * qu[i];
+      kk[r] = v;
+    }
     if (k == 0) break;
     double *pk = s->pv + k * NX;
     for (int r = 0; r < NX; ++r) {
@@ -674,7 +687,7 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
   for (int i = 0; i < NW; ++i) s->wc[i] = arg[0] ? arg[0][i] : 0.0;
   for (int i = 0; i < NW; ++i) s->lw[i] = arg[2] ? arg[2][i] : 0.0;
   for (int i = 0; i < NG; ++i) s->lg[i] = arg[3] ? arg[3][i] : 0.0;
-  int ok = 0, failed = 0, qp_iters = 0;
+  int ok = 0, failed = 0, qp_iters = 0, rejected = 0;
   for (int it = 0; it <= MAX_ITER; ++it) {
     if (rq_eval(s, s->wc, p, s->lw, s->lg, g, &obj, &pr, &du, iw)) {
       failed = 1;
@@ -701,14 +714,23 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
     double dirder = -sigma * infeas;
     for (int i = 0; i < NW; ++i) dirder += s->gf[i] * s->d[i];
     double t = 1.0;
+    int accepted = 0;
     for (int ls = 0; ls < MAX_ITER_LS; ++ls) {
       for (int i = 0; i < NW; ++i) s->wt[i] = s->wc[i] + t * s->d[i];
       double ot = 0.0;
       if (rq_trial(s, s->wt, p, gt, &ot, iw) == 0 &&
-          ot + sigma * rq_l1_infeas(s->wt, gt) <= merit + 1e-4 * t * dirder)
+          ot + sigma * rq_l1_infeas(s->wt, gt) <= merit + 1e-4 * t * dirder) {
+        accepted = 1;
         break;
-      if (ls + 1 < MAX_ITER_LS) t *= 0.5;
+      }
+      if (ls + 1 < MAX_ITER_LS) t *= 0.8; /* sqpmethod's: 3 trials of 0.8, then the step anyway */
     }
+    /* Steps the merit function rejects, three times in a row: an interior point QP of an
+       indefinite Hessian has led the SQP away from the warm start's KKT point (seen on the
+       cart-pendulum: cycling between far steps for all MAX_ITER iterations). Such a solve
+       is left to the multiple-shooting solver (active-set QPs, from the same start). */
+    rejected = accepted ? 0 : rejected + 1;
+    if (rejected >= MAX_REJECTED) break;
     for (int i = 0; i < NW; ++i) {
       s->wc[i] += t * s->d[i];
       s->lw[i] += t * ((s->tu[i] - s->tl[i]) - s->lw[i]);

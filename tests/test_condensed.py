@@ -55,7 +55,7 @@ def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) 
     assert fast.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
     # A cold start (the first NLP, which classifies the sample) stays multiple shooting.
     assert fast.solvers["first"] == "sqp (compiled C)"
-    slow = worker_for(config, condensed="off")
+    slow = worker_for(config, condensed="off", riccati="off")
     assert slow.solvers["closed_loop"] == "sqp (compiled C)"
     (ta, sa), (tb, sb) = rows_of(fast, range(12)), rows_of(slow, range(12))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
@@ -129,10 +129,14 @@ def test_where_it_does_not_converge_the_multiple_shooting_solver_answers(
     assert redone > 0  # the multiple-shooting branch did run
 
 
-def test_without_daqp_the_multiple_shooting_solver_stays(
+def test_without_daqp_no_condensed_solver_is_built(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(condensed, "daqp_available", lambda: False)
-    worker: Worker = worker_for(CONFIGS / "paper.yaml")
+    worker: Worker = worker_for(CONFIGS / "paper.yaml", riccati="off")
     assert worker.solvers["closed_loop"] == "sqp (compiled C)"
     assert worker.fast_loop is not None  # the C loop around the multiple-shooting solver
+    # The stage-wise solver needs no DAQP: without it, it runs the closed loop by default.
+    worker = worker_for(CONFIGS / "paper.yaml")
+    assert worker.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
+    assert worker.fast_loop is not None

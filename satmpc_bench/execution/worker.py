@@ -66,13 +66,6 @@ GridValues = list[list[bool | None]]
 LARGE_COMPILE_MIN_SAMPLES = 500
 
 
-# The stage-wise (Riccati) SQP runs the closed loop from this many states on, where the
-# condensed solver is not built. Measured per warm solve (closed-loop warm starts, 2026-12-17):
-# quadruple tank 0.26 ms against 0.74 (library multiple shooting; compiled: 0.65 in the
-# bench), cart-pendulum 0.32 against 1.35, van de Vusse 0.82 against 4.3; on the paper's
-# 2-state system 0.09 ms against ~0.04 for compiled multiple shooting: its interior
-# point QPs (7-11 iterations each) cost more than an active-set QP of 2 states.
-RICCATI_MIN_STATES = 4
 
 
 def compiles_large(exp: Experiment) -> bool:
@@ -129,8 +122,10 @@ class Worker:
                 s.sqp.riccati == "auto"
                 and compiled
                 and not cl_sqp.is_condensed
-                and self.problem.n >= RICCATI_MIN_STATES
             ):
+                # Where no condensed solver is built (4 states; long horizons): the stage-
+                # wise SQP, faster per warm solve than multiple shooting wherever measured
+                # (docs/performance.md: 3-7x on the 4-state systems, 1.9x at N = 48).
                 cl_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
             if cl_sqp.generated is not None:

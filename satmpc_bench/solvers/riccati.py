@@ -45,15 +45,20 @@ _SOURCE = (resources.files(__package__) / "riccati_sqp.c").read_text(encoding="u
 # An iterate's complementarity: each bound met to within this, or its multiplier below
 # it. Far below the saturation test's tolerance (1e-6 on the library systems) and the
 # costs' agreement (1e-6 relative), far above what the interior point method reaches
-# (its barrier parameter ends below 1e-15).
+# (its barrier parameter ends below IPM_TOL_MU).
 COMP_TOL = 1e-9
-# The interior point method's stopping test: every residual below IPM_TOL_RES (absolute)
-# and the mean complementarity product below IPM_TOL_MU.
-IPM_TOL_RES = 1e-12  # relative to the data's magnitude
-IPM_TOL_MU = 1e-16
-# Where the barrier terms outgrow double precision before IPM_TOL_MU (a factorisation
-# fails late), an iterate that meets the residual test and this one is the answer.
-IPM_TOL_MU_LOOSE = 1e-13
+# The interior point method's stopping test: every residual below IPM_TOL_RES (relative
+# to the data's magnitude) and the mean complementarity product below IPM_TOL_MU. 1e-12
+# leaves an active bound at s = mu / t, 1e-12 / t off (1e-8 for a multiplier of 1e-4) and
+# an inactive one with a multiplier of mu / s: the SQP's own tests (KKT at 1e-10, with
+# COMP_TOL) decide convergence at the next iterate. Measured on the quadruple tank's warm
+# solves: 5.0 interior point iterations per QP against 7.0 at 1e-16, the same answers
+# (w within 3e-11 of multiple shooting at 390 of 390 solves).
+IPM_TOL_RES = 1e-12
+IPM_TOL_MU = 1e-12
+# Where the barrier terms outgrow double precision first (a factorisation fails late), or
+# at the last iteration, an iterate that meets these looser tests is the answer.
+IPM_TOL_MU_LOOSE = 1e-10
 # ... and residuals within this factor of the test's.
 IPM_LOOSE = 100.0
 IPM_MAX_ITER = 40
@@ -109,8 +114,8 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
         f"#define IPM_TOL_MU_LOOSE {IPM_TOL_MU_LOOSE!r}",
         f"#define IPM_LOOSE {IPM_LOOSE!r}",
         f"#define IPM_MAX_ITER {IPM_MAX_ITER}",
-        "#define IPM_S0 1.0",
-        "#define IPM_T0 1.0",
+        "#define IPM_S0 1e-3",
+        "#define IPM_T0 1e-3",
         "#define IPM_TAU 0.995",
         f"#define ALPHA {float(problem.alpha)!r}",
         f"#define RS_ARG {max(stage.sz_arg(), 3)}",

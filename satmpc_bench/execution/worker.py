@@ -66,8 +66,6 @@ GridValues = list[list[bool | None]]
 LARGE_COMPILE_MIN_SAMPLES = 500
 
 
-
-
 def compiles_large(exp: Experiment) -> bool:
     """Does a run of ``exp`` compile its large generated solvers (see above)?"""
     sqp = exp.solver.sqp
@@ -118,11 +116,7 @@ class Worker:
             cl_sqp = sqp  # narrowed: not None here
             if s.sqp.condensed == "auto":
                 cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            if (
-                s.sqp.riccati == "auto"
-                and compiled
-                and not cl_sqp.is_condensed
-            ):
+            if s.sqp.riccati == "auto" and compiled and not cl_sqp.is_condensed:
                 # Where no condensed solver is built (4 states; long horizons): the stage-
                 # wise SQP, faster per warm solve than multiple shooting wherever measured
                 # (docs/performance.md: 3-7x on the 4-state systems, 1.9x at N = 48).

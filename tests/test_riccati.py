@@ -13,7 +13,7 @@ import pytest
 
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
-from satmpc_bench.core.problem import Problem
+from satmpc_bench.core.problem import Problem, Solution
 from satmpc_bench.solvers import riccati
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.nlp import build_nlp
@@ -133,9 +133,7 @@ def test_its_answers_are_ipopts_from_a_cold_start(name: str) -> None:
         np.testing.assert_allclose(sol.u, other.u, rtol=0, atol=1e-6)
 
 
-def _guess(problem: Problem, x: Any, w0: Any, lw0: Any, lg0: Any) -> Any:
-    from satmpc_bench.core.problem import Solution
-
+def _guess(problem: Problem, x: Any, w0: Any, lw0: Any, lg0: Any) -> Solution:
     u, xs = problem.layout.split(w0, x)
     return Solution(u, xs, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0)
 

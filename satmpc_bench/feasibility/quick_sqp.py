@@ -32,25 +32,10 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import daqp_available, fingerprint, library
+from satmpc_bench.native.csource import doubles, ints
 from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian, map_function
 
 _SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
-
-
-def _array(name: str, values: Any, ctype: str) -> str:
-    return f"static const {ctype} {name}[] = {{{', '.join(str(int(v)) for v in values)}}};"
-
-
-def _doubles(name: str, values: Any) -> str:
-    return f"static const double {name}[] = {{{', '.join(_c_double(v) for v in values)}}};"
-
-
-def _c_double(v: float) -> str:
-    if np.isposinf(v):
-        return "INFINITY"
-    if np.isneginf(v):
-        return "-INFINITY"
-    return repr(float(v))
 
 
 class QuickSqp:
@@ -218,24 +203,24 @@ def program(
             f"#define RES_MAX {max(max(s[1] for s in sz), 8)}",
             f"#define QP_SZ_ARG {max(sz[3][0], 12)}",
             f"#define QP_SZ_RES {max(sz[3][1], 4)}",
-            _array("ROW_OF", row_of, "int"),
-            _array("UCOL_OF", ucol_of, "int"),
-            _array("X_INDEX", xi, "int"),
-            _array("U_INDEX", ui, "int"),
-            _array("STATE_OF_ROW", state_of_row, "int"),
-            _array("H_COLIND", h_sp.colind(), "int"),
-            _array("H_ROW", h_sp.row(), "int"),
+            ints("ROW_OF", row_of, "int"),
+            ints("UCOL_OF", ucol_of, "int"),
+            ints("X_INDEX", xi, "int"),
+            ints("U_INDEX", ui, "int"),
+            ints("STATE_OF_ROW", state_of_row, "int"),
+            ints("H_COLIND", h_sp.colind(), "int"),
+            ints("H_ROW", h_sp.row(), "int"),
             f"#define QT_NX {n}",
             f"#define QT_NM {problem.m}",
             f"#define QT_N {N}",
             f"#define ALPHA {float(problem.alpha)!r}",
-            _doubles("PMAT", np.asarray(problem.P, dtype=float).ravel()),
-            _doubles("X_MIN", problem.x_min),
-            _doubles("X_MAX", problem.x_max),
-            _doubles("U_MIN", problem.u_min),
-            _doubles("U_MAX", problem.u_max),
-            "static const double LBZ[] = {" + ", ".join(_c_double(v) for v in lbz) + "};",
-            "static const double UBZ[] = {" + ", ".join(_c_double(v) for v in ubz) + "};",
+            doubles("PMAT", np.asarray(problem.P, dtype=float).ravel()),
+            doubles("X_MIN", problem.x_min),
+            doubles("X_MAX", problem.x_max),
+            doubles("U_MIN", problem.u_min),
+            doubles("U_MAX", problem.u_max),
+            doubles("LBZ", lbz),
+            doubles("UBZ", ubz),
         ]
     )
     return functions, defines + "\n" + _SOURCE

@@ -307,14 +307,26 @@ class CompiledLoop:
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
-            second = self.second
-            if second is not None:
-                w0 = fx["w0"].copy()
-                u0, x0s = pb.layout.split(w0, x)
-                lams = (fx["lw0"].copy(), fx["lg0"].copy()) if iv[idx("have_lam")] else (None, None)
-                start = Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0,
-                                 lam_w=lams[0], lam_g=lams[1])  # fmt: skip
-                again = second.solve(x, start)
+            # Where the solver did not converge: a second solver from the same start with
+            # its multipliers (the multiple shooting behind the Riccati one, as its Python
+            # call does), then, as FallbackSolver, once more from the primal start alone.
+            w0 = fx["w0"].copy()
+            u0, x0s = pb.layout.split(w0, x)
+            have_lam = bool(iv[idx("have_lam")])
+            tries: list[tuple[OCPSolver, Solution]] = []
+            if self.second is not None:
+                lw0, lg0 = (fx["lw0"].copy(), fx["lg0"].copy()) if have_lam else (None, None)
+                guess = Solution(
+                    u0, x0s, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0
+                )
+                tries.append((self.second, guess))
+            if self.restart is not None and have_lam:
+                tries.append(
+                    (self.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
+                )
+            answered = False
+            for solver, start in tries:
+                again = solver.solve(x, start)
                 out["secs"][i] += again.seconds
                 if again.success:
                     assert again.w is not None
@@ -326,25 +338,10 @@ class CompiledLoop:
                     iv[idx("have_lam")] = 1
                     iv[idx("n_nlp")] = i + 1
                     iv[idx("pending")] = 1
-                    continue
-            restart = self.restart
-            if restart is not None and iv[idx("have_lam")]:
-                # As FallbackSolver: once more from the same primal start, no multipliers.
-                w0 = fx["w0"].copy()
-                u0, x0s = pb.layout.split(w0, x)
-                again = restart.solve(x, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
-                out["secs"][i] += again.seconds
-                if again.success:
-                    assert again.w is not None
-                    assert again.lam_w is not None and again.lam_g is not None
-                    fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = again.w, again.lam_w, again.lam_g
-                    iterations[i] = again.iterations
-                    names[i] = again.solver
-                    fell[i] = False
-                    iv[idx("have_lam")] = 1
-                    iv[idx("n_nlp")] = i + 1
-                    iv[idx("pending")] = 1
-                    continue
+                    answered = True
+                    break
+            if answered:
+                continue
             # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             ref = self.reference.solve(x)
             if not ref.success and self.rescue is not None:

@@ -121,6 +121,25 @@ class SqpBuffers:
         return w, ok, status, iters, seconds
 
 
+class ExternalSqp(SqpBuffers):
+    """A compiled solver in the multiple-shooting solver's signature, (w0, p, lam_w0,
+    lam_g0) -> (w, g, lam_w, lam_g, kkt), called through the buffers of the
+    multiple-shooting solver ``ms`` it stands in for (the condensed and the Riccati SQP)."""
+
+    def __init__(
+        self, problem: Problem, external: ca.Function, path: Path, ms: BufferedSqp
+    ) -> None:
+        super().__init__(problem, ms.w.size, ms.g.size, ms.tol_pr, ms.tol_du)
+        self.solver = external
+        self.function_name = external.name()
+        args = [self.w0, self.p, self.lam_w0, self.lam_g0]
+        res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
+        self._keep += [args, res]
+        self._buf, self._trigger = bind(external, args, res)
+        self.compiled = True
+        self.generated = path
+
+
 # sqpmethod's status where its step has become too small to move the iterate, and ours
 # for such an iterate that passes the convergence test with a scaled dual test (see
 # BufferedSqp._converged_to_precision).

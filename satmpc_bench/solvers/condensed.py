@@ -44,10 +44,9 @@ from satmpc_bench.native.cache import (
     source_bytes,
 )
 from satmpc_bench.native.cache import load_with_path as compiled_solver
-from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
+from satmpc_bench.solvers.buffered import BufferedSqp, ExternalSqp
 from satmpc_bench.solvers.nlp import (
     SQPMETHOD_QUIET,
-    bind,
     build_nlp,
     check_states,
     convergence_test,
@@ -173,23 +172,14 @@ def condensed_function(problem: Problem, ms: BufferedSqp, tol: float, max_iter: 
     return function
 
 
-class CondensedSqp(SqpBuffers):
-    """The buffered call of the compiled condensed function: the multiple-shooting
-    solver's arrays and results, always compiled (there is no library path, see the
-    module docstring)."""
+class CondensedSqp(ExternalSqp):
+    """The buffered call of the compiled condensed function, always compiled (there is
+    no library path, see the module docstring)."""
 
     def __init__(
         self, problem: Problem, external: ca.Function, path: Path, ms: BufferedSqp
     ) -> None:
-        super().__init__(problem, ms.w.size, ms.g.size, ms.tol_pr, ms.tol_du)
-        self.solver = external
-        self.function_name = external.name()
-        args = [self.w0, self.p, self.lam_w0, self.lam_g0]
-        res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
-        self._keep += [args, res]
-        self._buf, self._trigger = bind(external, args, res)
-        self.compiled = True
-        self.generated = path
+        super().__init__(problem, external, path, ms)
         self.kkt_function = external
         self._stall_of = ms.stall_check  # the multiple-shooting library solver
 

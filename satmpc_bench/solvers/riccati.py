@@ -35,10 +35,11 @@ import casadi as ca
 import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
-from satmpc_bench.core.problem import Problem
+from satmpc_bench.core.problem import Problem, cold_guess
 from satmpc_bench.native.cache import fingerprint, library, passes_self_check
-from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
-from satmpc_bench.solvers.nlp import bind, check_states, map_function
+from satmpc_bench.native.csource import doubles, ints
+from satmpc_bench.solvers.buffered import BufferedSqp, ExternalSqp
+from satmpc_bench.solvers.nlp import check_states, map_function
 
 _SOURCE = (resources.files(__package__) / "riccati_sqp.c").read_text(encoding="utf-8")
 
@@ -62,21 +63,6 @@ IPM_TOL_MU_LOOSE = 1e-10
 # ... and residuals within this factor of the test's.
 IPM_LOOSE = 100.0
 IPM_MAX_ITER = 40
-
-
-def _doubles(name: str, values: FloatArray) -> str:
-    def one(v: float) -> str:
-        if np.isposinf(v):
-            return "INFINITY"
-        if np.isneginf(v):
-            return "-INFINITY"
-        return repr(float(v))
-
-    return f"static const double {name}[] = {{{', '.join(one(v) for v in values.ravel())}}};"
-
-
-def _flags(name: str, values: FloatArray) -> str:
-    return f"static const signed char {name}[] = {{{', '.join(str(int(v)) for v in values)}}};"
 
 
 def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Function], str]:
@@ -124,37 +110,28 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
         f"#define RD_RES {max(dyn.sz_res(), 1)}",
         f"#define NESTED_IW {max(stage.sz_iw(), dyn.sz_iw(), 1)}",
         f"#define NESTED_W {max(stage.sz_w(), dyn.sz_w(), 1)}",
-        _doubles("QW", Q),
-        _doubles("RW", R),
-        _doubles("PW", P),
-        _doubles("Q2", Q + Q.T),
-        _doubles("R2", R + R.T),
-        _doubles("P2", P + P.T),
-        _doubles("LBW", lbw),
-        _doubles("UBW", ubw),
-        _flags("HAS_LB", np.isfinite(lbw)),
-        _flags("HAS_UB", np.isfinite(ubw)),
+        doubles("QW", Q),
+        doubles("RW", R),
+        doubles("PW", P),
+        doubles("Q2", Q + Q.T),
+        doubles("R2", R + R.T),
+        doubles("P2", P + P.T),
+        doubles("LBW", lbw),
+        doubles("UBW", ubw),
+        ints("HAS_LB", np.isfinite(lbw), "signed char"),
+        ints("HAS_UB", np.isfinite(ubw), "signed char"),
     ]
     return [stage, dyn], "\n".join(defines) + "\n" + _SOURCE
 
 
-class RiccatiSqp(SqpBuffers):
-    """The buffered call of the compiled Riccati SQP: the multiple-shooting solver's
-    arrays and results (there is no library path: see the module docstring)."""
+class RiccatiSqp(ExternalSqp):
+    """The buffered call of the compiled Riccati SQP (there is no library path: see the
+    module docstring)."""
 
     def __init__(
         self, problem: Problem, external: ca.Function, path: Path, ms: BufferedSqp
     ) -> None:
-        super().__init__(problem, ms.w.size, ms.g.size, ms.tol_pr, ms.tol_du)
-        self.solver = external
-        self.function_name = external.name()
-        args = [self.w0, self.p, self.lam_w0, self.lam_g0]
-        res = [self.w, self.g, self.lam_w, self.lam_g, self._kkt]
-        self._keep += [args, res]
-        self._buf, self._trigger = bind(external, args, res)
-        self.compiled = True
-        self.generated = path
-        self.kkt_function = None
+        super().__init__(problem, external, path, ms)
         # A stall at a KKT point (the dual test absolute, gradients ~1e3) is confirmed by
         # the multiple-shooting library solver, compiled or not.
         self._stall_of = ms
@@ -182,8 +159,6 @@ def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:
     """From the multiple-shooting solution (and multipliers) at the centre of the box and
     eight seeded random states, perturbed, does the Riccati solver converge to it (w
     within 1e-8)? A check that the layouts, multipliers and convergence test line up."""
-    from satmpc_bench.core.problem import cold_guess
-
     rng = np.random.default_rng(1)
     for x0 in check_states(problem):
         w, ok, *_ = ms(cold_guess(problem, x0), x0)

@@ -88,13 +88,7 @@ class SqpSolver:
         warm-started solves, built once; itself where that cannot be had."""
         if self._condensed is None:
             got = build_condensed(self.problem, self._ms, tol, max_iter)
-            if got is None:
-                self._condensed = self
-            else:
-                view = copy.copy(self)
-                view._sqp = got
-                view._condensed = view
-                self._condensed = view
+            self._condensed = self._view(got, "_condensed")
         return self._condensed
 
     @property
@@ -106,15 +100,20 @@ class SqpSolver:
         """This solver with the stage-wise (Riccati) SQP (:mod:`satmpc_bench.solvers.riccati`)
         for warm-started solves, built once; itself where that cannot be had."""
         if self._riccati is None:
-            got = build_riccati(self.problem, self._ms, tol, max_iter)
-            if got is None:
-                self._riccati = self
-            else:
-                view = copy.copy(self)
-                view._sqp = got
-                view._riccati = view
-                self._riccati = view
+            self._riccati = self._view(
+                build_riccati(self.problem, self._ms, tol, max_iter), "_riccati"
+            )
         return self._riccati
+
+    def _view(self, got: SqpBuffers | None, slot: str) -> SqpSolver:
+        """This solver solving with ``got`` (itself where None); the view is its own
+        ``slot`` (asking it for the same variant again returns it)."""
+        if got is None:
+            return self
+        view = copy.copy(self)
+        view._sqp = got
+        setattr(view, slot, view)
+        return view
 
     @property
     def is_riccati(self) -> bool:

@@ -49,9 +49,13 @@ def rows_of(worker: Worker, samples: range) -> tuple[pd.DataFrame, pd.DataFrame]
     return pd.DataFrame(acc[0]), pd.DataFrame(acc[1])
 
 
-def worker_for(config: Path, **solver: Any) -> Worker:
+def worker_for(config: Path, samples: int | None = None, **solver: Any) -> Worker:
+    """A worker of ``config`` with every controller and disturbed loops for all samples;
+    ``samples``: the run's size, which decides whether large solvers are compiled."""
     exp = resolve_terminal(load_config(config))[0]
     data = exp.model_dump(mode="json")
+    if samples is not None:
+        data["sampling"]["n_samples"] = samples
     data["controllers"] = CONTROLLERS
     data["disturbance"] = {**data["disturbance"], "enabled": True, "samples": "all"}
     data["solver"]["sqp"].update(solver)

@@ -3,6 +3,7 @@ stands in for, CasADi's library sqpmethod's own test and IPOPT."""
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -142,12 +143,13 @@ def test_closed_loops_agree_with_multiple_shooting() -> None:
     """Quadruple tank (4 states, 2 inputs, N = 20), 6 samples, every controller and
     scenario: the same statuses, NLP counts, steps and copies; costs to the solvers'
     tolerance. The worker picks the Riccati solver by itself (no condensed solver at this
-    size) and runs its loop in C."""
+    size) and runs its loop in C. A short run's workers: the multiple-shooting solver is
+    CasADi's library one (its 1.2 MB of C is compiled only for runs of 500 samples)."""
     config = SYSTEMS / "quadruple_tank.yaml"
-    fast = worker_for(config)
+    fast = worker_for(config, samples=20)
     assert fast.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
     assert fast.fast_loop is not None
-    slow = worker_for(config, riccati="off")
+    slow = worker_for(config, samples=20, riccati="off")
     assert "stage-wise" not in slow.solvers["closed_loop"]
     (ta, sa), (tb, sb) = rows_of(fast, range(6)), rows_of(slow, range(6))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
@@ -161,5 +163,26 @@ def test_off_keeps_the_multiple_shooting_solver(tmp_path: Path) -> None:
     """``solver.sqp.riccati: off`` and ``compiled: off`` both keep multiple shooting."""
     config = SYSTEMS / "quadruple_tank.yaml"
     for options in ({"riccati": "off"}, {"compiled": "off"}):
-        w = worker_for(config, **options)
+        w = worker_for(config, samples=20, **options)
         assert "stage-wise" not in w.solvers["closed_loop"]
+
+
+def test_infinite_state_bounds() -> None:
+    """Bounds that are infinite carry no slack or multiplier in the interior point QPs:
+    with every upper and two lower state bounds removed, 8 of 8 warm solves converge to
+    the multiple-shooting answers (1e-8)."""
+    base = _problem("quadruple_tank")
+    problem = dataclasses.replace(
+        base,
+        x_max=np.full(base.n, np.inf),
+        x_min=np.r_[base.x_min[:2], -np.inf, -np.inf],
+    )
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    assert rq.is_riccati
+    for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 8):
+        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        assert ok
+        w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
+        assert ok_ms
+        np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-8)

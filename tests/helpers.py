@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import pandas as pd
 import yaml
@@ -47,6 +48,17 @@ def rows_of(worker: Worker, samples: range) -> tuple[pd.DataFrame, pd.DataFrame]
             for k, v in rows.items():
                 table.setdefault(k, []).extend(v)
     return pd.DataFrame(acc[0]), pd.DataFrame(acc[1])
+
+
+def library_sqpmethod(nlp: dict[str, Any]) -> ca.Function:
+    """CasADi's library sqpmethod on ``nlp`` with qrqp, silent, at 1e-9: the independent
+    judge of a compiled solver's answer (given as the start with its multipliers, it must
+    accept it before any iteration)."""
+    quiet = {"print_iter": False, "print_header": False, "print_info": False}
+    options = {"qpsol": "qrqp", "print_time": False, "print_header": False,
+               "print_iteration": False, "print_status": False, "error_on_fail": False,
+               "tol_pr": 1e-9, "tol_du": 1e-9, "qpsol_options": quiet}  # fmt: skip
+    return ca.nlpsol("check", "sqpmethod", nlp, options)
 
 
 def worker_for(config: Path, samples: int | None = None, **solver: Any) -> Worker:

@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -15,7 +14,7 @@ from satmpc_bench.execution.worker import Worker
 from satmpc_bench.solvers import condensed
 from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
-from tests.helpers import CONFIGS, rows_of, two_inputs_config, worker_for
+from tests.helpers import CONFIGS, library_sqpmethod, rows_of, two_inputs_config, worker_for
 
 pytestmark = [
     pytest.mark.native,  # needs a C compiler: skipped without one
@@ -86,13 +85,7 @@ def test_its_answer_passes_the_multiple_shooting_libraries_own_test(problem: Pro
     cs = ms.condensed()
     assert cs.is_condensed and cs is not ms
     nlp, bounds = build_nlp(problem)
-    library = ca.nlpsol(
-        "check", "sqpmethod", nlp,
-        {"qpsol": "qrqp", "print_time": False, "print_header": False,
-         "print_iteration": False, "print_status": False, "error_on_fail": False,
-         "tol_pr": 1e-9, "tol_du": 1e-9,
-         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}},
-    )  # fmt: skip
+    library = library_sqpmethod(nlp)
     starts = _warm_starts(problem, ms, 20)
     own = 0  # answers of the condensed branch (the fallback's are the same bits as ms)
     for x1, w0, lw0, lg0 in starts:

@@ -19,7 +19,7 @@ from satmpc_bench.solvers import riccati
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.nlp import build_nlp
 from satmpc_bench.solvers.sqp import SqpSolver
-from tests.helpers import CONFIGS, rows_of, worker_for
+from tests.helpers import CONFIGS, library_sqpmethod, rows_of, worker_for
 
 pytestmark = pytest.mark.native  # needs a C compiler: skipped without one
 
@@ -67,13 +67,7 @@ def test_its_answers_are_the_multiple_shooting_solvers(name: str) -> None:
     rq = ms.riccati()
     assert rq.is_riccati and rq is not ms
     nlp, bounds = build_nlp(problem)
-    library = ca.nlpsol(
-        "check", "sqpmethod", nlp,
-        {"qpsol": "qrqp", "print_time": False, "print_header": False,
-         "print_iteration": False, "print_status": False, "error_on_fail": False,
-         "tol_pr": 1e-9, "tol_du": 1e-9,
-         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}},
-    )  # fmt: skip
+    library = library_sqpmethod(nlp)
     scale = np.maximum(1.0, np.abs(np.r_[bounds["lbx"], bounds["ubx"]]).max())
     failed = 0
     for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 12):

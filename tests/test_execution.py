@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import sys
 from concurrent.futures import Future
+from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import pytest
 
 from satmpc_bench.config.models import Experiment, load_config
 from satmpc_bench.execution.backends import LokyExecutor, Task
+from satmpc_bench.execution.bench import run_figures
 from tests.helpers import CONFIGS
 
 
@@ -121,3 +125,23 @@ def test_the_bench_compiles_every_solver_before_it_times_anything() -> None:
             update={"sqp": exp.solver.sqp.model_copy(update={"compiled": "off"})})}
     )  # fmt: skip
     assert warm_up_config(off).solver.sqp.compiled == "off"  # never compiles what is off
+
+
+def test_bench_figures_separate_the_first_nlp_from_the_warm_ones() -> None:
+    """``median_warm_solve_ms`` leaves each trajectory's first NLP out of its mean solve
+    time; checked against the same figure computed row by row from the fixture run's
+    tables."""
+    run = Path(__file__).resolve().parent / "data" / "fixture-run"
+    fig = run_figures(run, 1.0, 0)
+    s = pd.read_parquet(run / "samples.parquet")
+    t = pd.read_parquet(run / "trajectories.parquet")
+    first = dict(zip(s["sample_id"], s["first_seconds"], strict=True))
+    warm = [
+        (row.solve_seconds - first[row.sample_id]) / (row.n_nlp - 1)
+        for row in t.itertuples()
+        if not row.copied and row.n_nlp > 1
+    ]
+    assert len(warm) > 10
+    assert fig["median_warm_solve_ms"] == pytest.approx(1e3 * statistics.median(warm), rel=1e-12)
+    # the older figure counts the first NLP: different from the warm one on this run
+    assert fig["median_closed_loop_solve_ms"] != fig["median_warm_solve_ms"]

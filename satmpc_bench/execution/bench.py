@@ -8,6 +8,7 @@ one machine state (2-core machines are noisy: a ratio from two sessions means li
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -125,6 +126,11 @@ def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
     solved = t[~t["copied"]]
     n_solves = int(solved["n_nlp"].sum()) + int(s["n_draws"].sum())
     per_traj = solved["solve_seconds"] / solved["n_nlp"].where(solved["n_nlp"] > 0)
+    # The same without the first NLP (a trajectory's solver time counts it; it is a cold
+    # solve, by IPOPT on some configs, and can outweigh the warm ones it is averaged with).
+    first = solved["sample_id"].map(s.set_index("sample_id")["first_seconds"])
+    warm = solved["n_nlp"] > 1
+    per_warm = (solved["solve_seconds"] - first)[warm] / (solved["n_nlp"][warm] - 1)
     return {
         "wall_seconds": wall,
         "peak_memory_mb": peak / 2**20,
@@ -135,6 +141,7 @@ def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
         "median_decision_ms": 1e3 * float((s["decide_seconds"] / s["n_draws"]).median()),
         "median_first_solve_ms": 1e3 * float(s["first_seconds"].median()),
         "median_closed_loop_solve_ms": 1e3 * float(per_traj.median()),
+        "median_warm_solve_ms": 1e3 * float(per_warm.median()) if warm.any() else math.nan,
         "fallbacks": int(solved["n_fallback"].sum()),
         # NLPs answered only by a retry from another start (feasibility.rescue): what the
         # retry rule costs and finds, in either setup.

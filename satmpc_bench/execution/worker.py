@@ -118,8 +118,8 @@ class Worker:
                 cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             if s.sqp.riccati == "auto" and compiled and not cl_sqp.is_condensed:
                 # Where no condensed solver is built (4 states; long horizons): the stage-
-                # wise SQP, faster per warm solve than multiple shooting wherever measured
-                # (docs/performance.md: 3-7x on the 4-state systems, 1.9x at N = 48).
+                # wise SQP, faster per warm solve than compiled multiple shooting wherever
+                # measured (docs/performance.md: ~2x on the 4-state systems and at N = 48).
                 cl_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
             if cl_sqp.generated is not None:

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
-from satmpc_bench.core.problem import Problem, cold_guess
+from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import (
     daqp_available,
     fingerprint,
@@ -48,7 +48,7 @@ from satmpc_bench.solvers.buffered import BufferedSqp, ExternalSqp
 from satmpc_bench.solvers.nlp import (
     SQPMETHOD_QUIET,
     build_nlp,
-    check_states,
+    check_solutions,
     convergence_test,
 )
 
@@ -188,11 +188,7 @@ def agrees(problem: Problem, ms: BufferedSqp, condensed: CondensedSqp) -> bool:
     """From the multiple-shooting solution (and multipliers) at the centre of the box and
     eight seeded random states, does the condensed solver confirm it (converged, w within
     1e-8)? A check that the layouts, multipliers and convergence test line up."""
-    for x0 in check_states(problem):
-        w, ok, *_ = ms(cold_guess(problem, x0), x0)
-        if not ok:
-            continue
-        lam_w, lam_g = ms.lam_w.copy(), ms.lam_g.copy()
+    for x0, w, lam_w, lam_g in check_solutions(problem, ms):
         w_c, ok_c, *_ = condensed(w, x0, lam_w, lam_g)
         if not ok_c or not np.allclose(w_c, w, rtol=1e-8, atol=1e-8):
             return False

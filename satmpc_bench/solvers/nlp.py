@@ -7,14 +7,14 @@ inequality.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
-from satmpc_bench.core.problem import Problem
+from satmpc_bench.core.problem import Problem, cold_guess
 
 # What every sqpmethod here is built with: silent, a failed solve a status (never an
 # exception), NaN outside a model's domain a failed solve rather than a warning.
@@ -88,6 +88,17 @@ def check_states(problem: Problem) -> list[FloatArray]:
     rng = np.random.default_rng(0)
     lo, hi = problem.box_min, problem.box_max
     return [(lo + hi) / 2, *(lo + (hi - lo) * rng.random(lo.size) for _ in range(8))]
+
+
+def check_solutions(
+    problem: Problem, ms: Any
+) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, FloatArray]]:
+    """(x0, w, lam_w, lam_g): the multiple-shooting solver ``ms``'s cold-start solutions at
+    the check states where it converges, the answers a stand-in solver must confirm."""
+    for x0 in check_states(problem):
+        w, ok, *_ = ms(cold_guess(problem, x0), x0)
+        if ok:
+            yield x0, w, ms.lam_w.copy(), ms.lam_g.copy()
 
 
 def convergence_test(

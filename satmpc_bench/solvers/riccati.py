@@ -35,11 +35,11 @@ import casadi as ca
 import numpy as np
 
 from satmpc_bench.core.arrays import FloatArray
-from satmpc_bench.core.problem import Problem, cold_guess
+from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import fingerprint, library, passes_self_check
 from satmpc_bench.native.csource import doubles, ints
 from satmpc_bench.solvers.buffered import BufferedSqp, ExternalSqp
-from satmpc_bench.solvers.nlp import check_states, map_function
+from satmpc_bench.solvers.nlp import build_nlp, check_solutions, map_function
 
 _SOURCE = (resources.files(__package__) / "riccati_sqp.c").read_text(encoding="utf-8")
 
@@ -80,8 +80,8 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
          ca.densify(hess)],
     )  # fmt: skip
     dyn = map_function(problem, "satmpc_rdyn")
-    lbw = np.tile(np.r_[problem.u_min, problem.x_min], N)
-    ubw = np.tile(np.r_[problem.u_max, problem.x_max], N)
+    bounds = build_nlp(problem)[1]  # w's bounds, in the NLP's own layout
+    lbw, ubw = bounds["lbx"], bounds["ubx"]
     Q, R, P = (np.asarray(a, dtype=float) for a in (problem.Q, problem.R, problem.P))
     defines = [
         f"#define NX {n}",
@@ -160,16 +160,12 @@ def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:
     eight seeded random states, perturbed, does the Riccati solver converge to it (w
     within 1e-8)? A check that the layouts, multipliers and convergence test line up."""
     rng = np.random.default_rng(1)
-    for x0 in check_states(problem):
-        w, ok, *_ = ms(cold_guess(problem, x0), x0)
-        if not ok:
-            continue
-        lam_w, lam_g = ms.lam_w.copy(), ms.lam_g.copy()
+    bounds = build_nlp(problem)[1]
+    lo, hi = bounds["lbx"], bounds["ubx"]
+    for x0, w, lam_w, lam_g in check_solutions(problem, ms):
         w_r, ok_r, *_ = riccati(w, x0, lam_w, lam_g)
         if not ok_r or not np.allclose(w_r, w, rtol=1e-8, atol=1e-8):
             return False
-        lo = np.tile(np.r_[problem.u_min, problem.x_min], problem.horizon)
-        hi = np.tile(np.r_[problem.u_max, problem.x_max], problem.horizon)
         start = np.clip(w + 1e-3 * (hi - lo) * rng.standard_normal(w.size), lo, hi)
         w_r, ok_r, *_ = riccati(start, x0, lam_w, lam_g)
         if ok_r and not np.allclose(w_r, w, rtol=1e-7, atol=1e-7):

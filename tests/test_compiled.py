@@ -269,3 +269,45 @@ def test_an_unwritable_cache_means_the_library_solver(
     assert not SqpSolver(problem, compiled=True).compiled
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the compiled solver is unavailable" in err[0]
+
+
+def test_a_cached_library_is_found_without_generating_its_code_again(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The index file (named after the functions' serialisation) points to the library, so
+    # a worker's start skips generating megabytes of C only to hash them.
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    SqpSolver(problem, compiled=True)
+    (index,) = tmp_path.glob("*.index")
+    (so,) = tmp_path.glob("*.so")
+    assert index.read_text().split()[0] == so.name
+
+    def no_codegen(*args: object, **kwargs: object) -> bytes:
+        raise AssertionError("generated the code of a library the index points to")
+
+    with monkeypatch.context() as m:
+        m.setattr(compiled, "generated_code", no_codegen)
+        assert SqpSolver(problem, compiled=True).compiled
+    # Without the index (or its library) the code decides, as before.
+    index.unlink()
+    assert SqpSolver(problem, compiled=True).compiled
+    assert [p.name for p in tmp_path.glob("*.so")] == [so.name] and index.exists()
+
+
+def test_ipopt_with_compiled_derivatives_takes_the_library_ipopts_iterates(
+    problem: Problem,
+) -> None:
+    from satmpc_bench.solvers.ipopt import IpoptSolver
+
+    lib, fast = IpoptSolver(problem), IpoptSolver(problem, compiled=True)
+    assert fast.compiled and not lib.compiled
+    for x0 in STATES:
+        x = np.array(x0)
+        a, b = lib.solve(x), fast.solve(x)
+        assert a.success and b.success, (a.status, b.status)
+        # Bit for bit: the same IEEE operations in the same order (measured so on the
+        # cart-pendulum too); iterations are IPOPT's own count, the same.
+        assert np.array_equal(a.w, b.w)  # type: ignore[arg-type]
+        assert (a.status, a.iterations) == (b.status, b.iterations)
+        warm_a, warm_b = lib.solve(x, a), fast.solve(x, a)
+        assert np.array_equal(warm_a.w, warm_b.w)  # type: ignore[arg-type]

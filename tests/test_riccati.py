@@ -71,7 +71,7 @@ def test_its_answers_are_the_multiple_shooting_solvers(name: str) -> None:
     scale = np.maximum(1.0, np.abs(np.r_[bounds["lbx"], bounds["ubx"]]).max())
     failed = 0
     for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 12):
-        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        w, ok, *_ = rq._sqp.stage_wise(w0, x1, lw0, lg0)
         if not ok:
             failed += 1
             continue
@@ -96,7 +96,7 @@ def test_complementarity_holds_at_its_answers() -> None:
     _, bounds = build_nlp(problem)
     active = 0
     for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 12):
-        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        w, ok, *_ = rq._sqp.stage_wise(w0, x1, lw0, lg0)
         assert ok
         lam = rq._sqp.lam_w
         upper = np.minimum(bounds["ubx"] - w, np.maximum(lam, 0.0))
@@ -175,7 +175,7 @@ def test_infinite_state_bounds() -> None:
     rq = ms.riccati()
     assert rq.is_riccati
     for x1, w0, lw0, lg0 in _warm_starts(problem, ms, 8):
-        w, ok, *_ = rq._sqp(w0, x1, lw0, lg0)
+        w, ok, *_ = rq._sqp.stage_wise(w0, x1, lw0, lg0)
         assert ok
         w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
         assert ok_ms

@@ -38,10 +38,12 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
         quick = ["sqp, condensed QPs by DAQP (compiled C)"]
     else:  # a machine without a C compiler: the same SQP as CasADi's library code
         compiled = condensed = quick = ["sqp (CasADi library)"]
-    assert fast.manifest["solvers"] == {"feasibility": quick, "first": compiled,
-                                        "closed_loop": condensed}  # fmt: skip
-    assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("feasibility", "first",
-                                                               "closed_loop")}  # fmt: skip
+    reference = ["ipopt, derivatives in compiled C" if compiler() is not None else "ipopt"]
+    assert fast.manifest["solvers"] == {"reference": reference, "feasibility": quick,
+                                        "first": compiled, "closed_loop": condensed}  # fmt: skip
+    # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
+    assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",
+                                                               "first", "closed_loop")}  # fmt: skip
     agree = agreement_of(smoke_run, baseline_run)
     assert agree["same_samples"]  # the same initial states ...
     assert agree["samples_with_all_decisions_agreeing_share"] == 1.0  # ... after the same draws

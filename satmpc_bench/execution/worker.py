@@ -88,14 +88,17 @@ class Worker:
         self.problem = problem_of(exp)
         s = exp.solver
         compiled = s.sqp.compiled != "off"
+        # The fast setup's IPOPT evaluates its derivatives as compiled C (the same iterates,
+        # bit for bit); the baseline's stays CasADi's plain IPOPT.
+        fast_ipopt = compiled and s.preset != "baseline"
         self.reference: OCPSolver = IpoptSolver(
-            self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter
+            self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter, compiled=fast_ipopt
         )
         f = s.feasibility
         # One phase-1 problem serves the feasibility decision and the retries before
         # "infeasible" (the same computation: both setups reach the same verdict).
         phase1_any = (
-            Phase1(self.problem, compiled=compiled)
+            Phase1(self.problem, compiled=compiled, compiled_ipopt=fast_ipopt)
             if s.reference.retry or f.confirm == "phase1"
             else None
         )
@@ -172,7 +175,9 @@ class Worker:
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
 
         # Recorded in the manifest: the compiled path is chosen per machine and problem.
+        compiled_reference = isinstance(self.reference, IpoptSolver) and self.reference.compiled
         self.solvers = {
+            "reference": "ipopt, derivatives in compiled C" if compiled_reference else "ipopt",
             "feasibility": path(f.method, quick),
             "first": path(s.first, sqp),
             "closed_loop": path(s.closed_loop, cl_sqp),

@@ -37,6 +37,7 @@ from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.native.cache import passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
+from satmpc_bench.solvers.ipopt import ipopt_nlpsol
 from satmpc_bench.solvers.nlp import build_nlp, check_states
 
 
@@ -354,6 +355,7 @@ class Phase1:
         infeasible_above: float = 1e-4,
         ipopt: dict[str, Any] | None = None,
         compiled: bool = False,
+        compiled_ipopt: bool = False,
     ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
@@ -385,8 +387,14 @@ class Phase1:
             "error_on_fail": False,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200, **(ipopt or {})},
         }
-        self._solver = ca.nlpsol("phase1", "ipopt", prob, opts)
         self._u0 = np.zeros((N, m))
+        probes = None  # (IPOPT's derivatives as C: see ipopt_nlpsol)
+        if compiled_ipopt:
+            bounds = {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
+            probes = [
+                {"x0": self._cold_start(x0), "p": x0, **bounds} for x0 in check_states(problem)
+            ]
+        self._solver, self.compiled_derivatives = ipopt_nlpsol("phase1", prob, opts, probes)
         self._last: tuple[bytes, float, FloatArray | None] | None = None
         # The same problem by a convex-Hessian SQP in generated C, tried first: where it
         # converges to a violation well above the threshold, that is the verdict (IPOPT

@@ -201,6 +201,10 @@ def library(
         return None
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
+    index = None if replace else _index_file(folder, name, functions, extra, cc)
+    known = _indexed(index, max_source)
+    if known is not None:
+        return known
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{name}.c"
         code = generated_code(name, functions, max_source)
@@ -222,7 +226,59 @@ def library(
         if not _ensure(cc, src, target, lock_file, flags, link, replace=replace):
             return None
         _SOURCE_BYTES[target] = len(code)
+        if index is not None:
+            _write_index(index, target, len(code))
         return target
+
+
+# The generated code is a function of the CasADi functions it is generated from (their
+# serialisation: graph, options, nested solvers), the code generator's options and
+# CasADi's version. Generating it only to hash it took 0.27-0.44 s of each worker's
+# start on a 4-state system (1.2 MB of C for one solver); serialising the same functions
+# takes a third of that. So an index file, named after that hash, points to the
+# library the code was compiled into; the library itself stays named after the code's
+# hash, and a missing index or library falls back to generating the code.
+CODEGEN_OPTIONS = {"with_header": False, "thread_safe": True}
+
+
+def _index_file(
+    folder: Path, name: str, functions: Sequence[ca.Function], extra: str, cc: str
+) -> Path | None:
+    try:
+        parts = [f.serialize().encode() for f in functions]
+    except RuntimeError:  # a function CasADi cannot serialise: no index, the code decides
+        return None
+    meta = repr(
+        (name, sorted(CODEGEN_OPTIONS.items()), FLAGS, LARGE_FLAGS, CASADI_VERSION, Path(cc).name)
+    )
+    key = hashlib.sha256(b"\0".join([*parts, extra.encode(), meta.encode()])).hexdigest()
+    return folder / f"{name}-{key[:24]}.index"
+
+
+def _indexed(index: Path | None, max_source: int) -> Path | None:
+    """The library an index file points to, where both exist and the code it was
+    compiled from is no larger than ``max_source``."""
+    if index is None:
+        return None
+    try:
+        target_name, size_text = index.read_text().split()
+        size = int(size_text)
+    except (OSError, ValueError):
+        return None
+    target = index.with_name(target_name)
+    if size > max_source or not target.exists():
+        return None
+    _SOURCE_BYTES[target] = size
+    return target
+
+
+def _write_index(index: Path, target: Path, size: int) -> None:
+    """Best effort (a read-only cache only means generating the code next time)."""
+    with contextlib.suppress(OSError):
+        fd, tmp = tempfile.mkstemp(suffix=".index", dir=index.parent)
+        with os.fdopen(fd, "w") as out:
+            out.write(f"{target.name} {size}\n")
+        os.replace(tmp, index)
 
 
 def generated_code(
@@ -235,7 +291,7 @@ def generated_code(
         # nested function (each QP of an SQP); unguarded, two threads (a Dask worker's)
         # can take the same slot (seen: DAQP's workspace, a segfault).
         try:
-            gen = ca.CodeGenerator(src.name, {"with_header": False, "thread_safe": True})
+            gen = ca.CodeGenerator(src.name, CODEGEN_OPTIONS)
         except RuntimeError:  # a CasADi without the option: generated code unguarded
             gen = ca.CodeGenerator(src.name, {"with_header": False})
         for function in functions:

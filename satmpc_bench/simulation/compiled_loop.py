@@ -101,7 +101,7 @@ class CompiledLoop:
         # The closed loop's own solver, for the restart without multipliers a failed warm
         # solve gets before IPOPT (fallback.restarts; set by the worker).
         self.restart: OCPSolver | None = None
-        # A second solver tried from the same start, multipliers included, before the
+        # A second solver tried from the same start, multipliers included, after the
         # restart (the multiple-shooting one behind the Riccati solver, as its Python call
         # does: riccati.RiccatiSqp; set by the worker).
         self.second: OCPSolver | None = None
@@ -307,23 +307,24 @@ class CompiledLoop:
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
-            # Where the solver did not converge: a second solver from the same start with
-            # its multipliers (the multiple shooting behind the Riccati one, as its Python
-            # call does), then, as FallbackSolver, once more from the primal start alone.
+            # Where the solver did not converge: as FallbackSolver, once more from the
+            # primal start alone, then a second solver from the start with its multipliers
+            # (the multiple shooting behind the Riccati one: the order of RiccatiSqp's own
+            # call, which its docstring explains).
             w0 = fx["w0"].copy()
             u0, x0s = pb.layout.split(w0, x)
             have_lam = bool(iv[idx("have_lam")])
             tries: list[tuple[OCPSolver, Solution]] = []
+            if self.restart is not None and have_lam:
+                tries.append(
+                    (self.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
+                )
             if self.second is not None:
                 lw0, lg0 = (fx["lw0"].copy(), fx["lg0"].copy()) if have_lam else (None, None)
                 guess = Solution(
                     u0, x0s, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0
                 )
                 tries.append((self.second, guess))
-            if self.restart is not None and have_lam:
-                tries.append(
-                    (self.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
-                )
             answered = False
             for solver, start in tries:
                 again = solver.solve(x, start)

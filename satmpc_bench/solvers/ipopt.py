@@ -16,7 +16,65 @@ from satmpc_bench.core.problem import (
     guess_vector,
     split_w,
 )
-from satmpc_bench.solvers.nlp import build_nlp
+from satmpc_bench.native.cache import fingerprint, library, passes_self_check
+from satmpc_bench.solvers.nlp import build_nlp, check_states
+
+# The functions IPOPT spends its evaluation time in, as CasADi builds them for it.
+DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
+Probe = dict[str, FloatArray]
+
+
+def ipopt_nlpsol(
+    name: str, nlp: dict[str, ca.SX], options: dict[str, Any], probes: list[Probe] | None
+) -> tuple[ca.Function, bool]:
+    """IPOPT on ``nlp``, and whether its derivatives run as compiled C.
+
+    With ``probes`` (argument sets of solves: x0, p and bounds), CasADi's own gradient,
+    constraint Jacobian and Lagrangian Hessian functions for this NLP are generated as C
+    (once per machine, :mod:`satmpc_bench.native.cache`) and handed back to IPOPT: the
+    same algorithm on the same arithmetic (IEEE operations in the same order, the same
+    libm), so the same iterates, without CasADi's virtual machine. Measured on the
+    cart-pendulum's OCP: 40 of 40 cold solves bit-identical, 35 -> 22 ms each. Used only
+    where, on this machine, every probe gives the library solver's outputs and statistics
+    bit for bit (checked once per library file and problem); else the library solver.
+    """
+    solver = ca.nlpsol(name, "ipopt", nlp, options)
+    if probes is None:
+        return solver, False
+    functions = [solver.get_function(f) for f in DERIVATIVES.values()]
+    path = library(f"{name}_derivatives", functions)
+    if path is None:
+        return solver, False
+    try:
+        overrides = {k: ca.external(f, str(path)) for k, f in DERIVATIVES.items()}
+    except RuntimeError:  # a broken library file: the library solver (cache.load_with_path)
+        return solver, False
+    fast = ca.nlpsol(name, "ipopt", nlp, {**options, **overrides})
+    key = fingerprint(
+        repr(sorted((k, str(v)) for k, v in options.items())),
+        *(np.ascontiguousarray(v).tobytes() for probe in probes for v in probe.values()),
+    )
+    if passes_self_check(path, key, lambda: _same_solves(solver, fast, probes)):
+        return fast, True
+    return solver, False
+
+
+def _same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:
+    """Do the two solvers return the same outputs and statistics, bit for bit?"""
+    for probe in probes:
+        outs: list[tuple[str, int | None, list[bytes] | None]] = []
+        for solver in (a, b):
+            try:
+                res = solver(**probe)
+            except RuntimeError as err:
+                outs.append((str(err), None, None))
+                continue
+            stats = solver.stats()
+            arrays = [np.asarray(res[k]).tobytes() for k in sorted(res)]
+            outs.append((str(stats["return_status"]), int(stats["iter_count"]), arrays))
+        if outs[0] != outs[1]:
+            return False
+    return True
 
 
 class IpoptSolver:
@@ -24,9 +82,13 @@ class IpoptSolver:
 
     IPOPT is the reference: converged to ``tol`` (1e-10 by default) its active bounds
     sit within ~1e-8 of the bound, so a 1e-6 saturation test classifies them reliably.
+    ``compiled``: its derivatives as compiled C where they give the same iterates
+    (:func:`ipopt_nlpsol`; the fast setup's, not the baseline's).
     """
 
-    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 3000) -> None:
+    def __init__(
+        self, problem: Problem, tol: float = 1e-10, max_iter: int = 3000, compiled: bool = False
+    ) -> None:
         self.problem = problem
         self.name = "ipopt"
         nlp, self._bounds = build_nlp(problem)
@@ -41,7 +103,13 @@ class IpoptSolver:
                 "sb": "yes",
             },
         }
-        self._solver = ca.nlpsol("ocp", "ipopt", nlp, opts)
+        probes = None
+        if compiled:
+            probes = [
+                {"x0": cold_guess(problem, x0), "p": x0, **self._bounds}
+                for x0 in check_states(problem)
+            ]
+        self._solver, self.compiled = ipopt_nlpsol("ocp", nlp, opts, probes)
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         w0 = cold_guess(self.problem, x0) if guess is None else guess_vector(guess)

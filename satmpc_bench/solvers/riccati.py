@@ -137,6 +137,16 @@ class RiccatiSqp(ExternalSqp):
         self._stall_of = ms
         self._ms = ms
 
+    def stage_wise(
+        self,
+        w0: FloatArray,
+        x0: FloatArray,
+        lam_w0: FloatArray | None = None,
+        lam_g0: FloatArray | None = None,
+    ) -> tuple[FloatArray, bool, str, int, float]:
+        """The Riccati SQP alone, from this start (no other solver where it fails)."""
+        return super().__call__(w0, x0, lam_w0, lam_g0)
+
     def __call__(
         self,
         w0: FloatArray,
@@ -144,15 +154,36 @@ class RiccatiSqp(ExternalSqp):
         lam_w0: FloatArray | None = None,
         lam_g0: FloatArray | None = None,
     ) -> tuple[FloatArray, bool, str, int, float]:
-        """As the multiple-shooting solver's call; where the Riccati SQP does not converge,
-        the multiple-shooting solver runs from the same start (its answer, its arrays)."""
+        """As the multiple-shooting solver's call; where the Riccati SQP does not converge
+        from a warm start with multipliers, it runs again from the primal start alone,
+        then the multiple-shooting solver from the primal start, then from the start with
+        its multipliers (the first answer that converges, with its arrays). The C loop
+        tries the same in the same order (``CompiledLoop``: its restart, then its second).
+
+        Why this order: measured on the cart-pendulum (200 samples, every controller and
+        disturbed loop), the multipliers of the shifted solution were the bad part of a
+        failed warm start: the Riccati SQP from the primal alone answered 150 of 154 such
+        solves in 2.7 ms each, multiple shooting with the multipliers 215 of 467 in 28 ms.
+        The study's tables came out identical either way (200 samples; docs/performance.md).
+        """
         w, ok, status, iters, seconds = super().__call__(w0, x0, lam_w0, lam_g0)
         if ok:
             return w, ok, status, iters, seconds
-        w, ok, status, iters, more = self._ms(w0, x0, lam_w0, lam_g0)
-        self.w[:], self.g[:] = self._ms.w, self._ms.g
-        self.lam_w[:], self.lam_g[:] = self._ms.lam_w, self._ms.lam_g
-        return w, ok, status, iters, seconds + more
+        with_duals = lam_w0 is not None or lam_g0 is not None
+        if with_duals:
+            w, ok, status, iters, more = super().__call__(w0, x0)
+            seconds += more
+            if ok:
+                return w, ok, status, iters, seconds
+        starts = [(None, None), (lam_w0, lam_g0)] if with_duals else [(None, None)]
+        for lam_w, lam_g in starts:
+            w, ok, status, iters, more = self._ms(w0, x0, lam_w, lam_g)
+            seconds += more
+            self.w[:], self.g[:] = self._ms.w, self._ms.g
+            self.lam_w[:], self.lam_g[:] = self._ms.lam_w, self._ms.lam_g
+            if ok:
+                break
+        return w, ok, status, iters, seconds
 
 
 def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:

@@ -65,25 +65,34 @@ def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None
     """
     if exp.cost.terminal.method == "given":
         return exp, None
-    from satmpc_bench.core.systems.terminal import TerminalError, terminal_ingredients
+    import hashlib
+    from pathlib import Path
+
+    from satmpc_bench.core.systems import terminal
+    from satmpc_bench.native.cache import CASADI_VERSION
+    from satmpc_bench.storage.memo import remembered
 
     model = exp.system.model()
     x_min, x_max, u_min, u_max, _ = _shifted_bounds(exp, model)
-    K = exp.cost.terminal.K
+    K = None if exp.cost.terminal.K is None else np.array(exp.cost.terminal.K, dtype=float)
+    Q, R = np.array(exp.cost.Q, dtype=float), np.array(exp.cost.R, dtype=float)
+    kappa = exp.cost.terminal.kappa
+
+    def compute() -> dict[str, Any]:
+        return terminal.terminal_ingredients(
+            model, Q, R, x_min, x_max, u_min, u_max, kappa=kappa, K=K
+        ).record()
+
+    # Remembered per machine (storage.memo): the same inputs and code give the same set.
+    parts = terminal.terminal_key(model, Q, R, x_min, x_max, u_min, u_max, kappa, K)
+    code = Path(terminal.__file__).read_bytes()
+    versions = f"{CASADI_VERSION} {np.__version__}".encode()
+    key = hashlib.sha256(b"\0".join([*parts, code, versions])).hexdigest()[:24]
     try:
-        t = terminal_ingredients(
-            model,
-            np.array(exp.cost.Q, dtype=float),
-            np.array(exp.cost.R, dtype=float),
-            x_min,
-            x_max,
-            u_min,
-            u_max,
-            kappa=exp.cost.terminal.kappa,
-            K=None if K is None else np.array(K, dtype=float),
-        )
-    except TerminalError as err:
+        record, _ = remembered("terminal", key, compute)
+    except terminal.TerminalError as err:
         raise ConfigError(f"cost.terminal: {err}") from None
+    t = terminal.Terminal.from_record(record)
     data = exp.model_dump(mode="json")
     data["cost"] = {**data["cost"], "P": t.P.tolist(), "alpha": t.alpha,
                     "terminal": {**data["cost"]["terminal"], "method": "given"}}  # fmt: skip

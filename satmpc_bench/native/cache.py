@@ -191,17 +191,21 @@ def library(
     extra: str = "",
     max_source: int = MAX_SOURCE,
     replace: bool = False,
+    identity: bytes | None = None,
 ) -> Path | None:
     """The shared library of ``functions`` as generated C, plus ``extra`` C source
     appended to it, from the cache (compiled if missing, anew with ``replace``); None
-    where it cannot be had (with a note) or the source is too large (silently)."""
+    where it cannot be had (with a note) or the source is too large (silently).
+
+    ``identity``: bytes that determine ``functions`` (what CasADi derives them from),
+    cheaper to have than their serialisation, for the cache's index (see CODEGEN_OPTIONS)."""
     cc = compiler()
     if cc is None:
         note("no C compiler found (set CC, or install gcc)")
         return None
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
-    index = None if replace else _index_file(folder, name, functions, extra, cc)
+    index = None if replace else _index_file(folder, name, functions, extra, cc, identity)
     known = _indexed(index, max_source)
     if known is not None:
         return known
@@ -242,10 +246,15 @@ CODEGEN_OPTIONS = {"with_header": False, "thread_safe": True}
 
 
 def _index_file(
-    folder: Path, name: str, functions: Sequence[ca.Function], extra: str, cc: str
+    folder: Path,
+    name: str,
+    functions: Sequence[ca.Function],
+    extra: str,
+    cc: str,
+    identity: bytes | None = None,
 ) -> Path | None:
     try:
-        parts = [f.serialize().encode() for f in functions]
+        parts = [identity] if identity is not None else [f.serialize().encode() for f in functions]
     except RuntimeError:  # a function CasADi cannot serialise: no index, the code decides
         return None
     meta = repr(
@@ -253,6 +262,16 @@ def _index_file(
     )
     key = hashlib.sha256(b"\0".join([*parts, extra.encode(), meta.encode()])).hexdigest()
     return folder / f"{name}-{key[:24]}.index"
+
+
+def indexed(name: str, identity: bytes, extra: str = "") -> Path | None:
+    """The library :func:`library` would return for functions of this ``identity``, where
+    this machine's cache has it already (else None): a caller that finds it needs not
+    build the functions at all."""
+    cc = compiler()
+    if cc is None:
+        return None
+    return _indexed(_index_file(cache_dir(), name, (), extra, cc, identity), MAX_SOURCE)
 
 
 def _indexed(index: Path | None, max_source: int) -> Path | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -16,7 +17,7 @@ from satmpc_bench.core.problem import (
     guess_vector,
     split_w,
 )
-from satmpc_bench.native.cache import fingerprint, library, passes_self_check
+from satmpc_bench.native.cache import checked, fingerprint, indexed, library, passes_self_check
 from satmpc_bench.solvers.nlp import build_nlp, check_states
 
 # The functions IPOPT spends its evaluation time in, as CasADi builds them for it.
@@ -38,25 +39,44 @@ def ipopt_nlpsol(
     where, on this machine, every probe gives the library solver's outputs and statistics
     bit for bit (checked once per library file and problem); else the library solver.
     """
-    solver = ca.nlpsol(name, "ipopt", nlp, options)
     if probes is None:
-        return solver, False
-    functions = [solver.get_function(f) for f in DERIVATIVES.values()]
-    path = library(f"{name}_derivatives", functions)
-    if path is None:
-        return solver, False
-    try:
-        overrides = {k: ca.external(f, str(path)) for k, f in DERIVATIVES.items()}
-    except RuntimeError:  # a broken library file: the library solver (cache.load_with_path)
-        return solver, False
-    fast = ca.nlpsol(name, "ipopt", nlp, {**options, **overrides})
+        return ca.nlpsol(name, "ipopt", nlp, options), False
+    # CasADi derives these from the NLP (and its version, which the cache's key holds):
+    # the NLP's serialisation identifies them at a fraction of theirs (0.1 of 0.12 s on
+    # van de Vusse's 2 MB of derivatives), and without building them.
+    oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    identity = "\0".join(["ipopt derivatives", *DERIVATIVES.values(), oracle.serialize()])
     key = fingerprint(
         repr(sorted((k, str(v)) for k, v in options.items())),
         *(np.ascontiguousarray(v).tobytes() for probe in probes for v in probe.values()),
     )
+    lib_name = f"{name}_derivatives"
+    known = indexed(lib_name, identity.encode())
+    if known is not None and checked(known, key):
+        # Compiled and checked on this machine before: the library solver is not needed.
+        fast = _with_derivatives(name, nlp, options, known)
+        if fast is not None:
+            return fast, True
+    solver = ca.nlpsol(name, "ipopt", nlp, options)
+    functions = [solver.get_function(f) for f in DERIVATIVES.values()]
+    path = library(lib_name, functions, identity=identity.encode())
+    fast = None if path is None else _with_derivatives(name, nlp, options, path)
+    if fast is None or path is None:
+        return solver, False
     if passes_self_check(path, key, lambda: _same_solves(solver, fast, probes)):
         return fast, True
     return solver, False
+
+
+def _with_derivatives(
+    name: str, nlp: dict[str, ca.SX], options: dict[str, Any], path: Path
+) -> ca.Function | None:
+    """IPOPT with the derivative functions of the library at ``path``."""
+    try:
+        overrides = {k: ca.external(f, str(path)) for k, f in DERIVATIVES.items()}
+    except RuntimeError:  # a broken library file: the library solver (cache.load_with_path)
+        return None
+    return ca.nlpsol(name, "ipopt", nlp, {**options, **overrides})
 
 
 def _same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:

@@ -58,6 +58,32 @@ class Terminal:
             "max_decrease": self.max_decrease,
         }
 
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> Terminal:
+        """The ingredients back from :meth:`record` (floats round-trip exactly)."""
+        return cls(
+            np.array(record["K"], dtype=float),
+            np.array(record["P"], dtype=float),
+            float(record["alpha"]),
+            float(record["kappa"]),
+            str(record["bound_by"]),
+            {k: float(v) for k, v in record["limits"].items()},
+            float(record["max_decrease"]),
+        )
+
+
+def terminal_key(model: Model, *arrays: FloatArray | float | None) -> list[bytes]:
+    """What :func:`terminal_ingredients` depends on besides its own code: the model's map
+    as CasADi serialises it (its dynamics, parameters, discretisation, shift) and the
+    arrays and numbers it is given."""
+    n, m = model.system.n_states, model.system.n_inputs
+    x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    f = ca.Function("map", [x, u], [ca.vertcat(*model.map(ca.vertsplit(x), ca.vertsplit(u)))])
+    parts = [f.serialize().encode()]
+    for a in arrays:
+        parts.append(b"none" if a is None else np.ascontiguousarray(a, dtype=float).tobytes())
+    return parts
+
 
 def linearise(model: Model) -> tuple[FloatArray, FloatArray]:
     """(A, B) of the model's map at x = 0, u = 0 (the equilibrium)."""

@@ -34,7 +34,7 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -q -d site
 
 bench: $(STAMP)
-	$(if $(SYSTEM),$(BIN)/satmpc-bench bench configs/systems/$(SYSTEM).yaml --samples $(BENCH_SAMPLES) --json results/bench/bench-$(SYSTEM)-$(BENCH_SAMPLES).json,$(BIN)/python -m benchmarks.bench --samples $(BENCH_SAMPLES))
+	$(if $(SYSTEM),$(BIN)/satmpc-bench bench configs/systems/$(SYSTEM).yaml --samples $(BENCH_SAMPLES) --repeats 3 --json results/bench/bench-$(SYSTEM)-$(BENCH_SAMPLES).json,$(BIN)/python -m benchmarks.bench --samples $(BENCH_SAMPLES))
 
 bench-dask: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --dask --samples $(BENCH_SAMPLES)

@@ -280,10 +280,12 @@ def compare_setups(
     }
 
 
-def bench(exp: Experiment, progress: bool = True, keep: Path | None = None) -> dict[str, Any]:
+def bench(
+    exp: Experiment, progress: bool = True, keep: Path | None = None, repeats: int = 1
+) -> dict[str, Any]:
     """``exp`` with its own settings ("fast") against its baseline, on the same samples."""
     setups = [("fast", exp), ("baseline", baseline_of(exp))]
-    return compare_setups(setups, progress=progress, keep=keep)
+    return compare_setups(setups, progress=progress, keep=keep, repeats=repeats)
 
 
 def summary(result: dict[str, Any]) -> str:

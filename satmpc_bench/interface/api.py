@@ -61,11 +61,13 @@ def bench(
     jobs: int | None = None,
     json_file: Path | None = None,
     keep: Path | None = None,
+    repeats: int = 1,
     progress: bool = True,
 ) -> str:
     """Run ``config`` with its own settings and with the baseline (IPOPT for every NLP,
     cold starts, plain rejection sampling) on the same samples; the figures, the ratio and
-    the agreement as text, and as JSON in ``json_file`` when given."""
+    the agreement as text, and as JSON in ``json_file`` when given. ``repeats``: runs of
+    the config's own setup, whose median wall counts (see ``compare_setups``)."""
     config = packaged.resolve(config)
     exp = apply_overrides(parse_config(read_yaml(config), config), samples=samples, jobs=jobs)
     if json_file is not None:  # refused before two runs are spent, not after
@@ -74,7 +76,7 @@ def bench(
         except OSError as err:
             raise UserError(f"{json_file}: cannot write: {err.strerror or err}") from None
     try:
-        result = bench_config(exp, progress=progress, keep=keep)
+        result = bench_config(exp, progress=progress, keep=keep, repeats=repeats)
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
         raise ConfigError(f"{config}: {err}") from None
     text = bench_summary(result)

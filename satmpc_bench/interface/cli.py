@@ -256,6 +256,15 @@ def bench(
         Path | None,
         typer.Option(help="Keep both run directories here (DIR/fast, DIR/baseline)."),
     ] = None,
+    repeats: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Run the config's own setup this many times (once before the baseline, "
+            "the rest after) and use the median wall: short runs catch one moment of a "
+            "noisy machine.",
+        ),
+    ] = 1,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Time a config against its baseline (IPOPT for every NLP) on the same samples.
@@ -267,7 +276,7 @@ def bench(
     """
     try:
         typer.echo(api.bench(config, samples=samples, jobs=jobs, json_file=json_file,
-                             keep=keep, progress=not quiet))  # fmt: skip
+                             keep=keep, repeats=repeats, progress=not quiet))  # fmt: skip
     except UserError as err:
         raise _fail(err) from None
 

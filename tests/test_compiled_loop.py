@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -192,3 +193,27 @@ def test_a_failed_warm_solve_is_restarted_without_multipliers_in_c_as_in_python(
     t = fast[0]
     solved = t[(t["n_nlp"] > 1) & ~t["copied"]]
     assert len(solved) > 0 and (solved["n_fallback"] == 0).all()
+
+
+def test_the_stage_wise_solvers_retries_are_the_same_in_c_as_in_python() -> None:
+    """The cart-pendulum's warm Riccati solves fail at a few percent of steps, and each
+    failure goes through the same chain in C as in Python (from the primal start alone,
+    then multiple shooting from the primal start, then with the multipliers, then IPOPT):
+    the same trajectories, bit for bit, with the retries really exercised."""
+    worker = worker_for(CONFIGS / "systems" / "cart_pendulum.yaml", samples=20)
+    loop = worker.fast_loop
+    assert loop is not None and loop.second is not None and loop.restart is not None
+    restart = loop.restart
+    calls = []
+
+    def counted(x0: np.ndarray, guess: Solution | None = None) -> Solution:
+        calls.append(guess is not None and guess.lam_w is None)
+        return restart.solve(x0, guess)
+
+    loop.restart = SimpleNamespace(solve=counted)  # type: ignore[assignment]
+    samples = range(10)
+    fast = rows_of(worker, samples)
+    assert len(calls) >= 3 and all(calls)  # restarts, each without the multipliers
+    loop.restart = restart
+    worker.fast_loop = None
+    _assert_same(fast, rows_of(worker, samples))

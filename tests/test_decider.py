@@ -9,6 +9,7 @@ import pytest
 from tqdm import tqdm
 
 from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import iter_chunks
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.decider import FeasibilityGrid
@@ -176,3 +177,18 @@ def test_a_quiet_bar_is_left_alone() -> None:
     bar = tqdm(total=1, disable=True)  # as --quiet or a non-terminal stderr makes it
     got = list(iter_chunks(Experiment.model_validate(data), {0: [0]}, bar=bar))
     assert [n for n, _ in got] == [0]
+
+
+def test_the_phase1_ipopt_is_built_when_first_asked(problem: Problem) -> None:
+    """A run whose draws are all certified (van de Vusse's) builds no phase-1 IPOPT, nor
+    compiles its derivatives; the first question builds it, and its answer is the
+    eagerly built solver's: the violation IPOPT finds, 0 inside F."""
+    from satmpc_bench.feasibility.decider import Phase1
+
+    phase1 = Phase1(problem)
+    assert phase1._ipopt is None
+    outside = np.array([1.5, -1.5])  # far outside the paper's feasible set
+    v = phase1.violation(outside)
+    assert phase1._ipopt is not None
+    assert v > phase1.infeasible_above
+    assert phase1.violation(np.array([0.05, 0.05])) <= 1e-8  # a state in T

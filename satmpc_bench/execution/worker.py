@@ -45,6 +45,7 @@ from satmpc_bench.simulation.sampling import (
 )
 from satmpc_bench.solvers.fallback import FallbackSolver
 from satmpc_bench.solvers.ipopt import IpoptSolver
+from satmpc_bench.solvers.nlp import BUILD_LOCK
 from satmpc_bench.solvers.sqp import RtiSolver, SqpSolver
 from satmpc_bench.storage.schema import column_names
 
@@ -430,8 +431,6 @@ def _maybe_die(index: int, phase: str = "") -> None:
 # thread, since a solver's buffers and memory are not to be shared (Dask workers run
 # several threads; CasADi releases the GIL while it solves, so threads do run in parallel).
 _LOCAL = threading.local()
-# Building the symbolic NLP is not guaranteed thread-safe in CasADi: one thread at a time.
-_BUILD_LOCK = threading.Lock()
 
 
 def _worker_for(exp_data: dict[str, Any]) -> Worker:
@@ -440,7 +439,7 @@ def _worker_for(exp_data: dict[str, Any]) -> Worker:
     if cached is not None and cached[0] == key:
         return cached[1]
     _LOCAL.worker = None  # at most one experiment's solvers per thread
-    with _BUILD_LOCK:
+    with BUILD_LOCK:  # (solvers.nlp: one build at a time per process)
         worker = Worker(Experiment.model_validate(exp_data))
     _LOCAL.worker = (key, worker)
     return worker

@@ -34,11 +34,11 @@ from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
 from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.reach import ReachBound
-from satmpc_bench.native.cache import passes_self_check
+from satmpc_bench.native.cache import large_sources, large_sources_allowed, passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.ipopt import ipopt_nlpsol
-from satmpc_bench.solvers.nlp import build_nlp, check_states
+from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -394,7 +394,17 @@ class Phase1:
             probes = [
                 {"x0": self._cold_start(x0), "p": x0, **bounds} for x0 in check_states(problem)
             ]
-        self._solver, self.compiled_derivatives = ipopt_nlpsol("phase1", prob, opts, probes)
+        # Built when first needed: van de Vusse's draws are all certified, and its phase-1
+        # derivatives are 2 MB of C (~12 s to compile once per machine). The build keeps
+        # the large-source rule of the worker's build (native.cache.large_sources).
+        large = large_sources_allowed()
+
+        def build() -> ca.Function:
+            with BUILD_LOCK, large_sources(large):
+                return ipopt_nlpsol("phase1", prob, opts, probes)[0]
+
+        self._build_ipopt = build
+        self._ipopt: ca.Function | None = None
         self._last: tuple[bytes, float, FloatArray | None] | None = None
         # The same problem by a convex-Hessian SQP in generated C, tried first: where it
         # converges to a violation well above the threshold, that is the verdict (IPOPT
@@ -425,7 +435,9 @@ class Phase1:
     def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
         pb = self.problem
         s0 = self._slacks(xs)
-        res = self._solver(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
+        if self._ipopt is None:
+            self._ipopt = self._build_ipopt()
+        res = self._ipopt(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
                            lbg=self._lbg, ubg=self._ubg)  # fmt: skip
         value = float(res["f"])
         w = np.asarray(res["x"], dtype=float).ravel()[: pb.horizon * pb.layout.block]

@@ -69,6 +69,12 @@ def large_sources(allowed: bool) -> Iterator[None]:
         _LARGE.reset(token)
 
 
+def large_sources_allowed() -> bool:
+    """Whether this thread may compile sources above SMALL_SOURCE now (see large_sources):
+    for a solver built later, outside the block, under the same rule."""
+    return _LARGE.get()
+
+
 def flags_for(code: bytes) -> tuple[str, ...]:
     """The compiler flags for this much generated C (see SMALL_SOURCE)."""
     return FLAGS if len(code) <= SMALL_SOURCE else LARGE_FLAGS

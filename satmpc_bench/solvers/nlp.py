@@ -7,6 +7,7 @@ inequality.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -26,6 +27,12 @@ SQPMETHOD_QUIET: dict[str, Any] = {
     "print_status": False,
     "error_on_fail": False,
 }
+
+
+# Building symbolic expressions and solvers is not guaranteed thread-safe in CasADi: one
+# thread at a time (a worker's build, a solver built when first needed). Reentrant: a
+# build may build.
+BUILD_LOCK = threading.RLock()
 
 
 def map_function(problem: Problem, name: str = "map") -> ca.Function:

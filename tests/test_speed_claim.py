@@ -38,9 +38,15 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
         quick = ["sqp, condensed QPs by DAQP (compiled C)"]
     else:  # a machine without a C compiler: the same SQP as CasADi's library code
         compiled = condensed = quick = ["sqp (CasADi library)"]
-    reference = ["ipopt, derivatives in compiled C" if compiler() is not None else "ipopt"]
-    assert fast.manifest["solvers"] == {"reference": reference, "feasibility": quick,
-                                        "first": compiled, "closed_loop": condensed}  # fmt: skip
+    # IPOPT's derivatives are compiled only in long runs, and found in the cache in any:
+    # this short run has them where an earlier one of the session compiled them.
+    solvers = dict(fast.manifest["solvers"])
+    reference = solvers.pop("reference")
+    assert reference in (["ipopt, derivatives in compiled C"], ["ipopt"])
+    if compiler() is None:
+        assert reference == ["ipopt"]
+    assert solvers == {"feasibility": quick, "first": compiled,
+                       "closed_loop": condensed}  # fmt: skip
     # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",
                                                                "first", "closed_loop")}  # fmt: skip

@@ -17,7 +17,14 @@ from satmpc_bench.core.problem import (
     guess_vector,
     split_w,
 )
-from satmpc_bench.native.cache import checked, fingerprint, indexed, library, passes_self_check
+from satmpc_bench.native.cache import (
+    checked,
+    fingerprint,
+    indexed,
+    large_sources_allowed,
+    library,
+    passes_self_check,
+)
 from satmpc_bench.solvers.nlp import build_nlp, check_states
 
 # The functions IPOPT spends its evaluation time in, as CasADi builds them for it.
@@ -38,6 +45,8 @@ def ipopt_nlpsol(
     cart-pendulum's OCP: 40 of 40 cold solves bit-identical, 35 -> 22 ms each. Used only
     where, on this machine, every probe gives the library solver's outputs and statistics
     bit for bit (checked once per library file and problem); else the library solver.
+    Compiled only where the run may compile large sources (runs of >= 500 samples, or
+    ``compiled: always``, as for the 4-state solvers); found in the cache in any run.
     """
     if probes is None:
         return ca.nlpsol(name, "ipopt", nlp, options), False
@@ -58,6 +67,10 @@ def ipopt_nlpsol(
         if fast is not None:
             return fast, True
     solver = ca.nlpsol(name, "ipopt", nlp, options)
+    if not large_sources_allowed():
+        # A short run (native.cache.large_sources): compiling (1-3 s for a small NLP, up to
+        # ~12 s for van de Vusse's) would not pay for itself in the IPOPT solves it has.
+        return solver, False
     functions = [solver.get_function(f) for f in DERIVATIVES.values()]
     path = library(lib_name, functions, identity=identity.encode())
     fast = None if path is None else _with_derivatives(name, nlp, options, path)

@@ -166,12 +166,12 @@ class RiccatiSqp(ExternalSqp):
         solves in 2.7 ms each, multiple shooting with the multipliers 215 of 467 in 28 ms.
         The study's tables came out identical either way (200 samples; docs/performance.md).
         """
-        w, ok, status, iters, seconds = super().__call__(w0, x0, lam_w0, lam_g0)
+        w, ok, status, iters, seconds = self.stage_wise(w0, x0, lam_w0, lam_g0)
         if ok:
             return w, ok, status, iters, seconds
         with_duals = lam_w0 is not None or lam_g0 is not None
         if with_duals:
-            w, ok, status, iters, more = super().__call__(w0, x0)
+            w, ok, status, iters, more = self.stage_wise(w0, x0)
             seconds += more
             if ok:
                 return w, ok, status, iters, seconds

@@ -34,6 +34,7 @@ from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
 from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.reach import ReachBound
+from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import large_sources, large_sources_allowed, passes_self_check
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
@@ -397,7 +398,7 @@ class Phase1:
         # Built when first needed: van de Vusse's draws are all certified, and its phase-1
         # derivatives are 2 MB of C (~12 s to compile once per machine). The build keeps
         # the large-source rule of the worker's build (native.cache.large_sources).
-        large = large_sources_allowed()
+        large = self._large = large_sources_allowed()
 
         def build() -> ca.Function:
             with BUILD_LOCK, large_sources(large):
@@ -418,6 +419,15 @@ class Phase1:
                 max_iter=PHASE1_SQP_MAX_ITER, tol_pr=1e-8, tol_du=1e-8,
             )  # fmt: skip
             self._sqp = sqp if sqp.compiled else None  # the library SQP is no faster
+        # Beyond that, the same problem by FATROP in stage order (feasibility.stagewise),
+        # built when first asked, as IPOPT is.
+        self._fatrop: StagewisePhase1 | None = None
+        self._use_fatrop = self._sqp is None and problem.n > PHASE1_SQP_MAX_STATES
+        self._compiled = compiled
+        self._stagewise = (
+            prob,
+            {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg},
+        )
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""
@@ -426,11 +436,7 @@ class Phase1:
         return start
 
     def _slacks(self, xs: FloatArray) -> FloatArray:
-        pb = self.problem
-        with np.errstate(over="ignore", invalid="ignore"):  # a start guess: inf is fine
-            over = np.maximum(np.maximum(pb.x_min - xs[1:], xs[1:] - pb.x_max), 0.0).ravel()
-            slacks: FloatArray = np.r_[over, max(float(xs[-1] @ pb.P @ xs[-1] - pb.alpha), 0.0)]
-        return slacks
+        return phase1_slacks(self.problem, xs)  # (a start guess: inf is fine)
 
     def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
         pb = self.problem
@@ -449,11 +455,33 @@ class Phase1:
         Two starts: IPOPT's own cold start for the OCP (zero inputs, every state at x0),
         so that the local minimum found is the one IPOPT's verdict rests on; and, if
         that one leaves a violation, the rollout of zero inputs. The smaller counts.
-        Where the compiled SQP (``compiled=True``) converges from the first start to a
-        violation PHASE1_SQP_CLEAR times the threshold, that value is the answer and
-        IPOPT is not asked.
+        Where the compiled SQP (``compiled=True``, up to 3 states) converges from the
+        first start to a violation PHASE1_SQP_CLEAR times the threshold, that value is
+        the answer and IPOPT is not asked.
+
+        Beyond 3 states FATROP (:mod:`satmpc_bench.feasibility.stagewise`) solves it first,
+        from the same start: a converged violation PHASE1_SQP_CLEAR times the threshold
+        is the verdict "infeasible", as the SQP's is; a converged violation within the
+        threshold sends the caller to the reference on the OCP, whose failure is then
+        retried (feasibility.rescue, with IPOPT's own phase-1 solve): the baseline's own
+        computation, so that verdict is the baseline's. Anything else: IPOPT, as before.
+        This is the decider's question only; the retries ask :meth:`solve_at`.
         """
+        if self._use_fatrop:
+            value, ok = self._fatrop_violation(x0)
+            clear = PHASE1_SQP_CLEAR * self.infeasible_above
+            if ok and (value <= self.infeasible_above or value > clear):
+                return value
         return self.solve_at(x0)[0]
+
+    def _fatrop_violation(self, x0: FloatArray) -> tuple[float, bool]:
+        if self._fatrop is None:
+            with BUILD_LOCK, large_sources(self._large):
+                fatrop = StagewisePhase1(self.problem, *self._stagewise)
+                fatrop.build(compiled=self._compiled)
+            self._fatrop = fatrop
+        value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
+        return value, ok
 
     def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
         """(violation, the decision vector w of the better start, seconds), remembered for

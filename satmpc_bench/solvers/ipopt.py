@@ -76,7 +76,7 @@ def ipopt_nlpsol(
     fast = None if path is None else _with_derivatives(name, nlp, options, path)
     if fast is None or path is None:
         return solver, False
-    if passes_self_check(path, key, lambda: _same_solves(solver, fast, probes)):
+    if passes_self_check(path, key, lambda: same_solves(solver, fast, probes)):
         return fast, True
     return solver, False
 
@@ -92,7 +92,7 @@ def _with_derivatives(
     return ca.nlpsol(name, "ipopt", nlp, {**options, **overrides})
 
 
-def _same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:
+def same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:
     """Do the two solvers return the same outputs and statistics, bit for bit?"""
     for probe in probes:
         outs: list[tuple[str, int | None, list[bytes] | None]] = []

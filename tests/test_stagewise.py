@@ -1,0 +1,101 @@
+"""The phase-1 problem by FATROP in stage order (4-state systems) against IPOPT's answer on
+the same problem, and the decider's use of it."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from satmpc_bench.config.models import load_config
+from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.execution.worker import Worker
+from satmpc_bench.feasibility.decider import PHASE1_SQP_CLEAR, rollout, violation
+from satmpc_bench.native.cache import large_sources
+from tests.helpers import CONFIGS
+
+SYSTEMS = ["quadruple_tank", "cart_pendulum"]
+
+
+@cache
+def _worker(name: str) -> Worker:
+    """The fast setup's worker, its solvers from the library (nothing large compiled)."""
+    exp = resolve_terminal(load_config(CONFIGS / "systems" / f"{name}.yaml"))[0]
+    data = exp.model_dump(mode="json")
+    data["solver"]["sqp"]["compiled"] = "off"
+    with large_sources(False):
+        return Worker(type(exp).model_validate(data))
+
+
+def _uncertified(worker: Worker, count: int, seed: int) -> list[np.ndarray]:
+    """States of the box the quick test cannot certify: the ones that reach phase 1."""
+    pb, quick = worker.problem, worker.decide.quick
+    assert quick is not None
+    rng = np.random.default_rng(seed)
+    out: list[np.ndarray] = []
+    while len(out) < count:
+        x0 = pb.box_min + (pb.box_max - pb.box_min) * rng.random(pb.n)
+        if quick.test(x0)[0] != "feasible":
+            out.append(x0)
+    return out
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_fatrop_finds_ipopts_minimum_violation(name: str) -> None:
+    """At 10 uncertified states each: FATROP converges, its verdict is decisive (within the
+    threshold, or PHASE1_SQP_CLEAR times above it) and equals the verdict of IPOPT's two
+    starts; where the state is infeasible, the local minimum IPOPT finds from the same
+    start (1e-6 relative; IPOPT's second start, the rollout of u = 0, may find a lower
+    one on the cart-pendulum, still far above the threshold); its
+    plan is a plan: the inputs in U (relaxed by 1e-8), the states its inputs' rollout (1e-6)."""
+    worker = _worker(name)
+    phase1, pb = worker.decide.phase1, worker.problem
+    assert phase1 is not None and phase1._use_fatrop
+    threshold = phase1.infeasible_above
+    kinds = set()
+    for x0 in _uncertified(worker, 10, seed=5):
+        with large_sources(False):
+            value, ok = phase1._fatrop_violation(x0)
+        assert ok
+        assert value <= threshold or value > PHASE1_SQP_CLEAR * threshold
+        phase1._last = None
+        reference = phase1.solve_at(x0)[0]  # IPOPT's verdict: two starts, the smaller
+        assert (value > threshold) == (reference > threshold)
+        if reference > threshold:
+            # The same local minimum as IPOPT's from the same start (the cold start).
+            cold, _ = phase1._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), phase1._u0)
+            assert abs(value - cold) <= 1e-6 * max(1.0, cold)
+        kinds.add(value > threshold)
+        fatrop = phase1._fatrop
+        assert fatrop is not None and not fatrop.compiled
+        _, w, _ = fatrop.solve(x0, phase1._cold_start(x0))
+        u, xs = pb.layout.split(w, x0)
+        # (Like IPOPT, FATROP relaxes every bound by 1e-8 of its size: bound_relax_factor.)
+        slack = 2e-8 * np.maximum(1.0, np.maximum(np.abs(pb.u_min), np.abs(pb.u_max)))
+        assert np.all(u >= pb.u_min - slack) and np.all(u <= pb.u_max + slack)
+        assert np.max(np.abs(rollout(pb, x0, u) - xs)) <= 1e-6 * max(1.0, np.abs(xs).max())
+        if value <= threshold:  # its plan meets X and T up to the threshold
+            assert violation(pb, xs) <= threshold
+    assert kinds == {True, False} or name == "quadruple_tank"  # its box: all infeasible
+
+
+def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
+    """Where FATROP's violation is within the threshold, the decision is the baseline's own
+    computation: IPOPT on the OCP from its cold start (here converged: feasible, its
+    solution the sample's first NLP, as in the baseline)."""
+    worker = _worker("cart_pendulum")
+    phase1 = worker.decide.phase1
+    assert phase1 is not None
+    for x0 in _uncertified(worker, 40, seed=5):
+        with large_sources(False):
+            value, ok = phase1._fatrop_violation(x0)
+        if ok and value <= phase1.infeasible_above:
+            break
+    else:
+        pytest.fail("no uncertified feasible state among 40")
+    decision = worker.decide(x0)
+    assert decision.how == "phase1+reference" and decision.feasible
+    cold = worker.reference.solve(x0)
+    assert cold.success and decision.solution is not None
+    np.testing.assert_array_equal(decision.solution.u, cold.u)

@@ -45,11 +45,13 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert reference in (["ipopt, derivatives in compiled C"], ["ipopt"])
     if compiler() is None:
         assert reference == ["ipopt"]
+    phase1 = ["sqp (compiled C) first, ipopt where unsure" if compiler() else "ipopt"]
     assert solvers == {"feasibility": quick, "first": compiled,
-                       "closed_loop": condensed}  # fmt: skip
+                       "closed_loop": condensed, "phase1": phase1}  # fmt: skip
     # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",
-                                                               "first", "closed_loop")}  # fmt: skip
+                                                               "first", "closed_loop",
+                                                               "phase1")}  # fmt: skip
     agree = agreement_of(smoke_run, baseline_run)
     assert agree["same_samples"]  # the same initial states ...
     assert agree["samples_with_all_decisions_agreeing_share"] == 1.0  # ... after the same draws

@@ -52,6 +52,7 @@ def test_fatrop_finds_ipopts_minimum_violation(name: str) -> None:
     worker = _worker(name)
     phase1, pb = worker.decide.phase1, worker.problem
     assert phase1 is not None and phase1._use_fatrop
+    assert worker.solvers["phase1"].startswith("fatrop")
     threshold = phase1.infeasible_above
     kinds = set()
     for x0 in _uncertified(worker, 10, seed=5):

@@ -183,6 +183,8 @@ class Worker:
             "first": path(s.first, sqp),
             "closed_loop": path(s.closed_loop, cl_sqp),
         }
+        if phase1_any is not None:  # the decision's phase-1 solve (the retries': IPOPT)
+            self.solvers["phase1"] = phase1.description if phase1 is not None else "ipopt"
         self.classic: Policy = Classic(NoOptions(), exp.horizon, "classic")
         self.rti_solver: OCPSolver | None = None  # built when a policy needs it
         self._policies: dict[str, list[tuple[str, str, Policy]]] = {}

@@ -429,6 +429,15 @@ class Phase1:
             {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg},
         )
 
+    @property
+    def description(self) -> str:
+        """How :meth:`violation` solves it (for the manifest)."""
+        if self._sqp is not None:
+            return "sqp (compiled C) first, ipopt where unsure"
+        if self._use_fatrop:
+            return "fatrop (stage-wise interior point) first, ipopt where unsure"
+        return "ipopt"
+
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""
         xs = np.tile(x0, (self.problem.horizon + 1, 1))

@@ -15,7 +15,10 @@ from satmpc_bench.feasibility.decider import PHASE1_SQP_CLEAR, rollout, violatio
 from satmpc_bench.native.cache import large_sources
 from tests.helpers import CONFIGS
 
-SYSTEMS = ["quadruple_tank", "cart_pendulum"]
+# The cart-pendulum's sample 228 (2000-sample reference run, seed 0): feasible (IPOPT on
+# the OCP converges from the phase-1 solution of its second start), and there FATROP
+# ends in another local minimum of the violation than IPOPT from that start.
+CART_228 = [-0.8142179937253871, 0.7411551620377288, 0.2971463241864063, -0.6528626139585181]
 
 
 @cache
@@ -41,18 +44,19 @@ def _uncertified(worker: Worker, count: int, seed: int) -> list[np.ndarray]:
     return out
 
 
-@pytest.mark.parametrize("name", SYSTEMS)
-def test_fatrop_finds_ipopts_minimum_violation(name: str) -> None:
-    """At 10 uncertified states each: FATROP converges, its verdict is decisive (within the
+def test_fatrop_finds_ipopts_minimum_violation() -> None:
+    """The quadruple tank passes the trust check, and at 10 uncertified states FATROP converges, its verdict is decisive (within the
     threshold, or PHASE1_SQP_CLEAR times above it) and equals the verdict of IPOPT's two
     starts; where the state is infeasible, the local minimum IPOPT finds from the same
     start (1e-6 relative; IPOPT's second start, the rollout of u = 0, may find a lower
     one on the cart-pendulum, still far above the threshold); its
     plan is a plan: the inputs in U (relaxed by 1e-8), the states its inputs' rollout (1e-6)."""
-    worker = _worker(name)
+    worker = _worker("quadruple_tank")
     phase1, pb = worker.decide.phase1, worker.problem
     assert phase1 is not None and phase1._use_fatrop
     assert worker.solvers["phase1"].startswith("fatrop")
+    with large_sources(False):
+        assert phase1._fatrop_trusted()
     threshold = phase1.infeasible_above
     kinds = set()
     for x0 in _uncertified(worker, 10, seed=5):
@@ -78,7 +82,30 @@ def test_fatrop_finds_ipopts_minimum_violation(name: str) -> None:
         assert np.max(np.abs(rollout(pb, x0, u) - xs)) <= 1e-6 * max(1.0, np.abs(xs).max())
         if value <= threshold:  # its plan meets X and T up to the threshold
             assert violation(pb, xs) <= threshold
-    assert kinds == {True, False} or name == "quadruple_tank"  # its box: all infeasible
+    assert kinds == {True}  # (the quick test certifies every feasible state of its box)
+
+
+def test_the_trust_check_refuses_fatrop_where_its_minima_are_not_ipopts() -> None:
+    """On the cart-pendulum the violation has several local minima, and FATROP does not
+    always end in IPOPT's: at sample 228's state, from IPOPT's second start (the rollout
+    of u = 0) IPOPT finds a violation of 0 and FATROP one above 1e-3, a wrong
+    "infeasible". The check at 40 states of the box finds such a state, so IPOPT decides
+    there, and the state is feasible, as in the baseline."""
+    worker = _worker("cart_pendulum")
+    phase1, pb = worker.decide.phase1, worker.problem
+    assert phase1 is not None
+    with large_sources(False):
+        assert not phase1._fatrop_trusted()
+    fatrop = phase1._fatrop
+    assert fatrop is not None
+    x0 = np.array(CART_228)
+    xs = rollout(pb, x0, phase1._u0)
+    start = np.r_[pb.layout.join(phase1._u0, xs), phase1._slacks(xs)]
+    value, _, ok = fatrop.solve(x0, start)
+    ipopt, _ = phase1._solve(x0, xs, phase1._u0)
+    assert ok and value > PHASE1_SQP_CLEAR * phase1.infeasible_above
+    assert ipopt <= phase1.infeasible_above
+    assert phase1.violation(x0) <= phase1.infeasible_above  # IPOPT's two starts decide
 
 
 def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
@@ -88,6 +115,9 @@ def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
     worker = _worker("cart_pendulum")
     phase1 = worker.decide.phase1
     assert phase1 is not None
+    with large_sources(False):
+        phase1._fatrop_trusted()
+    phase1._trusted = True  # (refused on this system, see above: the path is the same)
     for x0 in _uncertified(worker, 40, seed=5):
         with large_sources(False):
             value, ok = phase1._fatrop_violation(x0)

@@ -20,10 +20,12 @@ fast path decides with the same verdicts:
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any, Literal
 
 import casadi as ca
@@ -32,14 +34,22 @@ from numpy.typing import NDArray
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
+from satmpc_bench.feasibility import stagewise
 from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
-from satmpc_bench.native.cache import large_sources, large_sources_allowed, passes_self_check
+from satmpc_bench.native.cache import (
+    CASADI_VERSION,
+    fingerprint,
+    large_sources,
+    large_sources_allowed,
+    passes_self_check,
+)
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.ipopt import ipopt_nlpsol
 from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states
+from satmpc_bench.storage.memo import remembered
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -83,6 +93,9 @@ PHASE1_SQP_REGULARIZATION = 0.1
 # compiling its 1.3 MB of C. (Its convex Hessian leaves out the dynamics' curvature, which
 # RK4 through 4 nonlinear states makes matter: the steps are poor, convergence linear.)
 PHASE1_SQP_MAX_STATES = 3
+# Beyond that, FATROP (feasibility.stagewise), where at this many seeded states of the box
+# it finds IPOPT's local minima from both of IPOPT's starts (Phase1._fatrop_trusted).
+FATROP_TRUST_STATES = 40
 
 
 def _phase1_hessian(prob: dict[str, ca.SX]) -> ca.Function:
@@ -388,6 +401,7 @@ class Phase1:
             "error_on_fail": False,
             "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 200, **(ipopt or {})},
         }
+        self._ipopt_options = opts
         self._u0 = np.zeros((N, m))
         probes = None  # (IPOPT's derivatives as C: see ipopt_nlpsol)
         if compiled_ipopt:
@@ -424,6 +438,7 @@ class Phase1:
         self._fatrop: StagewisePhase1 | None = None
         self._use_fatrop = self._sqp is None and problem.n > PHASE1_SQP_MAX_STATES
         self._compiled = compiled
+        self._trusted: bool | None = None
         self._stagewise = (
             prob,
             {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg},
@@ -469,28 +484,83 @@ class Phase1:
         the answer and IPOPT is not asked.
 
         Beyond 3 states FATROP (:mod:`satmpc_bench.feasibility.stagewise`) solves it first,
-        from the same start: a converged violation PHASE1_SQP_CLEAR times the threshold
-        is the verdict "infeasible", as the SQP's is; a converged violation within the
-        threshold sends the caller to the reference on the OCP, whose failure is then
-        retried (feasibility.rescue, with IPOPT's own phase-1 solve): the baseline's own
-        computation, so that verdict is the baseline's. Anything else: IPOPT, as before.
+        from the same two starts: converged violations PHASE1_SQP_CLEAR times the
+        threshold from both are the verdict "infeasible"; a converged violation within the
+        threshold from either sends the caller to the reference on the OCP, whose failure
+        is then retried (feasibility.rescue, with IPOPT's own phase-1 solve): the
+        baseline's own computation, so that verdict is the baseline's. Anything else:
+        IPOPT, as before.
         This is the decider's question only; the retries ask :meth:`solve_at`.
         """
-        if self._use_fatrop:
+        if self._use_fatrop and self._fatrop_trusted():
             value, ok = self._fatrop_violation(x0)
-            clear = PHASE1_SQP_CLEAR * self.infeasible_above
-            if ok and (value <= self.infeasible_above or value > clear):
+            if ok:
                 return value
         return self.solve_at(x0)[0]
 
-    def _fatrop_violation(self, x0: FloatArray) -> tuple[float, bool]:
-        if self._fatrop is None:
+    def _fatrop_trusted(self) -> bool:
+        """Does FATROP find IPOPT's local minimum from each of IPOPT's two starts, at
+        FATROP_TRUST_STATES seeded states of the box (the same verdict; where infeasible,
+        the same value to 1e-6 relative)? Checked once per machine and problem (storage.
+        memo). The violation may have several local minima (the cart-pendulum's, from the
+        rollout start: 5 of 16 infeasible states ended in another one than IPOPT's), and
+        there FATROP's verdict is not IPOPT's: the check fails and IPOPT decides."""
+        if self._trusted is None:
             with BUILD_LOCK, large_sources(self._large):
                 fatrop = StagewisePhase1(self.problem, *self._stagewise)
                 fatrop.build(compiled=self._compiled)
             self._fatrop = fatrop
+            self._trusted = self._check_fatrop()
+        return self._trusted
+
+    def _check_fatrop(self) -> bool:
+        assert self._fatrop is not None
+        fatrop, pb = self._fatrop, self.problem
+        code = b"".join(
+            Path(str(m.__file__)).read_bytes() for m in (stagewise, sys.modules[__name__])
+        )
+        versions = f"{CASADI_VERSION} {np.__version__}"
+        key = fingerprint(fatrop.identity, repr(self._ipopt_options), code, versions)
+
+        def compute() -> dict[str, Any]:
+            rng = np.random.default_rng(0)
+            for _ in range(FATROP_TRUST_STATES):
+                x0 = pb.box_min + (pb.box_max - pb.box_min) * rng.random(pb.n)
+                xs = rollout(pb, x0, self._u0)
+                for guess in (np.tile(x0, (pb.horizon + 1, 1)), np.where(np.isfinite(xs), xs, x0)):
+                    ipopt, _ = self._solve(x0, guess, self._u0)
+                    value, _, ok = fatrop.solve(
+                        x0, np.r_[join_w(self._u0, guess), self._slacks(guess)]
+                    )
+                    same = (value <= self.infeasible_above) == (ipopt <= self.infeasible_above)
+                    if not (ok and same) or (
+                        ipopt > self.infeasible_above
+                        and abs(value - ipopt) > 1e-6 * max(1.0, ipopt)
+                    ):
+                        return {"trusted": False}
+            return {"trusted": True}
+
+        return bool(remembered("phase1-fatrop", key, compute)[0]["trusted"])
+
+    def _fatrop_violation(self, x0: FloatArray) -> tuple[float, bool]:
+        """FATROP from IPOPT's two starts, the second where the first leaves a violation:
+        (the smaller violation, decisive). Decisive: within the threshold from either
+        start, or PHASE1_SQP_CLEAR times above it from both, each converged. (From the
+        cold start alone, 2 of the ~770 phase-1 states of the cart-pendulum's 2000 samples
+        were called infeasible where the rollout start finds them feasible, as IPOPT's
+        second start does, and the OCP then converges: the baseline's verdict.)"""
+        assert self._fatrop is not None  # (built by _fatrop_trusted)
+        threshold, clear = self.infeasible_above, PHASE1_SQP_CLEAR * self.infeasible_above
         value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
-        return value, ok
+        if ok and value <= threshold:
+            return value, True
+        pb = self.problem
+        xs = rollout(pb, x0, self._u0)
+        xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
+        other, _, ok2 = self._fatrop.solve(x0, np.r_[join_w(self._u0, xs), self._slacks(xs)])
+        if ok2 and other <= threshold:
+            return other, True
+        return min(value, other), ok and ok2 and value > clear and other > clear
 
     def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
         """(violation, the decision vector w of the better start, seconds), remembered for

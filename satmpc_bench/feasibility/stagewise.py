@@ -108,6 +108,7 @@ class StagewisePhase1:
         }
         self._solver: ca.Function | None = None
         self.compiled = False
+        self.identity = ""  # (what the solver is a function of, once built)
 
     def _order(self, start: FloatArray) -> FloatArray:
         """The stage-ordered vector of ``start`` = (w, s)."""
@@ -125,11 +126,12 @@ class StagewisePhase1:
         if self._solver is not None:
             return
         nlp, opts = self._nlp, self._options
+        oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+        identity = "\0".join(["fatrop phase-1", *ORACLE, oracle.serialize(), repr(opts)])
+        self.identity = fingerprint(identity)
         if not compiled:
             self._solver = ca.nlpsol("phase1_fatrop", "fatrop", nlp, opts)
             return
-        oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-        identity = "\0".join(["fatrop phase-1", *ORACLE, oracle.serialize(), repr(opts)])
         args = [self._args(x0, start) for x0, start in (probes or self._check_probes())]
         key = fingerprint(
             repr(sorted((k, str(v)) for k, v in opts.items())),

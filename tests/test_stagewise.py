@@ -45,12 +45,12 @@ def _uncertified(worker: Worker, count: int, seed: int) -> list[np.ndarray]:
 
 
 def test_fatrop_finds_ipopts_minimum_violation() -> None:
-    """The quadruple tank passes the trust check, and at 10 uncertified states FATROP converges, its verdict is decisive (within the
-    threshold, or PHASE1_SQP_CLEAR times above it) and equals the verdict of IPOPT's two
-    starts; where the state is infeasible, the local minimum IPOPT finds from the same
-    start (1e-6 relative; IPOPT's second start, the rollout of u = 0, may find a lower
-    one on the cart-pendulum, still far above the threshold); its
-    plan is a plan: the inputs in U (relaxed by 1e-8), the states its inputs' rollout (1e-6)."""
+    """The quadruple tank passes the trust check, and at 10 uncertified states FATROP
+    converges, its verdict is decisive (within the threshold, or PHASE1_SQP_CLEAR times
+    above it) and equals the verdict of IPOPT's two starts; where the state is
+    infeasible, FATROP finds the local minimum IPOPT finds from the same start (1e-6
+    relative); its plan is a plan: the inputs in U (relaxed by 1e-8), the states its
+    inputs' rollout (1e-6)."""
     worker = _worker("quadruple_tank")
     phase1, pb = worker.decide.phase1, worker.problem
     assert phase1 is not None and phase1._use_fatrop

@@ -450,7 +450,10 @@ class Phase1:
         if self._sqp is not None:
             return "sqp (compiled C) first, ipopt where unsure"
         if self._use_fatrop:
-            return "fatrop (stage-wise interior point) first, ipopt where unsure"
+            return (
+                "fatrop (stage-wise interior point) first where its trust check passes,"
+                " ipopt where unsure"
+            )
         return "ipopt"
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:

@@ -6,10 +6,12 @@ did not converge there (see ``decider.PHASE1_SQP_MAX_STATES``). FATROP is IPOPT'
 algorithm (filter line search, the same barrier updates, bounds relaxed by 1e-8 alike)
 with a Riccati recursion over the stages in place of a sparse LDL' factorisation of the
 whole KKT matrix. From IPOPT's cold start it found IPOPT's local minimum of the violation
-at every infeasible state tried (46 of 46, quadruple tank and cart-pendulum) and gave
-IPOPT's two-start verdict at all 400 + 400 states of these two systems the quick test
-could not certify (seeded draws, 2026-12-17), in 5.5 / 6.9 ms with its functions as
-compiled C (7 / 13 ms with CasADi's). ``tests/test_stagewise.py`` checks 10 per system.
+at 46 of 46 infeasible states of the quadruple tank and the cart-pendulum; from IPOPT's
+second start (the rollout of u = 0) at 30 of 30 on the quadruple tank but 11 of 16 on the
+cart-pendulum, whose violation has several local minima. So the decider uses it only
+where a trust check finds IPOPT's minima (``decider.Phase1._fatrop_trusted``): 5.5 ms per
+uncertified quadruple-tank state with its functions as compiled C (7 ms with CasADi's),
+against 31.5 ms for IPOPT's two starts. ``tests/test_stagewise.py`` checks both systems.
 Its value is a verdict only where it is far from the threshold, as the compiled SQP's is
 (:meth:`satmpc_bench.feasibility.decider.Phase1.violation`).
 

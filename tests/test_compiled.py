@@ -129,7 +129,7 @@ def test_large_sources_are_not_compiled(
     problem: Problem, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(compiled, "MAX_SOURCE", 1000)
-    monkeypatch.setattr(compiled.load_with_path, "__defaults__", (1000,))
+    monkeypatch.setattr(compiled.load_with_path, "__defaults__", (1000, None))
     assert not SqpSolver(problem, compiled=True).compiled
     assert capsys.readouterr().err == ""  # the designed path for large problems: no note
 
@@ -233,7 +233,7 @@ def test_a_disagreeing_compiled_solver_is_not_used(
     assert wrong.compiled
     real = compiled.load_with_path
 
-    def load_other(function: object, *args: object) -> object:
+    def load_other(function: object, *args: object, **kwargs: object) -> object:
         fn = wrong._with_kkt(*build_nlp(other))
         return real(fn)
 
@@ -311,3 +311,15 @@ def test_ipopt_with_compiled_derivatives_takes_the_library_ipopts_iterates(
         assert (a.status, a.iterations) == (b.status, b.iterations)
         warm_a, warm_b = lib.solve(x, a), fast.solve(x, a)
         assert np.array_equal(warm_a.w, warm_b.w)  # type: ignore[arg-type]
+
+
+def test_the_index_tells_solvers_of_other_options_apart(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The multiple-shooting SQP is indexed by what it is built from (NLP, bounds, options,
+    # code), not by its own serialisation: another option must be another library.
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    assert SqpSolver(problem, compiled=True).compiled
+    assert SqpSolver(problem, compiled=True, max_iter=7).compiled
+    assert len(list(tmp_path.glob("*.index"))) == 2
+    assert len(list(tmp_path.glob("*.so"))) == 2

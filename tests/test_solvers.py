@@ -165,3 +165,33 @@ def test_a_warm_solve_that_fails_with_its_multipliers_is_restarted_without_them(
     nlp, _ = build_nlp(pb)
     cost = ca.Function("J", [nlp["x"], nlp["p"]], [nlp["f"]])
     assert float(cost(sol.w, x0)) == pytest.approx(float(cost(ref.w, x0)), rel=1e-9)
+
+
+@pytest.mark.parametrize("config", ["paper.yaml", "systems/quadruple_tank.yaml"])
+def test_the_nlp_is_the_one_traced_stage_by_stage(config: str) -> None:
+    """build_nlp traces the model's map once and calls it per stage; the NLP (objective
+    and constraints) is the one tracing the map at every stage gives, to the byte of
+    CasADi's serialisation, so generated code and cache keys do not change."""
+    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from tests.helpers import CONFIGS
+
+    pb = problem_of(resolve_terminal(load_config(CONFIGS / config))[0])
+    nlp, _ = build_nlp(pb)
+    m, block = pb.m, pb.n + pb.m
+    w = ca.vertsplit(nlp["x"])
+    Q, R, P = (ca.DM(a) for a in (pb.Q, pb.R, pb.P))
+    xk, cost, g = nlp["p"], ca.SX(0), []
+    for k in range(pb.horizon):
+        u, x = (
+            ca.vertcat(*w[k * block : k * block + m]),
+            ca.vertcat(*w[k * block + m : (k + 1) * block]),
+        )
+        cost += ca.bilin(Q, xk, xk) + ca.bilin(R, u, u)
+        g.append(x - ca.vertcat(*pb.model.map(ca.vertsplit(xk), ca.vertsplit(u))))
+        xk = x
+    cost += ca.bilin(P, xk, xk)
+    g.append(ca.bilin(P, xk, xk))
+    built = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    traced = ca.Function("nlp", [nlp["x"], nlp["p"]], [cost, ca.vertcat(*g)]).serialize()
+    assert built == traced

@@ -436,7 +436,9 @@ class Phase1:
         # Beyond that, the same problem by FATROP in stage order (feasibility.stagewise),
         # built when first asked, as IPOPT is.
         self._fatrop: StagewisePhase1 | None = None
-        self._use_fatrop = self._sqp is None and problem.n > PHASE1_SQP_MAX_STATES
+        self._use_fatrop = (
+            self._sqp is None and problem.n > PHASE1_SQP_MAX_STATES and ca.has_nlpsol("fatrop")
+        )  # (a CasADi built without FATROP: IPOPT, as before)
         self._compiled = compiled
         self._trusted: bool | None = None
         self._stagewise = (

@@ -378,7 +378,7 @@ def passes_self_check(target: Path, key: str, check: Callable[[], bool]) -> bool
 
 
 def load_with_path(
-    function: ca.Function, max_source: int = MAX_SOURCE
+    function: ca.Function, max_source: int = MAX_SOURCE, identity: bytes | None = None
 ) -> tuple[ca.Function, Path] | None:
     """``function`` as compiled generated C (from the cache, compiled if missing) and the
     shared library it lives in, or None.
@@ -395,14 +395,16 @@ def load_with_path(
     """
     name = function.name()
     try:
-        target = library(name, [function], max_source=max_source)
+        target = library(name, [function], max_source=max_source, identity=identity)
         if target is None:
             return None
         try:
             return ca.external(name, str(target)), target
         except RuntimeError:
             # A damaged file in the cache (a disk full, a killed copy): compile anew.
-            target = library(name, [function], max_source=max_source, replace=True)
+            target = library(
+                name, [function], max_source=max_source, replace=True, identity=identity
+            )
             return None if target is None else (ca.external(name, str(target)), target)
     except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library file
         note(f"the compiled solver is unavailable ({type(err).__name__}: {err})")

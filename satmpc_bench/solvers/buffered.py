@@ -6,6 +6,7 @@ and then called with plain arrays.
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +21,7 @@ from satmpc_bench.native.cache import fingerprint as compiled_fingerprint
 from satmpc_bench.native.cache import load_with_path as compiled_solver
 from satmpc_bench.native.cache import note as compiled_note
 from satmpc_bench.native.cache import passes_self_check
+from satmpc_bench.solvers import nlp as nlp_module
 from satmpc_bench.solvers.nlp import (
     SQPMETHOD_QUIET,
     bind,
@@ -219,7 +221,10 @@ class BufferedSqp(SqpBuffers):
         kkt = self._with_kkt(nlp, bounds) if compiled else None
         self.kkt_function = kkt
         self.function_name = f"{name}_kkt"
-        got = compiled_solver(kkt) if kkt is not None else None
+        got = None
+        if kkt is not None:
+            key = self._fingerprint(nlp, bounds, opts)
+            got = compiled_solver(kkt, identity=self._identity(name, opts))
         if got is not None:
             external, path = got
             c_args = [self.w0, self.p, self.lam_w0, self.lam_g0]
@@ -227,7 +232,6 @@ class BufferedSqp(SqpBuffers):
             self._keep += [c_args, c_res]
             library = self._trigger
             self._c_buf, compiled_trigger = bind(external, c_args, c_res)
-            key = self._fingerprint(nlp, bounds, opts)
             if passes_self_check(
                 path, key, lambda: self._agrees(problem, library, compiled_trigger)
             ):
@@ -244,11 +248,30 @@ class BufferedSqp(SqpBuffers):
         """What the self-check compares with: the NLP, its bounds and the solver options."""
         fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
         b = b"".join(np.ascontiguousarray(bounds[k]).tobytes() for k in sorted(bounds))
+        self._fg_bounds = (fg.serialize(), b)
         self.fingerprint = compiled_fingerprint(
-            fg.serialize(), b, repr(sorted((k, str(v)) for k, v in opts.items())),
+            *self._fg_bounds, repr(sorted((k, str(v)) for k, v in opts.items())),
             repr(self._iterate_check),
         )  # fmt: skip
         return self.fingerprint
+
+    def _identity(self, name: str, opts: dict[str, Any]) -> bytes:
+        """What the generated solver is a function of, for the cache's index: the NLP and
+        its bounds, the options (a function-valued one by its serialisation) and the code
+        that wraps the solver with its convergence test (this module and solvers.nlp).
+        Cheaper than serialising the solver itself (4.2 MB, 43 ms on the quadruple tank)."""
+        options = repr(
+            sorted(
+                (k, v.serialize() if isinstance(v, ca.Function) else str(v))
+                for k, v in opts.items()
+            )
+        )
+        code = b"".join(
+            Path(str(m.__file__)).read_bytes() for m in (sys.modules[__name__], nlp_module)
+        )
+        fg, bounds = self._fg_bounds
+        return b"\0".join([b"buffered sqp", name.encode(), fg.encode(), bounds, options.encode(),
+                           repr(self._iterate_check).encode(), code])  # fmt: skip
 
     def _agrees(self, problem: Problem, library: Any, compiled: Any) -> bool:
         """Do both solvers return the same answer from cold starts at a few states?

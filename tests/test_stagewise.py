@@ -11,7 +11,12 @@ import pytest
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.worker import Worker
-from satmpc_bench.feasibility.decider import PHASE1_SQP_CLEAR, rollout, violation
+from satmpc_bench.feasibility.decider import (
+    PHASE1_CONFIRM_BELOW,
+    PHASE1_SQP_CLEAR,
+    rollout,
+    violation,
+)
 from satmpc_bench.native.cache import large_sources
 from tests.helpers import CONFIGS
 
@@ -19,6 +24,8 @@ from tests.helpers import CONFIGS
 # the OCP converges from the phase-1 solution of its second start), and there FATROP
 # ends in another local minimum of the violation than IPOPT from that start.
 CART_228 = [-0.8142179937253871, 0.7411551620377288, 0.2971463241864063, -0.6528626139585181]
+# Its sample 1007's first draw (the same run; see test_a_small_phase1_violation_...).
+CART_1007 = [0.749681936781577, -0.5840795896248843, -0.5949530280116408, -0.8091257390588771]
 
 
 @cache
@@ -129,4 +136,25 @@ def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
     assert decision.how == "phase1+reference" and decision.feasible
     cold = worker.reference.solve(x0)
     assert cold.success and decision.solution is not None
+    np.testing.assert_array_equal(decision.solution.u, cold.u)
+
+
+def test_a_small_phase1_violation_is_confirmed_on_the_ocp() -> None:
+    """The cart-pendulum's sample 1007, first draw: the minimum violation IPOPT finds from
+    both of its starts is 3.1e-3, above the threshold, yet IPOPT on the OCP converges
+    from its cold start (the baseline's verdict: feasible). Below PHASE1_CONFIRM_BELOW the
+    violation is not a verdict; the OCP decides, and the draw is accepted with IPOPT's
+    cold solution as its first NLP, as in the baseline."""
+    worker = _worker("cart_pendulum")
+    phase1 = worker.decide.phase1
+    assert phase1 is not None
+    x0 = np.array(CART_1007)
+    phase1._last = None
+    value = phase1.solve_at(x0)[0]
+    assert phase1.infeasible_above < value <= PHASE1_CONFIRM_BELOW
+    cold = worker.reference.solve(x0)
+    assert cold.success
+    decision = worker.decide(x0)
+    assert decision.feasible and decision.how == "phase1+reference"
+    assert decision.solution is not None
     np.testing.assert_array_equal(decision.solution.u, cold.u)

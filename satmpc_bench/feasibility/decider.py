@@ -77,6 +77,13 @@ TestParts = tuple[FloatArray, FloatArray, int, float]
 # violation this many times the threshold (else IPOPT solves it, as before), within this
 # many iterations.
 PHASE1_SQP_CLEAR = 10.0
+# A phase-1 violation above the threshold but below this is not a verdict by itself: the
+# reference on the OCP decides, as in the baseline. The cart-pendulum's sample 1007
+# (2000-sample run, seed 0): its first draw's violation is 3.1e-3 from both of IPOPT's
+# starts, yet IPOPT on the OCP converges from its cold start; the baseline accepted it,
+# the fast path rejected it. On the edge of F a local minimum of the violation can be
+# small and wrong; far from F (0.04-3 on the 4-state systems' infeasible draws) it is not.
+PHASE1_CONFIRM_BELOW = 1e-2
 PHASE1_SQP_MAX_ITER = 30
 # Its Hessian: the terminal constraint's curvature (where its multiplier is positive)
 # plus this multiple of the identity. The objective sum(s) is linear, so without it each
@@ -760,8 +767,11 @@ class Decider:
                 return self._reference(x0, t0)  # unsure, or the grid and the test disagree
         if self.phase1 is not None:
             v = self.phase1.violation(x0)
-            if v > self.phase1.infeasible_above:
+            if v > max(self.phase1.infeasible_above, PHASE1_CONFIRM_BELOW):
                 return Decision(False, time.perf_counter() - t0, None, "phase1")
+            # Feasible, or a small local minimum of the violation, which may be a local
+            # solver's miss: the baseline's own computation decides (IPOPT on the OCP,
+            # then the retries, whose phase-1 answer is the one just computed).
             return self._reference(x0, t0, "phase1+reference")
         if verdict == "infeasible":
             return Decision(False, time.perf_counter() - t0, None, "quick test")

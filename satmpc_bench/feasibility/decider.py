@@ -771,7 +771,7 @@ class Decider:
                 return Decision(False, time.perf_counter() - t0, None, "phase1")
             # Feasible, or a small local minimum of the violation, which may be a local
             # solver's miss: the baseline's own computation decides (IPOPT on the OCP,
-            # then the retries, whose phase-1 answer is the one just computed).
+            # then the retries, whose phase-1 problem is IPOPT's, as in the baseline).
             return self._reference(x0, t0, "phase1+reference")
         if verdict == "infeasible":
             return Decision(False, time.perf_counter() - t0, None, "quick test")

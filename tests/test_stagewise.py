@@ -158,3 +158,19 @@ def test_a_small_phase1_violation_is_confirmed_on_the_ocp() -> None:
     assert decision.feasible and decision.how == "phase1+reference"
     assert decision.solution is not None
     np.testing.assert_array_equal(decision.solution.u, cold.u)
+
+
+@pytest.mark.parametrize(("name", "trusted"), [("quadruple_tank", True), ("cart_pendulum", False)])
+def test_prepare_runs_the_trust_check_before_any_decision(name: str, trusted: bool) -> None:
+    """Worker.prepare (a bench's untimed warm-up) leaves FATROP built and its trust check
+    decided, with the verdict the first decision would reach (quadruple tank: trusted;
+    cart-pendulum: refused), so that no timed run pays for it."""
+    _worker.cache_clear()  # a worker no other test has asked a phase-1 question yet
+    worker = _worker(name)
+    phase1 = worker.decide.phase1
+    assert phase1 is not None and phase1._trusted is None and phase1._fatrop is None
+    with large_sources(False):
+        worker.prepare()
+    assert phase1._fatrop is not None
+    assert phase1._trusted is trusted
+    assert phase1._fatrop_trusted() is trusted

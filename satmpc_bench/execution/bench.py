@@ -29,6 +29,7 @@ from satmpc_bench.config.models import (
     Experiment,
 )
 from satmpc_bench.execution.runner import run_experiment
+from satmpc_bench.execution.worker import prepare_machine
 from satmpc_bench.feasibility.rescue import RETRY
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.storage.runs import read_run
@@ -245,6 +246,7 @@ def compare_setups(
         for name, exp in setups:
             small = warm_up_config(exp)
             run_experiment(small, Path(tmp) / f"warm-{name}", progress=False)
+            prepare_machine(small)  # (checks a 2-sample run may not reach)
         dirs = {}
         peaks: dict[str, int] = {}
         walls: dict[str, float] = {}

@@ -189,6 +189,12 @@ class Worker:
         self.rti_solver: OCPSolver | None = None  # built when a policy needs it
         self._policies: dict[str, list[tuple[str, str, Policy]]] = {}
 
+    def prepare(self) -> None:
+        """Compute now what this machine computes once per problem on first use (checks
+        remembered in storage.memo), for a bench's untimed warm-up."""
+        if self.decide.phase1 is not None:
+            self.decide.phase1.prepare()
+
     def use_outer(self, data: dict[str, Any] | None) -> None:
         """The proven outer bound of F (plain data): the fast setup's draws outside it
         are infeasible without a solve, and no NLP at a state outside it is retried."""
@@ -468,6 +474,14 @@ def chunk_rows(
             _extend(t, b)
             _extend(st, c)
     return acc, dict(worker.solvers)
+
+
+def prepare_machine(exp: Experiment) -> None:
+    """Build ``exp``'s solvers here (compiled once per machine where missing) and run the
+    once-per-machine checks its first decisions would run (Worker.prepare)."""
+    with BUILD_LOCK:
+        worker = Worker(exp)
+    worker.prepare()
 
 
 def warm_up(exp_data: dict[str, Any]) -> None:

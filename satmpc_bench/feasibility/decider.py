@@ -467,9 +467,20 @@ class Phase1:
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""
-        xs = np.tile(x0, (self.problem.horizon + 1, 1))
+        return self._start(np.tile(x0, (self.problem.horizon + 1, 1)))
+
+    def _start(self, xs: FloatArray) -> FloatArray:
+        """The phase-1 start (w, slacks) of zero inputs and the states ``xs``, with the
+        slacks that make them feasible."""
         start: FloatArray = np.r_[join_w(self._u0, xs), self._slacks(xs)]
         return start
+
+    def _rollout_guess(self, x0: FloatArray) -> FloatArray:
+        """The states of zero inputs from x0 (IPOPT's second start), non-finite ones
+        replaced by x0: a start guess only, it must stay in the model's domain."""
+        xs = rollout(self.problem, x0, self._u0)
+        guess: FloatArray = np.where(np.isfinite(xs), xs, x0)
+        return guess
 
     def _slacks(self, xs: FloatArray) -> FloatArray:
         return phase1_slacks(self.problem, xs)  # (a start guess: inf is fine)
@@ -484,6 +495,13 @@ class Phase1:
         value = float(res["f"])
         w = np.asarray(res["x"], dtype=float).ravel()[: pb.horizon * pb.layout.block]
         return (value if np.isfinite(value) else float("inf")), w
+
+    def prepare(self) -> None:
+        """Do now what the first decision would do once per machine (FATROP's build and
+        trust check, ~1-2 s): a bench's untimed warm-up calls this, so that its timed
+        runs measure the setup's speed, not the machine's first contact with a problem."""
+        if self._use_fatrop:
+            self._fatrop_trusted()
 
     def violation(self, x0: FloatArray) -> float:
         """The smallest total violation found for x0 (0 when feasible).
@@ -538,12 +556,9 @@ class Phase1:
             rng = np.random.default_rng(0)
             for _ in range(FATROP_TRUST_STATES):
                 x0 = pb.box_min + (pb.box_max - pb.box_min) * rng.random(pb.n)
-                xs = rollout(pb, x0, self._u0)
-                for guess in (np.tile(x0, (pb.horizon + 1, 1)), np.where(np.isfinite(xs), xs, x0)):
+                for guess in (np.tile(x0, (pb.horizon + 1, 1)), self._rollout_guess(x0)):
                     ipopt, _ = self._solve(x0, guess, self._u0)
-                    value, _, ok = fatrop.solve(
-                        x0, np.r_[join_w(self._u0, guess), self._slacks(guess)]
-                    )
+                    value, _, ok = fatrop.solve(x0, self._start(guess))
                     same = (value <= self.infeasible_above) == (ipopt <= self.infeasible_above)
                     if not (ok and same) or (
                         ipopt > self.infeasible_above
@@ -566,10 +581,7 @@ class Phase1:
         value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
         if ok and value <= threshold:
             return value, True
-        pb = self.problem
-        xs = rollout(pb, x0, self._u0)
-        xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
-        other, _, ok2 = self._fatrop.solve(x0, np.r_[join_w(self._u0, xs), self._slacks(xs)])
+        other, _, ok2 = self._fatrop.solve(x0, self._start(self._rollout_guess(x0)))
         if ok2 and other <= threshold:
             return other, True
         return min(value, other), ok and ok2 and value > clear and other > clear
@@ -593,9 +605,7 @@ class Phase1:
                 return value, w_all[:nw].copy(), time.perf_counter() - t0
         best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
         if best > self.infeasible_above:
-            xs = rollout(pb, x0, self._u0)
-            xs = np.where(np.isfinite(xs), xs, x0)  # a start guess only: stay in the domain
-            other, w2 = self._solve(x0, xs, self._u0)
+            other, w2 = self._solve(x0, self._rollout_guess(x0), self._u0)
             if other < best:
                 best, w = other, w2
         good = w if np.all(np.isfinite(w)) else None

@@ -32,12 +32,8 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem, join_w
 from satmpc_bench.native.cache import (
-    checked,
+    checked_oracles,
     fingerprint,
-    indexed,
-    large_sources_allowed,
-    library,
-    passes_self_check,
 )
 from satmpc_bench.solvers.ipopt import same_solves
 from satmpc_bench.solvers.nlp import check_states
@@ -139,23 +135,15 @@ class StagewisePhase1:
             repr(sorted((k, str(v)) for k, v in opts.items())),
             *(np.ascontiguousarray(v).tobytes() for a in args for v in a.values()),
         )
-        known = indexed("phase1_fatrop", identity.encode())
-        if known is not None and checked(known, key):
-            fast = self._with_library(known)
-            if fast is not None:
-                self._solver, self.compiled = fast, True
-                return
-        plain = ca.nlpsol("phase1_fatrop", "fatrop", nlp, opts)
-        self._solver = plain
-        if not large_sources_allowed():
-            return  # a short run: the compile would not pay for itself (see ipopt_nlpsol)
-        functions = [plain.get_function(f) for f in ORACLE]
-        path = library("phase1_fatrop", functions, identity=identity.encode())
-        fast = None if path is None else self._with_library(path)
-        if fast is None or path is None:
-            return
-        if passes_self_check(path, key, lambda: same_solves(plain, fast, args)):
-            self._solver, self.compiled = fast, True
+        self._solver, self.compiled = checked_oracles(
+            "phase1_fatrop",
+            identity.encode(),
+            key,
+            lambda: ca.nlpsol("phase1_fatrop", "fatrop", nlp, opts),
+            ORACLE,
+            self._with_library,
+            lambda plain, fast: same_solves(plain, fast, args),
+        )
 
     def _with_library(self, path: Any) -> ca.Function | None:
         try:

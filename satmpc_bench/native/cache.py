@@ -377,6 +377,40 @@ def passes_self_check(target: Path, key: str, check: Callable[[], bool]) -> bool
     return True
 
 
+def checked_oracles(
+    name: str,
+    identity: bytes,
+    key: str,
+    plain: Callable[[], ca.Function],
+    oracles: Sequence[str],
+    with_library: Callable[[Path], ca.Function | None],
+    same: Callable[[ca.Function, ca.Function], bool],
+) -> tuple[ca.Function, bool]:
+    """A solver with its ``oracles`` (functions CasADi builds for it, by name) as compiled
+    C, and whether they are: (``with_library(path)``, True) where this machine's cache has
+    them under ``identity`` and their self-check ``key`` passed before, or where they can be
+    compiled now (large sources allowed in this run) and ``same(plain, fast)`` holds; else
+    (``plain()``, False). The library solver is built only where it is needed: as the
+    source of the functions, or as what the self-check compares with."""
+    known = indexed(name, identity)
+    if known is not None and checked(known, key):
+        fast = with_library(known)
+        if fast is not None:
+            return fast, True
+    solver = plain()
+    if not large_sources_allowed():
+        # A short run (large_sources): compiling (1-3 s for a small NLP, up to ~12 s for
+        # van de Vusse's derivatives) would not pay for itself in the solves it has.
+        return solver, False
+    path = library(name, [solver.get_function(f) for f in oracles], identity=identity)
+    fast = None if path is None else with_library(path)
+    if fast is None or path is None:
+        return solver, False
+    if passes_self_check(path, key, lambda: same(solver, fast)):
+        return fast, True
+    return solver, False
+
+
 def load_with_path(
     function: ca.Function, max_source: int = MAX_SOURCE, identity: bytes | None = None
 ) -> tuple[ca.Function, Path] | None:

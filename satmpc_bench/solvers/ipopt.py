@@ -18,12 +18,8 @@ from satmpc_bench.core.problem import (
     split_w,
 )
 from satmpc_bench.native.cache import (
-    checked,
+    checked_oracles,
     fingerprint,
-    indexed,
-    large_sources_allowed,
-    library,
-    passes_self_check,
 )
 from satmpc_bench.solvers.nlp import build_nlp, check_states
 
@@ -59,26 +55,15 @@ def ipopt_nlpsol(
         repr(sorted((k, str(v)) for k, v in options.items())),
         *(np.ascontiguousarray(v).tobytes() for probe in probes for v in probe.values()),
     )
-    lib_name = f"{name}_derivatives"
-    known = indexed(lib_name, identity.encode())
-    if known is not None and checked(known, key):
-        # Compiled and checked on this machine before: the library solver is not needed.
-        fast = _with_derivatives(name, nlp, options, known)
-        if fast is not None:
-            return fast, True
-    solver = ca.nlpsol(name, "ipopt", nlp, options)
-    if not large_sources_allowed():
-        # A short run (native.cache.large_sources): compiling (1-3 s for a small NLP, up to
-        # ~12 s for van de Vusse's) would not pay for itself in the IPOPT solves it has.
-        return solver, False
-    functions = [solver.get_function(f) for f in DERIVATIVES.values()]
-    path = library(lib_name, functions, identity=identity.encode())
-    fast = None if path is None else _with_derivatives(name, nlp, options, path)
-    if fast is None or path is None:
-        return solver, False
-    if passes_self_check(path, key, lambda: same_solves(solver, fast, probes)):
-        return fast, True
-    return solver, False
+    return checked_oracles(
+        f"{name}_derivatives",
+        identity.encode(),
+        key,
+        lambda: ca.nlpsol(name, "ipopt", nlp, options),
+        list(DERIVATIVES.values()),
+        lambda path: _with_derivatives(name, nlp, options, path),
+        lambda plain, fast: same_solves(plain, fast, probes),
+    )
 
 
 def _with_derivatives(

@@ -14,7 +14,7 @@ import pytest
 
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
-from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.core.problem import Problem, Solution, cold_guess
 from satmpc_bench.solvers import riccati
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.nlp import build_nlp
@@ -84,6 +84,33 @@ def test_its_answers_are_the_multiple_shooting_solvers(name: str) -> None:
         if name != "cart_pendulum":  # its gradients ~1e3: sqpmethod's absolute test at 1e-9
             assert stats["success"] and stats["iter_count"] == 0  # is below its rounding
     assert failed <= (4 if name == "cart_pendulum" else 0)
+
+
+@pytest.mark.parametrize("name", ["paper", "quadruple_tank"])
+def test_the_predicted_active_set_answers_most_warm_qps(name: str) -> None:
+    """At closed-loop warm starts the QPs are mostly answered by their predicted active set
+    (one factorisation; measured: 98 % of the paper system's, 100 % of the quadruple
+    tank's), not by the interior point method: the fast path is the one taken, and the
+    answers it gives are the ones the tests above compare with multiple shooting. From a
+    cold start (no multipliers: nothing predicted active; where the unconstrained step
+    leaves the box, the interior point method answers) it reaches multiple shooting's cold
+    answer (1e-8)."""
+    problem = _problem(name)
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    path = rq._sqp.generated
+    assert path is not None
+    starts = _warm_starts(problem, ms, 12)
+    before = riccati.qp_counts(path)
+    for x1, w0, lw0, lg0 in starts:
+        assert rq._sqp.stage_wise(w0, x1, lw0, lg0)[1]
+    active, interior = (a - b for a, b in zip(riccati.qp_counts(path), before, strict=True))
+    assert active >= 12 and active >= 0.8 * (active + interior)
+    x0 = starts[0][0]
+    w, ok, *_ = rq._sqp.stage_wise(cold_guess(problem, x0), x0)
+    w_ms, ok_ms, *_ = ms._sqp(cold_guess(problem, x0), x0)
+    assert ok and ok_ms
+    np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-8 * max(1.0, float(np.abs(w_ms).max())))
 
 
 def test_complementarity_holds_at_its_answers() -> None:

@@ -372,6 +372,108 @@ static double rq_step(const double *v, const double *dv, const signed char *mask
   return amax;
 }
 
+/* The QP by its predicted active set, tried before the interior point method: the bounds
+ * whose multipliers in lam_w are nonzero (beyond ACT_THR of the data's scale) held at
+ * their bounds, the terminal row held at its bound where its multiplier is, every other
+ * bound left out; the equality-constrained QP this leaves is solved by the method of
+ * multipliers on one Riccati factorisation (the held bounds as a quadratic penalty of
+ * weight ACT_W times the Hessians' largest diagonal entry, their multipliers updated until
+ * the held variables meet their bounds to ACT_TOL), the terminal row exactly by its Schur
+ * complement as in rq_qp. The answer counts only where it is the QP's solution: every
+ * left-out bound met, every held bound's multiplier of the right sign, the QP's residuals
+ * (rq_residuals, the held variables exactly at their bounds) within IPM_LOOSE times the
+ * interior point method's tests; else -1 and rq_qp solves the QP. In a warm solve the
+ * multipliers are the previous QP's (or the shifted solution's), whose active set the
+ * next QP mostly keeps: one factorisation and a few solves instead of 4-6 interior point
+ * iterations of a factorisation and three solves each. */
+/* How many QPs each method answered in this process (satmpc_riccati_counts: the bench's
+   and the tests' view of how often the prediction holds; relaxed atomics, as Dask's
+   threads may solve at once). */
+static long long rq_count_active = 0, rq_count_interior = 0;
+CASADI_SYMBOL_EXPORT void satmpc_riccati_counts(long long *out) {
+  out[0] = __atomic_load_n(&rq_count_active, __ATOMIC_RELAXED);
+  out[1] = __atomic_load_n(&rq_count_interior, __ATOMIC_RELAXED);
+}
+static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
+  double sc_d = 1.0, sc_s = 1.0, sc_e = 1.0, hmax = 1.0;
+  for (int i = 0; i < NW; ++i) {
+    sc_d = RQ_MAX(sc_d, fabs(s->gf[i]));
+    if (HAS_LB[i]) sc_s = RQ_MAX(sc_s, fabs(LBW[i]));
+    if (HAS_UB[i]) sc_s = RQ_MAX(sc_s, fabs(UBW[i]));
+    sc_e = RQ_MAX(sc_e, fabs(s->wc[i]));
+  }
+  sc_s = RQ_MAX(sc_s, fabs(ALPHA));
+  for (int k = 0; k < NH; ++k)
+    for (int j = 0; j < NZ; ++j) hmax = RQ_MAX(hmax, fabs(s->H[k * NZ * NZ + j + j * NZ]));
+  for (int r = 0; r < NX; ++r) hmax = RQ_MAX(hmax, fabs(s->HN[r * NX + r]));
+  const double thr = ACT_THR * sc_d, W = ACT_W * hmax;
+  signed char act[NW];
+  double target[NW];
+  for (int i = 0; i < NW; ++i) {
+    act[i] = (HAS_UB[i] && s->lw[i] > thr) ? 1 : (HAS_LB[i] && s->lw[i] < -thr) ? -1 : 0;
+    target[i] = act[i] > 0 ? s->ubd[i] : act[i] < 0 ? s->lbd[i] : 0.0;
+    s->Dg[i] = act[i] ? W : 0.0;
+  }
+  const int actT = s->lg[NDYN] > thr;
+  if (rq_factor(s, 0.0) != 0) return -2;
+  double *re0 = s->tmp2, *lam = s->atl, *dd = s->dd, *dnu = s->dnu;
+  for (int i = 0; i < NDYN; ++i) re0[i] = -s->c[i]; /* the residual E d - c at d = 0 */
+  double a2 = 0.0;
+  if (actT) {
+    memset(s->e2, 0, NW * sizeof(double));
+    memset(s->z2, 0, NDYN * sizeof(double));
+    for (int r = 0; r < NX; ++r) s->e2[(NH - 1) * NZ + NM + r] = s->aT[r];
+    rq_solve(s, s->e2, s->z2, s->dd2, s->dnu2);
+    for (int r = 0; r < NX; ++r) a2 += s->aT[r] * s->dd2[(NH - 1) * NZ + NM + r];
+    if (!(fabs(a2) > 0.0)) return -3;
+  }
+  for (int i = 0; i < NW; ++i) lam[i] = act[i] ? s->lw[i] : 0.0;
+  double tT = 0.0;
+  int met = 0;
+  for (int it = 0; it < ACT_MAX_ITER && !met; ++it) {
+    for (int i = 0; i < NW; ++i) s->rho[i] = s->gf[i] + (act[i] ? lam[i] - W * target[i] : 0.0);
+    rq_solve(s, s->rho, re0, dd, dnu);
+    if (actT) {
+      double a1 = 0.0;
+      for (int r = 0; r < NX; ++r) a1 += s->aT[r] * dd[(NH - 1) * NZ + NM + r];
+      tT = (bT - a1) / a2; /* aT'dx(N) = bT with dd = dd1 + tT dd2 */
+      for (int i = 0; i < NW; ++i) dd[i] += tT * s->dd2[i];
+      for (int i = 0; i < NDYN; ++i) dnu[i] += tT * s->dnu2[i];
+    }
+    double err = 0.0;
+    for (int i = 0; i < NW; ++i)
+      if (act[i]) {
+        double r = dd[i] - target[i];
+        err = RQ_MAX(err, fabs(r));
+        lam[i] += W * r;
+      }
+    met = err <= ACT_TOL * sc_s;
+  }
+  if (!met) return -4;
+  for (int i = 0; i < NW; ++i) {
+    s->d[i] = act[i] ? target[i] : dd[i];
+    s->tu[i] = act[i] > 0 ? lam[i] : 0.0;
+    s->tl[i] = act[i] < 0 ? -lam[i] : 0.0;
+    if (act[i] > 0 && !(lam[i] >= 0.0)) return -5;
+    if (act[i] < 0 && !(lam[i] <= 0.0)) return -5;
+    if (!act[i] && HAS_LB[i] && !(s->d[i] >= s->lbd[i])) return -6;
+    if (!act[i] && HAS_UB[i] && !(s->d[i] <= s->ubd[i])) return -6;
+  }
+  memcpy(s->nu, dnu, NDYN * sizeof(double));
+  if (actT && !(tT >= 0.0)) return -7;
+  if (!actT) {
+    double adx = 0.0;
+    for (int r = 0; r < NX; ++r) adx += s->aT[r] * s->d[(NH - 1) * NZ + NM + r];
+    if (!(adx <= bT)) return -7;
+  }
+  rq_residuals(s, tT);
+  const double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
+  if (!(rd_max <= IPM_LOOSE * IPM_TOL_RES * sc_d && re_max <= IPM_LOOSE * IPM_TOL_RES * sc_e))
+    return -8;
+  *tT_out = tT;
+  return 0;
+}
+
 /* The QP at the current iterate (data in s): min 1/2 d'Hd + gf'd, linearised dynamics,
  * lbd <= d <= ubd, aT'dx(N) <= bT. Returns 0 (converged: s->d, s->nu, tl, tu, *tT) or -1. */
 static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
@@ -708,7 +810,12 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
       s->ubd[i] = UBW[i] - s->wc[i];
     }
     double tT = 0.0;
-    if (rq_qp(s, ALPHA - g[NDYN], &tT, &qp_iters) != 0) break;
+    if (rq_qp_active(s, ALPHA - g[NDYN], &tT) == 0) {
+      __atomic_fetch_add(&rq_count_active, 1, __ATOMIC_RELAXED);
+    } else {
+      __atomic_fetch_add(&rq_count_interior, 1, __ATOMIC_RELAXED);
+      if (rq_qp(s, ALPHA - g[NDYN], &tT, &qp_iters) != 0) break;
+    }
     /* penalty and merit (sqpmethod's l1 merit) */
     double lmax = fabs(tT);
     for (int i = 0; i < NW; ++i) lmax = RQ_MAX(lmax, fabs(s->tu[i] - s->tl[i]));

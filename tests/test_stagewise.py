@@ -10,6 +10,7 @@ import pytest
 
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.execution.bench import prepare_machine
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.decider import (
     PHASE1_CONFIRM_BELOW,
@@ -174,3 +175,15 @@ def test_prepare_runs_the_trust_check_before_any_decision(name: str, trusted: bo
     assert phase1._fatrop is not None
     assert phase1._trusted is trusted
     assert phase1._fatrop_trusted() is trusted
+
+
+def test_the_benchs_warm_up_prepares_a_config_as_written() -> None:
+    """bench.prepare_machine takes the config as the user wrote it (a computed terminal
+    set, resolved here as the runner resolves it) and leaves the trust check decided."""
+    exp = load_config(CONFIGS / "systems" / "quadruple_tank.yaml")
+    data = exp.model_dump(mode="json")
+    data["solver"]["sqp"]["compiled"] = "off"
+    with large_sources(False):
+        worker = prepare_machine(type(exp).model_validate(data))
+    phase1 = worker.decide.phase1
+    assert phase1 is not None and phase1._trusted is True

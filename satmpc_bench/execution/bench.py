@@ -28,10 +28,12 @@ from satmpc_bench.config.models import (
     BASELINE_FIXES,
     Experiment,
 )
+from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.runner import run_experiment
-from satmpc_bench.execution.worker import prepare_machine
+from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.rescue import RETRY
 from satmpc_bench.reporting.report import build_report
+from satmpc_bench.solvers.nlp import BUILD_LOCK
 from satmpc_bench.storage.runs import read_run
 
 
@@ -211,6 +213,16 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         "trajectories_compared": len(m),
         "max_table_difference_pp": pp,
     }
+
+
+def prepare_machine(exp: Experiment) -> Worker:
+    """Build ``exp``'s solvers in this process (compiled once per machine where missing)
+    and run the once-per-machine checks its first decisions would run (Worker.prepare):
+    a 2-sample warm-up run may not reach them, and the timed runs should not pay them."""
+    with BUILD_LOCK:
+        worker = Worker(resolve_terminal(exp)[0])
+    worker.prepare()
+    return worker
 
 
 def warm_up_config(exp: Experiment) -> Experiment:

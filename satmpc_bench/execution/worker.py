@@ -476,14 +476,6 @@ def chunk_rows(
     return acc, dict(worker.solvers)
 
 
-def prepare_machine(exp: Experiment) -> None:
-    """Build ``exp``'s solvers here (compiled once per machine where missing) and run the
-    once-per-machine checks its first decisions would run (Worker.prepare)."""
-    with BUILD_LOCK:
-        worker = Worker(exp)
-    worker.prepare()
-
-
 def warm_up(exp_data: dict[str, Any]) -> None:
     """Build this worker's solvers now (a task sent while the driver prepares the run)."""
     _worker_for(exp_data)

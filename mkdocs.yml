@@ -19,6 +19,7 @@ nav:
   - Results format: results.md
   - Running on a cluster: cluster.md
   - Performance: performance.md
+  - Performance log: performance-log.md
   - Use in CI: ci.md
   - Reliability: reliability.md
   - Findings: findings.md

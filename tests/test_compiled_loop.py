@@ -124,7 +124,10 @@ def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
     monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
     worker = worker_for(CONFIGS / "paper.yaml")
     assert worker.fast_loop is None
-    assert worker.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
+    assert (
+        worker.solvers["closed_loop"]
+        == "sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"
+    )
     t, _ = rows_of(worker, range(2))
     assert (t["status"] == "ok").all()
 

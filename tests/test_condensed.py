@@ -50,7 +50,7 @@ def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) 
     """Every controller and scenario of 12 samples: the same statuses, NLP counts, steps
     and copies; costs and applied inputs to the solvers' tolerance."""
     config = CONFIGS / "paper.yaml" if system == "paper" else two_inputs_config(tmp_path)
-    fast = worker_for(config)
+    fast = worker_for(config, riccati="off")  # (the stage-wise solver comes first)
     assert fast.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
     # A cold start (the first NLP, which classifies the sample) stays multiple shooting.
     assert fast.solvers["first"] == "sqp (compiled C)"

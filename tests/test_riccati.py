@@ -207,3 +207,52 @@ def test_infinite_state_bounds() -> None:
         w_ms, ok_ms, *_ = ms._sqp(w0, x1, lw0, lg0)
         assert ok_ms
         np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-8)
+
+
+# The paper run's sample 2992 (classic, nominal): its states at steps 7 and 8. At step 8
+# the NLP's first input is 8e-6 below its upper bound with a multiplier of ~0 (a
+# degenerate bound).
+PAPER_2992_X7 = [0.03305645770904507, -0.38281620271606787]
+PAPER_2992_X8 = [0.02060124888016441, -0.31622893667355656]
+
+
+def test_a_degenerate_bound_gets_the_nlps_answer() -> None:
+    """At step 8 of sample 2992, warm-started as the closed loop starts it, the stage-wise
+    solver converges by its own test to multiple shooting's answer (1e-9). Before: its
+    interior point QPs left the input ~sqrt(mu) off the degenerate bound, every SQP
+    iterate failed complementarity, and the stall confirmation (sqpmethod's test, which
+    does not look at complementarity) accepted an input 1e-5 off; now the active-set QPs
+    release the bound, and a stall is confirmed only where complementarity holds."""
+    problem = _problem("paper")
+    ms = SqpSolver(problem, compiled=False)
+    rq = ms.riccati()
+    x7, x8 = np.array(PAPER_2992_X7), np.array(PAPER_2992_X8)
+    sol = ms.solve(x7)
+    assert sol.success and sol.w is not None and sol.lam_w is not None and sol.lam_g is not None
+    w0 = problem.layout.shift(sol.w, problem.step)
+    lw0, lg0 = problem.layout.shift_duals(sol.lam_w, sol.lam_g)
+    w_ms, ok_ms, *_ = ms._sqp(w0, x8, lw0, lg0)
+    w, ok, status, *_ = rq._sqp.stage_wise(w0, x8, lw0, lg0)
+    assert ok_ms and ok and status == "Solve_Succeeded"
+    np.testing.assert_allclose(w, w_ms, rtol=0, atol=1e-9)
+    assert problem.u_max[0] - w[0] > 1e-6  # the input is off its bound: u = 0.49999199
+
+
+def test_a_stall_without_complementarity_is_not_confirmed() -> None:
+    """The stage-wise solver's stall confirmation refuses an iterate whose bound has a
+    multiplier but is not met (the one the degenerate bound above left), which the
+    multiple-shooting solver's own confirmation, blind to complementarity, would take."""
+    problem = _problem("paper")
+    ms = SqpSolver(problem, compiled=False)
+    check = riccati.ComplementaryStall(problem, ms._sqp)
+    x8 = np.array(PAPER_2992_X8)
+    sol = ms.solve(x8)
+    assert sol.success and sol.w is not None and sol.lam_w is not None and sol.lam_g is not None
+    g = np.asarray(ms._sqp.g, dtype=float).copy()
+    assert check.complementary(sol.w, g, sol.lam_w, sol.lam_g)
+    w = sol.w.copy()
+    w[0] = problem.u_max[0] - 1.8e-5
+    lam_w = sol.lam_w.copy()
+    lam_w[0] = 2.6e-6  # an upper bound's multiplier, the bound 1.8e-5 away
+    assert not check.complementary(w, g, lam_w, sol.lam_g)
+    assert not check.confirms_stall(w, g, lam_w, sol.lam_g, np.zeros(2), x8)

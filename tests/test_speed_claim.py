@@ -34,10 +34,10 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     # The manifest says which solver answered each kind of NLP in the workers.
     if compiler() is not None:
         compiled = ["sqp (compiled C)"]
-        condensed = ["sqp, condensed + DAQP first (compiled C)"]
+        stagewise = ["sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"]
         quick = ["sqp, condensed QPs by DAQP (compiled C)"]
     else:  # a machine without a C compiler: the same SQP as CasADi's library code
-        compiled = condensed = quick = ["sqp (CasADi library)"]
+        compiled = stagewise = quick = ["sqp (CasADi library)"]
     # IPOPT's derivatives are compiled only in long runs, and found in the cache in any:
     # this short run has them where an earlier one of the session compiled them.
     solvers = dict(fast.manifest["solvers"])
@@ -47,7 +47,7 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
         assert reference == ["ipopt"]
     phase1 = ["sqp (compiled C) first, ipopt where unsure" if compiler() else "ipopt"]
     assert solvers == {"feasibility": quick, "first": compiled,
-                       "closed_loop": condensed, "phase1": phase1}  # fmt: skip
+                       "closed_loop": stagewise, "phase1": phase1}  # fmt: skip
     # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",
                                                                "first", "closed_loop",

@@ -430,14 +430,15 @@ class SqpConfig(_Model):
     # else loaded from the cache if there. always: compile it in any run. off: the
     # library solver.
     compiled: Literal["auto", "always", "off"] = "auto"
-    # auto: warm-started closed-loop NLPs are solved in condensed form (inputs only, QPs
-    # by DAQP), multiple shooting where that does not converge; needs the compiled path.
-    # off: multiple shooting + qrqp only. Same solutions either way (see condensed.py).
+    # auto: where the stage-wise solver (below) is off or cannot be built, warm-started
+    # closed-loop NLPs are solved in condensed form (inputs only, QPs by DAQP), multiple
+    # shooting where that does not converge; needs the compiled path. off: not used.
+    # Same solutions either way (see condensed.py).
     condensed: Literal["auto", "off"] = "auto"
-    # auto: where the condensed solver is not built (larger problems, long horizons),
-    # warm-started closed-loop NLPs are solved by an SQP whose QPs are solved stage by
-    # stage (interior point, Riccati recursion; riccati.py), compiled C; the
-    # multiple-shooting solver where that fails. off: multiple shooting + qrqp.
+    # auto: warm-started closed-loop NLPs are solved by an SQP whose QPs are solved stage
+    # by stage (the predicted active set, else an interior point method, both on Riccati
+    # recursions; riccati.py), compiled C; the multiple-shooting solver where that fails.
+    # off: the condensed solver where it builds, else multiple shooting + qrqp.
     riccati: Literal["auto", "off"] = "auto"
 
 

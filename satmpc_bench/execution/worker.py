@@ -115,16 +115,17 @@ class Worker:
         self.closed_loop_solver: OCPSolver = self.reference
         # The closed loop in C around the compiled solver, for the policies it can run.
         self.fast_loop: CompiledLoop | None = None
-        cl_sqp = sqp  # the closed loop's SQP (the condensed one where it builds)
+        cl_sqp = sqp  # the closed loop's SQP (the stage-wise one where it builds)
         if sqp is not None and s.closed_loop == "sqp":
             cl_sqp = sqp  # narrowed: not None here
-            if s.sqp.condensed == "auto":
-                cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            if s.sqp.riccati == "auto" and compiled and not cl_sqp.is_condensed:
-                # Where no condensed solver is built (4 states; long horizons): the stage-
-                # wise SQP, faster per warm solve than compiled multiple shooting wherever
-                # measured (docs/performance.md: ~2x on the 4-state systems and at N = 48).
+            if s.sqp.riccati == "auto" and compiled:
+                # The stage-wise SQP with its active-set QPs, the fastest warm solve
+                # wherever measured (docs/performance.md): ~2x the condensed solver on
+                # the paper's system at N = 6 and 12, ~2.5x compiled multiple shooting on
+                # the 4-state systems, where no condensed solver is built.
                 cl_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            if s.sqp.condensed == "auto" and not cl_sqp.is_riccati:
+                cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
             if cl_sqp.generated is not None:
                 self.fast_loop = CompiledLoop.build(
@@ -170,7 +171,7 @@ class Worker:
             if isinstance(fast, SqpSolver) and fast.is_condensed:
                 return "sqp, condensed + DAQP first (compiled C)"
             if isinstance(fast, SqpSolver) and fast.is_riccati:
-                return "sqp, stage-wise QPs (interior point, Riccati; compiled C)"
+                return "sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"
             if isinstance(fast, SqpFeasibility) and fast.condensed:
                 return "sqp, condensed QPs by DAQP (compiled C)"
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"

@@ -45,7 +45,7 @@ from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
 from satmpc_bench.feasibility.rescue import retry_note
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
-from satmpc_bench.solvers.buffered import BufferedSqp
+from satmpc_bench.solvers.buffered import StallCheck
 from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.nlp import map_function
 
@@ -97,7 +97,7 @@ class CompiledLoop:
         self.rescue: RescueFn | None = None  # retries before "infeasible" (set by the worker)
         # Confirms a compiled solve that stalled at a KKT point, as the library solver
         # accepts it (BufferedSqp.confirms_stall; set by the worker).
-        self.stall_check: BufferedSqp | None = None
+        self.stall_check: StallCheck | None = None
         # The closed loop's own solver, for the restart without multipliers a failed warm
         # solve gets before IPOPT (fallback.restarts; set by the worker).
         self.restart: OCPSolver | None = None

@@ -10,7 +10,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import casadi as ca
 import numpy as np
@@ -30,6 +30,31 @@ from satmpc_bench.solvers.nlp import (
     convergence_test,
     convex_hessian,
 )
+
+
+class StallCheck(Protocol):
+    """What confirms a compiled solve that stopped short of its own test (see
+    :meth:`BufferedSqp.confirms_stall`): True where the library solver accepts the
+    iterate, whose arrays then hold the answer."""
+
+    @property
+    def w(self) -> FloatArray: ...
+    @property
+    def g(self) -> FloatArray: ...
+    @property
+    def lam_w(self) -> FloatArray: ...
+    @property
+    def lam_g(self) -> FloatArray: ...
+
+    def confirms_stall(
+        self,
+        w: FloatArray,
+        g: FloatArray,
+        lam_w: FloatArray,
+        lam_g: FloatArray,
+        kkt: FloatArray,
+        x0: FloatArray,
+    ) -> bool: ...
 
 
 class SqpBuffers:
@@ -61,7 +86,7 @@ class SqpBuffers:
         self.kkt_function: ca.Function | None = None  # what a condensed solver falls back on
         self.fingerprint = ""  # of the compiled solver's self-check, once checked
         # Whose library solver confirms a compiled solve's stall (see stall_check).
-        self._stall_of: BufferedSqp | None = None
+        self._stall_of: StallCheck | None = None
 
     def _converged(self) -> bool:
         """sqpmethod's convergence test on the compiled solver's returned iterate, which
@@ -76,7 +101,7 @@ class SqpBuffers:
         raise NotImplementedError  # only a library solver has statistics
 
     @property
-    def stall_check(self) -> BufferedSqp | None:
+    def stall_check(self) -> StallCheck | None:
         """The library solver that confirms a compiled solve stalled at a KKT point (see
         :meth:`BufferedSqp.confirms_stall`); None where there is none to ask."""
         return self._stall_of
@@ -110,7 +135,7 @@ class SqpBuffers:
                 and check.confirms_stall(self.w, self.g, self.lam_w, self.lam_g, self._kkt, x0)
             ):
                 ok, status = True, CONVERGED_TO_PRECISION
-                if check is not self:
+                if cast(object, check) is not self:
                     self.w[:], self.g[:] = check.w, check.g
                     self.lam_w[:], self.lam_g[:] = check.lam_w, check.lam_g
             seconds = time.perf_counter() - t0

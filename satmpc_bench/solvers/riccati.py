@@ -84,6 +84,7 @@ ACT_THR = 1e-9
 ACT_W = 1e6
 ACT_TOL = 1e-13
 ACT_MAX_ITER = 8
+ACT_ROUNDS = 4
 
 
 def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Function], str]:
@@ -125,6 +126,7 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
         f"#define ACT_W {ACT_W!r}",
         f"#define ACT_TOL {ACT_TOL!r}",
         f"#define ACT_MAX_ITER {ACT_MAX_ITER}",
+        f"#define ACT_ROUNDS {ACT_ROUNDS}",
         "#define IPM_S0 1e-3",
         "#define IPM_T0 1e-3",
         "#define IPM_TAU 0.995",
@@ -149,6 +151,69 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
     return [stage, dyn], "\n".join(defines) + "\n" + _SOURCE
 
 
+class ComplementaryStall:
+    """The multiple-shooting solver's stall confirmation (BufferedSqp.confirms_stall) for
+    this solver's iterates, where every bound and the terminal row meet complementarity
+    to COMP_TOL, as the C code's own test (rq_complementary) requires.
+
+    Why: sqpmethod's test, which the library solver's confirmation applies, does not look
+    at complementarity (an active-set QP meets it exactly). An iterate this solver
+    rejected for it was accepted there: on the paper's system (sample 2992, step 8) an
+    input 1.8e-5 below its bound with a multiplier of 2.6e-6 (an interior point QP at a
+    degenerate bound, ~sqrt(mu) off), 1e-5 from the NLP's solution that multiple
+    shooting and IPOPT find. Such an iterate now goes to the fallbacks (the restart,
+    multiple shooting)."""
+
+    def __init__(self, problem: Problem, ms: BufferedSqp) -> None:
+        self._ms = ms
+        bounds = build_nlp(problem)[1]
+        self._lbw = np.asarray(bounds["lbx"], dtype=float)
+        self._ubw = np.asarray(bounds["ubx"], dtype=float)
+        self._alpha = float(problem.alpha)
+
+    @property
+    def w(self) -> FloatArray:
+        return self._ms.w
+
+    @property
+    def g(self) -> FloatArray:
+        return self._ms.g
+
+    @property
+    def lam_w(self) -> FloatArray:
+        return self._ms.lam_w
+
+    @property
+    def lam_g(self) -> FloatArray:
+        return self._ms.lam_g
+
+    def complementary(
+        self, w: FloatArray, g: FloatArray, lam_w: FloatArray, lam_g: FloatArray
+    ) -> bool:
+        """rq_complementary of riccati_sqp.c on these arrays."""
+        with np.errstate(invalid="ignore"):
+            up = (lam_w > 0.0) & ~((lam_w <= COMP_TOL) | (self._ubw - w <= COMP_TOL))
+            low = (lam_w < 0.0) & ~((-lam_w <= COMP_TOL) | (w - self._lbw <= COMP_TOL))
+        if up.any() or low.any():
+            return False
+        mu, T = float(lam_g[-1]), float(g[-1])
+        return not ((mu > COMP_TOL and self._alpha - T > COMP_TOL) or mu < -COMP_TOL)
+
+    def confirms_stall(
+        self,
+        w: FloatArray,
+        g: FloatArray,
+        lam_w: FloatArray,
+        lam_g: FloatArray,
+        kkt: FloatArray,
+        x0: FloatArray,
+    ) -> bool:
+        """As BufferedSqp.confirms_stall, and only where complementarity holds."""
+        return self.complementary(w, g, lam_w, lam_g) and self._ms.confirms_stall(
+            w, g, lam_w, lam_g, kkt, x0
+        )
+
+
 class RiccatiSqp(ExternalSqp):
     """The buffered call of the compiled Riccati SQP (there is no library path: see the
     module docstring)."""
@@ -158,8 +223,9 @@ class RiccatiSqp(ExternalSqp):
     ) -> None:
         super().__init__(problem, external, path, ms)
         # A stall at a KKT point (the dual test absolute, gradients ~1e3) is confirmed by
-        # the multiple-shooting library solver, compiled or not.
-        self._stall_of = ms
+        # the multiple-shooting library solver, compiled or not, where complementarity
+        # holds as this solver's own test requires it.
+        self._stall_of = ComplementaryStall(problem, ms)
         self._ms = ms
 
     def stage_wise(

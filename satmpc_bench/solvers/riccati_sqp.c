@@ -409,69 +409,96 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
   const double thr = ACT_THR * sc_d, W = ACT_W * hmax;
   signed char act[NW];
   double target[NW];
+  double *re0 = s->tmp2, *lam = s->atl, *dd = s->dd, *dnu = s->dnu;
   for (int i = 0; i < NW; ++i) {
     act[i] = (HAS_UB[i] && s->lw[i] > thr) ? 1 : (HAS_LB[i] && s->lw[i] < -thr) ? -1 : 0;
-    target[i] = act[i] > 0 ? s->ubd[i] : act[i] < 0 ? s->lbd[i] : 0.0;
-    s->Dg[i] = act[i] ? W : 0.0;
+    lam[i] = act[i] ? s->lw[i] : 0.0;
   }
-  const int actT = s->lg[NDYN] > thr;
-  if (rq_factor(s, 0.0) != 0) return -2;
-  double *re0 = s->tmp2, *lam = s->atl, *dd = s->dd, *dnu = s->dnu;
+  int actT = s->lg[NDYN] > thr;
   for (int i = 0; i < NDYN; ++i) re0[i] = -s->c[i]; /* the residual E d - c at d = 0 */
-  double a2 = 0.0;
-  if (actT) {
-    memset(s->e2, 0, NW * sizeof(double));
-    memset(s->z2, 0, NDYN * sizeof(double));
-    for (int r = 0; r < NX; ++r) s->e2[(NH - 1) * NZ + NM + r] = s->aT[r];
-    rq_solve(s, s->e2, s->z2, s->dd2, s->dnu2);
-    for (int r = 0; r < NX; ++r) a2 += s->aT[r] * s->dd2[(NH - 1) * NZ + NM + r];
-    if (!(fabs(a2) > 0.0)) return -3;
-  }
-  for (int i = 0; i < NW; ++i) lam[i] = act[i] ? s->lw[i] : 0.0;
-  double tT = 0.0;
-  int met = 0;
-  for (int it = 0; it < ACT_MAX_ITER && !met; ++it) {
-    for (int i = 0; i < NW; ++i) s->rho[i] = s->gf[i] + (act[i] ? lam[i] - W * target[i] : 0.0);
-    rq_solve(s, s->rho, re0, dd, dnu);
-    if (actT) {
-      double a1 = 0.0;
-      for (int r = 0; r < NX; ++r) a1 += s->aT[r] * dd[(NH - 1) * NZ + NM + r];
-      tT = (bT - a1) / a2; /* aT'dx(N) = bT with dd = dd1 + tT dd2 */
-      for (int i = 0; i < NW; ++i) dd[i] += tT * s->dd2[i];
-      for (int i = 0; i < NDYN; ++i) dnu[i] += tT * s->dnu2[i];
+  for (int round = 0; round < ACT_ROUNDS; ++round) {
+    for (int i = 0; i < NW; ++i) {
+      target[i] = act[i] > 0 ? s->ubd[i] : act[i] < 0 ? s->lbd[i] : 0.0;
+      s->Dg[i] = act[i] ? W : 0.0;
     }
-    double err = 0.0;
-    for (int i = 0; i < NW; ++i)
-      if (act[i]) {
-        double r = dd[i] - target[i];
-        err = RQ_MAX(err, fabs(r));
-        lam[i] += W * r;
+    if (rq_factor(s, 0.0) != 0) return -2;
+    double a2 = 0.0;
+    if (actT) {
+      memset(s->e2, 0, NW * sizeof(double));
+      memset(s->z2, 0, NDYN * sizeof(double));
+      for (int r = 0; r < NX; ++r) s->e2[(NH - 1) * NZ + NM + r] = s->aT[r];
+      rq_solve(s, s->e2, s->z2, s->dd2, s->dnu2);
+      for (int r = 0; r < NX; ++r) a2 += s->aT[r] * s->dd2[(NH - 1) * NZ + NM + r];
+      if (!(fabs(a2) > 0.0)) return -3;
+    }
+    double tT = 0.0;
+    int met = 0;
+    for (int it = 0; it < ACT_MAX_ITER && !met; ++it) {
+      for (int i = 0; i < NW; ++i)
+        s->rho[i] = s->gf[i] + (act[i] ? lam[i] - W * target[i] : 0.0);
+      rq_solve(s, s->rho, re0, dd, dnu);
+      if (actT) {
+        double a1 = 0.0;
+        for (int r = 0; r < NX; ++r) a1 += s->aT[r] * dd[(NH - 1) * NZ + NM + r];
+        tT = (bT - a1) / a2; /* aT'dx(N) = bT with dd = dd1 + tT dd2 */
+        for (int i = 0; i < NW; ++i) dd[i] += tT * s->dd2[i];
+        for (int i = 0; i < NDYN; ++i) dnu[i] += tT * s->dnu2[i];
       }
-    met = err <= ACT_TOL * sc_s;
+      double err = 0.0;
+      for (int i = 0; i < NW; ++i)
+        if (act[i]) {
+          double r = dd[i] - target[i];
+          err = RQ_MAX(err, fabs(r));
+          lam[i] += W * r;
+        }
+      met = err <= ACT_TOL * sc_s;
+    }
+    if (!met) return -4;
+    /* a held bound whose multiplier has the wrong sign is released, a left-out bound the
+       answer violates is held (its multiplier from 0), and the QP solved again: an
+       active-set change of a few bounds at once, as the previous QP's answer at a
+       degenerate bound (a multiplier of ~0) may need; an interior point method leaves
+       such a bound ~sqrt(mu) off and its SQP cannot meet complementarity there */
+    int changed = 0;
+    for (int i = 0; i < NW; ++i) {
+      s->d[i] = act[i] ? target[i] : dd[i];
+      if ((act[i] > 0 && !(lam[i] >= 0.0)) || (act[i] < 0 && !(lam[i] <= 0.0))) {
+        act[i] = 0;
+        lam[i] = 0.0;
+        changed = 1;
+      } else if (!act[i] && HAS_LB[i] && !(s->d[i] >= s->lbd[i])) {
+        act[i] = -1;
+        changed = 1;
+      } else if (!act[i] && HAS_UB[i] && !(s->d[i] <= s->ubd[i])) {
+        act[i] = 1;
+        changed = 1;
+      }
+    }
+    if (actT && !(tT >= 0.0)) {
+      actT = 0;
+      changed = 1;
+    } else if (!actT) {
+      double adx = 0.0;
+      for (int r = 0; r < NX; ++r) adx += s->aT[r] * s->d[(NH - 1) * NZ + NM + r];
+      if (!(adx <= bT)) {
+        actT = 1;
+        changed = 1;
+      }
+    }
+    if (changed) continue;
+    for (int i = 0; i < NW; ++i) {
+      s->tu[i] = act[i] > 0 ? lam[i] : 0.0;
+      s->tl[i] = act[i] < 0 ? -lam[i] : 0.0;
+    }
+    memcpy(s->nu, dnu, NDYN * sizeof(double));
+    rq_residuals(s, tT);
+    const double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
+    if (!(rd_max <= IPM_LOOSE * IPM_TOL_RES * sc_d && re_max <= IPM_LOOSE * IPM_TOL_RES * sc_e))
+      return -8;
+    *tT_out = tT;
+    return 0;
   }
-  if (!met) return -4;
-  for (int i = 0; i < NW; ++i) {
-    s->d[i] = act[i] ? target[i] : dd[i];
-    s->tu[i] = act[i] > 0 ? lam[i] : 0.0;
-    s->tl[i] = act[i] < 0 ? -lam[i] : 0.0;
-    if (act[i] > 0 && !(lam[i] >= 0.0)) return -5;
-    if (act[i] < 0 && !(lam[i] <= 0.0)) return -5;
-    if (!act[i] && HAS_LB[i] && !(s->d[i] >= s->lbd[i])) return -6;
-    if (!act[i] && HAS_UB[i] && !(s->d[i] <= s->ubd[i])) return -6;
-  }
-  memcpy(s->nu, dnu, NDYN * sizeof(double));
-  if (actT && !(tT >= 0.0)) return -7;
-  if (!actT) {
-    double adx = 0.0;
-    for (int r = 0; r < NX; ++r) adx += s->aT[r] * s->d[(NH - 1) * NZ + NM + r];
-    if (!(adx <= bT)) return -7;
-  }
-  rq_residuals(s, tT);
-  const double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
-  if (!(rd_max <= IPM_LOOSE * IPM_TOL_RES * sc_d && re_max <= IPM_LOOSE * IPM_TOL_RES * sc_e))
-    return -8;
-  *tT_out = tT;
-  return 0;
+  return -5; /* the active set still changing after ACT_ROUNDS rounds */
 }
 
 /* The QP at the current iterate (data in s): min 1/2 d'Hd + gf'd, linearised dynamics,

@@ -15,7 +15,7 @@ from satmpc_bench.core.problem import (
     guess_vector,
     split_w,
 )
-from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers
+from satmpc_bench.solvers.buffered import BufferedSqp, SqpBuffers, StallCheck
 from satmpc_bench.solvers.condensed import CondensedSqp
 from satmpc_bench.solvers.condensed import build as build_condensed
 from satmpc_bench.solvers.riccati import RiccatiSqp
@@ -73,7 +73,7 @@ class SqpSolver:
         return None if path is None else (path, self._sqp.function_name)
 
     @property
-    def stall_check(self) -> BufferedSqp | None:
+    def stall_check(self) -> StallCheck | None:
         """The library solver that confirms a compiled solve's stall (see
         :meth:`BufferedSqp.confirms_stall`), where it runs compiled."""
         return self._sqp.stall_check

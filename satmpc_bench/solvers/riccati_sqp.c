@@ -372,6 +372,20 @@ static double rq_step(const double *v, const double *dv, const signed char *mask
   return amax;
 }
 
+/* The QP's residual scales: the gradient's (sc_d), the bounds' (sc_s), the iterate's (sc_e),
+   each at least 1. The tests are relative to them: the cart-pendulum's gradients are ~1e3,
+   van de Vusse's heat input ~1e4, so an absolute 1e-12 is below their rounding. */
+static void rq_scales(const rq_ws *s, double *sc_d, double *sc_s, double *sc_e) {
+  *sc_d = *sc_s = *sc_e = 1.0;
+  for (int i = 0; i < NW; ++i) {
+    *sc_d = RQ_MAX(*sc_d, fabs(s->gf[i]));
+    if (HAS_LB[i]) *sc_s = RQ_MAX(*sc_s, fabs(LBW[i]));
+    if (HAS_UB[i]) *sc_s = RQ_MAX(*sc_s, fabs(UBW[i]));
+    *sc_e = RQ_MAX(*sc_e, fabs(s->wc[i]));
+  }
+  *sc_s = RQ_MAX(*sc_s, fabs(ALPHA));
+}
+
 /* The QP by its predicted active set, tried before the interior point method: the bounds
  * whose multipliers in lam_w are nonzero (beyond ACT_THR of the data's scale) held at
  * their bounds, the terminal row held at its bound where its multiplier is, every other
@@ -395,14 +409,8 @@ CASADI_SYMBOL_EXPORT void satmpc_riccati_counts(long long *out) {
   out[1] = __atomic_load_n(&rq_count_interior, __ATOMIC_RELAXED);
 }
 static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
-  double sc_d = 1.0, sc_s = 1.0, sc_e = 1.0, hmax = 1.0;
-  for (int i = 0; i < NW; ++i) {
-    sc_d = RQ_MAX(sc_d, fabs(s->gf[i]));
-    if (HAS_LB[i]) sc_s = RQ_MAX(sc_s, fabs(LBW[i]));
-    if (HAS_UB[i]) sc_s = RQ_MAX(sc_s, fabs(UBW[i]));
-    sc_e = RQ_MAX(sc_e, fabs(s->wc[i]));
-  }
-  sc_s = RQ_MAX(sc_s, fabs(ALPHA));
+  double sc_d, sc_s, sc_e, hmax = 1.0;
+  rq_scales(s, &sc_d, &sc_s, &sc_e);
   for (int k = 0; k < NH; ++k)
     for (int j = 0; j < NZ; ++j) hmax = RQ_MAX(hmax, fabs(s->H[k * NZ * NZ + j + j * NZ]));
   for (int r = 0; r < NX; ++r) hmax = RQ_MAX(hmax, fabs(s->HN[r * NX + r]));
@@ -520,16 +528,8 @@ static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
   }
   sT = RQ_MAX(bT, IPM_S0);
   tT = RQ_MAX(s->lg[NDYN], IPM_T0);
-  /* residual tests relative to the data's magnitude (the cart-pendulum's gradients are
-     ~1e3, van de Vusse's heat input ~1e4: absolute 1e-12 is below their rounding) */
-  double sc_d = 1.0, sc_s = 1.0, sc_e = 1.0;
-  for (int i = 0; i < NW; ++i) {
-    sc_d = RQ_MAX(sc_d, fabs(s->gf[i]));
-    if (HAS_LB[i]) sc_s = RQ_MAX(sc_s, fabs(LBW[i]));
-    if (HAS_UB[i]) sc_s = RQ_MAX(sc_s, fabs(UBW[i]));
-    sc_e = RQ_MAX(sc_e, fabs(s->wc[i]));
-  }
-  sc_s = RQ_MAX(sc_s, fabs(ALPHA));
+  double sc_d, sc_s, sc_e; /* residual tests relative to the data's magnitude */
+  rq_scales(s, &sc_d, &sc_s, &sc_e);
   const double tol_d = IPM_TOL_RES * sc_d, tol_s = IPM_TOL_RES * sc_s, tol_e = IPM_TOL_RES * sc_e;
   for (int it = 0; it < IPM_MAX_ITER; ++it) {
     rq_residuals(s, tT);

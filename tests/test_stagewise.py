@@ -77,7 +77,7 @@ def test_fatrop_finds_ipopts_minimum_violation() -> None:
         assert (value > threshold) == (reference > threshold)
         if reference > threshold:
             # The same local minimum as IPOPT's from the same start (the cold start).
-            cold, _ = phase1._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), phase1._u0)
+            cold, _ = phase1._solve(x0, np.tile(x0, (pb.horizon + 1, 1)))
             assert abs(value - cold) <= 1e-6 * max(1.0, cold)
         kinds.add(value > threshold)
         fatrop = phase1._fatrop
@@ -110,7 +110,7 @@ def test_the_trust_check_refuses_fatrop_where_its_minima_are_not_ipopts() -> Non
     xs = rollout(pb, x0, phase1._u0)
     start = np.r_[pb.layout.join(phase1._u0, xs), phase1._slacks(xs)]
     value, _, ok = fatrop.solve(x0, start)
-    ipopt, _ = phase1._solve(x0, xs, phase1._u0)
+    ipopt, _ = phase1._solve(x0, xs)
     assert ok and value > PHASE1_SQP_CLEAR * phase1.infeasible_above
     assert ipopt <= phase1.infeasible_above
     assert phase1.violation(x0) <= phase1.infeasible_above  # IPOPT's two starts decide

@@ -485,12 +485,12 @@ class Phase1:
     def _slacks(self, xs: FloatArray) -> FloatArray:
         return phase1_slacks(self.problem, xs)  # (a start guess: inf is fine)
 
-    def _solve(self, x0: FloatArray, xs: FloatArray, u: FloatArray) -> tuple[float, FloatArray]:
+    def _solve(self, x0: FloatArray, xs: FloatArray) -> tuple[float, FloatArray]:
+        """IPOPT's phase-1 solve from the start of zero inputs and the states ``xs``."""
         pb = self.problem
-        s0 = self._slacks(xs)
         if self._ipopt is None:
             self._ipopt = self._build_ipopt()
-        res = self._ipopt(x0=np.r_[join_w(u, xs), s0], p=x0, lbx=self._lbx, ubx=self._ubx,
+        res = self._ipopt(x0=self._start(xs), p=x0, lbx=self._lbx, ubx=self._ubx,
                            lbg=self._lbg, ubg=self._ubg)  # fmt: skip
         value = float(res["f"])
         w = np.asarray(res["x"], dtype=float).ravel()[: pb.horizon * pb.layout.block]
@@ -557,7 +557,7 @@ class Phase1:
             for _ in range(FATROP_TRUST_STATES):
                 x0 = pb.box_min + (pb.box_max - pb.box_min) * rng.random(pb.n)
                 for guess in (np.tile(x0, (pb.horizon + 1, 1)), self._rollout_guess(x0)):
-                    ipopt, _ = self._solve(x0, guess, self._u0)
+                    ipopt, _ = self._solve(x0, guess)
                     value, _, ok = fatrop.solve(x0, self._start(guess))
                     same = (value <= self.infeasible_above) == (ipopt <= self.infeasible_above)
                     if not (ok and same) or (
@@ -603,9 +603,9 @@ class Phase1:
             if ok and value > PHASE1_SQP_CLEAR * self.infeasible_above:
                 self._last = (key, value, w_all[:nw].copy())
                 return value, w_all[:nw].copy(), time.perf_counter() - t0
-        best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)), self._u0)
+        best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)))
         if best > self.infeasible_above:
-            other, w2 = self._solve(x0, self._rollout_guess(x0), self._u0)
+            other, w2 = self._solve(x0, self._rollout_guess(x0))
             if other < best:
                 best, w = other, w2
         good = w if np.all(np.isfinite(w)) else None

@@ -192,3 +192,47 @@ def test_the_phase1_ipopt_is_built_when_first_asked(problem: Problem) -> None:
     assert phase1._ipopt is not None
     assert v > phase1.infeasible_above
     assert phase1.violation(np.array([0.05, 0.05])) <= 1e-8  # a state in T
+
+
+def test_a_certified_state_whose_ipopt_first_solve_fails_gets_the_retries() -> None:
+    """With ``first: ipopt`` the first solver is the reference itself: where the quick
+    test certifies a state but IPOPT fails on it, the baseline would try its retries
+    (feasibility.rescue) before rejecting it, so the fast path does too, and accepts the
+    state with the retry's solution. (Stand-ins for IPOPT and the retries: the route is
+    the question, not the solvers.)"""
+    import dataclasses
+
+    from satmpc_bench.core.problem import Solution
+    from satmpc_bench.feasibility.decider import Decider
+
+    worker = Worker(load_config(CONFIGS / "paper.yaml"))
+    pb, quick = worker.problem, worker.decide.quick
+    assert quick is not None
+    x0 = np.array([0.5, -0.5])  # certified by the quick test
+    assert quick.test(x0)[0] == "feasible"
+    good = worker.reference.solve(x0)
+    assert good.success
+    failed = dataclasses.replace(good, success=False, status="Maximum_Iterations_Exceeded")
+    retried = dataclasses.replace(good, status="Solve_Succeeded (retry)")
+
+    class FailingReference:
+        name = "ipopt"
+
+        def solve(self, x: np.ndarray, guess: Solution | None = None) -> Solution:
+            return failed
+
+    asked: list[np.ndarray] = []
+
+    def rescue(x: np.ndarray, sol: Solution, tried: object) -> Solution:
+        asked.append(x)
+        assert sol is failed
+        return retried
+
+    reference = FailingReference()
+    decide = Decider(pb, reference, reference, quick, None, warm_first=False, rescue=rescue)
+    decision = decide(x0)
+    assert decision.how == "certificate" and decision.feasible
+    assert decision.solution is retried and len(asked) == 1
+    # Without retries configured, the failure is the verdict, as in the baseline.
+    decision = Decider(pb, reference, reference, quick, None, warm_first=False)(x0)
+    assert not decision.feasible and decision.solution is None

@@ -256,3 +256,34 @@ def test_a_stall_without_complementarity_is_not_confirmed() -> None:
     lam_w[0] = 2.6e-6  # an upper bound's multiplier, the bound 1.8e-5 away
     assert not check.complementary(w, g, lam_w, sol.lam_g)
     assert not check.confirms_stall(w, g, lam_w, sol.lam_g, np.zeros(2), x8)
+
+
+def test_the_convex_quick_test_certifies_feasible_states() -> None:
+    """The quick feasibility test's convex-Hessian SQP with stage-wise QPs (4-state
+    systems, ``riccati.build_convex``) against the same test by multiple shooting, at 60
+    states of the cart-pendulum's sampling box: every certificate it gives is one (its
+    rollout meets X and T, and IPOPT on the OCP converges there), and it certifies at
+    least 80 % of the states multiple shooting certifies (on 300 draws: 181 of 202; the
+    others go to the phase-1 problem, no verdict changes)."""
+    from satmpc_bench.feasibility.decider import SqpFeasibility, violation
+
+    exp = resolve_terminal(load_config(SYSTEMS / "cart_pendulum.yaml"))[0]
+    pb = problem_of(exp)
+    plain = SqpFeasibility(pb, compiled=False)
+    quick = SqpFeasibility(pb, compiled=True, stage_wise=True)
+    assert quick.stage_wise and not plain.stage_wise
+    reference = IpoptSolver(pb, tol=1e-10, max_iter=200)
+    rng = np.random.default_rng(4)
+    lo, hi = np.array(exp.sampling.box.x_min), np.array(exp.sampling.box.x_max)
+    ours = theirs = 0
+    for _ in range(60):
+        x0 = lo + (hi - lo) * rng.random(pb.n)
+        verdict, certificate, _ = quick.test(x0)
+        theirs += plain.test(x0)[0] == "feasible"
+        if verdict == "feasible":
+            ours += 1
+            assert certificate is not None
+            np.testing.assert_array_equal(certificate.x[0], x0)
+            assert violation(pb, certificate.x) <= quick.tol
+            assert reference.solve(x0).success
+    assert theirs >= 20 and ours >= 0.8 * theirs

@@ -25,6 +25,8 @@ from tests.helpers import CONFIGS
 # the OCP converges from the phase-1 solution of its second start), and there FATROP
 # ends in another local minimum of the violation than IPOPT from that start.
 CART_228 = [-0.8142179937253871, 0.7411551620377288, 0.2971463241864063, -0.6528626139585181]
+# Its sample 603's first draw (see test_fatrops_infeasible_is_confirmed_by_ipopt_...).
+CART_603 = [0.552602800831165, -0.7368097341616437, 0.3144608433682623, 0.5568720618349845]
 # Its sample 1007's first draw (the same run; see test_a_small_phase1_violation_...).
 CART_1007 = [0.749681936781577, -0.5840795896248843, -0.5949530280116408, -0.8091257390588771]
 
@@ -69,8 +71,8 @@ def test_fatrop_finds_ipopts_minimum_violation() -> None:
     kinds = set()
     for x0 in _uncertified(worker, 10, seed=5):
         with large_sources(False):
-            value, ok = phase1._fatrop_violation(x0)
-        assert ok
+            value, clear = phase1._fatrop_violation(x0, True)
+        assert value <= threshold or clear
         assert value <= threshold or value > PHASE1_SQP_CLEAR * threshold
         phase1._last = None
         reference = phase1.solve_at(x0)[0]  # IPOPT's verdict: two starts, the smaller
@@ -118,18 +120,18 @@ def test_the_trust_check_refuses_fatrop_where_its_minima_are_not_ipopts() -> Non
 
 def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
     """Where FATROP's violation is within the threshold, the decision is the baseline's own
-    computation: IPOPT on the OCP from its cold start (here converged: feasible, its
-    solution the sample's first NLP, as in the baseline)."""
+    computation, trust check or not (refused on this system, see above): IPOPT on the OCP
+    from its cold start (here converged: feasible, its solution the sample's first NLP,
+    as in the baseline)."""
     worker = _worker("cart_pendulum")
     phase1 = worker.decide.phase1
     assert phase1 is not None
     with large_sources(False):
-        phase1._fatrop_trusted()
-    phase1._trusted = True  # (refused on this system, see above: the path is the same)
+        assert not phase1._fatrop_trusted()
     for x0 in _uncertified(worker, 40, seed=5):
         with large_sources(False):
-            value, ok = phase1._fatrop_violation(x0)
-        if ok and value <= phase1.infeasible_above:
+            value, _ = phase1._fatrop_violation(x0, False)
+        if value <= phase1.infeasible_above:
             break
     else:
         pytest.fail("no uncertified feasible state among 40")
@@ -138,6 +140,29 @@ def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
     cold = worker.reference.solve(x0)
     assert cold.success and decision.solution is not None
     np.testing.assert_array_equal(decision.solution.u, cold.u)
+
+
+def test_fatrops_infeasible_is_confirmed_by_ipopt_where_untrusted() -> None:
+    """The cart-pendulum's sample 603, first draw (the 2000-sample reference run): from
+    IPOPT's cold start FATROP ends in a local minimum of the violation of 0.051 (above
+    PHASE1_CONFIRM_BELOW: a wrong "infeasible"), IPOPT at 0. The trust check is refused
+    on this system, so IPOPT's two starts confirm any violation FATROP leaves: the
+    violation is IPOPT's 0, and the OCP decides the draw (feasible, as in the baseline)."""
+    worker = _worker("cart_pendulum")
+    phase1, pb = worker.decide.phase1, worker.problem
+    assert phase1 is not None
+    x0 = np.array(CART_603)
+    with large_sources(False):
+        assert not phase1._fatrop_trusted()
+        fatrop, _ = phase1._fatrop_violation(x0, False)
+        phase1._last = None
+        value = phase1.violation(x0)
+    assert fatrop > PHASE1_CONFIRM_BELOW
+    cold, _ = phase1._solve(x0, np.tile(x0, (pb.horizon + 1, 1)))
+    assert cold <= phase1.infeasible_above
+    assert value <= phase1.infeasible_above
+    decision = worker.decide(x0)
+    assert decision.feasible and decision.how == "phase1+reference"
 
 
 def test_a_small_phase1_violation_is_confirmed_on_the_ocp() -> None:

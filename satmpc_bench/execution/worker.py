@@ -140,7 +140,14 @@ class Worker:
                     self.fast_loop.second = sqp if cl_sqp.is_riccati else None
         self.warm_start = s.warm_start or s.closed_loop == "sqp"
         quick = (
-            SqpFeasibility(self.problem, max_iter=f.max_iter, tol=f.tol, compiled=compiled)
+            SqpFeasibility(
+                self.problem,
+                max_iter=f.max_iter,
+                tol=f.tol,
+                compiled=compiled,
+                # (its verdicts but "feasible" are then confirmed by the phase-1 problem)
+                stage_wise=s.sqp.riccati == "auto" and f.confirm == "phase1" and not f.grid,
+            )
             if f.method == "sqp"
             else None
         )
@@ -174,6 +181,8 @@ class Worker:
                 return "sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"
             if isinstance(fast, SqpFeasibility) and fast.condensed:
                 return "sqp, condensed QPs by DAQP (compiled C)"
+            if isinstance(fast, SqpFeasibility) and fast.stage_wise:
+                return "sqp, convex Hessian, stage-wise QPs (Riccati; compiled C)"
             return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
 
         # Recorded in the manifest: the compiled path is chosen per machine and problem.

@@ -49,6 +49,7 @@ from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn
 from satmpc_bench.solvers.ipopt import ipopt_nlpsol
 from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states
+from satmpc_bench.solvers.riccati import RiccatiSqp, build_convex
 from satmpc_bench.storage.memo import remembered
 
 
@@ -151,6 +152,7 @@ class SqpFeasibility:
         tol: float = 1e-8,
         unsure_below: float = 1e-3,
         compiled: bool = False,
+        stage_wise: bool = False,
     ) -> None:
         self.problem = problem
         self.tol = tol
@@ -189,6 +191,16 @@ class SqpFeasibility:
                 )
         if self._c is None:
             self._sqp = BufferedSqp(problem, "ocp_feasibility", compiled=compiled, **options)
+        # Where no condensed C is built (beyond DAQP's size: the 4-state systems), the same
+        # convex-Hessian SQP with stage-wise QPs (solvers.riccati.build_convex), where the
+        # caller confirms every verdict but "feasible" (``stage_wise``: a phase-1 problem
+        # and no lattice), as a certificate is checked by its rollout whichever SQP found
+        # it. Measured on 300 cart-pendulum draws (max_iter 15): 1.5 ms per test against
+        # 4.7 ms, 181 certificates where the multiple-shooting SQP found 202 (the others
+        # go to the phase-1 problem, ~5 ms each), no certificate the other one refutes.
+        self._stagewise: RiccatiSqp | None = None
+        if stage_wise and compiled and self._sqp is not None:
+            self._stagewise = build_convex(problem, self._sqp, tol, 1e-6, max_iter)
 
     @property
     def compiled(self) -> bool:
@@ -199,6 +211,11 @@ class SqpFeasibility:
     def condensed(self) -> bool:
         """Runs the C SQP with condensed QPs (:mod:`satmpc_bench.feasibility.quick_sqp`)."""
         return self._c is not None
+
+    @property
+    def stage_wise(self) -> bool:
+        """Runs the convex-Hessian SQP with stage-wise QPs (:mod:`satmpc_bench.solvers.riccati`)."""
+        return self._stagewise is not None
 
     def test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
         """(verdict, the certificate's primal when feasible, seconds)."""
@@ -223,6 +240,8 @@ class SqpFeasibility:
         w0 = join_w(self._u0, rollout(self.problem, x0, self._u0))
         if self._c is not None:
             w, iters = self._c(w0, x0)
+        elif self._stagewise is not None:
+            w, _, _, iters, _ = self._stagewise.stage_wise(w0, x0)
         else:
             assert self._sqp is not None
             w, _, _, iters, _ = self._sqp(w0, x0)
@@ -460,8 +479,8 @@ class Phase1:
             return "sqp (compiled C) first, ipopt where unsure"
         if self._use_fatrop:
             return (
-                "fatrop (stage-wise interior point) first where its trust check passes,"
-                " ipopt where unsure"
+                "fatrop (stage-wise interior point) first; its infeasible verdicts where its"
+                " trust check passes, else ipopt's"
             )
         return "ipopt"
 
@@ -514,17 +533,19 @@ class Phase1:
         the answer and IPOPT is not asked.
 
         Beyond 3 states FATROP (:mod:`satmpc_bench.feasibility.stagewise`) solves it first,
-        from the same two starts: converged violations PHASE1_SQP_CLEAR times the
-        threshold from both are the verdict "infeasible"; a converged violation within the
-        threshold from either sends the caller to the reference on the OCP, whose failure
-        is then retried (feasibility.rescue, with IPOPT's own phase-1 solve): the
-        baseline's own computation, so that verdict is the baseline's. Anything else:
-        IPOPT, as before.
+        from the same two starts. A violation within the threshold from either sends the
+        caller to the reference on the OCP, whose failure is then retried
+        (feasibility.rescue, with IPOPT's own phase-1 solve): the baseline's own
+        computation, so that verdict is the baseline's whatever FATROP's minima. Where
+        its trust check passed, converged violations PHASE1_SQP_CLEAR times the
+        threshold from both are the verdict "infeasible"; anything else (and any
+        "infeasible" where the check failed): IPOPT from both starts, as before.
         This is the decider's question only; the retries ask :meth:`solve_at`.
         """
-        if self._use_fatrop and self._fatrop_trusted():
-            value, ok = self._fatrop_violation(x0)
-            if ok:
+        if self._use_fatrop:
+            trusted = self._fatrop_trusted()
+            value, clear = self._fatrop_violation(x0, trusted)
+            if value <= self.infeasible_above or (trusted and clear):
                 return value
         return self.solve_at(x0)[0]
 
@@ -534,7 +555,8 @@ class Phase1:
         the same value to 1e-6 relative)? Checked once per machine and problem (storage.
         memo). The violation may have several local minima (the cart-pendulum's, from the
         rollout start: 5 of 16 infeasible states ended in another one than IPOPT's), and
-        there FATROP's verdict is not IPOPT's: the check fails and IPOPT decides."""
+        there FATROP's "infeasible" is not IPOPT's: the check fails and IPOPT confirms it
+        (FATROP's "feasible" still sends the state to the reference)."""
         if self._trusted is None:
             with BUILD_LOCK, large_sources(self._large):
                 fatrop = StagewisePhase1(self.problem, *self._stagewise)
@@ -569,21 +591,22 @@ class Phase1:
 
         return bool(remembered("phase1-fatrop", key, compute)[0]["trusted"])
 
-    def _fatrop_violation(self, x0: FloatArray) -> tuple[float, bool]:
-        """FATROP from IPOPT's two starts, the second where the first leaves a violation:
-        (the smaller violation, decisive). Decisive: within the threshold from either
-        start, or PHASE1_SQP_CLEAR times above it from both, each converged. (From the
-        cold start alone, 2 of the ~770 phase-1 states of the cart-pendulum's 2000 samples
-        were called infeasible where the rollout start finds them feasible, as IPOPT's
-        second start does, and the OCP then converges: the baseline's verdict.)"""
+    def _fatrop_violation(self, x0: FloatArray, both: bool) -> tuple[float, bool]:
+        """FATROP from IPOPT's two starts, the second where the first leaves a violation
+        and ``both`` (where the trust check failed, IPOPT confirms any violation from both
+        starts anyway: FATROP's second start would only add its ~5 ms): (the smaller
+        violation, clear: PHASE1_SQP_CLEAR times above the threshold from both, each
+        converged). (From the cold start alone, 2 of the ~770 phase-1 states of
+        the cart-pendulum's 2000 samples were called infeasible where the rollout start
+        finds them feasible, as IPOPT's second start does, and the OCP then converges:
+        the baseline's verdict. Sample 603's first draw: FATROP's cold start ends at
+        0.051, IPOPT's at 0; FATROP's rollout start finds 0.)"""
         assert self._fatrop is not None  # (built by _fatrop_trusted)
         threshold, clear = self.infeasible_above, PHASE1_SQP_CLEAR * self.infeasible_above
         value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
-        if ok and value <= threshold:
-            return value, True
+        if value <= threshold or not both:
+            return value, False
         other, _, ok2 = self._fatrop.solve(x0, self._start(self._rollout_guess(x0)))
-        if ok2 and other <= threshold:
-            return other, True
         return min(value, other), ok and ok2 and value > clear and other > clear
 
     def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
@@ -720,6 +743,16 @@ class Decider:
             sol = self.rescue(x0, sol, [])
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
 
+    def _first(self, x0: FloatArray, guess: Solution | None, spent: float, how: str) -> Decision:
+        """The first NLP at a state found feasible; where the first solver is the reference
+        itself (``first: ipopt``) and fails, its retries (as :meth:`_reference`): the
+        baseline would not reject the state before them. (An SQP first solver brings
+        them in its fallback.)"""
+        sol = self.first.solve(x0, guess)
+        if not sol.success and self.first is self.reference and self.rescue is not None:
+            sol = self.rescue(x0, sol, [])
+        return Decision(sol.success, spent, sol if sol.success else None, how)
+
     def screen(self, xs: FloatArray) -> NDArray[np.bool_] | None:
         """Which of the draws ``xs`` (rows) this decider rules out without a solve (the
         outer bound's proof, the grid's trusted "infeasible"), all at once: the same
@@ -753,23 +786,18 @@ class Decider:
             # the baseline's own verdict. Measured on 600 paper samples: never failed,
             # the same solution as from the quick test's certificate, in 140 us against
             # 285 us for test plus solve.
-            spent = time.perf_counter() - t0
-            sol = self.first.solve(x0)
-            return Decision(sol.success, spent, sol if sol.success else None, "grid+first")
+            return self._first(x0, None, time.perf_counter() - t0, "grid+first")
         if self.warm_first and self.grid is not None and self.grid.corners_feasible(x0):
             # Near F's edge, but the own cell's corners are feasible: most such states
             # are. The first NLP from the cold start, as inside a trusted block: a
             # converged SQP is a certificate, else the reference answers (the baseline's
             # own verdict). Spares the quick test (~450 us) where it would only have
             # found the certificate to start the same solve from.
-            spent = time.perf_counter() - t0
-            sol = self.first.solve(x0)
-            return Decision(sol.success, spent, sol if sol.success else None, "cell+first")
+            return self._first(x0, None, time.perf_counter() - t0, "cell+first")
         verdict, guess, _ = self.quick.test(x0)
         if verdict == "feasible":
-            spent = time.perf_counter() - t0
-            sol = self.first.solve(x0, guess if self.warm_first else None)
-            return Decision(sol.success, spent, sol if sol.success else None, "certificate")
+            guess = guess if self.warm_first else None
+            return self._first(x0, guess, time.perf_counter() - t0, "certificate")
         if self.grid is not None:
             if verdict == "infeasible" and trusted is None:
                 return Decision(False, time.perf_counter() - t0, None, "quick test")

@@ -87,14 +87,22 @@ ACT_MAX_ITER = 8
 ACT_ROUNDS = 4
 
 
-def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Function], str]:
+def program(
+    problem: Problem,
+    tol: float,
+    max_iter: int,
+    tol_du: float | None = None,
+    gauss_newton: bool = False,
+) -> tuple[list[ca.Function], str]:
     """The CasADi functions the solver calls (one stage; the model's map) and its C
-    source (the problem's defines, then ``riccati_sqp.c``)."""
+    source (the problem's defines, then ``riccati_sqp.c``). ``gauss_newton``: without the
+    dynamics' curvature (as :func:`satmpc_bench.solvers.nlp.convex_hessian`), convex QPs
+    for the quick feasibility test's cold starts."""
     n, m, N = problem.n, problem.m, problem.horizon
     x, u, nu = ca.SX.sym("x", n), ca.SX.sym("u", m), ca.SX.sym("nu", n)
     f = ca.vertcat(*problem.model.map(ca.vertsplit(x), ca.vertsplit(u)))
     z = ca.vertcat(x, u)
-    hess = ca.hessian(-ca.dot(nu, f), z)[0]
+    hess = ca.SX.zeros(n + m, n + m) if gauss_newton else ca.hessian(-ca.dot(nu, f), z)[0]
     stage = ca.Function(
         "satmpc_rstage",
         [x, u, nu],
@@ -115,7 +123,8 @@ def program(problem: Problem, tol: float, max_iter: int) -> tuple[list[ca.Functi
         "#define MAX_ITER_LS 3",
         "#define MAX_REJECTED 3",
         f"#define TOL_PR {tol!r}",
-        f"#define TOL_DU {tol!r}",
+        f"#define TOL_DU {tol if tol_du is None else tol_du!r}",
+        f"#define GAUSS_NEWTON {int(gauss_newton)}",
         f"#define COMP_TOL {COMP_TOL!r}",
         f"#define IPM_TOL_RES {IPM_TOL_RES!r}",
         f"#define IPM_TOL_MU {IPM_TOL_MU!r}",
@@ -308,6 +317,49 @@ def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> Ricca
     """The compiled Riccati SQP beside the multiple-shooting ``ms``, or None (no compiler,
     compile failed, or it disagrees with ``ms``)."""
     functions, source = program(problem, tol, max_iter)
+    loaded = _load(problem, ms, functions, source)
+    if loaded is None:
+        return None
+    solver, path = loaded
+    key = fingerprint(ms.fingerprint or "library", "riccati", repr((tol, max_iter)))
+    return solver if passes_self_check(path, key, lambda: agrees(problem, ms, solver)) else None
+
+
+def build_convex(
+    problem: Problem, ms: BufferedSqp, tol_pr: float, tol_du: float, max_iter: int
+) -> RiccatiSqp | None:
+    """The same SQP with the Gauss-Newton-type convex Hessian (``program(gauss_newton=
+    True)``), for the quick feasibility test's cold starts: its QPs are convex where the
+    exact Hessian's are not (from the cold start the exact-Hessian solver above failed
+    at 71 % of the cart-pendulum's draws). ``ms``: the quick test's own multiple-shooting
+    SQP (convex Hessian too). Checked once per machine: from ``ms``'s solutions at the
+    check states, with their multipliers, it must stop there at once (the layouts and
+    multipliers line up); a certificate is checked anyway (the caller's rollout)."""
+    functions, source = program(problem, tol_pr, max_iter, tol_du=tol_du, gauss_newton=True)
+    loaded = _load(problem, ms, functions, source)
+    if loaded is None:
+        return None
+    solver, path = loaded
+
+    def check() -> bool:
+        checked = 0
+        for x0, w, lam_w, lam_g in check_solutions(problem, ms):
+            w_r, ok, *_ = solver.stage_wise(w, x0, lam_w, lam_g)
+            if not ok or not np.allclose(w_r, w, rtol=1e-8, atol=1e-8):
+                return False
+            checked += 1
+        return checked > 0  # (none converged: nothing confirmed, not trusted)
+
+    key = fingerprint(
+        ms.fingerprint or "library", "riccati-convex", repr((tol_pr, tol_du, max_iter))
+    )
+    return solver if passes_self_check(path, key, check) else None
+
+
+def _load(
+    problem: Problem, ms: BufferedSqp, functions: list[ca.Function], source: str
+) -> tuple[RiccatiSqp, Path] | None:
+    """(the solver, its library) compiled from ``source``, or None (no compiler, failed)."""
     path = library("satmpc_riccati", functions, extra=source)
     if path is None:
         return None
@@ -315,6 +367,4 @@ def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> Ricca
         external = ca.external("satmpc_riccati", str(path))
     except RuntimeError:
         return None
-    solver = RiccatiSqp(problem, external, path, ms)
-    key = fingerprint(ms.fingerprint or "library", "riccati", repr((tol, max_iter)))
-    return solver if passes_self_check(path, key, lambda: agrees(problem, ms, solver)) else None
+    return RiccatiSqp(problem, external, path, ms), path

@@ -738,7 +738,13 @@ static int rq_eval(rq_ws *s, const double *w, const double *p, const double *lam
   *pr = RQ_MAX(*pr, T - ALPHA);
   rq_mv(P2, xN, s->aT, NX); /* the terminal row's gradient: 2 P_s x(N) */
   /* the terminal block of the Lagrangian's Hessian: (1 + mu) 2 P_s */
+#if GAUSS_NEWTON
+  /* the convex variant (the quick feasibility test's): the terminal row's curvature only
+     where its multiplier is positive, as solvers.nlp.convex_hessian */
+  for (int i = 0; i < NX * NX; ++i) s->HN[i] = (1.0 + RQ_MAX(lam_g[NDYN], 0.0)) * P2[i];
+#else
   for (int i = 0; i < NX * NX; ++i) s->HN[i] = (1.0 + lam_g[NDYN]) * P2[i];
+#endif
   for (int r = 0; r < NX; ++r) s->gf[(NH - 1) * NZ + NM + r] = s->aT[r];
   for (int i = 0; i < NW; ++i) *pr = RQ_MAX(*pr, RQ_MAX(LBW[i] - w[i], w[i] - UBW[i]));
   if (*pr < 0.0) *pr = 0.0;

@@ -153,11 +153,19 @@ class Worker:
         )
         phase1 = phase1_any if quick is not None and f.confirm == "phase1" else None
         self.first_solver: OCPSolver = self.reference
+        first_sqp = sqp
         if sqp is not None and s.first == "sqp":
+            if s.sqp.riccati == "auto" and compiled:
+                # The stage-wise SQP from the certificate too (multiple shooting from the
+                # same start where it does not converge: RiccatiSqp's own call). Measured
+                # on 175 / 200 certified states of the quadruple tank / van de Vusse:
+                # converged at 164 / 195, to multiple shooting's answer (w within 4e-10
+                # relative), in 0.27 / 0.29 ms against 1.45 / 1.78 ms.
+                first_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
             self.first_solver = FallbackSolver(
-                sqp,
+                first_sqp,
                 self.reference,
                 weak_bounds_of=(self.problem, exp.saturation.tol),
                 rescue=self.rescue,
@@ -190,7 +198,7 @@ class Worker:
         self.solvers = {
             "reference": "ipopt, derivatives in compiled C" if compiled_reference else "ipopt",
             "feasibility": path(f.method, quick),
-            "first": path(s.first, sqp),
+            "first": path(s.first, first_sqp),
             "closed_loop": path(s.closed_loop, cl_sqp),
         }
         if phase1_any is not None:  # the decision's phase-1 solve (the retries': IPOPT)

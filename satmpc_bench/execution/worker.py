@@ -153,7 +153,7 @@ class Worker:
         )
         phase1 = phase1_any if quick is not None and f.confirm == "phase1" else None
         self.first_solver: OCPSolver = self.reference
-        first_sqp = sqp
+        first_sqp: SqpSolver | None = sqp
         if sqp is not None and s.first == "sqp":
             if s.sqp.riccati == "auto" and compiled:
                 # The stage-wise SQP from the certificate too (multiple shooting from the
@@ -164,6 +164,7 @@ class Worker:
                 first_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
+            assert first_sqp is not None
             self.first_solver = FallbackSolver(
                 first_sqp,
                 self.reference,

@@ -169,9 +169,11 @@ def test_closed_loops_agree_with_multiple_shooting() -> None:
     config = SYSTEMS / "quadruple_tank.yaml"
     fast = worker_for(config, samples=20)
     assert fast.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
+    assert fast.solvers["first"].startswith("sqp, stage-wise QPs")  # from the certificate
     assert fast.fast_loop is not None
     slow = worker_for(config, samples=20, riccati="off")
     assert "stage-wise" not in slow.solvers["closed_loop"]
+    assert "stage-wise" not in slow.solvers["first"]
     (ta, sa), (tb, sb) = rows_of(fast, range(6)), rows_of(slow, range(6))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
         assert ta[col].tolist() == tb[col].tolist(), col
@@ -287,3 +289,37 @@ def test_the_convex_quick_test_certifies_feasible_states() -> None:
             assert violation(pb, certificate.x) <= quick.tol
             assert reference.solve(x0).success
     assert theirs >= 20 and ours >= 0.8 * theirs
+
+
+@pytest.mark.parametrize("name", ["quadruple_tank", "van_de_vusse"])
+def test_the_first_nlp_from_the_certificate_is_multiple_shootings(name: str) -> None:
+    """The first NLP (which classifies the sample) by the stage-wise SQP from the quick
+    test's certificate, as the worker solves it: at 12 certified states of the sampling
+    box, converged, and its plan that of multiple shooting from the same start (w within
+    1e-8 of the largest bound's magnitude where that converges too, as for the warm
+    solves above); no bound weakly active in one and not in the other (the weak-bound
+    rule sends those to IPOPT in both)."""
+    from satmpc_bench.solvers.fallback import weakly_active
+
+    worker = worker_for(SYSTEMS / f"{name}.yaml", samples=20)
+    pb, quick = worker.problem, worker.decide.quick
+    assert quick is not None and worker.solvers["first"].startswith("sqp, stage-wise")
+    first = worker.first_solver.fast  # type: ignore[attr-defined]
+    plain = SqpSolver(pb, tol=1e-10, max_iter=50)
+    _, bounds = build_nlp(pb)
+    scale = np.maximum(1.0, np.abs(np.r_[bounds["lbx"], bounds["ubx"]]).max())
+    rng = np.random.default_rng(8)
+    checked = 0
+    while checked < 12:
+        x0 = pb.box_min + (pb.box_max - pb.box_min) * rng.random(pb.n)
+        verdict, certificate, _ = quick.test(x0)
+        if verdict != "feasible":
+            continue
+        ours, theirs = first.solve(x0, certificate), plain.solve(x0, certificate)
+        assert ours.success
+        if theirs.success:
+            assert ours.w is not None and theirs.w is not None
+            np.testing.assert_allclose(ours.w, theirs.w, rtol=0, atol=1e-8 * scale)
+            tol = 1e-6
+            assert weakly_active(pb, ours, tol) == weakly_active(pb, theirs, tol)
+            checked += 1

@@ -73,10 +73,11 @@ def test_the_fallback_path_is_the_same_in_c() -> None:
     assert worker.fast_loop is not None
     sqp = worker.closed_loop_solver
     assert isinstance(sqp, FallbackSolver) and isinstance(sqp.fast, SqpSolver)
-    sqp.fast._sqp.tol_pr = 0.0  # the closed loop's (condensed) solver
+    sqp.fast._sqp.tol_pr = 0.0  # the closed loop's (stage-wise) solver
     first = worker.first_solver
     assert isinstance(first, FallbackSolver) and isinstance(first.fast, SqpSolver)
-    first.fast._sqp.tol_pr = 0.0  # the first NLP's (multiple shooting)
+    first.fast._sqp.tol_pr = 0.0  # the first NLP's (the stage-wise one too) ...
+    first.fast._ms.tol_pr = 0.0  # ... and the multiple shooting behind both
     worker.fast_loop._dv[DOUBLES.index("tol_pr")] = 0.0
     fast = rows_of(worker, range(3))
     worker.fast_loop = None

@@ -33,11 +33,10 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
     # The manifest says which solver answered each kind of NLP in the workers.
     if compiler() is not None:
-        compiled = ["sqp (compiled C)"]
         stagewise = ["sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"]
         quick = ["sqp, condensed QPs by DAQP (compiled C)"]
     else:  # a machine without a C compiler: the same SQP as CasADi's library code
-        compiled = stagewise = quick = ["sqp (CasADi library)"]
+        stagewise = quick = ["sqp (CasADi library)"]
     # IPOPT's derivatives are compiled only in long runs, and found in the cache in any:
     # this short run has them where an earlier one of the session compiled them.
     solvers = dict(fast.manifest["solvers"])
@@ -46,7 +45,7 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     if compiler() is None:
         assert reference == ["ipopt"]
     phase1 = ["sqp (compiled C) first, ipopt where unsure" if compiler() else "ipopt"]
-    assert solvers == {"feasibility": quick, "first": compiled,
+    assert solvers == {"feasibility": quick, "first": stagewise,
                        "closed_loop": stagewise, "phase1": phase1}  # fmt: skip
     # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",

@@ -195,17 +195,24 @@ def test_the_phase1_ipopt_is_built_when_first_asked(problem: Problem) -> None:
 
 
 def test_a_certified_state_whose_ipopt_first_solve_fails_gets_the_retries() -> None:
-    """With ``first: ipopt`` the first solver is the reference itself: where the quick
-    test certifies a state but IPOPT fails on it, the baseline would try its retries
-    (feasibility.rescue) before rejecting it, so the fast path does too, and accepts the
-    state with the retry's solution. (Stand-ins for IPOPT and the retries: the route is
-    the question, not the solvers.)"""
+    """With ``first: ipopt`` the first solver is the reference with its retries (the
+    worker builds it so): where the quick test certifies a state but IPOPT fails on it,
+    the baseline would try its retries (feasibility.rescue) before rejecting it, so the
+    fast path does too, and accepts the state with the retry's solution. (Stand-ins for
+    IPOPT and the retries: the route is the question, not the solvers.)"""
     import dataclasses
 
     from satmpc_bench.core.problem import Solution
     from satmpc_bench.feasibility.decider import Decider
+    from satmpc_bench.solvers.fallback import RescuedSolver, with_retries
 
-    worker = Worker(load_config(CONFIGS / "paper.yaml"))
+    exp = load_config(CONFIGS / "paper.yaml")
+    solver = exp.solver.model_copy(update={"first": "ipopt"})
+    by_ipopt = Worker(exp.model_copy(update={"solver": solver}))
+    first = by_ipopt.first_solver
+    assert isinstance(first, RescuedSolver) and first.solver is by_ipopt.reference
+    assert first.rescue is by_ipopt.rescue
+    worker = Worker(exp)
     pb, quick = worker.problem, worker.decide.quick
     assert quick is not None
     x0 = np.array([0.5, -0.5])  # certified by the quick test
@@ -229,7 +236,8 @@ def test_a_certified_state_whose_ipopt_first_solve_fails_gets_the_retries() -> N
         return retried
 
     reference = FailingReference()
-    decide = Decider(pb, reference, reference, quick, None, warm_first=False, rescue=rescue)
+    first = with_retries(reference, rescue)  # as the worker builds it
+    decide = Decider(pb, reference, first, quick, None, warm_first=False, rescue=rescue)
     decision = decide(x0)
     assert decision.how == "certificate" and decision.feasible
     assert decision.solution is retried and len(asked) == 1

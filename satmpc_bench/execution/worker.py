@@ -43,7 +43,7 @@ from satmpc_bench.simulation.sampling import (
     draw_feasible,
     state_rng,
 )
-from satmpc_bench.solvers.fallback import FallbackSolver
+from satmpc_bench.solvers.fallback import FallbackSolver, with_retries
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.nlp import BUILD_LOCK
 from satmpc_bench.solvers.sqp import RtiSolver, SqpSolver
@@ -116,9 +116,10 @@ class Worker:
         # The closed loop in C around the compiled solver, for the policies it can run.
         self.fast_loop: CompiledLoop | None = None
         cl_sqp = sqp  # the closed loop's SQP (the stage-wise one where it builds)
+        stage_wise = s.sqp.riccati == "auto" and compiled  # (closed loop, first NLP)
         if sqp is not None and s.closed_loop == "sqp":
             cl_sqp = sqp  # narrowed: not None here
-            if s.sqp.riccati == "auto" and compiled:
+            if stage_wise:
                 # The stage-wise SQP with its active-set QPs, the fastest warm solve
                 # wherever measured (docs/performance.md): ~2x the condensed solver on
                 # the paper's system at N = 6 and 12, ~2.5x compiled multiple shooting on
@@ -152,21 +153,22 @@ class Worker:
             else None
         )
         phase1 = phase1_any if quick is not None and f.confirm == "phase1" else None
-        self.first_solver: OCPSolver = self.reference
-        first_sqp: SqpSolver | None = sqp
+        # The reference's first NLP (``first: ipopt``) brings its retries, as the
+        # baseline's verdict does: a state it fails on is not rejected before them.
+        self.first_solver: OCPSolver = with_retries(self.reference, self.rescue)
+        first_sqp = sqp
         if sqp is not None and s.first == "sqp":
-            if s.sqp.riccati == "auto" and compiled:
-                # The stage-wise SQP from the certificate too (multiple shooting from the
-                # same start where it does not converge: RiccatiSqp's own call). Measured
-                # on 175 / 200 certified states of the quadruple tank / van de Vusse:
-                # converged at 164 / 195, to multiple shooting's answer (w within 4e-10
-                # relative), in 0.27 / 0.29 ms against 1.45 / 1.78 ms.
-                first_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+            # The stage-wise SQP from the certificate too (multiple shooting from the
+            # same start where it does not converge: RiccatiSqp's own call). Measured on
+            # 175 / 200 certified states of the quadruple tank / van de Vusse: converged
+            # at 164 / 195, to multiple shooting's answer (w within 4e-10 relative), in
+            # 0.27 / 0.29 ms against 1.45 / 1.78 ms.
+            fast = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter) if stage_wise else sqp
+            first_sqp = fast
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
-            assert first_sqp is not None
             self.first_solver = FallbackSolver(
-                first_sqp,
+                fast,
                 self.reference,
                 weak_bounds_of=(self.problem, exp.saturation.tol),
                 rescue=self.rescue,

@@ -46,7 +46,7 @@ from satmpc_bench.native.cache import (
     passes_self_check,
 )
 from satmpc_bench.solvers.buffered import BufferedSqp
-from satmpc_bench.solvers.fallback import RescueFn
+from satmpc_bench.solvers.fallback import RescueFn, with_retries
 from satmpc_bench.solvers.ipopt import ipopt_nlpsol
 from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states
 from satmpc_bench.solvers.riccati import RiccatiSqp, build_convex
@@ -675,12 +675,13 @@ class Decider:
         rescue: RescueFn | None = None,
     ) -> None:
         self.problem = problem
-        # Retries before "infeasible" (feasibility.rescue) for the reference's own solves.
-        self.rescue = rescue
         # Start the first NLP from the certificate (SQP), or cold as the baseline does
         # (IPOPT: with several local optima the start decides which one is found).
         self.warm_first = warm_first
         self.reference = reference
+        # The baseline's verdict on a state: the reference, then its retries before
+        # "infeasible" (feasibility.rescue).
+        self._verdict = with_retries(reference, rescue)
         self.first = first
         self.quick = quick
         self.phase1 = phase1
@@ -738,19 +739,13 @@ class Decider:
         return out
 
     def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
-        sol = self.reference.solve(x0)
-        if not sol.success and self.rescue is not None:
-            sol = self.rescue(x0, sol, [])
+        sol = self._verdict.solve(x0)
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
 
     def _first(self, x0: FloatArray, guess: Solution | None, spent: float, how: str) -> Decision:
-        """The first NLP at a state found feasible; where the first solver is the reference
-        itself (``first: ipopt``) and fails, its retries (as :meth:`_reference`): the
-        baseline would not reject the state before them. (An SQP first solver brings
-        them in its fallback.)"""
+        """The first NLP at a state found feasible (the first solver brings its retries
+        before "infeasible": ``solvers.fallback.with_retries`` or FallbackSolver's)."""
         sol = self.first.solve(x0, guess)
-        if not sol.success and self.first is self.reference and self.rescue is not None:
-            sol = self.rescue(x0, sol, [])
         return Decision(sol.success, spent, sol if sol.success else None, how)
 
     def screen(self, xs: FloatArray) -> NDArray[np.bool_] | None:
@@ -770,9 +765,7 @@ class Decider:
     def __call__(self, x0: FloatArray) -> Decision:
         t0 = time.perf_counter()
         if self.quick is None:
-            sol = self.reference.solve(x0)
-            if not sol.success and self.rescue is not None:
-                sol = self.rescue(x0, sol, [])
+            sol = self._verdict.solve(x0)
             return Decision(sol.success, sol.seconds, sol if sol.success else None, "reference")
         if self.outer is not None and self.outer.excludes(x0):
             return Decision(False, time.perf_counter() - t0, None, "proof")

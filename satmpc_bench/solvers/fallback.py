@@ -105,3 +105,24 @@ class FallbackSolver:
         if out.success or self.rescue is None:
             return out
         return self.rescue(x0, out, [("warm start", guess), ("fast iterate", sol)])
+
+
+class RescuedSolver:
+    """The reference with its retries before "infeasible" (``rescue``): where it fails,
+    the answer is the retries'. What the baseline's every decision is, and the first
+    solver where the first NLP is the reference's (``first: ipopt``): a state it fails on
+    is rejected only after the retries, as the baseline rejects it."""
+
+    def __init__(self, solver: OCPSolver, rescue: RescueFn) -> None:
+        self.solver = solver
+        self.rescue = rescue
+        self.name = solver.name
+
+    def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
+        sol = self.solver.solve(x0, guess)
+        return sol if sol.success else self.rescue(x0, sol, [])
+
+
+def with_retries(solver: OCPSolver, rescue: RescueFn | None) -> OCPSolver:
+    """``solver`` with the retries where there are any (see :class:`RescuedSolver`)."""
+    return solver if rescue is None else RescuedSolver(solver, rescue)

@@ -175,26 +175,13 @@ class ComplementaryStall:
 
     def __init__(self, problem: Problem, ms: BufferedSqp) -> None:
         self._ms = ms
+        # The answer's arrays are the library solver's own (bound to its buffers once,
+        # written in place by its confirmation).
+        self.w, self.g, self.lam_w, self.lam_g = ms.w, ms.g, ms.lam_w, ms.lam_g
         bounds = build_nlp(problem)[1]
         self._lbw = np.asarray(bounds["lbx"], dtype=float)
         self._ubw = np.asarray(bounds["ubx"], dtype=float)
         self._alpha = float(problem.alpha)
-
-    @property
-    def w(self) -> FloatArray:
-        return self._ms.w
-
-    @property
-    def g(self) -> FloatArray:
-        return self._ms.g
-
-    @property
-    def lam_w(self) -> FloatArray:
-        return self._ms.lam_w
-
-    @property
-    def lam_g(self) -> FloatArray:
-        return self._ms.lam_g
 
     def complementary(
         self, w: FloatArray, g: FloatArray, lam_w: FloatArray, lam_g: FloatArray

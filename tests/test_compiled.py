@@ -294,7 +294,7 @@ def test_a_cached_library_is_found_without_generating_its_code_again(
     assert [p.name for p in tmp_path.glob("*.so")] == [so.name] and index.exists()
 
 
-def test_ipopt_with_compiled_derivatives_takes_the_library_ipopts_iterates(
+def test_ipopt_with_compiled_functions_takes_the_library_ipopts_iterates(
     problem: Problem,
 ) -> None:
     from satmpc_bench.solvers.ipopt import IpoptSolver
@@ -323,3 +323,53 @@ def test_the_index_tells_solvers_of_other_options_apart(
     assert SqpSolver(problem, compiled=True, max_iter=7).compiled
     assert len(list(tmp_path.glob("*.index"))) == 2
     assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+def test_a_stall_is_confirmed_by_the_compiled_solver_as_by_the_library() -> None:
+    """BufferedSqp.confirms_stall: where it runs compiled, its generated code goes on from
+    the stalled point first and the library solver is not asked where that converges;
+    the verdict and the answer are the library-only solver's. Checked on the
+    cart-pendulum (objective gradient ~1e3, so the scaled dual test differs from the
+    absolute one) at a converged solution whose multipliers are moved by hand."""
+    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.solvers.ipopt import IpoptSolver
+    from tests.helpers import CONFIGS
+
+    pb = problem_of(resolve_terminal(load_config(CONFIGS / "systems/cart_pendulum.yaml"))[0])
+    opts = {"hessian_approximation": "exact", "tol_pr": 1e-10, "tol_du": 1e-10,
+            "max_iter": 50, "min_step_size": 1e-20}  # fmt: skip
+    lib = BufferedSqp(pb, "ocp_sqp", **opts)
+    with compiled.large_sources(True):
+        gen = BufferedSqp(pb, "ocp_sqp", compiled=True, **opts)
+    assert gen.compiled and not lib.compiled
+    asked: list[int] = []
+    library_trigger = gen._library_trigger
+
+    def counted() -> None:
+        asked.append(1)
+        library_trigger()
+
+    gen._library_trigger = counted
+    x0 = np.array([0.25, -0.12, 0.1, 0.1])
+    ref = IpoptSolver(pb).solve(x0)
+    assert ref.success and ref.w is not None
+    _, ok, _, _, _ = lib(ref.w, x0)
+    assert ok
+    w, g, lam_w, lam_g = lib.w.copy(), lib.g.copy(), lib.lam_w.copy(), lib.lam_g.copy()
+    assert lib._converged_to_precision() and lib._scaled_test is not None
+    grad = float(np.asarray(lib._scaled_test(w, x0, g, lam_w, lam_g)).ravel()[2])
+    assert grad > 1e3
+    kkt = np.array([0.0, 1.0])  # (the C test's values: primal passed, dual failed)
+    for shift, verdict in ((1e-8, True), (3e-10 * grad, False)):
+        moved = lam_w.copy()
+        moved[0] += shift  # 1e-8: fails the absolute test, passes the scaled one
+        answers = []
+        for solver in (lib, gen):
+            got = solver.confirms_stall(w, g, moved, lam_g, kkt, x0)
+            answers.append((got, solver.w.copy(), solver.lam_w.copy()))
+        assert answers[0][0] is answers[1][0] is verdict
+        if verdict:  # the same answer: the library's iterate
+            np.testing.assert_allclose(answers[1][1], answers[0][1], rtol=0, atol=1e-10)
+            np.testing.assert_allclose(answers[1][2], answers[0][2], rtol=1e-8, atol=1e-8)
+    assert asked == []  # the compiled solver answered both, without the library's ~1 ms/iteration

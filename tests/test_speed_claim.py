@@ -37,11 +37,11 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
         quick = ["sqp, condensed QPs by DAQP (compiled C)"]
     else:  # a machine without a C compiler: the same SQP as CasADi's library code
         stagewise = quick = ["sqp (CasADi library)"]
-    # IPOPT's derivatives are compiled only in long runs, and found in the cache in any:
+    # IPOPT's functions are compiled only in long runs, and found in the cache in any:
     # this short run has them where an earlier one of the session compiled them.
     solvers = dict(fast.manifest["solvers"])
     reference = solvers.pop("reference")
-    assert reference in (["ipopt, derivatives in compiled C"], ["ipopt"])
+    assert reference in (["ipopt, NLP functions in compiled C"], ["ipopt"])
     if compiler() is None:
         assert reference == ["ipopt"]
     phase1 = ["sqp (compiled C) first, ipopt where unsure" if compiler() else "ipopt"]

@@ -89,8 +89,8 @@ class Worker:
         self.problem = problem_of(exp)
         s = exp.solver
         compiled = s.sqp.compiled != "off"
-        # The fast setup's IPOPT evaluates its derivatives as compiled C (the same iterates,
-        # bit for bit); the baseline's stays CasADi's plain IPOPT.
+        # The fast setup's IPOPT evaluates the NLP's functions as compiled C (the same
+        # iterates, bit for bit); the baseline's stays CasADi's plain IPOPT.
         fast_ipopt = compiled and s.preset != "baseline"
         self.reference: OCPSolver = IpoptSolver(
             self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter, compiled=fast_ipopt
@@ -199,7 +199,7 @@ class Worker:
         # Recorded in the manifest: the compiled path is chosen per machine and problem.
         compiled_reference = isinstance(self.reference, IpoptSolver) and self.reference.compiled
         self.solvers = {
-            "reference": "ipopt, derivatives in compiled C" if compiled_reference else "ipopt",
+            "reference": "ipopt, NLP functions in compiled C" if compiled_reference else "ipopt",
             "feasibility": path(f.method, quick),
             "first": path(s.first, first_sqp),
             "closed_loop": path(s.closed_loop, cl_sqp),

@@ -35,13 +35,9 @@ from satmpc_bench.native.cache import (
     checked_oracles,
     fingerprint,
 )
-from satmpc_bench.solvers.ipopt import same_solves
+from satmpc_bench.solvers.ipopt import ORACLE, same_solves
 from satmpc_bench.solvers.nlp import check_states
 
-# The functions FATROP evaluates, as CasADi builds them for it; handed back compiled
-# through the solver's function cache (``cache`` option), which FATROP's interface reads
-# before it creates any of them.
-ORACLE = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
 # IPOPT's phase-1 settings (decider.Phase1): the same tolerance and iteration limit.
 OPTIONS: dict[str, Any] = {"print_level": 0, "tol": 1e-9, "max_iter": 200}
 

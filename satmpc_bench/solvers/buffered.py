@@ -372,6 +372,16 @@ class BufferedSqp(SqpBuffers):
         too small to move the iterate (below double precision), and it returns the same
         iterate with the verdict a library solve that stalled there gets. An iterate
         that fails the scaled test costs one gradient evaluation here.
+
+        Where this solver runs compiled, its generated code goes first from the same
+        point: it takes the library's iterates (its self-check), so where it converges
+        the library converges there too, and where its last iterate fails the scaled
+        test the library's fails it too (stalled there or out of iterations: not
+        confirmed). Only a last iterate that passes the scaled test needs the library's
+        status (a stall, or the iteration limit?). Measured on the cart-pendulum (500
+        samples): most confirmations go on for 1-16 iterations before the library
+        converges (~1 ms per iteration in CasADi's virtual machine, ~0.3 compiled), and
+        one ran 50 iterations (0.26 s) to its limit.
         """
         if not (np.isfinite(w).all() and np.isfinite(g).all() and kkt[0] < self.tol_pr):
             return False
@@ -380,6 +390,12 @@ class BufferedSqp(SqpBuffers):
         if not self._converged_to_precision():
             return False
         self.w0[:], self.lam_w0[:], self.lam_g0[:] = w, lam_w, lam_g
+        if self.compiled:
+            self._trigger()
+            if self._converged():
+                return True
+            if not self._converged_to_precision():
+                return False
         self._library_trigger()
         stats = self.solver.stats(self._mem)
         if bool(stats["success"]):

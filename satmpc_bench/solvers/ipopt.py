@@ -23,26 +23,30 @@ from satmpc_bench.native.cache import (
 )
 from satmpc_bench.solvers.nlp import build_nlp, check_states
 
-# The functions IPOPT spends its evaluation time in, as CasADi builds them for it.
-DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
+# The functions an interior point solver evaluates (IPOPT's, FATROP's), as CasADi builds
+# them for it; handed back compiled through the solver's function cache (the ``cache``
+# option, which the interface reads before it creates any of them).
+ORACLE = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
 Probe = dict[str, FloatArray]
 
 
 def ipopt_nlpsol(
     name: str, nlp: dict[str, ca.SX], options: dict[str, Any], probes: list[Probe] | None
 ) -> tuple[ca.Function, bool]:
-    """IPOPT on ``nlp``, and whether its derivatives run as compiled C.
+    """IPOPT on ``nlp``, and whether the functions it evaluates run as compiled C.
 
-    With ``probes`` (argument sets of solves: x0, p and bounds), CasADi's own gradient,
-    constraint Jacobian and Lagrangian Hessian functions for this NLP are generated as C
-    (once per machine, :mod:`satmpc_bench.native.cache`) and handed back to IPOPT: the
-    same algorithm on the same arithmetic (IEEE operations in the same order, the same
-    libm), so the same iterates, without CasADi's virtual machine. Measured on the
-    cart-pendulum's OCP: 40 of 40 cold solves bit-identical, 35 -> 22 ms each. Used only
-    where, on this machine, every probe gives the library solver's outputs and statistics
-    bit for bit (checked once per library file and problem); else the library solver.
-    Compiled only where the run may compile large sources (runs of >= 500 samples, or
-    ``compiled: always``, as for the 4-state solvers); found in the cache in any run.
+    With ``probes`` (argument sets of solves: x0, p and bounds), CasADi's own objective,
+    constraint, gradient, constraint Jacobian and Lagrangian Hessian functions for this
+    NLP are generated as C (once per machine, :mod:`satmpc_bench.native.cache`) and
+    handed back to IPOPT: the same algorithm on the same arithmetic (IEEE operations in
+    the same order, the same libm), so the same iterates, without CasADi's virtual
+    machine. Measured on the cart-pendulum's OCP (100 cold solves each, bit-identical):
+    17 ms each in the library, 10.8 with the three derivatives compiled, 9.9 with all
+    five. Used only where, on this machine, every probe gives the library solver's
+    outputs and statistics bit for bit (checked once per library file and problem); else
+    the library solver. Compiled only where the run may compile large sources (runs of
+    >= 500 samples, or ``compiled: always``, as for the 4-state solvers); found in the
+    cache in any run.
     """
     if probes is None:
         return ca.nlpsol(name, "ipopt", nlp, options), False
@@ -50,31 +54,31 @@ def ipopt_nlpsol(
     # the NLP's serialisation identifies them at a fraction of theirs (0.1 of 0.12 s on
     # van de Vusse's 2 MB of derivatives), and without building them.
     oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-    identity = "\0".join(["ipopt derivatives", *DERIVATIVES.values(), oracle.serialize()])
+    identity = "\0".join(["ipopt oracle", *ORACLE, oracle.serialize()])
     key = fingerprint(
         repr(sorted((k, str(v)) for k, v in options.items())),
         *(np.ascontiguousarray(v).tobytes() for probe in probes for v in probe.values()),
     )
     return checked_oracles(
-        f"{name}_derivatives",
+        f"{name}_oracle",
         identity.encode(),
         key,
         lambda: ca.nlpsol(name, "ipopt", nlp, options),
-        list(DERIVATIVES.values()),
-        lambda path: _with_derivatives(name, nlp, options, path),
+        ORACLE,
+        lambda path: _with_library(name, nlp, options, path),
         lambda plain, fast: same_solves(plain, fast, probes),
     )
 
 
-def _with_derivatives(
+def _with_library(
     name: str, nlp: dict[str, ca.SX], options: dict[str, Any], path: Path
 ) -> ca.Function | None:
-    """IPOPT with the derivative functions of the library at ``path``."""
+    """IPOPT with the functions of the library at ``path``."""
     try:
-        overrides = {k: ca.external(f, str(path)) for k, f in DERIVATIVES.items()}
+        cache = {f: ca.external(f, str(path)) for f in ORACLE}
     except RuntimeError:  # a broken library file: the library solver (cache.load_with_path)
         return None
-    return ca.nlpsol(name, "ipopt", nlp, {**options, **overrides})
+    return ca.nlpsol(name, "ipopt", nlp, {**options, "cache": cache})
 
 
 def same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:
@@ -100,7 +104,7 @@ class IpoptSolver:
 
     IPOPT is the reference: converged to ``tol`` (1e-10 by default) its active bounds
     sit within ~1e-8 of the bound, so a 1e-6 saturation test classifies them reliably.
-    ``compiled``: its derivatives as compiled C where they give the same iterates
+    ``compiled``: the functions it evaluates as compiled C where they give the same iterates
     (:func:`ipopt_nlpsol`; the fast setup's, not the baseline's).
     """
 

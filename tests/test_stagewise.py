@@ -13,6 +13,7 @@ from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.bench import prepare_machine
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.decider import (
+    FATROP_SURE_ABOVE,
     PHASE1_CONFIRM_BELOW,
     PHASE1_SQP_CLEAR,
     rollout,
@@ -163,6 +164,44 @@ def test_fatrops_infeasible_is_confirmed_by_ipopt_where_untrusted() -> None:
     assert value <= phase1.infeasible_above
     decision = worker.decide(x0)
     assert decision.feasible and decision.how == "phase1+reference"
+
+
+def test_where_untrusted_fatrop_decides_only_clearly_infeasible_states() -> None:
+    """The cart-pendulum (trust check refused): at 30 uncertified states of its box, a
+    state FATROP finds above FATROP_SURE_ABOVE from both starts is infeasible without an
+    IPOPT solve, and IPOPT's own two starts (asked afterwards, independently) find it
+    above PHASE1_CONFIRM_BELOW, a verdict by itself; any other violation FATROP leaves is
+    IPOPT's to confirm, as are sample 228's and 603's (FATROP's misses, below the
+    level)."""
+    worker = _worker("cart_pendulum")
+    phase1 = worker.decide.phase1
+    assert phase1 is not None
+    with large_sources(False):
+        assert not phase1._fatrop_trusted()
+    asked: list[int] = []
+    solve = phase1._solve
+
+    def counted(x0: np.ndarray, xs: np.ndarray) -> tuple[float, np.ndarray]:
+        asked.append(1)
+        return solve(x0, xs)
+
+    phase1._solve = counted  # type: ignore[method-assign]
+    kinds = set()
+    for x0 in [*_uncertified(worker, 30, seed=7), np.array(CART_228), np.array(CART_603)]:
+        phase1._last = None
+        asked.clear()
+        fatrop, clear = phase1._fatrop_violation(x0, False)
+        value = phase1.violation(x0)
+        if clear:
+            assert asked == [] and value == fatrop > FATROP_SURE_ABOVE
+            phase1._last = None
+            assert phase1.solve_at(x0)[0] > PHASE1_CONFIRM_BELOW
+        elif fatrop > phase1.infeasible_above:
+            assert len(asked) >= 1  # IPOPT's verdict
+        kinds.add((clear, fatrop > phase1.infeasible_above))
+        if list(x0) in (CART_228, CART_603):
+            assert not clear and value <= phase1.infeasible_above
+    assert (True, True) in kinds and (False, True) in kinds  # both routes were taken
 
 
 def test_a_small_phase1_violation_is_confirmed_on_the_ocp() -> None:

@@ -104,6 +104,18 @@ PHASE1_SQP_MAX_STATES = 3
 # Beyond that, FATROP (feasibility.stagewise), where at this many seeded states of the box
 # it finds IPOPT's local minima from both of IPOPT's starts (Phase1._fatrop_trusted).
 FATROP_TRUST_STATES = 40
+# Where that check fails, FATROP's "infeasible" still counts where it converged to a
+# violation above this from both starts; below it IPOPT's two starts confirm, as before.
+# Where the check fails, FATROP's local minima differ from IPOPT's, but only near the edge
+# of F: the cart-pendulum's wrong "infeasible" verdicts seen were 0.068 (sample 228, both
+# starts), 0.051 (sample 603's first draw, cold start) and 0.018 (one of 1542 uncertified
+# random states of its box), while from the cold start FATROP ends in IPOPT's minimum to
+# 1e-13 (median) and its infeasible draws' violations are spread over 0.05-400 (median
+# 1.6). Above 0.5 (seven times the largest miss) there were no misses at 300 of those
+# 1542 states, IPOPT finding a violation above PHASE1_CONFIRM_BELOW at every one; and
+# IPOPT's two starts (~25 ms each) were ~15 % of the cart-pendulum study's time. The
+# bench checks every draw's verdict against the baseline's.
+FATROP_SURE_ABOVE = 0.5
 
 
 def _phase1_hessian(prob: dict[str, ca.SX]) -> ca.Function:
@@ -480,7 +492,7 @@ class Phase1:
         if self._use_fatrop:
             return (
                 "fatrop (stage-wise interior point) first; its infeasible verdicts where its"
-                " trust check passes, else ipopt's"
+                f" trust check passes, else above {FATROP_SURE_ABOVE:g} only, and ipopt's below"
             )
         return "ipopt"
 
@@ -538,14 +550,14 @@ class Phase1:
         (feasibility.rescue, with IPOPT's own phase-1 solve): the baseline's own
         computation, so that verdict is the baseline's whatever FATROP's minima. Where
         its trust check passed, converged violations PHASE1_SQP_CLEAR times the
-        threshold from both are the verdict "infeasible"; anything else (and any
-        "infeasible" where the check failed): IPOPT from both starts, as before.
-        This is the decider's question only; the retries ask :meth:`solve_at`.
+        threshold from both are the verdict "infeasible"; where it failed, converged
+        violations above FATROP_SURE_ABOVE from both; anything else: IPOPT from both
+        starts, as before. This is the decider's question only; the retries ask
+        :meth:`solve_at`.
         """
         if self._use_fatrop:
-            trusted = self._fatrop_trusted()
-            value, clear = self._fatrop_violation(x0, trusted)
-            if value <= self.infeasible_above or (trusted and clear):
+            value, clear = self._fatrop_violation(x0, self._fatrop_trusted())
+            if value <= self.infeasible_above or clear:
                 return value
         return self.solve_at(x0)[0]
 
@@ -591,23 +603,25 @@ class Phase1:
 
         return bool(remembered("phase1-fatrop", key, compute)[0]["trusted"])
 
-    def _fatrop_violation(self, x0: FloatArray, both: bool) -> tuple[float, bool]:
-        """FATROP from IPOPT's two starts, the second where the first leaves a violation
-        and ``both`` (where the trust check failed, IPOPT confirms any violation from both
-        starts anyway: FATROP's second start would only add its ~5 ms): (the smaller
-        violation, clear: PHASE1_SQP_CLEAR times above the threshold from both, each
-        converged). (From the cold start alone, 2 of the ~770 phase-1 states of
-        the cart-pendulum's 2000 samples were called infeasible where the rollout start
+    def _fatrop_violation(self, x0: FloatArray, trusted: bool) -> tuple[float, bool]:
+        """FATROP from IPOPT's two starts: (the smaller violation, clear: converged from
+        both to a violation above the level, PHASE1_SQP_CLEAR times the threshold where
+        ``trusted``, else FATROP_SURE_ABOVE). The second start runs where the first leaves
+        a violation, and where not ``trusted`` only where the first is clear (else IPOPT
+        confirms from both starts anyway: FATROP's second start would only add its
+        ~5 ms). (From the cold start alone, 2 of the ~770 phase-1 states of the
+        cart-pendulum's 2000 samples were called infeasible where the rollout start
         finds them feasible, as IPOPT's second start does, and the OCP then converges:
         the baseline's verdict. Sample 603's first draw: FATROP's cold start ends at
         0.051, IPOPT's at 0; FATROP's rollout start finds 0.)"""
         assert self._fatrop is not None  # (built by _fatrop_trusted)
-        threshold, clear = self.infeasible_above, PHASE1_SQP_CLEAR * self.infeasible_above
+        threshold = self.infeasible_above
+        level = PHASE1_SQP_CLEAR * threshold if trusted else FATROP_SURE_ABOVE
         value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
-        if value <= threshold or not both:
+        if value <= threshold or not (trusted or (ok and value > level)):
             return value, False
         other, _, ok2 = self._fatrop.solve(x0, self._start(self._rollout_guess(x0)))
-        return min(value, other), ok and ok2 and value > clear and other > clear
+        return min(value, other), ok and ok2 and value > level and other > level
 
     def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
         """(violation, the decision vector w of the better start, seconds), remembered for

@@ -4,6 +4,8 @@ after the quick test; the decision and the first solution must not change."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from tqdm import tqdm
@@ -244,3 +246,68 @@ def test_a_certified_state_whose_ipopt_first_solve_fails_gets_the_retries() -> N
     # Without retries configured, the failure is the verdict, as in the baseline.
     decision = Decider(pb, reference, reference, quick, None, warm_first=False)(x0)
     assert not decision.feasible and decision.solution is None
+
+
+TWO_MASSES = """
+name: two_masses
+system:
+  name: two_masses
+  states: [x1, v1, x2, v2]
+  inputs: [u]
+  params: {k: 1.0, kc: 0.5, c: 0.1}
+  ode:
+    x1: "v1"
+    v1: "-k * (x1 - x2) - kc * (x1 - x2)**3 - c * v1 + u"
+    x2: "v2"
+    v2: "k * (x1 - x2) + kc * (x1 - x2)**3 - c * v2 - k * x2"
+  discretization: {method: rk4, h: 0.1}
+  operating_point: {x: [0.0, 0.0, 0.0, 0.0], u: [0.0]}
+constraints:
+  x_min: [-2.0, -3.0, -2.0, -3.0]
+  x_max: [2.0, 3.0, 2.0, 3.0]
+  u_min: [-1.0]
+  u_max: [1.0]
+cost:
+  Q: [[1.0, 0, 0, 0], [0, 0.1, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 0.1]]
+  R: [[0.1]]
+  terminal: {method: auto}
+horizon: 20
+sampling: {n_samples: 4}
+disturbance: {bound: [0.01, 0.01, 0.01, 0.01]}
+"""
+
+
+def test_the_reachability_bound_screens_draws_where_f_is_small(tmp_path: Path) -> None:
+    """A user's 4-state model (two masses, a cubic spring, no solver block) whose F is a
+    small part of its box: the interval bound rules out REACH_SCREEN_SHARE or more of the
+    box, so batches of draws are bounded first; every draw it rules out is infeasible
+    by IPOPT's own phase-1 solve from both starts (asked independently) and by the
+    decider's verdict, and a feasible draw is never ruled out. The library's
+    cart-pendulum (F fills most of its box) gets no screen."""
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.feasibility.decider import REACH_SCREEN_SHARE, reach_screens
+    from satmpc_bench.simulation.sampling import draw_feasible, state_rng
+
+    path = tmp_path / "two_masses.yaml"
+    path.write_text(TWO_MASSES)
+    worker = Worker(resolve_terminal(load_config(path))[0])
+    decide, pb = worker.decide, worker.problem
+    assert decide.outer is None and decide.grid is None
+    assert decide.reach_screens()
+    phase1 = decide.phase1
+    assert phase1 is not None
+    rng = np.random.default_rng(3)
+    xs = pb.box_min + (pb.box_max - pb.box_min) * rng.random((64, pb.n))
+    ruled = decide.screen(xs)
+    assert ruled is not None and ruled.mean() >= REACH_SCREEN_SHARE / 2
+    for x0 in xs[ruled][:4]:
+        phase1._last = None
+        assert phase1.solve_at(x0)[0] > phase1.infeasible_above
+        assert not decide(x0).feasible
+    # A feasible state (a draw the decider accepts) is not ruled out.
+    draw = draw_feasible(state_rng(0, 1), pb.box_min, pb.box_max, decide, 10_000, decide.screen)
+    assert draw.x0 is not None and draw.n_draws > 10  # (F is small: sample 0 takes 442)
+    again = decide.screen(draw.x0[None, :])
+    assert again is not None and not again.any()
+    cart = problem_of(resolve_terminal(load_config(CONFIGS / "systems/cart_pendulum.yaml"))[0])
+    assert not reach_screens(cart)

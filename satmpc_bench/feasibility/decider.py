@@ -14,6 +14,9 @@ fast path decides with the same verdicts:
 - with 2 states, a lattice decided once (:class:`FeasibilityGrid`) answers draws whose
   whole neighbourhood agrees; lattice points an interval bound on the reachable states
   rules out (:mod:`satmpc_bench.feasibility.reach`) are infeasible without a solve;
+- where neither bounds the draws (beyond 3 states) and that interval bound rules out a
+  good share of the sampling box (a small F in a large box: a user's model), each batch
+  of draws is bounded first, and the draws it rules out are infeasible without a solve;
 - anything unsure goes to IPOPT on the OCP (the reference).
 """
 
@@ -34,6 +37,7 @@ from numpy.typing import NDArray
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, split_w
+from satmpc_bench.feasibility import reach as reach_module
 from satmpc_bench.feasibility import stagewise
 from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.reach import ReachBound
@@ -48,9 +52,41 @@ from satmpc_bench.native.cache import (
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.fallback import RescueFn, with_retries
 from satmpc_bench.solvers.ipopt import ipopt_nlpsol
-from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states
+from satmpc_bench.solvers.nlp import BUILD_LOCK, build_nlp, check_states, map_function
 from satmpc_bench.solvers.riccati import RiccatiSqp, build_convex
 from satmpc_bench.storage.memo import remembered
+
+# The interval bound screens draws where, at REACH_PROBE_STATES seeded states of the
+# sampling box, it rules out at least this share (measured once per machine and problem).
+# One call costs ~30-160 ms whatever the batch (Python over the model's instructions),
+# against a phase-1 solve per infeasible draw (~5-15 ms on a 4-state system): it pays
+# where most draws are far from F. Measured on a textbook 4-state model (two masses, a
+# cubic spring; F ~0.5 % of its box): 48 % of the draws ruled out at 35 ms a batch;
+# on the library's 4-state systems, whose F fills most of the box, none (so no screen).
+REACH_SCREEN_SHARE = 0.25
+REACH_PROBE_STATES = 256
+
+
+def reach_screens(problem: Problem) -> bool:
+    """Does the interval bound on the reachable states rule out REACH_SCREEN_SHARE of the
+    sampling box, at REACH_PROBE_STATES seeded states? (Once per machine and problem:
+    storage.memo; ~30-160 ms to find out.)"""
+    pb = problem
+    arrays = (pb.x_min, pb.x_max, pb.u_min, pb.u_max, pb.box_min, pb.box_max, pb.P)
+    key = fingerprint(
+        map_function(pb).serialize(),
+        repr((pb.horizon, float(pb.alpha), REACH_PROBE_STATES)),
+        *(np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays),
+        Path(reach_module.__file__ or "").read_bytes(),
+        f"{CASADI_VERSION} {np.__version__}",
+    )
+
+    def compute() -> dict[str, Any]:
+        rng = np.random.default_rng(0)
+        states = pb.box_min + (pb.box_max - pb.box_min) * rng.random((REACH_PROBE_STATES, pb.n))
+        return {"share": float(ReachBound(pb).infeasible(states).mean())}
+
+    return float(remembered("reach-screen", key, compute)[0]["share"]) >= REACH_SCREEN_SHARE
 
 
 def rollout(problem: Problem, x0: FloatArray, u: FloatArray) -> FloatArray:
@@ -703,6 +739,7 @@ class Decider:
         self.outer: OuterSet | None = None
         self._outer_data: object = None
         self._reach: ReachBound | None = None  # built with the first lattice row
+        self._reach_screens: bool | None = None  # does it screen draws? (asked once)
 
     def use_outer(self, data: dict[str, Any] | None) -> None:
         """The proven outer bound of F to rule draws out with (plain data, every chunk
@@ -764,17 +801,34 @@ class Decider:
 
     def screen(self, xs: FloatArray) -> NDArray[np.bool_] | None:
         """Which of the draws ``xs`` (rows) this decider rules out without a solve (the
-        outer bound's proof, the grid's trusted "infeasible"), all at once: the same
-        verdicts :meth:`__call__` gives them, for the price of a few array operations
-        instead of a Python call per draw. None when nothing can be ruled out so."""
-        if self.quick is None or (self.outer is None and self.grid is None):
-            return None
+        outer bound's proof, the grid's trusted "infeasible"; where neither exists, the
+        interval bound on the reachable states where it pays, see REACH_SCREEN_SHARE),
+        all at once: the same verdicts :meth:`__call__` gives them (a draw the interval
+        bound rules out violates X or T by more than 1e-3 along every input sequence, so
+        its minimum violation is above the phase-1 threshold whatever solver looks for
+        it), for the price of array operations instead of a Python call per draw. None
+        when nothing can be ruled out so."""
+        if self.quick is None:
+            return None  # (the baseline: plain rejection sampling)
+        if self.outer is None and self.grid is None:
+            if not self.reach_screens():
+                return None
+            assert self._reach is not None
+            return self._reach.infeasible(xs)
         out = np.zeros(xs.shape[0], dtype=bool)
         if self.outer is not None:
             out |= self.outer.excludes_many(xs)
         if self.grid is not None:
             out |= self.grid.rules_out(xs)
         return out
+
+    def reach_screens(self) -> bool:
+        """Does the interval bound screen this decider's draws? (see :func:`reach_screens`)"""
+        if self._reach_screens is None:
+            self._reach_screens = reach_screens(self.problem)
+            if self._reach_screens and self._reach is None:
+                self._reach = ReachBound(self.problem)
+        return self._reach_screens
 
     def __call__(self, x0: FloatArray) -> Decision:
         t0 = time.perf_counter()

@@ -144,13 +144,14 @@ FATROP_TRUST_STATES = 40
 # violation above this from both starts; below it IPOPT's two starts confirm, as before.
 # Where the check fails, FATROP's local minima differ from IPOPT's, but only near the edge
 # of F: the cart-pendulum's wrong "infeasible" verdicts seen were 0.068 (sample 228, both
-# starts), 0.051 (sample 603's first draw, cold start) and 0.018 (one of 1542 uncertified
-# random states of its box), while from the cold start FATROP ends in IPOPT's minimum to
-# 1e-13 (median) and its infeasible draws' violations are spread over 0.05-400 (median
-# 1.6). Above 0.5 (seven times the largest miss) there were no misses at 300 of those
-# 1542 states, IPOPT finding a violation above PHASE1_CONFIRM_BELOW at every one; and
-# IPOPT's two starts (~25 ms each) were ~15 % of the cart-pendulum study's time. The
-# bench checks every draw's verdict against the baseline's.
+# starts), 0.051 (sample 603's first draw, cold start), 0.053 and 0.018 (two of 3813
+# uncertified states of 10,000 random draws, two seeds, each asked of both solvers from
+# both starts), while from the cold start FATROP ends in IPOPT's minimum to 1e-13
+# (median) and the infeasible draws' violations spread over 0.05-400 (median 1.6). Above
+# 0.5 (seven times the largest miss) from both starts: 754 of those states, no miss, IPOPT
+# finding a violation above PHASE1_CONFIRM_BELOW at every one; IPOPT's two starts (~25 ms
+# each) had been ~15 % of the cart-pendulum study's time. The bench checks every draw's
+# verdict against the baseline's.
 FATROP_SURE_ABOVE = 0.5
 
 

@@ -40,9 +40,9 @@ def ipopt_nlpsol(
     NLP are generated as C (once per machine, :mod:`satmpc_bench.native.cache`) and
     handed back to IPOPT: the same algorithm on the same arithmetic (IEEE operations in
     the same order, the same libm), so the same iterates, without CasADi's virtual
-    machine. Measured on the cart-pendulum's OCP (100 cold solves each, bit-identical):
-    17 ms each in the library, 10.8 with the three derivatives compiled, 9.9 with all
-    five. Used only where, on this machine, every probe gives the library solver's
+    machine. Measured on the cart-pendulum's OCP (cold solves, bit-identical): 17 ms
+    each in the library; 10.2 with the three derivatives compiled, 9.6 with all five
+    (800 solves each, alternating in one process). Used only where, on this machine, every probe gives the library solver's
     outputs and statistics bit for bit (checked once per library file and problem); else
     the library solver. Compiled only where the run may compile large sources (runs of
     >= 500 samples, or ``compiled: always``, as for the 4-state solvers); found in the

@@ -668,3 +668,27 @@ def test_a_directory_that_cannot_be_written_is_one_line_and_untouched() -> None:
     line = r.output.strip()
     assert "\n" not in line and "Traceback" not in line
     assert line.startswith("error: /proc/self: cannot write here")
+
+
+def test_a_run_is_dirty_only_where_the_package_differs_from_its_commit(tmp_path: Path) -> None:
+    """A manifest's git_commit says "-dirty" where the package's files differ from the
+    commit, not where results written beside it do (`make systems` writes five runs into
+    the tree in turn: every run after the first was marked dirty)."""
+    from satmpc_bench.storage.runs import git_commit
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "results").mkdir()
+    (tmp_path / "pkg" / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "run.json").write_text("{}\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    commit = git_commit(tmp_path / "pkg")
+    assert len(commit) == 40
+    (tmp_path / "results" / "run.json").write_text('{"a": 1}\n')
+    assert git_commit(tmp_path / "pkg") == commit
+    (tmp_path / "pkg" / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path / "pkg") == commit + "-dirty"

@@ -42,11 +42,11 @@ def ipopt_nlpsol(
     the same order, the same libm), so the same iterates, without CasADi's virtual
     machine. Measured on the cart-pendulum's OCP (cold solves, bit-identical): 17 ms
     each in the library; 10.2 with the three derivatives compiled, 9.6 with all five
-    (800 solves each, alternating in one process). Used only where, on this machine, every probe gives the library solver's
-    outputs and statistics bit for bit (checked once per library file and problem); else
-    the library solver. Compiled only where the run may compile large sources (runs of
-    >= 500 samples, or ``compiled: always``, as for the 4-state solvers); found in the
-    cache in any run.
+    (800 solves each, alternating in one process). Used only where, on this machine,
+    every probe gives the library solver's outputs and statistics bit for bit (checked
+    once per library file and problem); else the library solver. Compiled only where
+    the run may compile large sources (runs of >= 500 samples, or ``compiled: always``,
+    as for the 4-state solvers); found in the cache in any run.
     """
     if probes is None:
         return ca.nlpsol(name, "ipopt", nlp, options), False

@@ -84,9 +84,12 @@ def versions() -> dict[str, str]:
     return out
 
 
-def git_commit() -> str:
-    """The commit of the source tree this package runs from, or 'unknown'."""
-    here = Path(__file__).resolve().parent
+def git_commit(package: Path | None = None) -> str:
+    """The commit of the source tree this package runs from, or 'unknown'; "-dirty" where
+    the package's own files differ from it (results, docs and tests written beside it
+    do not make a run's code another one: `make systems` writes five runs into the tree
+    one after the other, and every run after the first was marked dirty)."""
+    here = package if package is not None else Path(__file__).resolve().parent.parent
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
@@ -98,7 +101,7 @@ def git_commit() -> str:
     commit = out.stdout.strip()
     try:
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
             cwd=here,
             capture_output=True,
             text=True,

@@ -604,8 +604,9 @@ class Phase1:
         the same value to 1e-6 relative)? Checked once per machine and problem (storage.
         memo). The violation may have several local minima (the cart-pendulum's, from the
         rollout start: 5 of 16 infeasible states ended in another one than IPOPT's), and
-        there FATROP's "infeasible" is not IPOPT's: the check fails and IPOPT confirms it
-        (FATROP's "feasible" still sends the state to the reference)."""
+        there FATROP's "infeasible" is not always IPOPT's: the check fails, and IPOPT
+        confirms it below FATROP_SURE_ABOVE (FATROP's "feasible" still sends the state to
+        the reference)."""
         if self._trusted is None:
             with BUILD_LOCK, large_sources(self._large):
                 fatrop = StagewisePhase1(self.problem, *self._stagewise)

@@ -67,10 +67,10 @@ REACH_SCREEN_SHARE = 0.25
 REACH_PROBE_STATES = 256
 
 
-def reach_screens(problem: Problem) -> bool:
-    """Does the interval bound on the reachable states rule out REACH_SCREEN_SHARE of the
-    sampling box, at REACH_PROBE_STATES seeded states? (Once per machine and problem:
-    storage.memo; ~30-160 ms to find out.)"""
+def reach_screens(problem: Problem, bound: ReachBound | None = None) -> bool:
+    """Does the interval bound on the reachable states (``bound``, built here if not
+    given) rule out REACH_SCREEN_SHARE of the sampling box, at REACH_PROBE_STATES seeded
+    states? (Once per machine and problem: storage.memo; ~30-160 ms to find out.)"""
     pb = problem
     arrays = (pb.x_min, pb.x_max, pb.u_min, pb.u_max, pb.box_min, pb.box_max, pb.P)
     key = fingerprint(
@@ -84,7 +84,8 @@ def reach_screens(problem: Problem) -> bool:
     def compute() -> dict[str, Any]:
         rng = np.random.default_rng(0)
         states = pb.box_min + (pb.box_max - pb.box_min) * rng.random((REACH_PROBE_STATES, pb.n))
-        return {"share": float(ReachBound(pb).infeasible(states).mean())}
+        reach = bound if bound is not None else ReachBound(pb)
+        return {"share": float(reach.infeasible(states).mean())}
 
     return float(remembered("reach-screen", key, compute)[0]["share"]) >= REACH_SCREEN_SHARE
 
@@ -827,9 +828,10 @@ class Decider:
     def reach_screens(self) -> bool:
         """Does the interval bound screen this decider's draws? (see :func:`reach_screens`)"""
         if self._reach_screens is None:
-            self._reach_screens = reach_screens(self.problem)
-            if self._reach_screens and self._reach is None:
-                self._reach = ReachBound(self.problem)
+            reach = self._reach if self._reach is not None else ReachBound(self.problem)
+            self._reach_screens = reach_screens(self.problem, reach)
+            if self._reach_screens:
+                self._reach = reach
         return self._reach_screens
 
     def __call__(self, x0: FloatArray) -> Decision:

@@ -32,10 +32,9 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem, join_w
 from satmpc_bench.native.cache import (
-    checked_oracles,
     fingerprint,
 )
-from satmpc_bench.solvers.ipopt import ORACLE, same_solves
+from satmpc_bench.solvers.ipopt import compiled_nlpsol, oracle_identity
 from satmpc_bench.solvers.nlp import check_states
 
 # IPOPT's phase-1 settings (decider.Phase1): the same tolerance and iteration limit.
@@ -120,33 +119,15 @@ class StagewisePhase1:
         if self._solver is not None:
             return
         nlp, opts = self._nlp, self._options
-        oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-        identity = "\0".join(["fatrop phase-1", *ORACLE, oracle.serialize(), repr(opts)])
+        identity = oracle_identity("fatrop phase-1", nlp, repr(opts))
         self.identity = fingerprint(identity)
         if not compiled:
             self._solver = ca.nlpsol("phase1_fatrop", "fatrop", nlp, opts)
             return
         args = [self._args(x0, start) for x0, start in (probes or self._check_probes())]
-        key = fingerprint(
-            repr(sorted((k, str(v)) for k, v in opts.items())),
-            *(np.ascontiguousarray(v).tobytes() for a in args for v in a.values()),
+        self._solver, self.compiled = compiled_nlpsol(
+            "phase1_fatrop", "phase1_fatrop", "fatrop", nlp, opts, args, identity
         )
-        self._solver, self.compiled = checked_oracles(
-            "phase1_fatrop",
-            identity.encode(),
-            key,
-            lambda: ca.nlpsol("phase1_fatrop", "fatrop", nlp, opts),
-            ORACLE,
-            self._with_library,
-            lambda plain, fast: same_solves(plain, fast, args),
-        )
-
-    def _with_library(self, path: Any) -> ca.Function | None:
-        try:
-            cache = {f: ca.external(f, str(path)) for f in ORACLE}
-        except RuntimeError:  # a broken library file: the library functions
-            return None
-        return ca.nlpsol("phase1_fatrop", "fatrop", self._nlp, {**self._options, "cache": cache})
 
     def _check_probes(self) -> list[tuple[FloatArray, FloatArray]]:
         pb = self.problem

@@ -50,35 +50,53 @@ def ipopt_nlpsol(
     """
     if probes is None:
         return ca.nlpsol(name, "ipopt", nlp, options), False
-    # CasADi derives these from the NLP (and its version, which the cache's key holds):
-    # the NLP's serialisation identifies them at a fraction of theirs (0.1 of 0.12 s on
-    # van de Vusse's 2 MB of derivatives), and without building them.
+    identity = oracle_identity("ipopt oracle", nlp)
+    return compiled_nlpsol(name, f"{name}_oracle", "ipopt", nlp, options, probes, identity)
+
+
+def oracle_identity(kind: str, nlp: dict[str, ca.SX], extra: str = "") -> str:
+    """What the ORACLE functions CasADi builds for ``nlp`` are a function of, for the
+    cache's index (with its version, which the cache's key holds): the NLP's
+    serialisation identifies them at a fraction of theirs (0.1 of 0.12 s on van de
+    Vusse's 2 MB of derivatives), and without building them."""
     oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-    identity = "\0".join(["ipopt oracle", *ORACLE, oracle.serialize()])
+    return "\0".join([kind, *ORACLE, oracle.serialize(), *([extra] if extra else [])])
+
+
+def compiled_nlpsol(
+    name: str,
+    library_name: str,
+    plugin: str,
+    nlp: dict[str, ca.SX],
+    options: dict[str, Any],
+    probes: list[Probe],
+    identity: str,
+) -> tuple[ca.Function, bool]:
+    """The interior point solver ``plugin`` (IPOPT, FATROP) on ``nlp`` with its ORACLE
+    functions as compiled C from the library ``library_name``, and True, where they give
+    the library functions' solves bit for bit at ``probes``; else the plain solver and
+    False (:func:`satmpc_bench.native.cache.checked_oracles`)."""
     key = fingerprint(
         repr(sorted((k, str(v)) for k, v in options.items())),
         *(np.ascontiguousarray(v).tobytes() for probe in probes for v in probe.values()),
     )
+
+    def with_library(path: Path) -> ca.Function | None:
+        try:
+            cache = {f: ca.external(f, str(path)) for f in ORACLE}
+        except RuntimeError:  # a broken library file: the library solver
+            return None
+        return ca.nlpsol(name, plugin, nlp, {**options, "cache": cache})
+
     return checked_oracles(
-        f"{name}_oracle",
+        library_name,
         identity.encode(),
         key,
-        lambda: ca.nlpsol(name, "ipopt", nlp, options),
+        lambda: ca.nlpsol(name, plugin, nlp, options),
         ORACLE,
-        lambda path: _with_library(name, nlp, options, path),
+        with_library,
         lambda plain, fast: same_solves(plain, fast, probes),
     )
-
-
-def _with_library(
-    name: str, nlp: dict[str, ca.SX], options: dict[str, Any], path: Path
-) -> ca.Function | None:
-    """IPOPT with the functions of the library at ``path``."""
-    try:
-        cache = {f: ca.external(f, str(path)) for f in ORACLE}
-    except RuntimeError:  # a broken library file: the library solver (cache.load_with_path)
-        return None
-    return ca.nlpsol(name, "ipopt", nlp, {**options, "cache": cache})
 
 
 def same_solves(a: ca.Function, b: ca.Function, probes: list[Probe]) -> bool:

@@ -91,11 +91,11 @@ def two_inputs_config(tmp: Path) -> Path:
 
 
 BAD: list[tuple[str, Any, str]] = [
-    ("horizonn", 12, r"horizonn: Extra inputs are not permitted"),
+    ("horizonn", 12, r": horizonn: unknown key; did you mean horizon\?$"),
     # the paper's config states the fast solvers: the baseline preset cannot take them
     ("solver.preset", "baseline", r"solver: .*preset baseline sets first: ipopt; remove first"),
     ("solver.preset", "fast", r"solver\.preset: Input should be 'baseline'"),
-    ("sampling.n_sample", 5, r"sampling\.n_sample: Extra inputs are not permitted"),
+    ("sampling.n_sample", 5, r"sampling\.n_sample: unknown key; did you mean n_samples\?$"),
     ("horizon", "twelve", r"horizon: Input should be a valid integer"),
     ("horizon", 0, r"horizon: Input should be greater than or equal to 1"),
     ("sampling.n_samples", 0, r"sampling\.n_samples: Input should be greater than or equal to 1"),
@@ -111,7 +111,7 @@ BAD: list[tuple[str, Any, str]] = [
     (
         "disturbance.bound",
         [-0.01, 0.01],
-        r"disturbance\.bound\.0: Input should be greater than or equal to 0",
+        r"disturbance\.bound\[0\]: Input should be greater than or equal to 0",
     ),
     ("system.name", "vdp", r"system: .*unknown system 'vdp'"),
     ("system.params", {"g": 9.81}, r"unknown parameter\(s\) \['g'\]"),
@@ -120,9 +120,9 @@ BAD: list[tuple[str, Any, str]] = [
     ("horizon", 1_000_000_000, r"horizon: 1000000000 is more than 1000 \(the NLP is built"),
     ("constraints.x_min", [-2.0, True], r"constraints\.x_min\[1\]: a boolean"),
     ("system.params", {"h": True, "mu": 0.5}, r"system\.params\.h: a boolean"),
-    ("cost.Q", [[float("inf"), 0.0], [0.0, 0.05]], r"cost\.Q\.0\.0: Input should be a finite"),
+    ("cost.Q", [[float("inf"), 0.0], [0.0, 0.05]], r"cost\.Q\[0\]\[0\]: Input should be a finite"),
     ("cost.alpha", float("nan"), r"cost\.alpha: Input should be a finite number"),
-    ("disturbance.bound", [0.01, float("inf")], r"disturbance\.bound\.1: .*finite"),
+    ("disturbance.bound", [0.01, float("inf")], r"disturbance\.bound\[1\]: .*finite"),
     ("sampling.n_samples", 10_000_000, r"step rows per controller, more than 1000000000"),
     ("closed_loop.max_steps", 1_000_000, r"closed_loop\.max_steps: 1000000 is more than"),
 ]

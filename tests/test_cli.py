@@ -109,6 +109,10 @@ def test_parquet_contract(smoke_run: Path) -> None:
     assert {"casadi", "numpy", "python"} <= set(meta["versions"])
     manifest = json.loads((smoke_run / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["wall_seconds"] > 0
+    # Timings are this machine's: the manifest names the processor and every package.
+    assert manifest["host"]["cpu"] and manifest["host"]["cpu"] != "unknown"
+    packages = manifest["packages"]
+    assert packages["casadi"] == meta["versions"]["casadi"] and "pydantic" in packages
     steps = pq.read_table(smoke_run / "steps.parquet").to_pandas()
     # Per-step NLP flags add up to the trajectory's NLP count.
     tr = t.to_pandas().set_index(["sample_id", "controller", "scenario"])

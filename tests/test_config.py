@@ -53,8 +53,8 @@ def test_bad_field(tmp_path: Path, field: str, value: Any, message: str) -> None
     path = _write(tmp_path, data)
     with pytest.raises(ConfigError, match=message) as info:
         load_config(path)
-    text = str(info.value)
-    assert text.startswith(f"{path}: ") and "\n" not in text
+    lines = info.value.lines
+    assert lines and all(line.startswith(f"{path}: ") and "\n" not in line for line in lines)
 
 
 def test_missing_file(tmp_path: Path) -> None:

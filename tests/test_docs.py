@@ -203,3 +203,63 @@ def test_the_readme_quick_start_runs(tmp_path: Path) -> None:
     assert (tmp_path / "my-reactor.yaml").read_text() == (
         ROOT / "configs" / "systems" / "cstr.yaml"
     ).read_text()
+
+
+FIRST_ANSWER = "## Your own model, a first answer"
+
+
+def _first_answer() -> tuple[str, list[list[str]]]:
+    """The getting-started page's own-model config and the commands that run it."""
+    text = (ROOT / "docs" / "getting-started.md").read_text().split(FIRST_ANSWER, 1)[1]
+    blocks = FENCE.findall(text)
+    assert blocks[0][0] == "yaml" and blocks[1][0] == "sh"
+    return blocks[0][1], _commands(blocks[1][1])
+
+
+def _run_first_answer(tmp_path: Path, samples: int | None) -> list[str]:
+    """Save the page's config as the page says and run its commands, in that folder;
+    ``samples`` (when given) is appended to ``run`` as --samples: ``make test``'s short
+    version of the same commands. Returns the output of each command."""
+    config, commands = _first_answer()
+    assert len(config.strip().splitlines()) <= 25  # the page's promise: at most 25 lines
+    (tmp_path / "pendulum.yaml").write_text(config)
+    exe = Path(sys.executable).with_name("satmpc-bench")
+    outputs = []
+    for words in commands:
+        assert words[0] == "satmpc-bench"
+        extra = ["--samples", str(samples), "--quiet"] if words[1] == "run" and samples else []
+        proc = subprocess.run(
+            [str(exe), *words[1:], *extra], cwd=tmp_path, capture_output=True, text=True,
+            check=False,
+        )  # fmt: skip
+        assert proc.returncode == 0, (words, proc.stderr[-1500:])
+        assert "Warning" not in proc.stderr, proc.stderr[-1500:]  # no raw warning
+        outputs.append(proc.stdout)
+    return outputs
+
+
+def test_the_first_answer_config_runs_as_printed_on_a_few_samples(tmp_path: Path) -> None:
+    """The page's 25-line config of the user's own model: validate says what it computed,
+    run finishes every sample, plot draws the figures."""
+    validated, ran, plotted = _run_first_answer(tmp_path, samples=4)
+    assert validated.startswith("pendulum.yaml: ok (pendulum: 200 samples, N = 15)")
+    assert "terminal set computed" in validated
+    from satmpc_bench.storage.runs import read_run
+
+    run = read_run(tmp_path / "results" / "pendulum")
+    assert len(run.samples) == 4 and set(run.samples["status"]) == {"ok"}
+    assert run.manifest["config"]["name"] == "pendulum"
+    assert run.manifest["config"]["disturbance"]["enabled"] is False
+    assert "Table 1" in ran and "disturbed" not in ran.split("Over all")[0]
+    assert (tmp_path / "results" / "pendulum" / "figures" / "fig1-feasible-set.png").is_file()
+    assert any(line.endswith("fig1-feasible-set.png") for line in plotted.splitlines())
+
+
+@pytest.mark.slow  # 200 samples of a model nobody tuned for
+def test_the_first_answer_config_runs_as_printed(tmp_path: Path) -> None:
+    _, ran, _ = _run_first_answer(tmp_path, samples=None)
+    from satmpc_bench.storage.runs import read_run
+
+    run = read_run(tmp_path / "results" / "pendulum")
+    assert len(run.samples) == 200 and (run.samples["status"] == "ok").all()
+    assert "200 samples (ok 200)" in ran

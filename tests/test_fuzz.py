@@ -91,6 +91,7 @@ def _invoke(args: list[str], seconds: float = 60) -> Any:
 
 
 def _one_line_or_ok(result: Any) -> None:
+    """Exit 0, or exit 2 with one ``error:`` line per problem (nothing else printed)."""
     assert "Traceback" not in result.output, result.output[-2000:]
     assert result.exception is None or isinstance(result.exception, SystemExit), repr(
         result.exception
@@ -98,7 +99,8 @@ def _one_line_or_ok(result: Any) -> None:
     if result.exit_code != 0:
         assert result.exit_code == 2, result.output
         lines = result.output.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+        assert lines and all(line.startswith("error: ") for line in lines), result.output
+        assert len(set(lines)) == len(lines), result.output  # each problem once
 
 
 def _snapshot(folder: Path) -> set[str]:

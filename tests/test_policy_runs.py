@@ -211,7 +211,7 @@ def test_unknown_policy_lists_the_known_ones_plugins_included(
 ) -> None:
     monkeypatch.syspath_prepend(str(PLUGINS))
     msg = _bad(tmp_path, ["evnt"])
-    assert "controllers.0: unknown policy 'evnt'" in msg
+    assert "controllers[0]: unknown policy 'evnt'" in msg
     for name in ("classic", "event", "periodic", "reuse", "reuse+event", "rti", "one_step"):
         assert name in msg
 

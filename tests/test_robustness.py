@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 import select
 import shlex
 import shutil
@@ -49,9 +50,10 @@ def test_bad_config_via_cli(tmp_path: Path, field: str, value: Any, message: str
     path.write_text(yaml.safe_dump(data))
     r = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2
-    line = r.output.strip()
-    assert "\n" not in line and "Traceback" not in line
-    assert line.startswith(f"error: {path}: ")
+    lines = r.output.strip().splitlines()
+    assert "Traceback" not in r.output
+    assert all(line.startswith(f"error: {path}: ") for line in lines), r.output
+    assert any(re.search(message, line) for line in lines), r.output
     assert not (tmp_path / "out").exists()  # refused before anything started
 
 

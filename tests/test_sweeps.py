@@ -89,7 +89,10 @@ def test_sweep_runs_every_point_and_reports_them(tmp_path: Path) -> None:
         ),
         ({"axes": {}}, r"sweep\.axes: give at least one axis"),
         ({"axes": {"horizon": [4, 6, 8]}, "max_points": 2}, r"sweep has 3 points, more than"),
-        ({"axes": {"horizon": [4]}, "bogus": 1}, r"sweep\.bogus: Extra inputs"),
+        (
+            {"axes": {"horizon": [4]}, "bogus": 1},
+            r"sweep\.bogus: unknown key \(known keys: combine, axes, max_points\)",
+        ),
     ],
 )
 def test_bad_sweeps_are_one_line_exit_2(

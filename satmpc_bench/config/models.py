@@ -7,10 +7,12 @@ silently ignored setting. Precedence: CLI option > YAML > default (see
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 from pydantic import (
@@ -22,6 +24,7 @@ from pydantic import (
     model_validator,
 )
 
+from satmpc_bench.config.yaml12 import YAML_ERRORS, load_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.policies import Policy, policy_class
 from satmpc_bench.core.systems import (
@@ -76,11 +79,11 @@ def _first_bool(value: Any, where: str) -> str | None:
 
 
 class _Model(BaseModel):
-    # Lax where YAML needs it (1.1 reads 7.2e10 as a string, which parses as a number),
-    # but no infinite or NaN number anywhere (a cost matrix with .inf was accepted and
-    # made every draw infeasible), and no boolean where a number is expected (pydantic
-    # reads true as 1: `horizon: true` ran with N = 1).
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
+    # Strict: a number is a number, never a string that looks like one (the YAML reader
+    # reads 1e-6 as a number, as YAML 1.2 does), no infinite or NaN number anywhere (a
+    # cost matrix with .inf made every draw infeasible), and no boolean where a number is
+    # expected (`horizon: true` must not run with N = 1).
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
     @classmethod
@@ -232,14 +235,34 @@ class ConstraintsConfig(_Model):
         return self
 
 
-def _check_spd(name: str, m: list[list[float]], size: int) -> None:
-    a = np.asarray(m, dtype=float)
+def _matrix_shorthand(value: Any, size: int) -> Any:
+    """A scalar as that times the size x size identity, a flat list of numbers as the
+    diagonal; anything else as given (the field checks it)."""
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    if number(value):
+        return [[float(value) if i == j else 0.0 for j in range(size)] for i in range(size)]
+    if isinstance(value, list) and value and all(number(v) for v in value):
+        return [[float(value[i]) if i == j else 0.0 for j in range(len(value))]
+                for i in range(len(value))]  # fmt: skip
+    return value
+
+
+def _spd_problem(name: str, m: list[list[float]], size: int) -> str | None:
+    """What is wrong with ``m`` as a size x size symmetric positive definite matrix."""
+    try:
+        a = np.asarray(m, dtype=float)
+    except ValueError:
+        return f"{name} must be {size}x{size}: its rows differ in length"
     if a.shape != (size, size):
-        raise ValueError(f"{name} must be {size}x{size}, got shape {a.shape}")
+        return f"{name} must be {size}x{size}, got shape {a.shape}"
     if not np.allclose(a, a.T, rtol=0.0, atol=1e-12):
-        raise ValueError(f"{name} is not symmetric")
+        return f"{name} is not symmetric"
     if np.min(np.linalg.eigvalsh(a)) <= 0.0:
-        raise ValueError(f"{name} is not positive definite")
+        return f"{name} is not positive definite"
+    return None
 
 
 class TerminalConfig(_Model):
@@ -251,6 +274,7 @@ class TerminalConfig(_Model):
     the decrease condition.
     """
 
+    # Left out: ``given`` where cost.P or cost.alpha is stated, else ``auto``.
     method: Literal["given", "auto"] = "given"
     kappa: Annotated[float, Field(ge=1.0)] = 1.1
     K: list[list[float]] | None = None
@@ -277,11 +301,14 @@ class CostConfig(_Model):
 
     @model_validator(mode="before")
     @classmethod
-    def _scalar_r(cls, data: Any) -> Any:
-        # R = 0.1 for a single input is how the paper writes it.
-        r = data.get("R") if isinstance(data, dict) else None
-        if isinstance(r, int | float) and not isinstance(r, bool):
-            return {**data, "R": [[float(data["R"])]]}
+    def _terminal_method(cls, data: Any) -> Any:
+        # A config that states neither P nor alpha wants them computed: asking for
+        # `terminal: {method: auto}` as well would only be one more thing to get wrong.
+        if not isinstance(data, dict) or "P" in data or "alpha" in data:
+            return data
+        terminal = data.get("terminal", {})
+        if isinstance(terminal, dict) and "method" not in terminal:
+            return {**data, "terminal": {**terminal, "method": "auto"}}
         return data
 
 
@@ -306,11 +333,24 @@ class SamplingConfig(_Model):
 
 
 class DisturbanceConfig(_Model):
-    """Additive disturbance w uniform in [-bound, bound], i.i.d. per step."""
+    """Additive disturbance w uniform in [-bound, bound], i.i.d. per step.
+
+    Left out of a config, there is none; a block that gives a ``bound`` is on unless it
+    says ``enabled: false``.
+    """
 
     enabled: bool = True
-    bound: list[Annotated[float, Field(ge=0.0)]]
+    bound: list[Annotated[float, Field(ge=0.0)]] | None = None
     samples: Literal["saturated", "all"] = "saturated"
+
+    @model_validator(mode="after")
+    def _bound(self) -> DisturbanceConfig:
+        if self.enabled and self.bound is None:
+            raise ValueError("bound: needed while the disturbance is enabled (or enabled: false)")
+        return self
+
+
+NO_DISTURBANCE = {"enabled": False}
 
 
 class ClosedLoopConfig(_Model):
@@ -579,7 +619,7 @@ class ParallelConfig(_Model):
     or without one on a ``distributed.LocalCluster`` of ``jobs`` single-threaded workers.
     """
 
-    jobs: int = 2
+    jobs: int = -1
     chunk_size: PosInt = 25
     backend: Literal["loky", "dask"] = "loky"
     scheduler: str | None = None
@@ -596,13 +636,16 @@ class ParallelConfig(_Model):
 class Experiment(_Model):
     """One Monte-Carlo experiment: system, OCP, sampling, disturbances, execution."""
 
+    # Left out: the system's name (the run directory and the report's title use it).
     name: str
     system: SystemConfig = Field(default_factory=SystemConfig)
     constraints: ConstraintsConfig
     cost: CostConfig
     horizon: PosInt
     sampling: SamplingConfig = Field(default_factory=SamplingConfig)
-    disturbance: DisturbanceConfig
+    disturbance: DisturbanceConfig = Field(
+        default_factory=lambda: DisturbanceConfig.model_validate(NO_DISTURBANCE)
+    )
     closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
     # None: the paper's pair, classic NMPC and Algorithm 1 (closed_loop's reuse options).
     controllers: list[ControllerConfig] | None = None
@@ -610,84 +653,128 @@ class Experiment(_Model):
     solver: SolverConfig = Field(default_factory=SolverConfig)
     parallel: ParallelConfig = Field(default_factory=ParallelConfig)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthands(cls, data: Any) -> Any:
+        """The name from the system, and Q, R as a scalar (that times the identity) or a
+        list (the diagonal), as a user writes them by hand; the sizes come from the
+        bounds, so a shorthand of a config without bounds is left for the field to refuse.
+        """
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        system = data.get("system", {})
+        if "name" not in data and isinstance(system, dict):
+            name = system.get("name", SystemConfig.model_fields["name"].default)
+            if isinstance(name, str):
+                data["name"] = name
+        cost, bounds = data.get("cost"), data.get("constraints")
+        if isinstance(cost, dict) and isinstance(bounds, dict):
+            cost = dict(cost)
+            for key, size_from in (("Q", "x_min"), ("R", "u_min"), ("P", "x_min")):
+                size = bounds.get(size_from)
+                if key in cost and isinstance(size, list):
+                    cost[key] = _matrix_shorthand(cost[key], len(size))
+            data["cost"] = cost
+        return data
+
     @model_validator(mode="after")
     def _dimensions(self) -> Experiment:
+        problems = self._problems()
+        if problems:
+            raise ValueError("\n".join(problems))
+        return self
+
+    def _problems(self) -> list[str]:
+        """Every check across blocks, all of them: a user fixes them in one edit."""
+        out: list[str] = []
         model = self.system.model()
         n, m = model.system.n_states, model.system.n_inputs
         c = self.constraints
-        if len(c.x_min) != n:
-            raise ValueError(f"constraints.x_min has {len(c.x_min)} entries, system has {n}")
-        if len(c.u_min) != m:
-            raise ValueError(f"constraints.u_min has {len(c.u_min)} entries, system has {m}")
-        for lo_name, hi_name, eq, what in (
-            ("x_min", "x_max", model.x_eq, "x"),
-            ("u_min", "u_max", model.u_eq, "u"),
-        ):
-            for i, (a, b, e) in enumerate(
-                zip(getattr(c, lo_name), getattr(c, hi_name), eq, strict=True)
+        sizes_ok = True
+        for key, size in (("x_min", n), ("x_max", n), ("u_min", m), ("u_max", m)):
+            got = len(getattr(c, key))
+            if got != size:
+                sizes_ok = False
+                out.append(f"constraints.{key} has {got} entries, system has {size}")
+        if sizes_ok:
+            for lo_name, hi_name, eq, what in (
+                ("x_min", "x_max", model.x_eq, "x"),
+                ("u_min", "u_max", model.u_eq, "u"),
             ):
-                if not a < e < b:
-                    point = "0" if not model.shifted else f"the operating point {what}[{i}] = {e:g}"
-                    raise ValueError(
-                        f"constraints: {point} is not inside [{lo_name}[{i}], {hi_name}[{i}]]"
-                        f" = [{a}, {b}]"
-                    )
-        _check_spd("cost.Q", self.cost.Q, n)
-        _check_spd("cost.R", self.cost.R, m)
-        if self.cost.P is not None:
-            _check_spd("cost.P", self.cost.P, n)
+                for i, (a, b, e) in enumerate(
+                    zip(getattr(c, lo_name), getattr(c, hi_name), eq, strict=True)
+                ):
+                    if not a < e < b:
+                        point = (
+                            "0" if not model.shifted
+                            else f"the operating point {what}[{i}] = {e:g}"
+                        )  # fmt: skip
+                        out.append(
+                            f"constraints: {point} is not inside [{lo_name}[{i}], "
+                            f"{hi_name}[{i}]] = [{a}, {b}]"
+                        )
+        for name, matrix, size in (
+            ("cost.Q", self.cost.Q, n),
+            ("cost.R", self.cost.R, m),
+            ("cost.P", self.cost.P, n),
+        ):
+            if matrix is not None:
+                problem = _spd_problem(name, matrix, size)
+                if problem:
+                    out.append(problem)
         box = self.sampling.box
         if box is not None:
+            box_ok = True
             for name in ("x_min", "x_max"):
                 if len(getattr(box, name)) != n:
-                    raise ValueError(
+                    box_ok = False
+                    out.append(
                         f"sampling.box.{name} has {len(getattr(box, name))} entries, system has {n}"
                     )
-            rows = zip(box.x_min, box.x_max, c.x_min, c.x_max, strict=True)
-            for i, (a, b, lo, hi) in enumerate(rows):
-                if not lo <= a < b <= hi:
-                    raise ValueError(
-                        f"sampling.box: [{a}, {b}] in state {i} is not a box inside X = "
-                        f"[{lo}, {hi}]"
-                    )
+            if box_ok and sizes_ok:
+                rows = zip(box.x_min, box.x_max, c.x_min, c.x_max, strict=True)
+                for i, (a, b, lo, hi) in enumerate(rows):
+                    if not lo <= a < b <= hi:
+                        out.append(
+                            f"sampling.box: [{a}, {b}] in state {i} is not a box inside X = "
+                            f"[{lo}, {hi}]"
+                        )
         K = self.cost.terminal.K
         if K is not None and np.asarray(K, dtype=float).shape != (m, n):
-            raise ValueError(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")
+            out.append(f"cost.terminal.K must be {m}x{n}, got shape {np.shape(K)}")
         if self.solver.feasibility.grid and n != 2:
-            raise ValueError(f"solver.feasibility.grid needs 2 states, the system has {n}")
+            out.append(f"solver.feasibility.grid needs 2 states, the system has {n}")
         if self.solver.first == "sqp" and self.solver.feasibility.method == "ipopt":
-            raise ValueError("solver.first: sqp needs solver.feasibility.method: sqp")
+            out.append("solver.first: sqp needs solver.feasibility.method: sqp")
         N = self.horizon
         if N > MAX_HORIZON:
-            raise ValueError(f"horizon: {N} is more than {MAX_HORIZON} (the NLP is built "
-                             "symbolically: such a horizon would take hours and GBs)")  # fmt: skip
-        if N * (n + m) > MAX_NLP_VARIABLES:
-            raise ValueError(
+            out.append(f"horizon: {N} is more than {MAX_HORIZON} (the NLP is built "
+                       "symbolically: such a horizon would take hours and GBs)")  # fmt: skip
+        elif N * (n + m) > MAX_NLP_VARIABLES:
+            out.append(
                 f"horizon: N (n + m) = {N * (n + m)} NLP variables, more than "
                 f"{MAX_NLP_VARIABLES}: a shorter horizon, or fewer states"
             )
         samples, steps = self.sampling.n_samples, self.closed_loop.max_steps
         if samples > MAX_SAMPLES:
-            raise ValueError(f"sampling.n_samples: {samples} is more than {MAX_SAMPLES}")
+            out.append(f"sampling.n_samples: {samples} is more than {MAX_SAMPLES}")
         if steps > MAX_STEPS:
-            raise ValueError(f"closed_loop.max_steps: {steps} is more than {MAX_STEPS}")
+            out.append(f"closed_loop.max_steps: {steps} is more than {MAX_STEPS}")
         if samples * (steps + 1) > MAX_STEP_ROWS:
-            raise ValueError(
+            out.append(
                 f"sampling.n_samples x (closed_loop.max_steps + 1) = {samples * (steps + 1)}"
                 f" step rows per controller, more than {MAX_STEP_ROWS} (tens of GB of "
                 "results): fewer samples or steps, or several runs"
             )
-        if len(self.disturbance.bound) != n:
-            raise ValueError(
-                f"disturbance.bound has {len(self.disturbance.bound)} entries, system has {n}"
-            )
+        bound = self.disturbance.bound
+        if bound is not None and len(bound) != n:
+            out.append(f"disturbance.bound has {len(bound)} entries, system has {n}")
         labels = [c.label for c in self.controllers or []]
-        for label in labels:
+        for label in dict.fromkeys(labels):
             if labels.count(label) > 1:
-                raise ValueError(
-                    f"controllers: two controllers are named {label!r}; give one a name:"
-                )
-        return self
+                out.append(f"controllers: two controllers are named {label!r}; give one a name:")
+        return out
 
     def controller_list(self) -> list[ControllerConfig]:
         """The controllers this run compares, classic NMPC first (always included).
@@ -714,16 +801,98 @@ class Experiment(_Model):
         return out
 
 
-def format_error(path: Path, err: ValidationError) -> str:
-    first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"])
-    msg = first["msg"].removeprefix("Value error, ")
-    more = f" (+{err.error_count() - 1} more)" if err.error_count() > 1 else ""
-    field = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)([.\[][^:]*)?: ", msg)
-    if loc and field:  # a model's own check naming its field: one dotted path
-        return f"{path}: {loc}.{msg}{more}"
-    # Whole-experiment checks name their field in the message ("cost.Q is not ...").
-    return f"{path}: {loc}: {msg}{more}" if loc else f"{path}: {msg}{more}"
+def _unwrap(tp: Any) -> Any:
+    """The type inside ``Annotated[...]`` and ``X | None``."""
+    while True:
+        args = get_args(tp)
+        if get_origin(tp) is Annotated:
+            tp = args[0]
+        elif get_origin(tp) in (Union, UnionType) and len(args) == 2 and type(None) in args:
+            tp = next(a for a in args if a is not type(None))
+        else:
+            return tp
+
+
+def _keys_at(root: type[BaseModel], loc: tuple[int | str, ...]) -> list[str] | None:
+    """The keys the model at ``loc`` (a path below ``root``) accepts; None where no model
+    stands there (a list item, a dict of parameters, a policy's own options)."""
+    tp: Any = root
+    for part in loc:
+        tp = _unwrap(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            field = tp.model_fields.get(str(part))
+            if field is None:
+                return None
+            tp = field.annotation
+        elif get_origin(tp) is list and isinstance(part, int):
+            tp = get_args(tp)[0]
+        else:
+            return None
+    tp = _unwrap(tp)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return list(tp.model_fields)
+    return None
+
+
+def _dotted(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _reason(error: Any) -> str:
+    msg = str(error["msg"]).removeprefix("Value error, ")
+    if error["type"] in ("float_type", "int_type", "list_type", "dict_type", "model_type"):
+        given = error.get("input")
+        if isinstance(given, str):
+            # A quoted number is a string in YAML; the docs promise it is refused.
+            msg += f" (got the string {given!r}: write numbers without quotes)"
+    return msg
+
+
+def format_errors(
+    path: Path | str, err: ValidationError, root: type[BaseModel] | None = None
+) -> list[str]:
+    """Every problem of ``err``, one line each: ``path: field: reason``.
+
+    An unknown key is named as unknown, with the valid key it most resembles at that
+    place; the "missing" error that a misspelt required key causes is then left out (it
+    is the same mistake, seen from the other side).
+    """
+    root = root or Experiment
+    errors = err.errors()
+    unknown: dict[tuple[int | str, ...], list[str]] = {}
+    for e in errors:
+        if e["type"] == "extra_forbidden":
+            unknown.setdefault(tuple(e["loc"][:-1]), []).append(str(e["loc"][-1]))
+    lines: list[str] = []
+    for e in errors:
+        loc = tuple(e["loc"])
+        if e["type"] == "missing" and loc[:-1] in unknown:
+            close = difflib.get_close_matches(str(loc[-1]), unknown[loc[:-1]], n=1, cutoff=0.6)
+            if close:
+                continue  # reported as the unknown key that misspells it
+        if e["type"] == "extra_forbidden":
+            keys = _keys_at(root, loc[:-1]) or []
+            close = difflib.get_close_matches(str(loc[-1]), keys, n=1, cutoff=0.6)
+            hint = (
+                f"; did you mean {close[0]}?"
+                if close
+                else (f" (known keys: {', '.join(keys)})" if keys else "")
+            )
+            lines.append(f"{path}: {_dotted(loc)}: unknown key{hint}")
+            continue
+        where = _dotted(loc)
+        for msg in _reason(e).split("\n"):
+            field = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)([.\[][^:]*)?: ", msg)
+            if where and field:  # a model's own check naming its field: one dotted path
+                lines.append(f"{path}: {where}.{msg}")
+            elif where:
+                lines.append(f"{path}: {where}: {msg}")
+            else:  # whole-experiment checks name their field in the message
+                lines.append(f"{path}: {msg}")
+    return list(dict.fromkeys(lines))
 
 
 def parse_config(data: Any, source: Path) -> Experiment:
@@ -733,7 +902,7 @@ def parse_config(data: Any, source: Path) -> Experiment:
     try:
         return Experiment.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_error(source, err)) from None
+        raise ConfigError(*format_errors(source, err)) from None
 
 
 def load_config(path: Path) -> Experiment:
@@ -752,11 +921,9 @@ def read_yaml(path: Path) -> Any:
         raise ConfigError(f"{path}: file not found") from None
     except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: cannot read: {err}") from None
-    import yaml  # here: workers, which validate plain data, never read YAML
-
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
+        data = load_yaml(text)
+    except YAML_ERRORS as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
@@ -783,4 +950,4 @@ def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
     try:
         return Experiment.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_error(Path("command line"), err)) from None
+        raise ConfigError(*format_errors("command line", err)) from None

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.models import Experiment, resolve_solver
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem
@@ -97,3 +97,38 @@ def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None
     data["cost"] = {**data["cost"], "P": t.P.tolist(), "alpha": t.alpha,
                     "terminal": {**data["cost"]["terminal"], "method": "given"}}  # fmt: skip
     return Experiment.model_validate(data), t.record()
+
+
+def preflight(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None, str | None]:
+    """Everything a run settles before its first sample, in the order it settles it: the
+    terminal ingredients (computed where ``terminal: auto``: linearisation,
+    stabilisability, LQR, Lyapunov, the level alpha), the solver setup, and the problem
+    in the NLP's variables. ``validate`` calls it too, so a config that validates does not
+    fail at the start of ``run``.
+
+    Returns the resolved experiment, the record of the terminal computation (None where
+    given) and the one line naming the solver setup (None where the config chose it).
+    """
+    resolved, terminal = resolve_terminal(exp)
+    resolved, setup = resolve_solver(resolved)
+    problem_of(resolved)
+    return resolved, terminal, setup
+
+
+def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:
+    """What the manifest says about the problem solved: model, shift, terminal set.
+
+    States, bounds and the terminal set are in the NLP's variables: deviation variables
+    about (x_eq, u_eq) when ``deviation_variables`` is true.
+    """
+    pb = problem_of(exp)
+    return {
+        **pb.model.record(),
+        "x_min": pb.x_min.tolist(),
+        "x_max": pb.x_max.tolist(),
+        "u_min": pb.u_min.tolist(),
+        "u_max": pb.u_max.tolist(),
+        "P": pb.P.tolist(),
+        "alpha": pb.alpha,
+        "terminal": terminal or {"method": "given"},
+    }

@@ -27,7 +27,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from satmpc_bench.config.models import Experiment, apply_overrides, format_error
+from satmpc_bench.config.models import Experiment, apply_overrides, format_errors
 from satmpc_bench.core.errors import ConfigError
 
 # Fields whose value is a free mapping: a sweep may set a key that the base omits.
@@ -96,12 +96,16 @@ def expand(
     try:
         sweep = SweepConfig.model_validate(data["sweep"])
     except ValidationError as err:
-        msg = format_error(source, err).replace(f"{source}: ", f"{source}: sweep.", 1)
-        raise ConfigError(msg) from None
+        raise ConfigError(
+            *(
+                f"{source}: sweep.{line.removeprefix(f'{source}: ')}"
+                for line in format_errors(source, err, SweepConfig)
+            )
+        ) from None
     try:
         base_exp = Experiment.model_validate(base)
     except ValidationError as err:
-        raise ConfigError(format_error(source, err)) from None
+        raise ConfigError(*format_errors(source, err)) from None
     dumped = base_exp.model_dump(mode="json")
     axes = list(sweep.axes.items())
     if not axes:
@@ -144,8 +148,12 @@ def expand(
             exp = Experiment.model_validate(d)
         except ValidationError as err:
             bad = ", ".join(f"{p} = {v!r}" for p, v in chosen.items())
-            msg = format_error(source, err).removeprefix(f"{source}: ")
-            raise ConfigError(f"{source}: sweep point {bad}: {msg}") from None
+            raise ConfigError(
+                *(
+                    f"{source}: sweep point {bad}: {line.removeprefix(f'{source}: ')}"
+                    for line in format_errors(source, err)
+                )
+            ) from None
         exp = apply_overrides(exp, **overrides)
         points.append(Point(_slug(chosen), chosen, exp))
     slugs = [p.slug for p in points]

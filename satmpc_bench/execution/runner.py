@@ -24,8 +24,8 @@ import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
-from satmpc_bench.config.models import Experiment, resolve_solver
-from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.problem import preflight, problem_of, problem_record
 from satmpc_bench.execution.backends import Executor, Task, TaskFailed, make_executor
 from satmpc_bench.execution.worker import (
     FAULT_ENV,
@@ -308,25 +308,6 @@ def progress_bar(total: int, name: str, progress: bool) -> Any:
     )
 
 
-def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:
-    """What the manifest says about the problem solved: model, shift, terminal set.
-
-    States, bounds and the terminal set are in the NLP's variables: deviation variables
-    about (x_eq, u_eq) when ``deviation_variables`` is true.
-    """
-    pb = problem_of(exp)
-    return {
-        **pb.model.record(),
-        "x_min": pb.x_min.tolist(),
-        "x_max": pb.x_max.tolist(),
-        "u_min": pb.u_min.tolist(),
-        "u_max": pb.u_max.tolist(),
-        "P": pb.P.tolist(),
-        "alpha": pb.alpha,
-        "terminal": terminal or {"method": "given"},
-    }
-
-
 def run_experiment(
     exp: Experiment,
     out: Path,
@@ -379,8 +360,7 @@ def run_shared(
     t0 = time.perf_counter()
     # The terminal ingredients do not depend on the reuse options: resolved once; so is
     # the solver setup (the manifest keeps the config as given, and the choice).
-    resolved, terminal = resolve_terminal(exps[0])
-    resolved, setup = resolve_solver(resolved)
+    resolved, terminal, setup = preflight(exps[0])
     if setup is not None and progress and bar is None:
         print(setup, file=sys.stderr)
     problem = problem_record(resolved, terminal)

@@ -23,6 +23,9 @@ from satmpc_bench.execution.bench import bench as bench_config
 from satmpc_bench.execution.bench import summary as bench_summary
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.sweep import run_sweep
+from satmpc_bench.interface.configs import (  # re-exported: the notebook API is this module
+    problem_lines,
+)
 from satmpc_bench.reporting.render import render
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.reporting.sweep import render_sweep, sweep_rows
@@ -30,28 +33,6 @@ from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config
 from satmpc_bench.storage.sweeps import is_sweep, read_sweep
 
 DEFAULT_RESULTS = Path("results")
-
-
-def validate(config: Path) -> str:
-    """Load and validate a config (every point of a sweep) without running anything."""
-    config = packaged.resolve(config)
-    data = read_yaml(config)
-    if isinstance(data, dict) and "sweep" in data:
-        sweep, points = expand(data, config)
-        return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
-    exp = parse_config(data, config)
-    return f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
-
-
-def packaged_configs() -> str:
-    """The names of the configs shipped with the tool, one per line."""
-    return "\n".join(packaged.names())
-
-
-def init(name: str, dest: Path | None = None, force: bool = False) -> str:
-    """Write the packaged config ``name`` out to edit; says where and how to run it."""
-    target = packaged.write_out(name, dest, force=force)
-    return f"wrote {target} (edit it, then: satmpc-bench run {target})"
 
 
 def bench(
@@ -78,7 +59,7 @@ def bench(
     try:
         result = bench_config(exp, progress=progress, keep=keep, repeats=repeats)
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
-        raise ConfigError(f"{config}: {err}") from None
+        raise err.within(config) from None
     text = bench_summary(result)
     if json_file is not None:
         write_json(json_file, result)
@@ -142,7 +123,7 @@ def run(
             run_experiment(exp, out, force=force, resume=resume, progress=progress,
                            command=sys.argv)  # fmt: skip
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
-        raise ConfigError(f"{source}: {err}") from None
+        raise err.within(source) from None
     return out
 
 
@@ -465,13 +446,6 @@ def finished(run_dir: Path) -> str:
     return _render(r, "text") + _summary(r)
 
 
-def _rounded(values: Any, digits: int = 6) -> Any:
-    """Nested lists of floats to ``digits`` significant digits, for printing."""
-    if isinstance(values, list):
-        return [_rounded(v, digits) for v in values]
-    return float(f"{values:.{digits}g}")
-
-
 def _summary(r: Run) -> str:
     run_dir = r.path
     s, t = r.samples, r.trajectories
@@ -489,18 +463,7 @@ def _summary(r: Run) -> str:
         more += "\nsolvers: " + ", ".join(
             f"{kind.replace('_', ' ')} {' / '.join(names)}" for kind, names in solvers.items()
         )
-    prob = r.manifest.get("problem") or {}
-    term = prob.get("terminal") or {}
-    if term.get("method") == "auto":
-        more += (
-            f"\nterminal set computed (kappa {term['kappa']:g}): alpha = {term['alpha']:.6g}, "
-            f"bound by the {term['bound_by']}; K = {_rounded(term['K'])}; P = {_rounded(term['P'])}"
-        )
-    if prob.get("deviation_variables"):
-        more += (
-            f"\ndeviation variables about x_eq = {_rounded(prob['x_eq'])}, "
-            f"u_eq = {_rounded(prob['u_eq'])}"
-        )
+    more += "".join("\n" + line for line in problem_lines(r.manifest.get("problem") or {}))
     return (
         f"{len(s)} samples ({sample_st}) from {int(s['n_draws'].sum())} draws; "
         f"{len(t)} trajectories ({traj_st}); wall {wall_s}\n"
@@ -619,5 +582,5 @@ def run_study(
         try:
             run_experiment(exp, target, force=force, progress=progress)
         except ConfigError as err:
-            raise ConfigError(f"{source}: {err}") from None
+            raise err.within(source) from None
     return open_results(target)

@@ -2,22 +2,87 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from typer.core import TyperGroup
 
 from satmpc_bench import __version__
 from satmpc_bench.core.errors import UserError
-from satmpc_bench.interface import api
-from satmpc_bench.reporting.report import FORMATS
+from satmpc_bench.reporting.formats import FORMATS
+
+if TYPE_CHECKING:
+    from satmpc_bench.interface import api
+else:
+
+    class _Library:
+        """The library behind the commands, imported when a command runs: ``--help``,
+        ``--version`` and a mistyped option answer without loading CasADi, pandas and
+        the solvers (most of a second)."""
+
+        def __getattr__(self, name: str) -> Any:
+            from satmpc_bench.interface import api as module
+
+            return getattr(module, name)
+
+    api = _Library()
+
+# Click's base class of usage errors, wherever this Typer takes Click from (newer ones
+# carry their own copy of it).
+_CLICK_ERROR: type[Any] = next(
+    c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException"
+)
+
+
+class _Group(TyperGroup):
+    """The command group with the one error format for every mistake on the command line.
+
+    Click reports a bad option value (``--samples abc``) in a usage block of three lines;
+    this tool's users get every error as one ``error:`` line and exit code 2, whether the
+    command line or the config is wrong.
+    """
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
+    ) -> Any:
+        try:
+            code = super().main(
+                args=args, prog_name=prog_name, complete_var=complete_var,
+                standalone_mode=False, windows_expand_args=windows_expand_args, **extra,
+            )  # fmt: skip
+        except _CLICK_ERROR as err:
+            if type(err).__name__ == "NoArgsIsHelpError":  # the bare command: its help
+                typer.echo(err.format_message())
+            else:
+                ctx = getattr(err, "ctx", None)
+                where = f"{ctx.command_path}: " if ctx is not None else ""
+                typer.echo(f"error: {where}{one_line(err.format_message())}", err=True)
+            code = err.exit_code
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            code = 1
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)
+
 
 app = typer.Typer(
     name="satmpc-bench",
     help="Reproducible Monte-Carlo benchmark of saturation-reuse NMPC.",
+    cls=_Group,
     no_args_is_help=True,
     add_completion=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: paragraphs wrap at words, no boxes or colour
 )
 
 
@@ -28,7 +93,8 @@ def one_line(text: str) -> str:
 
 
 def _fail(err: UserError) -> typer.Exit:
-    typer.echo(f"error: {one_line(str(err))}", err=True)
+    for line in err.lines or (str(err),):
+        typer.echo(f"error: {one_line(line)}", err=True)
     return typer.Exit(code=2)
 
 
@@ -71,14 +137,18 @@ def run(
         str | None,
         typer.Option(help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (implies dask)."),
     ] = None,
-    force: Annotated[bool, typer.Option(help="Replace an existing run directory.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace an existing run directory.")
+    ] = False,
     resume: Annotated[
         bool,
-        typer.Option(help="Finish an interrupted run in --out, or retry its failed chunks."),
+        typer.Option(
+            "--resume", help="Finish an interrupted run in --out, or retry its failed chunks."
+        ),
     ] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
     yes: Annotated[
-        bool, typer.Option(help="Run a sweep with more points than its sweep.max_points.")
+        bool, typer.Option("--yes", help="Run a sweep with more points than its sweep.max_points.")
     ] = False,
 ) -> None:
     """Run an experiment: sample feasible states, simulate classic and reuse NMPC.
@@ -265,7 +335,7 @@ def bench(
             "noisy machine.",
         ),
     ] = 1,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Time a config against its baseline (IPOPT for every NLP) on the same samples.
 
@@ -294,11 +364,13 @@ def validate(
 
     Example: satmpc-bench validate configs/paper.yaml; satmpc-bench validate --list
     """
+    from satmpc_bench.interface import configs  # not the runner: validate answers at once
+
     try:
         if list_ or config is None:
-            typer.echo(api.packaged_configs())
+            typer.echo(configs.packaged_configs())
         else:
-            typer.echo(api.validate(config))
+            typer.echo(configs.validate(config))
     except UserError as err:
         raise _fail(err) from None
 
@@ -309,14 +381,16 @@ def init(
     path: Annotated[
         Path | None, typer.Argument(help="Where to write it (default ./NAME.yaml).")
     ] = None,
-    force: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing file.")] = False,
 ) -> None:
     """Write a packaged config out to edit (names: satmpc-bench validate --list).
 
     Example: satmpc-bench init systems/cstr my-reactor.yaml
     """
     try:
-        typer.echo(api.init(name, path, force=force))
+        from satmpc_bench.interface import configs
+
+        typer.echo(configs.init(name, path, force=force))
     except UserError as err:
         raise _fail(err) from None
 

@@ -28,6 +28,7 @@ figure { display: inline-block; margin: .5em 1em .5em 0; }
 figure img { max-width: 30em; border: 1px solid #eee; }
 pre { background: #f6f6f6; padding: .8em; overflow-x: auto; font-size: .85em; }
 .note { color: #555; }
+table.summary td { text-align: left; }
 """
 
 
@@ -71,9 +72,44 @@ def _facts(manifest: Mapping[str, Any]) -> str:
     )
 
 
+def config_summary(manifest: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """What was run, in a reader's words: the lines the page opens with (the full config
+    is at its end)."""
+    config = manifest.get("config") or {}
+    if not config:
+        return []
+    system = config.get("system") or {}
+    states, inputs = system.get("states"), system.get("inputs")
+    problem = manifest.get("problem") or {}
+    sizes = f" ({len(states)} states, {len(inputs)} inputs)" if states and inputs else ""
+    sampling = config.get("sampling") or {}
+    dist = config.get("disturbance") or {}
+    controllers = [c.get("name") or c.get("policy") for c in config.get("controllers") or []]
+    terminal = (problem.get("terminal") or {}).get("method", "given")
+    rows = [
+        ("system", f"{system.get('name', '?')}{sizes}"),
+        ("horizon", f"N = {config.get('horizon', '?')}"),
+        ("samples", f"{sampling.get('n_samples', '?')} (seed {sampling.get('seed', '?')})"),
+        ("terminal set", "computed (auto)" if terminal == "auto" else "given"),
+        ("disturbance", f"bound {dist.get('bound')}" if dist.get("enabled") else "none"),
+        ("controllers", ", ".join(["classic", *(controllers or ["reuse"])])),
+    ]
+    setup = manifest.get("setup")
+    if setup:
+        rows.append(("solvers", str(setup)))
+    return rows
+
+
 def run_page(rep: Report, figures: Mapping[str, bytes], manifest: Mapping[str, Any]) -> str:
-    """The page of one run: every report table (paper values beside ours), figures."""
+    """The page of one run: what was run, every report table (paper values beside ours),
+    figures, the config and the manifest's facts."""
+    summary = config_summary(manifest)
     parts = []
+    if summary:
+        items = "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in summary
+        )
+        parts.append(f'<h2>Run</h2><table class="summary"><tbody>{items}</tbody></table>')
     for s in sections(rep):
         parts.append(f"<h2>{html.escape(s.title)}</h2>{_table(s.columns, s.rows)}")
     notes = report_notes(rep)

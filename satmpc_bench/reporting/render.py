@@ -15,8 +15,10 @@ from typing import Any
 
 from satmpc_bench.reporting.html import run_page
 from satmpc_bench.reporting.model import Report
+from satmpc_bench.reporting.report import FEW_SAMPLES
 from satmpc_bench.reporting.sections import (
     TEXT_WIDTH,
+    RowKind,
     fold_paper,
     report_header,
     report_notes,
@@ -102,13 +104,24 @@ def render_latex(rep: Report) -> str:
 
 
 def render_csv(rep: Report) -> str:
+    """One line per number: its value and 95 % interval as numbers (empty where there
+    is none), and the samples behind the interval (``few_samples``: fewer than 30, the
+    interval a rough guide)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["table", "row", "column", "value"])
+    w.writerow(["table", "row", "column", "value", "lower", "upper", "n", "few_samples"])
     for s in sections(rep):
         for row in s.rows:
-            for col, v in zip(s.columns, row.values, strict=True):
-                w.writerow([s.title, row.label, col, v])
+            if row.kind is not RowKind.VALUE:
+                continue  # intervals are the lower and upper columns of their value
+            for col, cell in zip(s.columns, row.cells, strict=True):
+                if cell is None:
+                    continue
+                lo, hi = cell.ci if cell.ci is not None else ("", "")
+                few = row.n is not None and row.n < FEW_SAMPLES and cell.ci is not None
+                value = "" if cell.value is None else cell.value
+                w.writerow([s.title, row.label, col, value, lo, hi,
+                            "" if row.n is None else row.n, str(few).lower()])  # fmt: skip
     return buf.getvalue()
 
 

@@ -47,7 +47,6 @@ PAIR_NUMBERS = (
     "time_classic",
     "time_reuse",
 )
-FORMATS = ("text", "markdown", "latex", "csv", "json", "html")
 
 
 def _split(key: str) -> tuple[str, str]:
@@ -506,4 +505,24 @@ def build_report(
     if set(controllers) - {"classic", "reuse"}:
         rep["policies"] = policy_comparison(samples, trajectories, controllers)
     rep["flags"] = flags(rep)
+    rep["few_samples"] = few_sample_blocks(rep)
     return rep
+
+
+# Below this many samples a bootstrap interval is a rough guide, not a 95 % interval (its
+# coverage falls short): every format says so where it shows one.
+FEW_SAMPLES = 30
+
+
+def few_sample_blocks(rep: dict[str, Any]) -> list[str]:
+    """The report's blocks whose intervals rest on fewer than FEW_SAMPLES samples
+    ("distribution", "tables.<key>", "policies.<scenario>.<name>")."""
+    out = []
+    if rep["distribution"]["n_feasible"] < FEW_SAMPLES:
+        out.append("distribution")
+    out += [f"tables.{k}" for k, t in rep["tables"].items() if 0 < t["n"] < FEW_SAMPLES]
+    for scenario, rows in (rep.get("policies") or {}).items():
+        if scenario != "order":
+            out += [f"policies.{scenario}.{name}" for name, r in rows.items()
+                    if 0 < r["n"] < FEW_SAMPLES]  # fmt: skip
+    return out

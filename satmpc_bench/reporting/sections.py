@@ -9,7 +9,7 @@ from typing import Any
 
 from satmpc_bench.reporting.model import Estimate, Report
 from satmpc_bench.reporting.paper import PAPER_NOTES
-from satmpc_bench.reporting.report import POLICY_FIELDS, SCENARIOS, table_title
+from satmpc_bench.reporting.report import FEW_SAMPLES, POLICY_FIELDS, SCENARIOS, table_title
 
 
 class RowKind(Enum):
@@ -22,9 +22,31 @@ class RowKind(Enum):
 
 @dataclass(frozen=True)
 class Row:
+    """One row as text (``values``, one per column) and, on value rows, as numbers
+    (``cells``: an Estimate per column, None where the column holds no number), so that
+    a machine-readable format writes numbers, not the text of numbers."""
+
     label: str
     values: tuple[str, ...]
     kind: RowKind = RowKind.VALUE
+    cells: tuple[Estimate | None, ...] = ()
+    n: int | None = None  # the samples behind the row's intervals
+
+
+FEW_NOTE = (
+    f"n < {FEW_SAMPLES}: an interval from fewer than {FEW_SAMPLES} samples is a rough guide; "
+    "the bootstrap's coverage falls short of 95 % there"
+)
+
+
+def interval_label(n: int | None) -> str:
+    """The label of an interval row (or column): marked where the samples are few."""
+    few = n is not None and n < FEW_SAMPLES
+    return _INTERVAL_LABEL + (f" (n < {FEW_SAMPLES})" if few else "")
+
+
+def _paper_cell(value: float | int | None) -> Estimate | None:
+    return None if value is None else Estimate(value)
 
 
 @dataclass(frozen=True)
@@ -73,8 +95,17 @@ def sections(rep: Report) -> list[Section]:
     def paper_of(field: str, ours: Estimate, digits: int) -> tuple[str, ...]:
         return (_paper(ours, pd_.get(field), digits),) if paper else ()
 
+    def paper_cells(field: str | None) -> tuple[Estimate | None, ...]:
+        return (_paper_cell(pd_.get(field) if field else None),) if paper else ()
+
+    n_f = d.n_feasible
     dist_rows: list[Row] = [
-        Row(label, (format_value(e.value, 2), format_ci(e.ci, 2), *paper_of(f"{c}_pct", e, 2)))
+        Row(
+            label,
+            (format_value(e.value, 2), format_ci(e.ci, 2), *paper_of(f"{c}_pct", e, 2)),
+            cells=(e, None, *paper_cells(f"{c}_pct")),
+            n=n_f,
+        )
         for label, c in shares
         for e in (d.shares[c],)
     ]
@@ -83,11 +114,17 @@ def sections(rep: Report) -> list[Section]:
         Row(
             "feasible samples",
             (format_value(d.n_feasible, 0), "", *paper_of("n_feasible", no_ci, 0)),
+            cells=(Estimate(d.n_feasible), None, *paper_cells("n_feasible")),
         ),
-        Row("draws", (format_value(d.n_draws, 0), "", *paper_of("n_draws", no_ci, 0))),
+        Row(
+            "draws",
+            (format_value(d.n_draws, 0), "", *paper_of("n_draws", no_ci, 0)),
+            cells=(Estimate(d.n_draws), None, *paper_cells("n_draws")),
+        ),
         Row(
             "draws per sample",
             (format_value(d.draws_per_sample, 2), "", *(("",) if paper else ())),
+            cells=(Estimate(d.draws_per_sample), None, *paper_cells(None)),
         ),
         Row(
             "feasible share of box %",
@@ -96,12 +133,13 @@ def sections(rep: Report) -> list[Section]:
                 format_ci(d.feasible_share_pct.ci, 2),
                 *(("",) if paper else ()),
             ),
+            cells=(d.feasible_share_pct, None, *paper_cells(None)),
         ),
     ]
     out = [
         Section(
             "Table 1: u(0) over the feasible samples (% of feasible samples)",
-            ("ours", "95% CI", *theirs),
+            ("ours", interval_label(n_f).strip(), *theirs),
             tuple(dist_rows),
         )
     ]
@@ -112,6 +150,8 @@ def sections(rep: Report) -> list[Section]:
         ("time per NLP ms", ("time_per_nlp_classic_ms", "time_per_nlp_reuse_ms", None), False),
     )
     for key, t in rep.tables.items():
+        if t.n == 0 and t.n_removed == 0:
+            continue  # no pair of this class and scenario (a disturbance off): no table
         p = paper.tables[key] if paper else {}
         title = f"{table_title(key)} (n = {t.n}, removed {t.n_removed})"
         rows: list[Row] = []
@@ -120,10 +160,19 @@ def sections(rep: Report) -> list[Section]:
             extra = tuple(
                 _paper(t.numbers[f], p.get(f), 4) if in_paper and f else "" for f in fields
             )
-            rows.append(Row(label, ours + (extra if paper else ())))
+            cells = tuple(t.numbers[f] if f else None for f in fields)
+            paper_cells_ = tuple(_paper_cell(p.get(f)) if in_paper and f else None for f in fields)
+            rows.append(
+                Row(
+                    label,
+                    ours + (extra if paper else ()),
+                    cells=cells + (paper_cells_ if paper else ()),
+                    n=t.n,
+                )
+            )
             cis = tuple(format_ci(t.numbers[f].ci, 4) if f else "" for f in fields)
             rows.append(
-                Row(_INTERVAL_LABEL, cis + (("", "", "") if paper else ()), RowKind.INTERVAL)
+                Row(interval_label(t.n), cis + (("", "", "") if paper else ()), RowKind.INTERVAL)
             )
         columns: tuple[str, ...] = ("classic", "reuse", "%")
         if paper:
@@ -131,11 +180,15 @@ def sections(rep: Report) -> list[Section]:
         out.append(Section(title, columns, tuple(rows)))
     o = rep.overall
     po = paper.overall if paper else {}
+    disturbed = [k for k in rep.tables if k.endswith("disturbed")]
+    disturbed_data = bool(paper) or any(
+        rep.tables[k].n or rep.tables[k].n_removed for k in disturbed
+    )
     if o is not None:
         out.append(
             Section(
                 "Over all feasible samples, nominal (%)",
-                ("ours", "95% CI", *theirs),
+                ("ours", interval_label(n_f).strip(), *theirs),
                 tuple(
                     Row(
                         label,
@@ -144,6 +197,8 @@ def sections(rep: Report) -> list[Section]:
                             format_ci(o[f].ci, 2),
                             *((_paper(o[f], po.get(f), 2),) if paper else ()),
                         ),
+                        cells=(o[f], None, *((_paper_cell(po.get(f)),) if paper else ())),
+                        n=n_f,
                     )
                     for label, f in (
                         ("nlp_saving_pct (share-weighted)", "nlp_saving_pct"),
@@ -153,6 +208,7 @@ def sections(rep: Report) -> list[Section]:
                         ("cost_change_total_pct", "cost_change_total_pct"),
                         ("disturbed_nlp_saving_pct (disturbed pairs)", "disturbed_nlp_saving_pct"),
                     )
+                    if disturbed_data or f != "disturbed_nlp_saving_pct"
                 ),
             )
         )
@@ -160,17 +216,17 @@ def sections(rep: Report) -> list[Section]:
     rows = []
     for group, counts in sorted(rep.trajectory_statuses.items()):
         for st, c in sorted(counts.items()):
-            rows.append(Row(f"{group} {st}", (str(c),)))
+            rows.append(Row(f"{group} {st}", (str(c),), cells=(Estimate(c),)))
     for st, c in sorted(rep.sample_statuses.items()):
-        rows.append(Row(f"samples {st}", (str(c),)))
-    disturbed = [k for k in rep.tables if k.endswith("disturbed")]
-    removed = sum(rep.tables[k].n_removed for k in disturbed)
-    size = removed + sum(rep.tables[k].n for k in disturbed)
-    text = f"{removed} of {size}"
-    if paper:
-        p_removed, p_of = paper.disturbed_removed
-        text += f" (paper: {p_removed} of {p_of})"
-    rows.append(Row("disturbed saturated samples removed", (text,)))
+        rows.append(Row(f"samples {st}", (str(c),), cells=(Estimate(c),)))
+    if disturbed_data:
+        removed = sum(rep.tables[k].n_removed for k in disturbed)
+        size = removed + sum(rep.tables[k].n for k in disturbed)
+        text = f"{removed} of {size}"
+        if paper:
+            p_removed, p_of = paper.disturbed_removed
+            text += f" (paper: {p_removed} of {p_of})"
+        rows.append(Row("disturbed saturated samples removed", (text,)))
     out.append(
         Section(
             "Statuses (non-ok trajectories are left out of the class tables)",
@@ -197,9 +253,12 @@ def policy_sections(rep: Report) -> list[Section]:
             rows.append(Row(name, (
                 *(format_value(r.numbers[f].value, 2) for f in POLICY_FIELDS),
                 format_value(r.nlp_reuse, 2), str(r.n), str(r.n_removed), str(r.n_fallback),
-            )))  # fmt: skip
+            ), cells=(
+                *(r.numbers[f] for f in POLICY_FIELDS), Estimate(r.nlp_reuse), Estimate(r.n),
+                Estimate(r.n_removed), Estimate(r.n_fallback),
+            ), n=r.n))  # fmt: skip
             cis = tuple(format_ci(r.numbers[f].ci, 2) for f in POLICY_FIELDS)
-            rows.append(Row(_INTERVAL_LABEL, (*cis, "", "", "", ""), RowKind.INTERVAL))
+            rows.append(Row(interval_label(r.n), (*cis, "", "", "", ""), RowKind.INTERVAL))
         classic = next(iter(rows_of.values()))
         out.append(
             Section(
@@ -218,7 +277,11 @@ def policy_sections(rep: Report) -> list[Section]:
             )
         )
     gaps = [
-        Row(f"{name} {scenario}", (format_value(r.u_gap_mean, 5), format_value(r.u_gap_max, 5)))
+        Row(
+            f"{name} {scenario}",
+            (format_value(r.u_gap_mean, 5), format_value(r.u_gap_max, 5)),
+            cells=(Estimate(r.u_gap_mean), Estimate(r.u_gap_max)),
+        )
         for scenario in SCENARIOS
         for name, r in (pol.by_scenario.get(scenario) or {}).items()
         if r.u_gap_max is not None
@@ -234,15 +297,25 @@ def policy_sections(rep: Report) -> list[Section]:
     return out
 
 
+def few_samples(rep: Report) -> bool:
+    """Does any interval of the report rest on fewer than FEW_SAMPLES samples?"""
+    return any(
+        row.n is not None and row.n < FEW_SAMPLES and any(c is not None and c.ci for c in row.cells)
+        for s in sections(rep)
+        for row in s.rows
+    )
+
+
 def report_notes(rep: Report) -> list[str]:
+    few = [FEW_NOTE] if few_samples(rep) else []
     if rep.paper is None:
-        return []
+        return few
     star = (
         "* paper value outside our 95 % bootstrap interval: " + ", ".join(rep.flags)
         if rep.flags
         else "every paper value lies inside our 95 % bootstrap interval"
     )
-    return [star, *PAPER_NOTES]
+    return [star, *PAPER_NOTES, *few]
 
 
 def report_header(rep: Report) -> str:

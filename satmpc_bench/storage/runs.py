@@ -76,7 +76,7 @@ class Run:
 def versions() -> dict[str, str]:
     """Versions of the interpreter and of every package that can change a number."""
     out = {"python": platform.python_version()}
-    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "loky", "pydantic"):
+    for pkg in ("satmpc-bench", "casadi", "numpy", "pandas", "pyarrow", "joblib", "pydantic"):
         try:
             out[pkg] = importlib_metadata.version(pkg)
         except importlib_metadata.PackageNotFoundError:
@@ -598,6 +598,28 @@ def _first_difference(a: Any, b: Any, where: str) -> str | None:
     return None if a == b else where
 
 
+def cpu_model() -> str:
+    """The processor's name (timings are this machine's, not comparable across machines)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("model name", "Hardware", "Processor") and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def installed_packages() -> dict[str, str]:
+    """Every package of the environment with its version: what a re-run must install."""
+    out: dict[str, str] = {}
+    for dist in importlib_metadata.distributions():
+        name = dist.metadata["Name"]
+        if name:
+            out[str(name).lower()] = dist.version
+    return dict(sorted(out.items()))
+
+
 def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
     """Metadata recorded with every run: enough to re-run it exactly."""
     return {
@@ -607,7 +629,8 @@ def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
         "versions": versions(),
         "git_commit": git_commit(),
         "command": command,
-        "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "host": {"platform": platform.platform(), "cpus": os.cpu_count(), "cpu": cpu_model()},
+        "packages": installed_packages(),
         "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
     }
 

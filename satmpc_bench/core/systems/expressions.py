@@ -1,6 +1,7 @@
 """A small arithmetic language for user systems in YAML, parsed through an AST whitelist.
 
-An equation is numbers, declared names (states, inputs, parameters), ``+ - * / **``,
+An equation is numbers, declared names (states, inputs, parameters), the constants
+``pi`` and ``e``, ``+ - * / **``,
 unary minus, parentheses and calls of whitelisted functions. The text is parsed by
 :func:`ast.parse` and every node is checked against the whitelist; the checked tree is
 turned into a tree of closures over an operator table, so the same equation builds a
@@ -57,6 +58,8 @@ CASADI_OPS = Ops(
         "min": ca.fmin, "max": ca.fmax,
     },
 )  # fmt: skip
+# Names every equation knows; a declared state, input or parameter of the same name wins.
+CONSTANTS: dict[str, float] = {"pi": math.pi, "e": math.e}
 ARITY = {name: (2 if name in ("atan2", "min", "max") else 1) for name in FLOAT_OPS.functions}
 FUNCTIONS = tuple(sorted(ARITY))
 # A constant exponent larger than this is refused: 10**10**10 must not hang the parser.
@@ -128,8 +131,15 @@ def _compile(node: ast.AST, names: frozenset[str]) -> Node:
         return lambda env, ops: value
     if isinstance(node, ast.Name):
         name = node.id
+        if name not in names and name in CONSTANTS:
+            constant = CONSTANTS[name]
+            return lambda env, ops: constant
         if name not in names:
-            raise ExpressionError(f"unknown name {name!r}{_where(node)}")
+            known = ", ".join(sorted(names)) or "none"
+            raise ExpressionError(
+                f"unknown name {name!r}{_where(node)}: declare it under states, inputs or "
+                f"params (declared: {known}; constants: {', '.join(CONSTANTS)})"
+            )
         return lambda env, ops: env[name]
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
         inner = _compile(node.operand, names)
@@ -161,6 +171,14 @@ def _compile(node: ast.AST, names: frozenset[str]) -> Node:
             )
         args = [_compile(a, names) for a in node.args]
         return lambda env, ops: ops.functions[fname](*(a(env, ops) for a in args))
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitXor):
+        raise ExpressionError(f"^ is not a power here: use ** for powers (x**2){_where(node)}")
+    if isinstance(node, ast.BinOp):
+        symbol = {ast.Mod: "%", ast.FloorDiv: "//", ast.MatMult: "@"}.get(type(node.op))
+        raise ExpressionError(
+            f"the operator {symbol or type(node.op).__name__} is not allowed (allowed: "
+            f"+ - * / **){_where(node)}"
+        )
     what = {
         ast.Attribute: "attribute access",
         ast.Lambda: "a lambda",

@@ -95,6 +95,35 @@ def linearise(model: Model) -> tuple[FloatArray, FloatArray]:
     return A, B
 
 
+def unstabilisable_modes(A: FloatArray, B: FloatArray) -> list[complex]:
+    """The eigenvalues of A on or outside the unit circle that no input reaches (the
+    Popov-Belevitch-Hautus test: rank [A - lambda I, B] < n). Empty: (A, B) is
+    stabilisable, and a local controller, so a terminal set, can exist."""
+    n = A.shape[0]
+    out = []
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) < 1.0 - 1e-9:
+            continue
+        pencil = np.hstack([A - lam * np.eye(n), B.astype(complex)])
+        s = np.linalg.svd(pencil, compute_uv=False)
+        if s[-1] <= 1e-9 * max(1.0, float(s[0])) or len(s) < n:
+            out.append(complex(lam))
+    return out
+
+
+def check_stabilisable(A: FloatArray, B: FloatArray) -> None:
+    """``TerminalError`` naming the modes no input can stabilise, if there are any."""
+    modes = unstabilisable_modes(A, B)
+    if modes:
+        shown = ", ".join(f"{m.real:.4g}" if abs(m.imag) < 1e-12 else f"{m:.4g}" for m in modes)
+        raise TerminalError(
+            f"the linearisation at the operating point is not stabilisable: the mode(s) with "
+            f"eigenvalue {shown} (|lambda| >= 1) cannot be moved by the inputs, so no local "
+            "controller and no terminal set exist; check the equations and which inputs "
+            "enter them"
+        )
+
+
 def dlqr(A: FloatArray, B: FloatArray, Q: FloatArray, R: FloatArray) -> FloatArray:
     """The discrete LQR gain K (u = K x) from the Riccati equation, by doubling.
 
@@ -205,6 +234,8 @@ def terminal_ingredients(
 ) -> Terminal:
     """K, P and the largest alpha meeting the three conditions (bounds about 0)."""
     A, B = linearise(model)
+    if K is None:
+        check_stabilisable(A, B)
     K = dlqr(A, B, Q, R) if K is None else np.asarray(K, dtype=float)
     A_K = A + B @ K
     rho = float(np.max(np.abs(np.linalg.eigvals(A_K))))

@@ -235,6 +235,28 @@ class ConstraintsConfig(_Model):
         return self
 
 
+def _sizes(system: Any, bounds: Any) -> tuple[int | None, int | None]:
+    """(states, inputs) of a config not yet validated: from the YAML system's names, the
+    library system, else the bounds (None where nothing says)."""
+    n = m = None
+    if isinstance(system, dict):
+        states, inputs = system.get("states"), system.get("inputs")
+        if isinstance(states, list) and isinstance(inputs, list):
+            return len(states), len(inputs)
+        name = system.get("name", SystemConfig.model_fields["name"].default)
+        if isinstance(name, str) and states is None and inputs is None:
+            try:
+                library = get_system(name)
+                return library.n_states, library.n_inputs
+            except (KeyError, PluginError):
+                pass
+    if isinstance(bounds, dict):
+        x, u = bounds.get("x_min"), bounds.get("u_min")
+        n = len(x) if isinstance(x, list) else None
+        m = len(u) if isinstance(u, list) else None
+    return n, m
+
+
 def _matrix_shorthand(value: Any, size: int) -> Any:
     """A scalar as that times the size x size identity, a flat list of numbers as the
     diagonal; anything else as given (the field checks it)."""
@@ -668,13 +690,13 @@ class Experiment(_Model):
             name = system.get("name", SystemConfig.model_fields["name"].default)
             if isinstance(name, str):
                 data["name"] = name
-        cost, bounds = data.get("cost"), data.get("constraints")
-        if isinstance(cost, dict) and isinstance(bounds, dict):
+        cost = data.get("cost")
+        if isinstance(cost, dict):
+            n, m = _sizes(system, data.get("constraints"))
             cost = dict(cost)
-            for key, size_from in (("Q", "x_min"), ("R", "u_min"), ("P", "x_min")):
-                size = bounds.get(size_from)
-                if key in cost and isinstance(size, list):
-                    cost[key] = _matrix_shorthand(cost[key], len(size))
+            for key, size in (("Q", n), ("R", m), ("P", n)):
+                if key in cost and size is not None:
+                    cost[key] = _matrix_shorthand(cost[key], size)
             data["cost"] = cost
         return data
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -395,6 +396,17 @@ def init(
         raise _fail(err) from None
 
 
+def _warning_line(
+    message: Warning | str, category: type[Warning], filename: str, lineno: int,
+    file: Any = None, line: str | None = None,
+) -> None:  # fmt: skip
+    """A warning a library raises reaches the user as one line saying what, never as the
+    library's source line and path."""
+    text = one_line(str(message).strip().splitlines()[0] if str(message).strip() else "")
+    typer.echo(f"warning: {category.__name__}: {text}", err=True)
+
+
 def main() -> None:
     """Console-script entry point."""
+    warnings.showwarning = _warning_line
     app()

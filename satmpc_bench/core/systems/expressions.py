@@ -171,8 +171,6 @@ def _compile(node: ast.AST, names: frozenset[str]) -> Node:
             )
         args = [_compile(a, names) for a in node.args]
         return lambda env, ops: ops.functions[fname](*(a(env, ops) for a in args))
-    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.BitXor):
-        raise ExpressionError(f"^ is not a power here: use ** for powers (x**2){_where(node)}")
     if isinstance(node, ast.BinOp):
         symbol = {ast.Mod: "%", ast.FloorDiv: "//", ast.MatMult: "@"}.get(type(node.op))
         raise ExpressionError(
@@ -212,6 +210,9 @@ def parse(text: str, names: Sequence[str]) -> Expression:
         raise ExpressionError(f"expected an expression as a string, got {type(text).__name__}")
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
+    if "^" in text:  # MATLAB's power; Python reads it as a bitwise xor of lower precedence
+        column = text.strip().find("^") + 1
+        raise ExpressionError(f"^ is not a power here: use ** for powers (x**2) (column {column})")
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as err:

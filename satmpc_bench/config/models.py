@@ -124,7 +124,7 @@ class SystemConfig(_Model):
     """A registered (or plugin) system by name, or a user system stated in YAML.
 
     A user system gives ``states``, ``inputs``, ``params`` and either ``ode`` (with a
-    ``discretization``) or ``map``: one expression per state (see the README).
+    ``discretization``) or ``map``: one expression per state (see docs/systems.md).
     """
 
     name: str = "chen_allgower"

@@ -190,7 +190,7 @@ class SqpFeasibility:
     feasible primal to warm-start the first solve from. "unsure" when they miss by less
     than ``unsure_below``: states on the edge of F, where IPOPT's 1e-8 relaxation of the
     terminal set decides, so the caller should ask the reference. "infeasible" otherwise:
-    measured against IPOPT it agreed on every state we tried (see the README), but it is
+    measured against IPOPT it agreed on every state we tried (docs/performance.md), but it is
     a test, not a proof. It starts from the rollout of u = 0, not from x(k) = x0: from
     that guess the linearised terminal constraint can stall SQP near (-0.42, 0.17).
     """

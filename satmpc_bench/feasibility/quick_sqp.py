@@ -13,7 +13,7 @@ sigma = max(sigma, 1.01 |dlam|); l1-merit Armijo line search, 3 steps of 0.8; mu
 update), around condensed QPs, and returns the same iterates up to rounding where every
 QP is feasible. Where a QP is infeasible the two solvers' partial answers differ (as
 DAQP's and qrqp's did): the verdict is what the study checks (identical at every
-lattice point and draw of the paper's study, see the README).
+lattice point and draw of the paper's study, docs/performance.md).
 
 Only as compiled C, only where the problem has the multiple-shooting structure this
 relies on (checked at build) and DAQP's headers ship with CasADi.

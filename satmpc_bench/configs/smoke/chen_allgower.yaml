@@ -1,7 +1,7 @@
 # Smoke test of configs/systems/chen_allgower.yaml: the same study with 6 samples, in one process.
 # The paper's system (eq. 12) with terminal ingredients computed by the
 # quasi-infinite-horizon recipe instead of typed in: LQR gain, kappa = 2.506 (the value
-# whose P comes closest to the paper's P, see the README), alpha from the conditions.
+# whose P comes closest to the paper's P, see docs/systems.md, Terminal sets), alpha from the conditions.
 name: chen_allgower-smoke
 system:
   name: chen_allgower

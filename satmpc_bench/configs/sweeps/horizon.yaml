@@ -35,7 +35,7 @@ saturation:
 solver:
   reference:               # IPOPT: the baseline, and the fallback of every SQP solve
     tol: 1.0e-10           # converge tightly before classifying saturation
-    max_iter: 200          # feasible OCPs converge in < 30 iterations; see README
+    max_iter: 200          # feasible OCPs converge in < 30 iterations
   feasibility:             # rejection sampling: quick convex-Hessian SQP + rollout
     method: sqp
     max_iter: 15

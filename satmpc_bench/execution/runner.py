@@ -42,7 +42,7 @@ from satmpc_bench.execution.worker import (
     warm_up,
 )
 from satmpc_bench.feasibility.decider import FeasibilityGrid
-from satmpc_bench.feasibility.outer import build_outer
+from satmpc_bench.feasibility.outer import budget_for, build_outer
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table
 from satmpc_bench.storage.schema import TABLES
@@ -140,7 +140,7 @@ def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict
         bar.set_description_str(f"{desc.removesuffix(': ')} (proving an outer bound of F)")
         bar.refresh()
     t0 = time.perf_counter()
-    outer = build_outer(problem_of(exp))
+    outer = build_outer(problem_of(exp), budget=budget_for(exp.sampling.n_samples))
     seconds = time.perf_counter() - t0
     if shown:
         bar.set_description_str(desc)
@@ -265,8 +265,11 @@ def iter_chunks(
                     for _ in executor.run(warm):
                         pass  # a warm-up lost with its worker costs nothing: chunks retry
                     outer, clock["outer"] = pending.result()
+                clock["warm_up_seconds"] = time.perf_counter() - t0
             if exp.solver.feasibility.grid and chunks:
+                t_lattice = time.perf_counter()
                 grid, failed_rows = _decide_grid(exp, exp_data, executor, bar, outer)
+                clock["lattice_seconds"] = time.perf_counter() - t_lattice
                 if failed_rows:
                     clock["grid_failed_rows"] = failed_rows
             clock["grid_seconds"] = time.perf_counter() - t0

@@ -126,6 +126,18 @@ def grid_size(problem: Problem) -> tuple[int, int]:
     return max(cells, 4), pieces
 
 
+# The refinement's full budget pays from this many samples on; a smaller study gets a
+# proportionally smaller one (at least the first grid): the bound is a fixed cost before
+# the first sample (the pendulum of the docs: 1.2 s at the full budget, 1024 cells per
+# axis, against 0.2 s at 256), and its draws ruled out save ~2 ms each.
+FULL_BUDGET_SAMPLES = 1000
+
+
+def budget_for(samples: int) -> int:
+    """The refinement budget (cell-and-input-piece pairs) for a study of ``samples``."""
+    return max(1, 3 * TARGET_PAIRS * min(samples, FULL_BUDGET_SAMPLES) // FULL_BUDGET_SAMPLES)
+
+
 def build_outer(
     problem: Problem,
     cells: int | None = None,

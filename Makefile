@@ -28,7 +28,7 @@ test-slow: $(STAMP)
 	command -v chromium > /dev/null || (apt-get update -q && apt-get install -y -q chromium) && $(BIN)/pytest -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check satmpc_bench tests benchmarks docs/hooks.py && $(BIN)/ruff format --check satmpc_bench tests benchmarks docs/hooks.py && $(BIN)/mypy satmpc_bench benchmarks
+	$(BIN)/ruff check satmpc_bench tests benchmarks docs/hooks.py docs/facts.py && $(BIN)/ruff format --check satmpc_bench tests benchmarks docs/hooks.py docs/facts.py && $(BIN)/mypy satmpc_bench benchmarks
 
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -q -d site

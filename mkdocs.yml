@@ -4,6 +4,7 @@ repo_url: https://github.com/satmpc-bench/satmpc-bench
 strict: true
 exclude_docs: |
   hooks.py
+  facts.py
 theme:
   name: material
   features:

@@ -23,7 +23,7 @@ import numpy as np
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem, cold_guess
-from satmpc_bench.native.cache import CompileRule, compile_rule
+from satmpc_bench.native.cache import large_sources
 from satmpc_bench.solvers.buffered import BufferedSqp
 from satmpc_bench.solvers.riccati import build as build_riccati
 
@@ -41,7 +41,7 @@ def _problem(system: str, horizon: int | None) -> Problem:
 def measure(system: str, horizon: int | None, loops: int, steps: int) -> dict[str, Any]:
     """The figures of one system and horizon (see the module docstring)."""
     problem = _problem(system, horizon)
-    with compile_rule(CompileRule.ALL):
+    with large_sources(True):
         ms = BufferedSqp(problem, "ocp_sqp", compiled=True, hessian_approximation="exact",
                          tol_pr=1e-10, tol_du=1e-10, max_iter=50, min_step_size=1e-20)  # fmt: skip
     rq = build_riccati(problem, ms, 1e-10, 50)

@@ -4,6 +4,8 @@ the site (the docs show the reference runs' own pictures, not copies)."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 import types
 import typing
 from pathlib import Path
@@ -87,8 +89,25 @@ def config_reference() -> str:
     return "\n".join(parts)
 
 
+def _facts() -> Any:
+    """docs/facts.py (loaded by path: mkdocs imports this file outside any package)."""
+    spec = importlib.util.spec_from_file_location("satmpc_docs_facts", ROOT / "docs" / "facts.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+FACTS = _facts()
+
+
 def on_page_markdown(markdown: str, **kwargs: Any) -> str:
-    return markdown.replace(MARKER, config_reference()) if MARKER in markdown else markdown
+    """The config reference, and every ``{{ fact:... }}`` rendered from the committed
+    results (an unknown one fails the build)."""
+    if MARKER in markdown:
+        markdown = markdown.replace(MARKER, config_reference())
+    return str(FACTS.render_page(markdown))
 
 
 def on_files(files: Files, config: Any, **kwargs: Any) -> Files:

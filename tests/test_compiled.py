@@ -151,20 +151,18 @@ def test_a_large_source_compiles_at_o1_only_where_the_run_asks(
         return run(cmd, **kwargs)  # type: ignore[call-overload]
 
     monkeypatch.setattr(compiled.subprocess, "run", spy)
-    with compiled.compile_rule(compiled.CompileRule.SMALL):  # a short run: not worth its compile
+    with compiled.large_sources(False):  # a short run: not worth its compile
         assert not SqpSolver(problem, compiled=True).compiled
     assert calls == [] and not list((tmp_path / "cache").glob("*.so"))
     assert capsys.readouterr().err == ""  # a choice, not a problem: no note
-    with compiled.compile_rule(compiled.CompileRule.ALL):
+    with compiled.large_sources(True):
         gen = SqpSolver(problem, compiled=True)
     assert gen.compiled and len(calls) == 1
     assert "-O1" in calls[0] and "-O3" not in calls[0] and "-ffp-contract=off" in calls[0]
     said = capsys.readouterr().err.splitlines()  # a long wait is named, in one line
     assert len(said) == 1 and said[0].startswith("satmpc-bench: compiling ocp_sqp_kkt (")
     assert "MB of generated C" in said[0] and said[0].endswith("once per machine and model)")
-    with compiled.compile_rule(
-        compiled.CompileRule.SMALL
-    ):  # in the cache now: a short run uses it too
+    with compiled.large_sources(False):  # in the cache now: a short run uses it too
         again = SqpSolver(problem, compiled=True)
     assert again.compiled and len(calls) == 1
     lib = SqpSolver(problem)
@@ -342,7 +340,7 @@ def test_a_stall_is_confirmed_by_the_compiled_solver_as_by_the_library() -> None
     opts = {"hessian_approximation": "exact", "tol_pr": 1e-10, "tol_du": 1e-10,
             "max_iter": 50, "min_step_size": 1e-20}  # fmt: skip
     lib = BufferedSqp(pb, "ocp_sqp", **opts)
-    with compiled.compile_rule(compiled.CompileRule.ALL):
+    with compiled.large_sources(True):
         gen = BufferedSqp(pb, "ocp_sqp", compiled=True, **opts)
     assert gen.compiled and not lib.compiled
     asked: list[int] = []

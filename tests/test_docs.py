@@ -263,3 +263,79 @@ def test_the_first_answer_config_runs_as_printed(tmp_path: Path) -> None:
     run = read_run(tmp_path / "results" / "pendulum")
     assert len(run.samples) == 200 and (run.samples["status"] == "ok").all()
     assert "200 samples (ok 200)" in ran
+
+
+def _facts_module() -> Any:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_facts_test", ROOT / "docs" / "facts.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_fact_a_page_names_is_in_the_committed_results() -> None:
+    """Every ``{{ fact:... }}`` of the docs renders (the strict build would fail on one
+    that does not); the page then states what the committed file holds."""
+    facts = _facts_module()
+    named = 0
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        text = page.read_text()
+        rendered = facts.render_page(text)
+        named += len(facts.PLACEHOLDER.findall(text))
+        assert "{{ fact:" not in rendered, page.name
+    assert named >= 100  # the findings' tables and walls, at least
+
+
+def test_the_readme_states_the_committed_figures() -> None:
+    """The README cannot be rendered at build time (it is read on the forge): its figures
+    are compared with the committed files here, as the docs page prints them."""
+    facts = _facts_module()
+    text = (ROOT / "README.md").read_text()
+    bench = "bench.bench-5000."
+    claims = [
+        f"runs in {facts.render(bench + 'setups.fast.wall_seconds')} s on 2 cores",
+        f"against\n{facts.render(bench + 'setups.baseline.wall_seconds', '.1f')} s",
+        f"same numbers, {facts.render(bench + 'speedup', '.1f')}x",
+        f"took {facts.render('paper.manifest.wall_seconds', '.1f')} s",
+    ]
+    for claim in claims:
+        assert claim in text, claim
+    row = {
+        "lower, nominal: NLP saving %": "paper.tables.lower/nominal.nlp_saving_pct",
+        "lower, nominal: cost change %": "paper.tables.lower/nominal.cost_change_pct",
+        "upper, nominal: NLP saving %": "paper.tables.upper/nominal.nlp_saving_pct",
+        "upper, nominal: cost change %": "paper.tables.upper/nominal.cost_change_pct",
+        "lower, disturbed: NLP saving %": "paper.tables.lower/disturbed.nlp_saving_pct",
+        "upper, disturbed: NLP saving %": "paper.tables.upper/disturbed.nlp_saving_pct",
+        "overall saving, paper's definition %": "paper.overall.nlp_saving_pct",
+    }
+    for label, key in row.items():
+        line = next(x for x in text.splitlines() if x.startswith(f"| {label} |"))
+        ours, ci = (c.strip() for c in line.strip("|").split("|")[1:3])
+        assert (ours, ci) == (facts.render(key), facts.render(key + ".ci")), label
+    shares = next(x for x in text.splitlines() if x.startswith("| u(0) at lower / upper"))
+    d = "paper.distribution."
+    assert (
+        f"| {facts.render(d + 'lower_pct')} / {facts.render(d + 'upper_pct')} | "
+        f"{facts.render(d + 'lower_pct.ci')} / {facts.render(d + 'upper_pct.ci')} |"
+    ) in shares
+    n = facts.render("paper.distribution.n_feasible", "d")
+    draws = facts.render("paper.distribution.n_draws")
+    assert f"({n} feasible samples from {draws} draws" in text
+
+
+def test_the_solver_time_claim_of_the_findings_is_what_the_data_say() -> None:
+    """findings.md says reuse saves less solver time than NLPs, and why: the reuse NLPs
+    cost more each. Both parts are checked on the committed reference run."""
+    facts = _facts_module()
+    known = facts._group(facts.ROOT, "paper")
+    for cls in ("lower", "upper"):
+        t = f"paper.tables.{cls}/nominal."
+        assert known[t + "time_saving_pct"] < known[t + "nlp_saving_pct"]
+        assert known[t + "time_per_nlp_reuse_ms"] > known[t + "time_per_nlp_classic_ms"]
+    assert (
+        known["paper.overall.time_saving_total_pct"] < known["paper.overall.nlp_saving_total_pct"]
+    )

@@ -98,23 +98,6 @@ def test_workers_run_one_blas_thread_unless_told_otherwise(
     ("samples", "compiled", "expected"),
     [(499, "auto", False), (500, "auto", True), (6, "always", True), (5000, "off", False)],
 )
-@pytest.mark.parametrize(
-    ("samples", "compiled", "expected"),
-    [(99, "auto", "cached"), (100, "auto", "small"), (499, "auto", "small"),
-     (500, "auto", "all"), (3, "always", "all"), (5000, "off", "cached")],
-)  # fmt: skip
-def test_a_first_look_compiles_nothing_a_study_compiles_what_pays(
-    samples: int, compiled: str, expected: str
-) -> None:
-    from satmpc_bench.execution.worker import SMALL_COMPILE_MIN_SAMPLES, rule_for
-
-    assert SMALL_COMPILE_MIN_SAMPLES == 100  # see worker.py for the measured trade
-    data = load_config(CONFIGS / "paper.yaml").model_dump()
-    data["sampling"]["n_samples"] = samples
-    data["solver"]["sqp"]["compiled"] = compiled
-    assert rule_for(Experiment.model_validate(data)).value == expected
-
-
 def test_large_solvers_compile_only_in_runs_long_enough_to_pay(
     samples: int, compiled: str, expected: bool
 ) -> None:

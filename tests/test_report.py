@@ -11,9 +11,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from satmpc_bench.reporting.formats import FORMATS
 from satmpc_bench.reporting.paper import PAPER
 from satmpc_bench.reporting.render import render
-from satmpc_bench.reporting.report import FORMATS, build_report
+from satmpc_bench.reporting.report import build_report
 
 
 def _synthetic() -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -89,7 +90,8 @@ def test_paper_overall_is_the_share_weighted_sum() -> None:
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_every_format_renders(fmt: str) -> None:
     out = render(build_report(*_synthetic()), fmt)
-    assert "16.6667" in out or fmt == "json"
+    # CSV holds the numbers themselves, the text formats round them to 4 decimals.
+    assert ("16.66666" if fmt == "csv" else "16.6667") in out or fmt == "json"
     if fmt == "json":
         data = json.loads(out)
         assert set(data["tables"]) == {

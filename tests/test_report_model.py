@@ -56,9 +56,12 @@ def test_rows_say_what_they_hold(doc: dict) -> None:  # type: ignore[type-arg]
     rep = Report.from_json(doc)
     rows = [r for s in sections(rep) for r in s.rows]
     intervals = [r for r in rows if r.kind is RowKind.INTERVAL]
-    assert intervals and all(r.label.strip() == "95% CI" for r in intervals)
-    assert all(r.kind is RowKind.VALUE for r in rows if r.label.strip() != "95% CI")
+    assert intervals and all(r.label.strip().startswith("95% CI") for r in intervals)
+    assert all(r.kind is RowKind.VALUE for r in rows if not r.label.strip().startswith("95% CI"))
     folded = [r for s in sections(rep) for r in fold_paper(s).rows]
     paper_rows = [r for r in folded if r.kind is RowKind.PAPER]
-    # each of Tables 2-5 has the paper's cost and NLP numbers on a row of their own
-    assert len(paper_rows) == 2 * len(rep.tables)
+    # each of Tables 2-5 with pairs has the paper's cost and NLP numbers on rows of their
+    # own (a class without pairs has no table: a disturbance off, a class never seen)
+    shown = [t for t in rep.tables.values() if t.n or t.n_removed]
+    assert 0 < len(shown) < len(rep.tables)  # this fixture has an empty class
+    assert len(paper_rows) == 2 * len(shown)

@@ -11,7 +11,7 @@ import pytest
 from satmpc_bench.config.models import load_config
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.interface import api
-from satmpc_bench.reporting.report import FORMATS
+from satmpc_bench.reporting.formats import FORMATS
 from satmpc_bench.storage.runs import read_run
 from tests.helpers import CONFIGS
 

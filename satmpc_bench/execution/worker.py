@@ -34,7 +34,7 @@ from satmpc_bench.core.policies import (
 from satmpc_bench.core.problem import OCPSolver, Solution
 from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
-from satmpc_bench.native.cache import CompileRule, compile_rule
+from satmpc_bench.native.cache import large_sources
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.simulation.sampling import (
@@ -65,28 +65,14 @@ GridValues = list[list[bool | None]]
 # cart-pendulum 155 ms against ~30 s (~200). 500 is the middle of that: a first short
 # run is not kept waiting, a study of the library's size (2000) pays it back.
 LARGE_COMPILE_MIN_SAMPLES = 500
-# Samples from which a run compiles its small generated solvers (a 2-state model's five,
-# ~8 s of gcc -O3 in all, once per machine): below, a first look at a new model answers
-# from CasADi's library solvers (the same answers up to rounding) unless the compiled
-# ones are in the cache. The docs' pendulum, 200 samples: 1.3 s of library solves
-# against 0.6 s compiled, so a compile pays within one run only from ~2000 samples, but
-# it is kept for every later run; from 100 samples a run is a study, not a look.
-SMALL_COMPILE_MIN_SAMPLES = 100
 
 
 def compiles_large(exp: Experiment) -> bool:
     """Does a run of ``exp`` compile its large generated solvers (see above)?"""
-    return rule_for(exp) is CompileRule.ALL
-
-
-def rule_for(exp: Experiment) -> CompileRule:
-    """What a run of ``exp`` compiles (see the two thresholds above)."""
-    sqp, samples = exp.solver.sqp, exp.sampling.n_samples
+    sqp = exp.solver.sqp
     if sqp.compiled == "off":
-        return CompileRule.CACHED  # (nothing compiled is even looked for)
-    if sqp.compiled == "always" or samples >= LARGE_COMPILE_MIN_SAMPLES:
-        return CompileRule.ALL
-    return CompileRule.SMALL if samples >= SMALL_COMPILE_MIN_SAMPLES else CompileRule.CACHED
+        return False
+    return sqp.compiled == "always" or exp.sampling.n_samples >= LARGE_COMPILE_MIN_SAMPLES
 
 
 class Worker:
@@ -94,8 +80,8 @@ class Worker:
 
     def __init__(self, exp: Experiment) -> None:
         exp = resolve_solver(exp)[0]  # the driver resolved it already; a test may not have
-        self._rule = rule_for(exp)
-        with compile_rule(self._rule):
+        self._large = compiles_large(exp)
+        with large_sources(self._large):
             self._build(exp)
 
     def _build(self, exp: Experiment) -> None:
@@ -319,7 +305,7 @@ class Worker:
 
     def _make_rti(self) -> RtiSolver:
         s = self.exp.solver
-        with compile_rule(self._rule):
+        with large_sources(self._large):
             return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled != "off")
 
     @staticmethod

@@ -44,9 +44,9 @@ from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import (
     CASADI_VERSION,
-    compile_rule,
-    current_rule,
     fingerprint,
+    large_sources,
+    large_sources_allowed,
     passes_self_check,
 )
 from satmpc_bench.solvers.buffered import BufferedSqp
@@ -487,11 +487,11 @@ class Phase1:
             ]
         # Built when first needed: van de Vusse's draws are all certified, and its phase-1
         # derivatives are 2 MB of C (~12 s to compile once per machine). The build keeps
-        # the compile rule of the worker's build (native.cache.compile_rule).
-        rule = self._rule = current_rule()
+        # the large-source rule of the worker's build (native.cache.large_sources).
+        large = self._large = large_sources_allowed()
 
         def build() -> ca.Function:
-            with BUILD_LOCK, compile_rule(rule):
+            with BUILD_LOCK, large_sources(large):
                 return ipopt_nlpsol("phase1", prob, opts, probes)[0]
 
         self._build_ipopt = build
@@ -609,7 +609,7 @@ class Phase1:
         confirms it below FATROP_SURE_ABOVE (FATROP's "feasible" still sends the state to
         the reference)."""
         if self._trusted is None:
-            with BUILD_LOCK, compile_rule(self._rule):
+            with BUILD_LOCK, large_sources(self._large):
                 fatrop = StagewisePhase1(self.problem, *self._stagewise)
                 fatrop.build(compiled=self._compiled)
             self._fatrop = fatrop

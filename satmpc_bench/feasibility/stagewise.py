@@ -112,7 +112,7 @@ class StagewisePhase1:
         self, compiled: bool = True, probes: list[tuple[FloatArray, FloatArray]] | None = None
     ) -> None:
         """Create the solver: FATROP with its functions as compiled C (``compiled``) where
-        the run may compile them (native.cache.compile_rule) or they are in the cache
+        the run may compile them (native.cache.large_sources) or they are in the cache
         already, and they give the library functions' solves bit for bit at ``probes``
         ((x0, start) pairs in the multiple-shooting layout; default: the check states'
         cold starts); else FATROP with CasADi's functions (2-4x IPOPT's speed still)."""

@@ -27,7 +27,6 @@ import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextvars import ContextVar
-from enum import Enum
 from pathlib import Path
 
 import casadi as ca
@@ -38,7 +37,7 @@ CACHE_ENV = "SATMPC_BENCH_CACHE"
 MAX_THREADS = 64
 # Bytes of generated C: up to SMALL_SOURCE it is compiled with -O3; larger sources (the
 # 4-state systems' solvers, 1.2-2.7 MB at N = 20) with -O1, and only where the run asks
-# for it (see compile_rule) or the library is in the cache already; nothing above
+# for it (see large_sources) or the library is in the cache already; nothing above
 # MAX_SOURCE. Measured on this machine (gcc 12, the OCP's sqpmethod at N = 20): -O1
 # compiles in 40 % of -O3's time (quadruple_tank 7.7 s against 19.0 s, van de Vusse 11.8
 # against 36.9, cart-pendulum 8.8 against 32.8) for 85-93 % of its speed (median cold
@@ -55,39 +54,27 @@ FLAGS = (
 LARGE_FLAGS = ("-O1", *FLAGS[1:])
 
 
-class CompileRule(Enum):
-    """What a build may compile now (a library in the cache is loaded under every rule).
-
-    ALL: any source up to MAX_SOURCE. SMALL: sources up to SMALL_SOURCE; a larger solver
-    is CasADi's library solver. CACHED: nothing; every solver not in the cache is the
-    library solver (the same answers, up to rounding: a short first look at a new model
-    does not wait for a compile that its few solves would not pay back).
-    """
-
-    ALL = "all"
-    SMALL = "small"
-    CACHED = "cached"
-
-
-# Set by compile_rule() around the building of a worker's solvers (a context variable:
-# per thread, as workers build).
-_RULE: ContextVar[CompileRule] = ContextVar("satmpc_bench_compile_rule", default=CompileRule.ALL)
+# May a source above SMALL_SOURCE be compiled now? Set by large_sources() around the
+# building of a worker's solvers (a context variable: per thread, as workers build).
+_LARGE: ContextVar[bool] = ContextVar("satmpc_bench_large_sources", default=True)
 
 
 @contextlib.contextmanager
-def compile_rule(rule: CompileRule) -> Iterator[None]:
-    """Within this block, compile what ``rule`` allows (see CompileRule)."""
-    token = _RULE.set(rule)
+def large_sources(allowed: bool) -> Iterator[None]:
+    """Within this block, compile sources above SMALL_SOURCE only if ``allowed`` (else
+    such a solver is loaded from the cache when it is there, and is the library solver
+    when not): a compile of up to ~30 s pays only in a run that is long enough."""
+    token = _LARGE.set(allowed)
     try:
         yield
     finally:
-        _RULE.reset(token)
+        _LARGE.reset(token)
 
 
-def current_rule() -> CompileRule:
-    """The rule of this thread now (see compile_rule): for a solver built later, outside
-    the block, under the same rule."""
-    return _RULE.get()
+def large_sources_allowed() -> bool:
+    """Whether this thread may compile sources above SMALL_SOURCE now (see large_sources):
+    for a solver built later, outside the block, under the same rule."""
+    return _LARGE.get()
 
 
 def flags_for(code: bytes) -> tuple[str, ...]:
@@ -247,9 +234,7 @@ def library(
         parts = [code, key_flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
         key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
         target = folder / f"{name}-{key}.so"
-        rule = _RULE.get()
-        too_large = len(code) > SMALL_SOURCE and rule is not CompileRule.ALL
-        if (too_large or rule is CompileRule.CACHED) and not target.exists():
+        if len(code) > SMALL_SOURCE and not _LARGE.get() and not target.exists():
             return None  # not worth its compile in this run: the library solver (no note)
         lock_file = folder / f"{name}-{key}.lock"
         if not _ensure(cc, src, target, lock_file, flags, link, replace=replace):
@@ -417,8 +402,8 @@ def checked_oracles(
         if fast is not None:
             return fast, True
     solver = plain()
-    if current_rule() is not CompileRule.ALL:
-        # A short run (compile_rule): compiling (1-3 s for a small NLP, up to ~12 s for
+    if not large_sources_allowed():
+        # A short run (large_sources): compiling (1-3 s for a small NLP, up to ~12 s for
         # van de Vusse's derivatives) would not pay for itself in the solves it has.
         return solver, False
     path = library(name, [solver.get_function(f) for f in oracles], identity=identity)
@@ -439,7 +424,7 @@ def load_with_path(
     Processes on one machine share the cache: a lock file makes one of them compile
     while the others wait for it, then load the same file. A source larger than
     ``max_source`` bytes is not compiled, nor one above SMALL_SOURCE outside
-    :func:`compile_rule` (silently: the library solver is the designed answer there).
+    :func:`large_sources` (silently: the library solver is the designed answer there).
     An earlier note here said the generated van de Vusse solver (2.7 MB) took other
     iterates than the library's (cold solves 20 ms against 3.4 ms); not reproducible on
     today's code (2026-12-17: 40 random cold starts, every iterate within 1e-8 of the

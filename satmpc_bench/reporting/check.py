@@ -303,6 +303,12 @@ def _point(data: SampleSums) -> dict[str, float | None]:
     return {k: _number(float(v[0])) for k, v in nums.items()}
 
 
+def statistical_numbers(samples: pd.DataFrame, trajectories: pd.DataFrame) -> list[str]:
+    """The names of the numbers a statistical check of this run tests (the exact check's
+    less the counts, which only an exact check compares)."""
+    return sorted(_point(sample_sums(samples, trajectories)))
+
+
 def same_samples(a: SampleSums, b: SampleSums) -> bool:
     """Do both runs hold the same samples with the same initial states (same seed)?"""
     if len(a.ids) != len(b.ids) or not np.array_equal(a.ids, b.ids):

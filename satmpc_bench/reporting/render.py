@@ -114,6 +114,11 @@ def render_csv(rep: Report) -> str:
         for row in s.rows:
             if row.kind is not RowKind.VALUE:
                 continue  # intervals are the lower and upper columns of their value
+            if not row.cells:  # a row of text (a count "R of N"): as printed
+                for col, text in zip(s.columns, row.values, strict=True):
+                    if text:
+                        w.writerow([s.title, row.label, col, text, "", "", "", "false"])
+                continue
             for col, cell in zip(s.columns, row.cells, strict=True):
                 if cell is None:
                     continue

@@ -276,6 +276,7 @@ def _facts_module() -> Any:
     return module
 
 
+@pytest.mark.slow  # ~10 s (every run's report); `make docs` (strict, in CI) fails on it too
 def test_every_fact_a_page_names_is_in_the_committed_results() -> None:
     """Every ``{{ fact:... }}`` of the docs renders (the strict build would fail on one
     that does not); the page then states what the committed file holds."""
@@ -339,3 +340,18 @@ def test_the_solver_time_claim_of_the_findings_is_what_the_data_say() -> None:
     assert (
         known["paper.overall.time_saving_total_pct"] < known["paper.overall.nlp_saving_total_pct"]
     )
+
+
+def test_the_results_page_lists_every_column_of_every_table() -> None:
+    """docs/results.md has a row for every column of the schema, in its table, with the
+    schema's type (and no row for a column that does not exist)."""
+    from satmpc_bench.storage.schema import COLUMNS
+
+    text = (ROOT / "docs" / "results.md").read_text()
+    types = {"string": "string", "int64": "int64", "float64": "double", "bool": "bool",
+             "list<float64>": "list<double>"}  # fmt: skip
+    for table, columns in COLUMNS.items():
+        part = text.split(f"`{table}.parquet`, one row per", 1)[1].split("\n\n", 2)[1]
+        rows = [line.split("|")[1:3] for line in part.splitlines()[2:]]
+        documented = {name.strip().strip("`"): kind.strip() for name, kind in rows}
+        assert documented == {name: types[kind] for name, kind in columns}, table

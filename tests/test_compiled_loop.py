@@ -37,7 +37,8 @@ def _assert_same(
     assert len(ta) == len(tb) and len(sa) == len(sb)
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "detail",
                 "iterations", "n_fallback", "copied"):  # fmt: skip
-        assert ta[col].tolist() == tb[col].tolist(), col
+        # (a null iteration count is NaN here: equal where both are null)
+        assert ta[col].fillna(-1).tolist() == tb[col].fillna(-1).tolist(), col
     np.testing.assert_allclose(ta["cost"], tb["cost"], rtol=1e-13, atol=0)
     assert sa["nlp"].tolist() == sb["nlp"].tolist()
     np.testing.assert_array_equal(np.array(sa["x"].tolist()), np.array(sb["x"].tolist()))

@@ -62,13 +62,15 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     assert (m["n_nlp_f"] == m["n_nlp_b"]).all()
     np.testing.assert_allclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
     assert agree["trajectories_agreeing_share"] == 1.0
-    # And it was the fast path that ran: compiled solves count -1 iterations each, the
-    # library SQP its real iterations.
+    # And it was the fast path that ran: compiled solves keep no iteration count (the
+    # column is null there), the library SQP counts its real iterations.
     solved = fast.trajectories[~fast.trajectories["copied"] & (fast.trajectories["n_nlp"] > 0)]
     if compiler() is not None:
-        assert (solved["iterations"] < 0).mean() > 0.9
+        assert solved["iterations"].isna().mean() > 0.9
     else:
         assert (solved["iterations"] > 0).all()
+    assert not (fast.trajectories["iterations"] < 0).any()  # never a -1 standing for "unknown"
+    assert not (fast.samples["first_iterations"] < 0).any()
 
 
 def test_chunks_finished_out_of_order_give_sorted_tables(

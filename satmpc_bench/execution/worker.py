@@ -394,7 +394,8 @@ def _sample_row(
         "decide_seconds": draw.decide_seconds,
         "u_pred": None if first is None else first.u.ravel().tolist(),
         "first_status": None if first is None else first.status,
-        "first_iterations": None if first is None else first.iterations,
+        # Null where the solver keeps no count (compiled generated code: -1), not a number.
+        "first_iterations": None if first is None or first.iterations < 0 else first.iterations,
         "first_seconds": None if first is None else first.seconds,
     }
 
@@ -412,7 +413,8 @@ def _trajectory_row(
         "n_steps": t.n_steps,
         "detail": t.detail,
         "solve_seconds": float(t.solve_seconds.sum()),
-        "iterations": int(t.iterations.sum()),
+        # The sum where every NLP's count is known; null where one of them is not.
+        "iterations": None if (t.iterations < 0).any() else int(t.iterations.sum()),
         "n_fallback": int(t.fallbacks.sum()),
         "copied": copied,
         "u_gap_max": float(t.u_gaps.max()) if t.u_gaps.size else None,

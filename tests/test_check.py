@@ -264,3 +264,36 @@ def test_the_documented_paper_disagreement_is_reported_as_known() -> None:
     assert known["verdict"] == "known" and "docs/findings.md" in known["reason"]
     assert out.code == 0 and doc["passed"]
     assert sum(r["verdict"] == "known" for r in doc["numbers"]) == 2
+
+
+def test_check_says_what_it_can_detect_and_warns_when_that_is_little() -> None:
+    """Each tested number gets the smallest move its test catches with 80 % power at
+    Holm's strictest level (alpha / m), from the spread of its null distribution; it
+    shrinks as 1/sqrt(n); a check of tiny runs says a pass means little."""
+    from statistics import NormalDist
+
+    key = "tables.lower/nominal.cost_change_pct"
+    res = ck.permutation(
+        ck.sample_sums(*synthetic(1500, 5)), ck.sample_sums(*synthetic(1500, 4)), permutations=4000
+    )
+    m = sum(r.p_value is not None for r in res.rows)
+    row = {r.number: r for r in res.rows}[key]
+    assert row.interval is not None and row.detectable is not None
+    sd = (row.interval[1] - row.interval[0]) / (2 * ck.Z95)
+    z = NormalDist().inv_cdf(1 - ck.DEFAULT_ALPHA / (2 * m)) + NormalDist().inv_cdf(0.8)
+    assert row.detectable == pytest.approx(z * sd, rel=1e-12)
+    big = ck.permutation(
+        ck.sample_sums(*synthetic(6000, 5)), ck.sample_sums(*synthetic(6000, 4)), permutations=4000
+    )
+    ratio = row.detectable / {r.number: r for r in big.rows}[key].detectable  # type: ignore[operator]
+    assert ratio == pytest.approx(2.0, rel=0.25)  # four times the samples: half the move
+    note = ck.power_note(res)
+    assert note is not None and note.startswith("power: at these sample sizes")
+    tiny = ck.permutation(
+        ck.sample_sums(*synthetic(12, 9)), ck.sample_sums(*synthetic(12, 8)), permutations=2000
+    )
+    warning = ck.power_note(tiny)
+    assert warning is not None and warning.startswith("warning: little power")
+    text = ck.render_text(tiny)
+    assert "detectable" in text.splitlines()[2] and warning in text
+    assert ck.to_json(tiny)["power"] == warning

@@ -23,9 +23,11 @@ samples can see. Counts (``n``, removed pairs, draws) are checked in exact mode 
 from __future__ import annotations
 
 import math
+import statistics
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from statistics import NormalDist
 from typing import Any, Literal
 
 import numpy as np
@@ -78,6 +80,9 @@ class Row:
     tolerance: float | None = None
     verdict: Verdict = "ok"
     reason: str = ""
+    # The smallest move this test would flag with 80 % power at Holm's strictest level
+    # (alpha / m): what "no regression" can vouch for at these sample sizes.
+    detectable: float | None = None
 
 
 @dataclass(frozen=True)
@@ -393,11 +398,56 @@ def _diff(
     return {k: b[k] - a[k] for k in b}
 
 
+POWER = 0.8
+# Above this median share of their reference values (a typical number could halve, or
+# grow by half, unseen), the smallest detectable moves make
+# "no regression" a weak statement: the check says so.
+WEAK_POWER_SHARE = 0.5
+
+
+def detectable_move(interval: tuple[float, float], alpha: float, m: int) -> float:
+    """The smallest |difference| a two-sided test at level ``alpha / m`` detects with
+    probability POWER, for a difference whose 95 % interval is ``interval`` (a normal
+    approximation of the test statistic's spread)."""
+    sd = (interval[1] - interval[0]) / (2 * Z95)
+    normal = NormalDist()
+    return (normal.inv_cdf(1 - alpha / (2 * max(m, 1))) + normal.inv_cdf(POWER)) * sd
+
+
+def power_note(result: Result) -> str | None:
+    """One line on what the check can see at these sample sizes, a warning where little."""
+    shares = [
+        r.detectable / abs(r.reference)
+        for r in result.rows
+        if r.detectable is not None and r.reference not in (None, 0.0)
+    ]
+    if not shares:
+        return None
+    median = statistics.median(shares)
+    text = (
+        f"power: at these sample sizes a number must move by about {100 * median:.3g} % of "
+        f"its value (the median over {len(shares)} numbers; column 'detectable') to be "
+        f"caught with {POWER:.0%} probability"
+    )
+    if median > WEAK_POWER_SHARE:
+        return (
+            f"warning: little power: {text.removeprefix('power: ')}; a pass says little. "
+            "Run more samples, or check against a reference at the same seed (exact or paired)"
+        )
+    return text
+
+
 def _holm(rows: list[Row], alpha: float) -> list[Row]:
     """Holm's adjusted p-values over the tested rows, and their verdicts."""
     tested = [i for i, r in enumerate(rows) if r.p_value is not None]
     order = sorted(tested, key=lambda i: rows[i].p_value or 0.0)
     m = len(order)
+    rows = [
+        replace(r, detectable=detectable_move(r.interval, alpha, m))
+        if r.interval is not None and r.p_value is not None
+        else r
+        for r in rows
+    ]
     adjusted: dict[int, float] = {}
     running = 0.0
     for rank, i in enumerate(order):
@@ -549,7 +599,8 @@ def against_paper(
 # ---------------------------------------------------------------- output
 
 
-HEADER = ("number", "reference", "run", "difference", "95% interval", "p (Holm)", "verdict")
+HEADER = ("number", "reference", "run", "difference", "95% interval", "p (Holm)", "detectable",
+          "verdict")  # fmt: skip
 
 
 def _cells(r: Row) -> list[str]:
@@ -558,8 +609,9 @@ def _cells(r: Row) -> list[str]:
 
     interval = "-" if r.interval is None else f"[{r.interval[0]:.3g}, {r.interval[1]:.3g}]"
     p = "-" if r.adjusted is None else f"{r.adjusted:.2g}"
+    seen = "-" if r.detectable is None else f"{r.detectable:.3g}"
     verdict = r.verdict.upper() if r.verdict == "regression" else r.verdict
-    return [r.number, num(r.reference), num(r.run), num(r.difference), interval, p, verdict]
+    return [r.number, num(r.reference), num(r.run), num(r.difference), interval, p, seen, verdict]
 
 
 def summary_line(result: Result) -> str:
@@ -576,7 +628,7 @@ def render_text(result: Result, markdown: bool = False) -> str:
     lines: list[str] = []
     if markdown:
         lines += [f"**{summary_line(result)}**", "", result.how, ""]
-        lines += ["| " + " | ".join(HEADER) + " |", "|---|---:|---:|---:|---:|---:|---|"]
+        lines += ["| " + " | ".join(HEADER) + " |", "|---|---:|---:|---:|---:|---:|---:|---|"]
         lines += ["| " + " | ".join(c) + " |" for c in body]
     else:
         widths = [max(len(h), *(len(c[i]) for c in body)) if body else len(h)
@@ -594,6 +646,9 @@ def render_text(result: Result, markdown: bool = False) -> str:
     if reasons:
         lines += ["", *reasons]
     lines += [f"note: {n}" for n in result.notes]
+    power = power_note(result)
+    if power is not None:
+        lines.append(power if power.startswith("warning") else f"note: {power}")
     return "\n".join(lines) + "\n"
 
 
@@ -606,13 +661,14 @@ def to_json(result: Result) -> dict[str, Any]:
         "passed": not result.failed,
         "summary": summary_line(result),
         "notes": result.notes,
+        "power": power_note(result),
         "numbers": [
             {
                 "number": r.number, "reference": r.reference, "run": r.run,
                 "difference": r.difference,
                 "interval": None if r.interval is None else list(r.interval),
                 "p_value": r.p_value, "p_holm": r.adjusted, "tolerance": r.tolerance,
-                "verdict": r.verdict, "reason": r.reason,
+                "detectable": r.detectable, "verdict": r.verdict, "reason": r.reason,
             }
             for r in result.rows
         ],

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory calibrate golden paper systems sweeps policies clean
+.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory bench-first-run calibrate golden paper systems sweeps policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -44,6 +44,11 @@ bench-horizons: $(STAMP)
 
 calibrate: $(STAMP)
 	$(BIN)/python -m benchmarks.calibrate
+
+# A new user's first minutes: --help, --version, validate, and 3 samples of the docs' own
+# model on an empty compile cache, then warm (benchmarks/configs/pendulum.yaml).
+bench-first-run: $(STAMP)
+	$(BIN)/python -m benchmarks.bench --first-run $(or $(CONFIG),benchmarks/configs/pendulum.yaml) --samples $(or $(FIRST_SAMPLES),3) --jobs -1
 
 bench-memory: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --memory 20000,100000

@@ -96,6 +96,39 @@ def _memory(args: argparse.Namespace) -> dict[str, Any]:
     return rows
 
 
+def _timed(cmd: list[str], env: dict[str, str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def _first_run(args: argparse.Namespace) -> dict[str, Any]:
+    """A new user's first minutes, at the command line as they meet them: --help,
+    --version and validate; then ``run`` of ``args.samples`` samples on an empty compile
+    cache (a temporary SATMPC_BENCH_CACHE: nothing compiled, no terminal set remembered)
+    and ``args.repeats`` times again with the cache that run left (the median counts)."""
+    import os
+    import statistics
+
+    exe = str(Path(sys.executable).with_name("satmpc-bench"))
+    config = str(args.first_run)
+    with tempfile.TemporaryDirectory(prefix="satmpc-first-run-") as tmp:
+        env = {**os.environ, "SATMPC_BENCH_CACHE": str(Path(tmp) / "cache")}
+        run = [exe, "run", config, "--samples", str(args.samples), "--jobs", str(args.jobs),
+               "--out", str(Path(tmp) / "run"), "--force", "--quiet"]  # fmt: skip
+        out: dict[str, Any] = {
+            "help_seconds": _timed([exe, "--help"], env),
+            "version_seconds": _timed([exe, "--version"], env),
+            "cold_seconds": _timed(run, env),  # compiles and remembers what the run needs
+            "validate_seconds": _timed([exe, "validate", config], env),
+        }
+        warm = [_timed(run, env) for _ in range(args.repeats)]
+    out["warm_seconds"] = statistics.median(warm)
+    out["warm_seconds_runs"] = warm
+    out["cold_over_warm"] = out["cold_seconds"] / out["warm_seconds"]
+    return out
+
+
 def _write(args: argparse.Namespace, kind: str, out: dict[str, Any]) -> Path:
     args.out.mkdir(parents=True, exist_ok=True)
     size = max(args.memory) if kind == "memory" else args.samples
@@ -125,12 +158,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--memory", type=_ints, help="e.g. 20000,100000: peak memory of run and report")
     ap.add_argument("--system", help="--horizons on this library system (configs/systems/)")
     ap.add_argument(
+        "--first-run", type=Path, help="a config: a new model's first runs (empty cache, then warm)"
+    )
+    ap.add_argument(
         "--repeats",
         type=int,
         default=3,
         help="runs of the first setup, one before the second and the rest after (median)",
     )
     args = ap.parse_args(argv)
+    if args.first_run:
+        row = _first_run(args)
+        kind = f"first-run-{args.first_run.stem}"
+        when = {"date": datetime.now(UTC).isoformat(timespec="seconds")}
+        path = _write(args, kind, {"config": str(args.first_run), "samples": args.samples,
+                                   "jobs": args.jobs, **when, **row})  # fmt: skip
+        print(json.dumps({k: v for k, v in row.items() if k != "warm_seconds_runs"}, indent=1))
+        print(f"wrote {path}")
+        return
     if args.horizons or args.memory:
         kind = "horizons" if args.horizons else "memory"
         if args.horizons and args.system:

@@ -44,6 +44,9 @@ def _flatten(prefix: str, data: Any, out: dict[str, Value]) -> None:
                     )
                 continue
             _flatten(f"{prefix}{key}.", value, out)
+    elif isinstance(data, list):  # items by index: ``wall_seconds_runs.0``
+        for i, value in enumerate(data):
+            _flatten(f"{prefix}{i}.", value, out)
     elif isinstance(data, bool):
         out[prefix[:-1]] = str(data).lower()
     elif isinstance(data, int | float | str):

@@ -355,3 +355,11 @@ def test_the_results_page_lists_every_column_of_every_table() -> None:
         rows = [line.split("|")[1:3] for line in part.splitlines()[2:]]
         documented = {name.strip().strip("`"): kind.strip() for name, kind in rows}
         assert documented == {name: types[kind] for name, kind in columns}, table
+
+
+def test_the_first_run_bench_times_the_page_config() -> None:
+    config, _ = _first_answer()
+    bench = (ROOT / "benchmarks" / "configs" / "pendulum.yaml").read_text()
+    assert "\n".join(line for line in bench.splitlines() if not line.startswith("#")) + "\n" == (
+        config
+    )

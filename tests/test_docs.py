@@ -363,3 +363,46 @@ def test_the_first_run_bench_times_the_page_config() -> None:
     assert "\n".join(line for line in bench.splitlines() if not line.startswith("#")) + "\n" == (
         config
     )
+
+
+def _documented_commands() -> list[tuple[str, list[str]]]:
+    """Every ``satmpc-bench`` command of the README's and the docs' shell blocks."""
+    out = []
+    for page in PAGES:
+        for m in FENCE.finditer(page.read_text()):
+            if m.group(1) == "sh":
+                out += [(page.name, w) for w in _commands(m.group(2)) if w[0] == "satmpc-bench"]
+    return out
+
+
+@pytest.mark.slow  # ~10 s: reports and figures of the committed runs
+def test_every_documented_command_runs_on_a_fresh_clones_results(tmp_path: Path) -> None:
+    """The commands that read committed results or packaged configs run as printed in a
+    folder holding exactly what git tracks under results/ (a fresh clone's): report,
+    plot, init, validate. (`run` and `bench` are the first-answer and quick-start tests'
+    and the benches'; commands on placeholders such as RUN_A are templates.)"""
+    tracked = subprocess.run(
+        ["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    for rel in tracked:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes((ROOT / rel).read_bytes())
+    exe = Path(sys.executable).with_name("satmpc-bench")
+    ran = []
+    for page, words in _documented_commands():
+        if words[1] in ("run", "bench") or any(w.isupper() for w in words[2:]):
+            continue
+        paths = [w for w in words[2:] if "/" in w and not w.startswith("-")]
+        sources = [p for p in paths if not p.endswith(("figures", "-figures"))]
+        if any(not (tmp_path / p).exists() and p.startswith("results/") for p in sources):
+            continue  # made by a run on the same page (results/pendulum): the run's test
+        yaml_file = words[2] if words[1] == "validate" and words[2:] else ""
+        if yaml_file.endswith(".yaml") and not (tmp_path / yaml_file).exists():
+            continue  # the user's own file of the page
+        proc = subprocess.run([str(exe), *words[1:]], cwd=tmp_path, capture_output=True,
+                              text=True, check=False)  # fmt: skip
+        assert proc.returncode == 0, (page, words, proc.stderr[-800:])
+        assert "Traceback" not in proc.stderr and "Warning" not in proc.stderr
+        ran.append(" ".join(words[1:3]))
+    assert len(ran) >= 8, ran
+    assert "plot results/systems/quadruple_tank" in ran

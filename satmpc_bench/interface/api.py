@@ -435,6 +435,19 @@ def plot(
     return plot_run(path, out, sample, pair)
 
 
+def plot_note(run_dir: Path | None) -> str | None:
+    """What ``plot`` could not draw for this run directory, and how to get it."""
+    from satmpc_bench.reporting.plots import has_steps
+
+    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    if is_sweep(path) or has_steps(path):
+        return None
+    return (
+        f"note: {path} keeps no per-step table (steps.parquet), so Fig. 2 and 3 are not "
+        "drawn; run the study again to get it (the library systems' runs: make systems)"
+    )
+
+
 def finished(run_dir: Path) -> str:
     """What ``run`` prints at the end: the report, then what was done and where it is."""
     if is_sweep(run_dir):

@@ -227,10 +227,13 @@ def plot(
     """
     try:
         files = api.plot(run_dir, out, sample, states)
+        note = api.plot_note(run_dir)
     except UserError as err:
         raise _fail(err) from None
     for f in files:
         typer.echo(str(f))
+    if note is not None:
+        typer.echo(note, err=True)
 
 
 @app.command()

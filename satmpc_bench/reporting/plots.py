@@ -252,23 +252,28 @@ def trajectories_over_set(
     return fig
 
 
+def has_steps(run_dir: Path) -> bool:
+    """Does the run directory keep its per-step table (Fig. 2 and 3 need it)?"""
+    return (run_dir / "steps.parquet").is_file()
+
+
 def plot_run(
     run_dir: Path, out: Path, sample: int | None = None, states: Sequence[str] | None = None
 ) -> list[Path]:
-    """Write Fig. 1-3 of a run as PNG and PDF into ``out``; returns the files written.
+    """Write Fig. 1-3 of a run as PNG and PDF into ``out``; returns the files written
+    (Fig. 1 alone where the run keeps no per-step table: see :func:`has_steps`).
 
     ``states`` names the two states Fig. 1 and 3 show (names or 1-based numbers;
     default the first two); Fig. 2 shows every input and state.
     """
     r = read_run(run_dir)
     view = view_of(r.manifest, states)
-    steps = r.steps()
-    sid = sample if sample is not None else default_sample(r.samples, r.trajectories)
-    figs = {
-        "fig1-feasible-set": feasible_set(r.samples, view),
-        "fig2-trajectory": trajectory(steps, sid, view=view),
-        "fig3-trajectories": trajectories_over_set(r.samples, steps, view),
-    }
+    figs = {"fig1-feasible-set": feasible_set(r.samples, view)}
+    if has_steps(run_dir):  # a reference run may be kept without its per-step table
+        steps = r.steps()
+        sid = sample if sample is not None else default_sample(r.samples, r.trajectories)
+        figs["fig2-trajectory"] = trajectory(steps, sid, view=view)
+        figs["fig3-trajectories"] = trajectories_over_set(r.samples, steps, view)
     if set(r.trajectories["controller"]) - {"classic", "reuse"}:
         from satmpc_bench.reporting.report import build_report
 

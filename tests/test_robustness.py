@@ -102,6 +102,8 @@ def test_report_on_partial_run(smoke_run: Path, tmp_path: Path) -> None:
     (d / "run.json").write_text("{}")
     r = _report(d)
     assert r.exit_code == 2 and "did not finish" in r.output
+    # the command that finishes it, to paste as is (as the interrupted run printed it)
+    assert r.output.strip().endswith(f"finish it with: satmpc-bench run --out {d} --resume")
 
 
 def test_report_on_missing_table(smoke_run: Path, tmp_path: Path) -> None:
@@ -143,8 +145,8 @@ def test_a_run_kept_without_its_steps_reports_and_a_damaged_steps_table_is_caugh
 ) -> None:
     """The repository keeps the library systems' reference runs without steps.parquet
     (the largest table): report and check read only samples and trajectories and must
-    work there; what reads the steps (plot) names the missing or damaged file in one
-    line."""
+    work there; plot draws what needs no steps (Fig. 1) and says in one line why Fig. 2
+    and 3 are not there; a damaged steps table is named in one line."""
     d = _copy(smoke_run, tmp_path)
     steps = d / "steps.parquet"
     data = bytearray(steps.read_bytes())
@@ -152,7 +154,12 @@ def test_a_run_kept_without_its_steps_reports_and_a_damaged_steps_table_is_caugh
     r = _report(d)
     assert r.exit_code == 0 and "Table" in r.output
     r = runner.invoke(app, ["plot", str(d), "--out", str(tmp_path / "fig")])
-    assert r.exit_code == 2 and "steps.parquet: missing" in r.output
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
+        "fig1-feasible-set.pdf", "fig1-feasible-set.png"
+    ]  # fmt: skip
+    note = [line for line in r.output.splitlines() if line.startswith("note: ")]
+    assert len(note) == 1 and "keeps no per-step table (steps.parquet)" in note[0]
     data[len(data) // 3] ^= 0x01  # still Parquet, other values
     steps.write_bytes(bytes(data))
     r = runner.invoke(app, ["plot", str(d), "--out", str(tmp_path / "fig")])

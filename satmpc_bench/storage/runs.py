@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -657,6 +658,13 @@ def read_manifest(path: Path) -> dict[str, Any]:
     if not path.is_dir():
         raise ResultsError(f"{path}: not a directory")
     file = path / MANIFEST
+    if not file.is_file() and (path / RUN_START).is_file():
+        # An interrupted run (its start marker and finished chunks are there): say how to
+        # finish it, as the run itself said when it stopped.
+        raise ResultsError(
+            f"{path}: the run did not finish (interrupted); its finished chunks are kept: "
+            f"finish it with: satmpc-bench run --out {shlex.quote(str(path))} --resume"
+        )
     if not file.is_file():
         raise ResultsError(f"{path}: no {MANIFEST}: not a run directory, or the run did not finish")
     manifest = _json_object(file, ResultsError, "corrupt manifest")

@@ -266,14 +266,11 @@ def test_the_first_answer_config_runs_as_printed(tmp_path: Path) -> None:
 
 
 def _facts_module() -> Any:
-    import importlib.util
+    """docs/facts.py (the repository's root is on the tests' path: ``docs`` imports as a
+    namespace package; mkdocs loads it by path, see docs/hooks.py)."""
+    from docs import facts
 
-    spec = importlib.util.spec_from_file_location("docs_facts_test", ROOT / "docs" / "facts.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return facts
 
 
 @pytest.mark.slow  # ~10 s (every run's report); `make docs` (strict, in CI) fails on it too

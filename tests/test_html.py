@@ -50,6 +50,12 @@ def test_run_page_is_self_contained_with_tables_and_figures() -> None:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1]).startswith(PNG_MAGIC)
     assert "paper %" in text and "Manifest facts" in text and "http" not in text.split("<body>")[1]
+    # It opens with what was run, before the first table.
+    body = text.split("<body>")[1]
+    assert body.index("<h2>Run</h2>") < body.index("<h2>Table 1")
+    summary = body.split("<h2>Run</h2>")[1].split("</table>")[0]
+    for row in ("system", "horizon", "samples", "terminal set", "disturbance", "controllers"):
+        assert f"<td>{row}</td>" in summary
 
 
 def _chromium() -> str:

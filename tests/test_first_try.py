@@ -238,3 +238,14 @@ def test_experiment_accepts_only_what_the_docs_promise() -> None:
     for bad in (True, "12", 12.5):
         with pytest.raises(ValueError):
             Experiment.model_validate({**PENDULUM, "horizon": bad})
+
+
+def test_a_blocks_own_checks_are_all_reported(tmp_path: Path) -> None:
+    data = yaml.safe_load(yaml.safe_dump(PENDULUM))
+    data["constraints"].update(x_min=[3, -6], u_min=[2])  # two boxes upside down
+    data["system"]["operating_point"]["u"] = [0, 0]
+    assert _errors(data, tmp_path) == [
+        "system: operating_point.u has 2 entries, system has 1",
+        "constraints: x_min[0] = 3.0 is not below x_max[0] = 3.0",
+        "constraints: u_min[0] = 2.0 is not below u_max[0] = 2.0",
+    ]

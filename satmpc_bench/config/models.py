@@ -139,22 +139,25 @@ class SystemConfig(_Model):
     @model_validator(mode="after")
     def _known(self) -> SystemConfig:
         system = self.resolve()
+        problems = []
         unknown = set(self.params) - set(system.defaults)
         if unknown:
-            raise ValueError(f"unknown parameter(s) {sorted(unknown)} for {self.name!r}")
+            problems.append(f"unknown parameter(s) {sorted(unknown)} for {self.name!r}")
         if system.time == "continuous" and self.discretization is None:
-            raise ValueError(
+            problems.append(
                 f"{self.name!r} is a continuous-time model: give "
                 "discretization: {method: euler | rk4, h: ...}"
             )
         if system.time == "discrete" and self.discretization is not None:
-            raise ValueError(f"{self.name!r} is a discrete map: discretization does not apply")
+            problems.append(f"{self.name!r} is a discrete map: discretization does not apply")
         op = self.operating_point
         if op is not None:
             for key, size in (("x", system.n_states), ("u", system.n_inputs)):
                 got = len(getattr(op, key))
                 if got != size:
-                    raise ValueError(f"operating_point.{key} has {got} entries, system has {size}")
+                    problems.append(f"operating_point.{key} has {got} entries, system has {size}")
+        if problems:
+            raise ValueError("\n".join(problems))
         self.model()  # the operating point must be an equilibrium
         return self
 
@@ -225,13 +228,19 @@ class ConstraintsConfig(_Model):
 
     @model_validator(mode="after")
     def _boxes(self) -> ConstraintsConfig:
+        problems = []
         for lo_name, hi_name in (("x_min", "x_max"), ("u_min", "u_max")):
             lo, hi = getattr(self, lo_name), getattr(self, hi_name)
             if len(lo) != len(hi):
-                raise ValueError(f"{lo_name} and {hi_name} differ in length")
-            for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
-                if not a < b:
-                    raise ValueError(f"{lo_name}[{i}] = {a} is not below {hi_name}[{i}] = {b}")
+                problems.append(f"{lo_name} and {hi_name} differ in length")
+                continue
+            problems += [
+                f"{lo_name}[{i}] = {a} is not below {hi_name}[{i}] = {b}"
+                for i, (a, b) in enumerate(zip(lo, hi, strict=True))
+                if not a < b
+            ]
+        if problems:
+            raise ValueError("\n".join(problems))
         return self
 
 

@@ -373,3 +373,47 @@ def test_a_stall_is_confirmed_by_the_compiled_solver_as_by_the_library() -> None
             np.testing.assert_allclose(answers[1][1], answers[0][1], rtol=0, atol=1e-10)
             np.testing.assert_allclose(answers[1][2], answers[0][2], rtol=1e-8, atol=1e-8)
     assert asked == []  # the compiled solver answered both, without the library's ~1 ms/iteration
+
+
+def test_compiling_ahead_skips_what_another_process_compiles_and_waits_otherwise(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """compile_ahead (a second worker's throwaway warm-up build): a library whose lock
+    another process holds is skipped, the library solver standing in, and nothing is
+    compiled; without another holder it compiles as any build does; outside the block a
+    build waits for the lock (a worker's own solvers are always the compiled ones)."""
+    import fcntl
+
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
+    calls: list[list[str]] = []
+    run = compiled.subprocess.run
+
+    def spy(cmd: list[str], **kwargs: object) -> object:
+        calls.append(cmd)
+        return run(cmd, **kwargs)  # type: ignore[call-overload]
+
+    monkeypatch.setattr(compiled.subprocess, "run", spy)
+    flock, modes = fcntl.flock, []
+
+    def busy(fd: object, op: int) -> None:  # every lock held elsewhere, for non-blocking asks
+        modes.append(op)
+        if op & fcntl.LOCK_NB:
+            raise BlockingIOError
+        flock(fd, op)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(compiled.fcntl, "flock", busy)
+    with compiled.compile_ahead():
+        skipped = SqpSolver(problem, compiled=True)
+    assert not skipped.compiled and calls == [] and modes and all(m & fcntl.LOCK_NB for m in modes)
+    monkeypatch.setattr(compiled.fcntl, "flock", flock)
+    with compiled.compile_ahead():
+        ahead = SqpSolver(problem, compiled=True)  # nobody holds it: compiled here
+    assert ahead.compiled and len(calls) == 1
+    modes.clear()
+    monkeypatch.setattr(compiled.fcntl, "flock", busy)
+    again = SqpSolver(problem, compiled=True)  # in the cache now: loaded, no compile
+    assert again.compiled and len(calls) == 1
+    # A compile-ahead build whose first library is in the cache stops at once: nothing to
+    # compile ahead on a warm cache.
+    with pytest.raises(compiled.NothingToCompileAheadError), compiled.compile_ahead():
+        SqpSolver(problem, compiled=True)

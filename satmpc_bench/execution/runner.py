@@ -255,16 +255,21 @@ def iter_chunks(
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
             outer: dict[str, Any] | None = None
-            if chunks and _needs_outer(exp):
-                # Built here while the workers start and build their solvers (a warm-up
-                # task each): the two fixed costs overlap instead of adding up.
+            if chunks:
+                # The workers start and build their solvers (a warm-up task each) while
+                # the outer bound is built here, where the run uses one: the two fixed
+                # costs overlap instead of adding up. With several workers each compiles
+                # ahead first, skipping what another compiles, so a new problem's solvers
+                # compile on every core (the answers are the same: see warm_up).
                 with ThreadPoolExecutor(1) as pool:
-                    pending = pool.submit(_outer_bound, exp, bar)
+                    pending = pool.submit(_outer_bound, exp, bar) if _needs_outer(exp) else None
                     jobs = exp.parallel.jobs if exp.parallel.jobs > 0 else (os.cpu_count() or 1)
-                    warm = [Task(("warm", i), warm_up, (exp_data,)) for i in range(jobs)]
+                    warm = [Task(("warm", i), warm_up, (exp_data, jobs > 1))
+                            for i in range(jobs)]  # fmt: skip
                     for _ in executor.run(warm):
                         pass  # a warm-up lost with its worker costs nothing: chunks retry
-                    outer, clock["outer"] = pending.result()
+                    if pending is not None:
+                        outer, clock["outer"] = pending.result()
                 clock["warm_up_seconds"] = time.perf_counter() - t0
             if exp.solver.feasibility.grid and chunks:
                 t_lattice = time.perf_counter()

@@ -34,7 +34,7 @@ from satmpc_bench.core.policies import (
 from satmpc_bench.core.problem import OCPSolver, Solution
 from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
-from satmpc_bench.native.cache import large_sources
+from satmpc_bench.native.cache import NothingToCompileAheadError, compile_ahead, large_sources
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.simulation.sampling import (
@@ -499,8 +499,20 @@ def chunk_rows(
     return acc, dict(worker.solvers)
 
 
-def warm_up(exp_data: dict[str, Any]) -> None:
-    """Build this worker's solvers now (a task sent while the driver prepares the run)."""
+def warm_up(exp_data: dict[str, Any], ahead: bool = False) -> None:
+    """Build this worker's solvers now (a task sent while the driver prepares the run).
+
+    ``ahead`` (every worker of a run with several): first a throwaway build that
+    compiles the generated solvers no other worker is compiling (native.cache.
+    compile_ahead), so that a new problem's compiles run on all cores instead of one
+    after the other; then the worker's own build, which waits for and loads every
+    library as any build does."""
+    if ahead:
+        try:
+            with BUILD_LOCK, compile_ahead():
+                Worker(Experiment.model_validate(exp_data))
+        except NothingToCompileAheadError:
+            pass  # compiled already: the worker's own build only loads
     _worker_for(exp_data)
 
 

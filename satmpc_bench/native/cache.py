@@ -71,6 +71,32 @@ def large_sources(allowed: bool) -> Iterator[None]:
         _LARGE.reset(token)
 
 
+# Set by compile_ahead(): a build that skips, rather than waits for, a library another
+# process is compiling now (see execution.worker.warm_up). Its value records whether the
+# build has met a library missing from the cache yet.
+_AHEAD: ContextVar[dict[str, bool] | None] = ContextVar("satmpc_bench_compile_ahead", default=None)
+
+
+class NothingToCompileAheadError(Exception):
+    """A compile-ahead build met a cached library before any missing one: the problem's
+    solvers are compiled already, the throwaway build would only cost time."""
+
+
+@contextlib.contextmanager
+def compile_ahead() -> Iterator[None]:
+    """Within this block, a library that another process is compiling is skipped (the
+    library solver stands in) instead of waited for: a throwaway build in a second worker
+    then compiles the libraries the first has not reached, in parallel with it. A build
+    outside the block waits as usual, so what a worker solves with is the same. Where the
+    first library the build meets is in the cache, it stops at once
+    (:class:`NothingToCompileAheadError`): a warm cache pays nothing for it."""
+    token = _AHEAD.set({"met_missing": False})
+    try:
+        yield
+    finally:
+        _AHEAD.reset(token)
+
+
 def large_sources_allowed() -> bool:
     """Whether this thread may compile sources above SMALL_SOURCE now (see large_sources):
     for a solver built later, outside the block, under the same rule."""
@@ -171,7 +197,10 @@ def _ensure(
     """``target`` compiled from ``src`` with ``flags`` and ``link`` (anew with ``replace``),
     by one process at a time; False, with a note, when the compiler fails."""
     with open(lock_file, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        try:  # released when the file closes
+            fcntl.flock(lock, fcntl.LOCK_EX | (fcntl.LOCK_NB if _AHEAD.get() is not None else 0))
+        except BlockingIOError:
+            return False  # compile_ahead: another process compiles it now (no note)
         if replace:
             target.unlink(missing_ok=True)
         if target.exists():
@@ -219,6 +248,9 @@ def library(
     known = _indexed(index, max_source)
     if known is not None:
         return known
+    ahead = _AHEAD.get()
+    if ahead is not None:
+        ahead["met_missing"] = True
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / f"{name}.c"
         code = generated_code(name, functions, max_source)
@@ -297,6 +329,9 @@ def _indexed(index: Path | None, max_source: int) -> Path | None:
     target = index.with_name(target_name)
     if size > max_source or not target.exists():
         return None
+    ahead = _AHEAD.get()
+    if ahead is not None and not ahead["met_missing"]:
+        raise NothingToCompileAheadError
     _SOURCE_BYTES[target] = size
     return target
 

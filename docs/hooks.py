@@ -51,6 +51,9 @@ def _constraints(field: FieldInfo) -> str:
 
 
 def _default(field: FieldInfo) -> str:
+    extra = field.json_schema_extra
+    if isinstance(extra, dict) and isinstance(extra.get("default_text"), str):
+        return str(extra["default_text"])  # a default that depends on the rest of the config
     if field.default_factory is not None:
         value = field.default_factory()  # type: ignore[call-arg]
         return "(its defaults)" if isinstance(value, BaseModel) else f"`{value!r}`"

@@ -306,7 +306,10 @@ class TerminalConfig(_Model):
     """
 
     # Left out: ``given`` where cost.P or cost.alpha is stated, else ``auto``.
-    method: Literal["given", "auto"] = "given"
+    method: Literal["given", "auto"] = Field(
+        default="given",
+        json_schema_extra={"default_text": "`given` where P or alpha is stated, else `auto`"},
+    )
     kappa: Annotated[float, Field(ge=1.0)] = 1.1
     K: list[list[float]] | None = None
 
@@ -668,14 +671,15 @@ class Experiment(_Model):
     """One Monte-Carlo experiment: system, OCP, sampling, disturbances, execution."""
 
     # Left out: the system's name (the run directory and the report's title use it).
-    name: str
+    name: str = Field(json_schema_extra={"default_text": "the system's name"})
     system: SystemConfig = Field(default_factory=SystemConfig)
     constraints: ConstraintsConfig
     cost: CostConfig
     horizon: PosInt
     sampling: SamplingConfig = Field(default_factory=SamplingConfig)
     disturbance: DisturbanceConfig = Field(
-        default_factory=lambda: DisturbanceConfig.model_validate(NO_DISTURBANCE)
+        default_factory=lambda: DisturbanceConfig.model_validate(NO_DISTURBANCE),
+        json_schema_extra={"default_text": "none (`enabled: false`)"},
     )
     closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
     # None: the paper's pair, classic NMPC and Algorithm 1 (closed_loop's reuse options).

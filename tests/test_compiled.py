@@ -26,6 +26,20 @@ def _fresh_notes() -> None:
     compiled._NOTED.clear()  # each test sees its own one-line notes
 
 
+def compile_calls(monkeypatch: pytest.MonkeyPatch, cache: Path) -> list[list[str]]:
+    """A fresh compile cache, and the compiler command lines run from now on."""
+    monkeypatch.setenv(compiled.CACHE_ENV, str(cache))
+    calls: list[list[str]] = []
+    run = compiled.subprocess.run
+
+    def spy(cmd: list[str], **kwargs: object) -> object:
+        calls.append(cmd)
+        return run(cmd, **kwargs)  # type: ignore[call-overload]
+
+    monkeypatch.setattr(compiled.subprocess, "run", spy)
+    return calls
+
+
 def test_compiled_equals_library_on_cold_and_warm_solves(problem: Problem) -> None:
     lib, gen = SqpSolver(problem), SqpSolver(problem, compiled=True)
     assert gen.compiled and not lib.compiled
@@ -142,15 +156,7 @@ def test_a_large_source_compiles_at_o1_only_where_the_run_asks(
 ) -> None:
     # The paper's solver stands in for a 4-state one: everything above 1000 bytes is large.
     monkeypatch.setattr(compiled, "SMALL_SOURCE", 1000)
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
-    calls: list[list[str]] = []
-    run = compiled.subprocess.run
-
-    def spy(cmd: list[str], **kwargs: object) -> object:
-        calls.append(cmd)
-        return run(cmd, **kwargs)  # type: ignore[call-overload]
-
-    monkeypatch.setattr(compiled.subprocess, "run", spy)
+    calls = compile_calls(monkeypatch, tmp_path / "cache")
     with compiled.large_sources(False):  # a short run: not worth its compile
         assert not SqpSolver(problem, compiled=True).compiled
     assert calls == [] and not list((tmp_path / "cache").glob("*.so"))
@@ -384,15 +390,7 @@ def test_compiling_ahead_skips_what_another_process_compiles_and_waits_otherwise
     build waits for the lock (a worker's own solvers are always the compiled ones)."""
     import fcntl
 
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cache"))
-    calls: list[list[str]] = []
-    run = compiled.subprocess.run
-
-    def spy(cmd: list[str], **kwargs: object) -> object:
-        calls.append(cmd)
-        return run(cmd, **kwargs)  # type: ignore[call-overload]
-
-    monkeypatch.setattr(compiled.subprocess, "run", spy)
+    calls = compile_calls(monkeypatch, tmp_path / "cache")
     flock, modes = fcntl.flock, []
 
     def busy(fd: object, op: int) -> None:  # every lock held elsewhere, for non-blocking asks

@@ -188,6 +188,7 @@ class Report:
     run: RunInfo | None
     flags: list[str]  # "table.field" where the paper's value lies outside our interval
     policies: Policies | None
+    few_samples: list[str]  # blocks whose intervals rest on too few samples (report.is_few)
 
     @classmethod
     def from_json(cls, rep: Mapping[str, Any]) -> Report:
@@ -207,4 +208,5 @@ class Report:
             run=RunInfo.from_json(run) if run else None,
             flags=list(rep.get("flags") or []),
             policies=Policies.from_json(policies) if policies else None,
+            few_samples=list(rep.get("few_samples") or []),
         )

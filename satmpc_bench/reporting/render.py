@@ -15,7 +15,7 @@ from typing import Any
 
 from satmpc_bench.reporting.html import run_page
 from satmpc_bench.reporting.model import Report
-from satmpc_bench.reporting.report import FEW_SAMPLES
+from satmpc_bench.reporting.report import is_few
 from satmpc_bench.reporting.sections import (
     TEXT_WIDTH,
     RowKind,
@@ -123,7 +123,7 @@ def render_csv(rep: Report) -> str:
                 if cell is None:
                     continue
                 lo, hi = cell.ci if cell.ci is not None else ("", "")
-                few = row.n is not None and row.n < FEW_SAMPLES and cell.ci is not None
+                few = is_few(row.n) and cell.ci is not None
                 value = "" if cell.value is None else cell.value
                 w.writerow([s.title, row.label, col, value, lo, hi,
                             "" if row.n is None else row.n, str(few).lower()])  # fmt: skip

@@ -514,15 +514,24 @@ def build_report(
 FEW_SAMPLES = 30
 
 
+def is_few(n: int | None) -> bool:
+    """Do ``n`` samples (None: not a sample count) make an interval a rough guide?"""
+    return n is not None and n < FEW_SAMPLES
+
+
 def few_sample_blocks(rep: dict[str, Any]) -> list[str]:
     """The report's blocks whose intervals rest on fewer than FEW_SAMPLES samples
-    ("distribution", "tables.<key>", "policies.<scenario>.<name>")."""
+    ("distribution", "tables.<key>", "policies.<scenario>.<name>"; a block without
+    samples has no interval to mark)."""
+
+    def few(n: int) -> bool:
+        return n > 0 and is_few(n)
+
     out = []
-    if rep["distribution"]["n_feasible"] < FEW_SAMPLES:
+    if few(rep["distribution"]["n_feasible"]):
         out.append("distribution")
-    out += [f"tables.{k}" for k, t in rep["tables"].items() if 0 < t["n"] < FEW_SAMPLES]
+    out += [f"tables.{k}" for k, t in rep["tables"].items() if few(t["n"])]
     for scenario, rows in (rep.get("policies") or {}).items():
         if scenario != "order":
-            out += [f"policies.{scenario}.{name}" for name, r in rows.items()
-                    if 0 < r["n"] < FEW_SAMPLES]  # fmt: skip
+            out += [f"policies.{scenario}.{name}" for name, r in rows.items() if few(r["n"])]
     return out

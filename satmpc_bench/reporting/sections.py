@@ -9,7 +9,13 @@ from typing import Any
 
 from satmpc_bench.reporting.model import Estimate, Report
 from satmpc_bench.reporting.paper import PAPER_NOTES
-from satmpc_bench.reporting.report import FEW_SAMPLES, POLICY_FIELDS, SCENARIOS, table_title
+from satmpc_bench.reporting.report import (
+    FEW_SAMPLES,
+    POLICY_FIELDS,
+    SCENARIOS,
+    is_few,
+    table_title,
+)
 
 
 class RowKind(Enum):
@@ -41,8 +47,7 @@ FEW_NOTE = (
 
 def interval_label(n: int | None) -> str:
     """The label of an interval row (or column): marked where the samples are few."""
-    few = n is not None and n < FEW_SAMPLES
-    return _INTERVAL_LABEL + (f" (n < {FEW_SAMPLES})" if few else "")
+    return _INTERVAL_LABEL + (f" (n < {FEW_SAMPLES})" if is_few(n) else "")
 
 
 def _paper_cell(value: float | int | None) -> Estimate | None:
@@ -297,17 +302,8 @@ def policy_sections(rep: Report) -> list[Section]:
     return out
 
 
-def few_samples(rep: Report) -> bool:
-    """Does any interval of the report rest on fewer than FEW_SAMPLES samples?"""
-    return any(
-        row.n is not None and row.n < FEW_SAMPLES and any(c is not None and c.ci for c in row.cells)
-        for s in sections(rep)
-        for row in s.rows
-    )
-
-
 def report_notes(rep: Report) -> list[str]:
-    few = [FEW_NOTE] if few_samples(rep) else []
+    few = [FEW_NOTE] if rep.few_samples else []
     if rep.paper is None:
         return few
     star = (

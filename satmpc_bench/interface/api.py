@@ -168,9 +168,14 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def run_path(run_dir: Path | None) -> Path:
+    """The run directory a command reads: the one given, else the newest under results/."""
+    return run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+
+
 def report(run_dir: Path | None = None, fmt: str = "text") -> str:
     """Render the report of a run or sweep directory (default: the newest run)."""
-    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    path = run_path(run_dir)
     if is_sweep(path):
         return sweep_report(path, fmt)
     if fmt == "html":
@@ -425,7 +430,7 @@ def plot(
     """
     from satmpc_bench.reporting.plots import plot_run
 
-    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    path = run_path(run_dir)
     if is_sweep(path):
         from satmpc_bench.reporting.plots import plot_sweep
 
@@ -439,7 +444,7 @@ def plot_note(run_dir: Path | None) -> str | None:
     """What ``plot`` could not draw for this run directory, and how to get it."""
     from satmpc_bench.reporting.plots import has_steps
 
-    path = run_dir if run_dir is not None else newest_run(DEFAULT_RESULTS)
+    path = run_path(run_dir)
     if is_sweep(path) or has_steps(path):
         return None
     return (

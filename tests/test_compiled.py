@@ -139,6 +139,33 @@ def test_a_compiler_error_means_the_library_solver(
     assert not list((tmp_path / "cache").glob("*.so"))  # nothing half-written is left
 
 
+def test_a_short_run_compiles_at_o0_and_gets_the_same_numbers_bit_for_bit(
+    problem: Problem, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """quick_builds: a few samples wait for -O0, not -O3; the iterates are the same bits
+    (no fast-math, no contraction). A long run compiles -O3 and never takes the -O0
+    library; a short run takes an -O3 library wherever the cache has one."""
+    calls = compile_calls(monkeypatch, tmp_path / "cache")
+    with compiled.quick_builds(True):
+        quick = SqpSolver(problem, compiled=True)
+    assert quick.compiled and len(calls) == 1 and "-O0" in calls[0]
+    full = SqpSolver(problem, compiled=True)  # outside the block: a long run's build
+    assert full.compiled and len(calls) == 2 and "-O3" in calls[1]
+    for x0 in STATES:
+        a, b = full.solve(np.array(x0)), quick.solve(np.array(x0))
+        assert a.success and b.success, (a.status, b.status)
+        np.testing.assert_array_equal(b.w, a.w)
+        ta = closed_loop(problem, full, np.array(x0), "reuse", first=a, warm_start=True)
+        tb = closed_loop(problem, quick, np.array(x0), "reuse", first=b, warm_start=True)
+        assert ta.status == tb.status == "ok"
+        np.testing.assert_array_equal(tb.u, ta.u)
+        np.testing.assert_array_equal(tb.x, ta.x)
+    with compiled.quick_builds(True):  # the -O3 library is in the cache now: taken
+        again = SqpSolver(problem, compiled=True)
+    assert again.compiled and len(calls) == 2
+    assert again.generated is not None and again.generated == full.generated
+
+
 def test_large_sources_are_not_compiled(
     problem: Problem, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

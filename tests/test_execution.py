@@ -110,6 +110,34 @@ def test_large_solvers_compile_only_in_runs_long_enough_to_pay(
     assert compiles_large(Experiment.model_validate(data)) is expected
 
 
+@pytest.mark.parametrize(
+    ("samples", "compiled", "expected"),
+    [(99, "auto", True), (100, "auto", False), (3, "always", False), (3, "off", False)],
+)
+def test_only_short_runs_compile_without_optimisation(
+    samples: int, compiled: str, expected: bool
+) -> None:
+    from satmpc_bench.execution.worker import QUICK_COMPILE_MAX_SAMPLES, compiles_quick
+
+    assert QUICK_COMPILE_MAX_SAMPLES == 100  # the measured trade-off (see worker.py)
+    data = load_config(CONFIGS / "systems" / "quadruple_tank.yaml").model_dump()
+    data["sampling"]["n_samples"] = samples
+    data["solver"]["sqp"]["compiled"] = compiled
+    assert compiles_quick(Experiment.model_validate(data)) is expected
+
+
+def test_a_run_starts_no_more_local_workers_than_it_has_chunks() -> None:
+    from satmpc_bench.execution.runner import _jobs_for
+
+    data = load_config(CONFIGS / "paper.yaml").model_dump()
+    data["parallel"] |= {"jobs": 2, "backend": "loky"}
+    data["solver"]["feasibility"]["grid"] = 0
+    exp = Experiment.model_validate(data)
+    assert [_jobs_for(exp, n) for n in (0, 1, 2, 50)] == [1, 1, 2, 2]  # one chunk: here
+    data["solver"]["feasibility"]["grid"] = 21  # a lattice is many tasks of its own
+    assert _jobs_for(Experiment.model_validate(data), 1) == 2
+
+
 def test_the_bench_compiles_every_solver_before_it_times_anything() -> None:
     from satmpc_bench.execution.bench import warm_up_config
     from satmpc_bench.execution.worker import compiles_large

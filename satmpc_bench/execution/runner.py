@@ -216,9 +216,23 @@ def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
     return ChunkResult(pd.DataFrame(rows), pd.DataFrame(empty_t), pd.DataFrame(empty_s))
 
 
-def _executor_for(exp: Experiment) -> Executor:
+def _jobs_for(exp: Experiment, n_chunks: int) -> int:
+    """How many workers the run starts: the configured number (every core for -1), but
+    on one machine (loky) never more than it has tasks. A run of one chunk and no
+    lattice (at most ``chunk_size`` samples: a first try of a new model) then runs in
+    this process: starting two workers, each importing CasADi and building every solver,
+    cost 0.7 s of a 2.1 s run of 3 samples of the getting-started pendulum (1.4 s in
+    process, the same numbers: seeds depend on the sample only). What such a run gives up
+    is a worker's isolation: a crash of the solver's C is the run's, not one chunk's."""
     par = exp.parallel
     jobs = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)
+    if par.backend == "loky" and not exp.solver.feasibility.grid:
+        jobs = max(1, min(jobs, n_chunks))
+    return jobs
+
+
+def _executor_for(exp: Experiment, jobs: int) -> Executor:
+    par = exp.parallel
     return make_executor(par.backend, jobs, par.scheduler)
 
 
@@ -250,7 +264,8 @@ def iter_chunks(
     if own:
         bar = progress_bar(sum(len(c) for c in chunks.values()) * copies, exp.name, progress)
     t0 = time.perf_counter()
-    executor = _executor_for(exp)
+    jobs = _jobs_for(exp, len(chunks))
+    executor = _executor_for(exp, jobs)
     try:
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None
@@ -263,7 +278,6 @@ def iter_chunks(
                 # compile on every core (the answers are the same: see warm_up).
                 with ThreadPoolExecutor(1) as pool:
                     pending = pool.submit(_outer_bound, exp, bar) if _needs_outer(exp) else None
-                    jobs = exp.parallel.jobs if exp.parallel.jobs > 0 else (os.cpu_count() or 1)
                     warm = [Task(("warm", i), warm_up, (exp_data, jobs > 1))
                             for i in range(jobs)]  # fmt: skip
                     for _ in executor.run(warm):

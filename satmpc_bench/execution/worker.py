@@ -34,7 +34,7 @@ from satmpc_bench.core.policies import (
 from satmpc_bench.core.problem import OCPSolver, Solution
 from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
-from satmpc_bench.native.cache import NothingToCompileAheadError, compile_ahead, large_sources
+from satmpc_bench.native.cache import NothingToCompileAheadError, build_rules, compile_ahead
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.simulation.sampling import (
@@ -67,6 +67,24 @@ GridValues = list[list[bool | None]]
 LARGE_COMPILE_MIN_SAMPLES = 500
 
 
+# Samples below which a run compiles what is missing without optimisation
+# (native.cache.quick_builds; a fully optimised library in the cache is used all the
+# same). The pendulum of docs/getting-started.md on 2 cores: -O3 costs ~2.8 s more of
+# compiling than -O0, once per model, and saves ~4 ms of solving per sample, so -O3 pays
+# from ~700 samples; the 4-state systems' small libraries pay sooner. 100 keeps every
+# study and every packaged config (200 samples and more) fully optimised, and makes the
+# first try of a new model (a few samples) wait for -O0 only.
+QUICK_COMPILE_MAX_SAMPLES = 100
+
+
+def compiles_quick(exp: Experiment) -> bool:
+    """Does a run of ``exp`` compile its missing libraries without optimisation? Not
+    where the config asks for compiled solvers ``always`` (the bench's warm-up does, so
+    that what it times is fully optimised)."""
+    sqp = exp.solver.sqp
+    return sqp.compiled == "auto" and exp.sampling.n_samples < QUICK_COMPILE_MAX_SAMPLES
+
+
 def compiles_large(exp: Experiment) -> bool:
     """Does a run of ``exp`` compile its large generated solvers (see above)?"""
     sqp = exp.solver.sqp
@@ -80,8 +98,8 @@ class Worker:
 
     def __init__(self, exp: Experiment) -> None:
         exp = resolve_solver(exp)[0]  # the driver resolved it already; a test may not have
-        self._large = compiles_large(exp)
-        with large_sources(self._large):
+        self._rules = (compiles_large(exp), compiles_quick(exp))
+        with build_rules(self._rules):
             self._build(exp)
 
     def _build(self, exp: Experiment) -> None:
@@ -305,7 +323,7 @@ class Worker:
 
     def _make_rti(self) -> RtiSolver:
         s = self.exp.solver
-        with large_sources(self._large):
+        with build_rules(self._rules):
             return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled != "off")
 
     @staticmethod

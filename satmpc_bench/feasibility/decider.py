@@ -44,9 +44,9 @@ from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import (
     CASADI_VERSION,
+    build_rules,
+    current_build_rules,
     fingerprint,
-    large_sources,
-    large_sources_allowed,
     passes_self_check,
 )
 from satmpc_bench.solvers.buffered import BufferedSqp
@@ -487,11 +487,11 @@ class Phase1:
             ]
         # Built when first needed: van de Vusse's draws are all certified, and its phase-1
         # derivatives are 2 MB of C (~12 s to compile once per machine). The build keeps
-        # the large-source rule of the worker's build (native.cache.large_sources).
-        large = self._large = large_sources_allowed()
+        # the rules of the worker's build (native.cache.build_rules).
+        rules = self._rules = current_build_rules()
 
         def build() -> ca.Function:
-            with BUILD_LOCK, large_sources(large):
+            with BUILD_LOCK, build_rules(rules):
                 return ipopt_nlpsol("phase1", prob, opts, probes)[0]
 
         self._build_ipopt = build
@@ -500,20 +500,19 @@ class Phase1:
         # The same problem by a convex-Hessian SQP in generated C, tried first: where it
         # converges to a violation well above the threshold, that is the verdict (IPOPT
         # would take ~15 ms to say the same); anything else goes to IPOPT as before.
+        # Built when first asked, as IPOPT is: most draws of a small model never get here
+        # (the quick test certifies or the outer bound rules them out), and its compile
+        # was a quarter of the first try's (3 samples of the getting-started pendulum:
+        # 0.6 s of gcc -O0, 2.3 s of -O3).
         self._sqp: BufferedSqp | None = None
-        if compiled and problem.n <= PHASE1_SQP_MAX_STATES:
-            bounds = {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
-            sqp = BufferedSqp(
-                problem, "phase1_sqp", compiled=True, nlp_bounds=(prob, bounds),
-                start=self._cold_start, hess_lag=_phase1_hessian(prob),
-                max_iter=PHASE1_SQP_MAX_ITER, tol_pr=1e-8, tol_du=1e-8,
-            )  # fmt: skip
-            self._sqp = sqp if sqp.compiled else None  # the library SQP is no faster
+        self._sqp_planned = compiled and problem.n <= PHASE1_SQP_MAX_STATES
+        self._sqp_built = False
+        self._phase1_prob = prob
         # Beyond that, the same problem by FATROP in stage order (feasibility.stagewise),
         # built when first asked, as IPOPT is.
         self._fatrop: StagewisePhase1 | None = None
-        self._use_fatrop = (
-            self._sqp is None and problem.n > PHASE1_SQP_MAX_STATES and ca.has_nlpsol("fatrop")
+        self._use_fatrop = problem.n > PHASE1_SQP_MAX_STATES and ca.has_nlpsol(
+            "fatrop"
         )  # (a CasADi built without FATROP: IPOPT, as before)
         self._compiled = compiled
         self._trusted: bool | None = None
@@ -522,10 +521,28 @@ class Phase1:
             {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg},
         )
 
+    def _phase1_sqp(self) -> BufferedSqp | None:
+        """The phase-1 SQP in generated C, built on the first call (None where it is not
+        planned or does not compile: the library SQP is no faster than IPOPT here)."""
+        if not self._sqp_built:
+            self._sqp_built = True
+            if self._sqp_planned:
+                bounds = {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
+                prob = self._phase1_prob
+                with BUILD_LOCK, build_rules(self._rules):
+                    sqp = BufferedSqp(
+                        self.problem, "phase1_sqp", compiled=True, nlp_bounds=(prob, bounds),
+                        start=self._cold_start, hess_lag=_phase1_hessian(prob),
+                        max_iter=PHASE1_SQP_MAX_ITER, tol_pr=1e-8, tol_du=1e-8,
+                    )  # fmt: skip
+                self._sqp = sqp if sqp.compiled else None
+        return self._sqp
+
     @property
     def description(self) -> str:
-        """How :meth:`violation` solves it (for the manifest)."""
-        if self._sqp is not None:
+        """How :meth:`violation` solves it (for the manifest): where the SQP is not built
+        yet, as planned."""
+        if self._sqp is not None or (self._sqp_planned and not self._sqp_built):
             return "sqp (compiled C) first, ipopt where unsure"
         if self._use_fatrop:
             return (
@@ -609,7 +626,7 @@ class Phase1:
         confirms it below FATROP_SURE_ABOVE (FATROP's "feasible" still sends the state to
         the reference)."""
         if self._trusted is None:
-            with BUILD_LOCK, large_sources(self._large):
+            with BUILD_LOCK, build_rules(self._rules):
                 fatrop = StagewisePhase1(self.problem, *self._stagewise)
                 fatrop.build(compiled=self._compiled)
             self._fatrop = fatrop
@@ -671,9 +688,10 @@ class Phase1:
             return self._last[1], self._last[2], 0.0
         t0 = time.perf_counter()
         pb = self.problem
-        if self._sqp is not None:
+        sqp = self._phase1_sqp()
+        if sqp is not None:
             start = self._cold_start(x0)
-            w_all, ok, _, _, _ = self._sqp(start, x0)
+            w_all, ok, _, _, _ = sqp(start, x0)
             nw = pb.horizon * pb.layout.block
             value = float(np.sum(w_all[nw:])) if ok else math.nan
             if ok and value > PHASE1_SQP_CLEAR * self.infeasible_above:

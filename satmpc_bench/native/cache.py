@@ -52,6 +52,13 @@ FLAGS = (
     f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}",
 )  # fmt: skip
 LARGE_FLAGS = ("-O1", *FLAGS[1:])
+# A short run's flags (see quick_builds): no optimisation. Measured (gcc 12, the
+# pendulum of docs/getting-started.md, N = 15): its five libraries compile in 2.0 s of
+# CPU against 7.6 s at -O3 (ocp_sqp_kkt 0.61 s against 2.11), the closed loop solves in
+# 1.6x the time (200 samples, one core: 4.2 s against 2.7), and every column of the
+# run's tables is the same, bit for bit (no fast-math, no contraction: IEEE arithmetic
+# in the source's order at any level; tests/test_compiled.py checks it).
+QUICK_FLAGS = ("-O0", *FLAGS[1:])
 
 
 # May a source above SMALL_SOURCE be compiled now? Set by large_sources() around the
@@ -69,6 +76,44 @@ def large_sources(allowed: bool) -> Iterator[None]:
         yield
     finally:
         _LARGE.reset(token)
+
+
+# Compile what is missing with QUICK_FLAGS? Set by quick_builds() around a short run's
+# builds; a library compiled with the full flags is used wherever the cache has it.
+_QUICK: ContextVar[bool] = ContextVar("satmpc_bench_quick_builds", default=False)
+
+
+@contextlib.contextmanager
+def quick_builds(quick: bool) -> Iterator[None]:
+    """Within this block with ``quick``, a library missing from the cache is compiled
+    without optimisation (QUICK_FLAGS, a quarter of -O3's compile time, the same numbers):
+    a run of a few samples waits seconds for an -O3 compile that its solves never pay back.
+    A fully optimised library already in the cache is preferred; a long run (``quick``
+    False) compiles its own, fully optimised, and never uses a quick one."""
+    token = _QUICK.set(quick)
+    try:
+        yield
+    finally:
+        _QUICK.reset(token)
+
+
+def quick_builds_active() -> bool:
+    """Whether this thread compiles missing libraries with QUICK_FLAGS now (see
+    quick_builds): for a solver built later, outside the block, under the same rule."""
+    return _QUICK.get()
+
+
+@contextlib.contextmanager
+def build_rules(rules: tuple[bool, bool]) -> Iterator[None]:
+    """Both rules of a run's builds at once: (large_sources, quick_builds)."""
+    with large_sources(rules[0]), quick_builds(rules[1]):
+        yield
+
+
+def current_build_rules() -> tuple[bool, bool]:
+    """This thread's (large_sources, quick_builds) rules: for a solver built later (when
+    first needed), outside the worker's build, under the same rules."""
+    return _LARGE.get(), _QUICK.get()
 
 
 # Set by compile_ahead(): a build that skips, rather than waits for, a library another
@@ -103,8 +148,11 @@ def large_sources_allowed() -> bool:
     return _LARGE.get()
 
 
-def flags_for(code: bytes) -> tuple[str, ...]:
-    """The compiler flags for this much generated C (see SMALL_SOURCE)."""
+def flags_for(code: bytes, quick: bool = False) -> tuple[str, ...]:
+    """The compiler flags for this much generated C (see SMALL_SOURCE), or a short run's
+    (``quick``: see quick_builds)."""
+    if quick:
+        return QUICK_FLAGS
     return FLAGS if len(code) <= SMALL_SOURCE else LARGE_FLAGS
 
 
@@ -185,6 +233,9 @@ def _compile(
             os.unlink(tmp)
 
 
+SECONDS_PER_MB = {QUICK_FLAGS[0]: 2.3, LARGE_FLAGS[0]: 6.0, FLAGS[0]: 8.0}
+
+
 def _ensure(
     cc: str,
     src: Path,
@@ -207,8 +258,8 @@ def _ensure(
             return True
         size = src.stat().st_size
         # A wait the user should not sit through silently: say what it is and how long.
-        # Measured (gcc 12): -O1 4.4-6.6 s per MB of generated C, -O3 ~8 s per MB.
-        seconds = (6 if tuple(flags) == LARGE_FLAGS else 8) * size / 1e6
+        # Measured (gcc 12): -O0 ~2.3 s per MB of generated C, -O1 4.4-6.6, -O3 ~8.
+        seconds = SECONDS_PER_MB.get(flags[0], 8) * size / 1e6
         if seconds >= 0.5:
             print(
                 f"satmpc-bench: compiling {target.name.split('-')[0]} ({size / 1e6:.2f} MB of "
@@ -244,10 +295,15 @@ def library(
         return None
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
-    index = None if replace else _index_file(folder, name, functions, extra, cc, identity)
-    known = _indexed(index, max_source)
-    if known is not None:
-        return known
+    quick = _QUICK.get()
+    full_index = None if replace else _index_file(folder, name, functions, extra, cc, identity)
+    quick_index = None  # a fully optimised library first, else a quick one
+    if quick and full_index is not None:
+        quick_index = _index_file(folder, name, functions, extra, cc, identity, quick=True)
+    for index in (full_index, quick_index):
+        known = _indexed(index, max_source)
+        if known is not None:
+            return known
     ahead = _AHEAD.get()
     if ahead is not None:
         ahead["met_missing"] = True
@@ -261,20 +317,31 @@ def library(
         src.write_bytes(code)
         # DAQP's paths are the venv's, not part of the key: its headers and library come
         # with CasADi, whose version is (a fresh clone's venv reuses the machine's cache).
-        flags, link = flags_for(code), _link_flags(code)
-        key_flags = " ".join((*flags, "daqp" if link else "")).encode()
-        parts = [code, key_flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
-        key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
-        target = folder / f"{name}-{key}.so"
+        link = _link_flags(code)
+        full = _target(folder, name, code, flags_for(code), link, cc)
+        flags = flags_for(code, quick and not full.exists())
+        target = _target(folder, name, code, flags, link, cc)
         if len(code) > SMALL_SOURCE and not _LARGE.get() and not target.exists():
             return None  # not worth its compile in this run: the library solver (no note)
-        lock_file = folder / f"{name}-{key}.lock"
+        lock_file = target.with_suffix(".lock")
         if not _ensure(cc, src, target, lock_file, flags, link, replace=replace):
             return None
         _SOURCE_BYTES[target] = len(code)
+        index = full_index if target == full else quick_index  # the tier compiled
         if index is not None:
             _write_index(index, target, len(code))
         return target
+
+
+def _target(
+    folder: Path, name: str, code: bytes, flags: Sequence[str], link: Sequence[str], cc: str
+) -> Path:
+    """The library file of ``code`` compiled with ``flags``: named after the hash of all
+    that determines its machine code."""
+    key_flags = " ".join((*flags, "daqp" if link else "")).encode()
+    parts = [code, key_flags, CASADI_VERSION.encode(), Path(cc).name.encode()]
+    key = hashlib.sha256(b"\0".join(parts)).hexdigest()[:24]
+    return folder / f"{name}-{key}.so"
 
 
 # The generated code is a function of the CasADi functions it is generated from (their
@@ -294,14 +361,17 @@ def _index_file(
     extra: str,
     cc: str,
     identity: bytes | None = None,
+    quick: bool = False,
 ) -> Path | None:
+    """The index file of these functions' fully optimised library, or (``quick``) of
+    their QUICK_FLAGS one."""
     try:
         parts = [identity] if identity is not None else [f.serialize().encode() for f in functions]
     except RuntimeError:  # a function CasADi cannot serialise: no index, the code decides
         return None
     meta = repr(
         (name, sorted(CODEGEN_OPTIONS.items()), FLAGS, LARGE_FLAGS, CASADI_VERSION, Path(cc).name)
-    )
+    ) + (repr(QUICK_FLAGS) if quick else "")
     key = hashlib.sha256(b"\0".join([*parts, extra.encode(), meta.encode()])).hexdigest()
     return folder / f"{name}-{key[:24]}.index"
 
@@ -313,7 +383,12 @@ def indexed(name: str, identity: bytes, extra: str = "") -> Path | None:
     cc = compiler()
     if cc is None:
         return None
-    return _indexed(_index_file(cache_dir(), name, (), extra, cc, identity), MAX_SOURCE)
+    tiers = (False, True) if _QUICK.get() else (False,)
+    for quick in tiers:
+        known = _indexed(_index_file(cache_dir(), name, (), extra, cc, identity, quick), MAX_SOURCE)
+        if known is not None:
+            return known
+    return None
 
 
 def _indexed(index: Path | None, max_source: int) -> Path | None:

@@ -127,15 +127,15 @@ def test_only_short_runs_compile_without_optimisation(
 
 
 def test_a_run_starts_no_more_local_workers_than_it_has_chunks() -> None:
-    from satmpc_bench.execution.runner import _jobs_for
+    from satmpc_bench.execution.runner import jobs_for
 
     data = load_config(CONFIGS / "paper.yaml").model_dump()
     data["parallel"] |= {"jobs": 2, "backend": "loky"}
     data["solver"]["feasibility"]["grid"] = 0
     exp = Experiment.model_validate(data)
-    assert [_jobs_for(exp, n) for n in (0, 1, 2, 50)] == [1, 1, 2, 2]  # one chunk: here
+    assert [jobs_for(exp, n) for n in (0, 1, 2, 50)] == [1, 1, 2, 2]  # one chunk: here
     data["solver"]["feasibility"]["grid"] = 21  # a lattice is many tasks of its own
-    assert _jobs_for(Experiment.model_validate(data), 1) == 2
+    assert jobs_for(Experiment.model_validate(data), 1) == 2
 
 
 def test_the_bench_compiles_every_solver_before_it_times_anything() -> None:

@@ -94,7 +94,8 @@ def test_the_compiled_phase1_sqp_gives_ipopts_verdicts(problem: Problem) -> None
     ][:40]
     assert len(near) == 40
     fast, plain = Phase1(problem, compiled=True), Phase1(problem)
-    assert fast._sqp is not None and fast._sqp.compiled
+    sqp = fast.phase1_sqp()  # (built when first asked)
+    assert sqp is not None and sqp.compiled
     by_sqp = 0
     for x in near:
         v_fast, _, _ = fast.solve_at(x)

@@ -216,7 +216,7 @@ def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
     return ChunkResult(pd.DataFrame(rows), pd.DataFrame(empty_t), pd.DataFrame(empty_s))
 
 
-def _jobs_for(exp: Experiment, n_chunks: int) -> int:
+def jobs_for(exp: Experiment, n_chunks: int) -> int:
     """How many workers the run starts: the configured number (every core for -1), but
     on one machine (loky) never more than it has tasks. A run of one chunk and no
     lattice (at most ``chunk_size`` samples: a first try of a new model) then runs in
@@ -264,7 +264,7 @@ def iter_chunks(
     if own:
         bar = progress_bar(sum(len(c) for c in chunks.values()) * copies, exp.name, progress)
     t0 = time.perf_counter()
-    jobs = _jobs_for(exp, len(chunks))
+    jobs = jobs_for(exp, len(chunks))
     executor = _executor_for(exp, jobs)
     try:
         with bar if own else contextlib.nullcontext():

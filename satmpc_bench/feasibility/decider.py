@@ -521,7 +521,7 @@ class Phase1:
             {"lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg},
         )
 
-    def _phase1_sqp(self) -> BufferedSqp | None:
+    def phase1_sqp(self) -> BufferedSqp | None:
         """The phase-1 SQP in generated C, built on the first call (None where it is not
         planned or does not compile: the library SQP is no faster than IPOPT here)."""
         if not self._sqp_built:
@@ -688,7 +688,7 @@ class Phase1:
             return self._last[1], self._last[2], 0.0
         t0 = time.perf_counter()
         pb = self.problem
-        sqp = self._phase1_sqp()
+        sqp = self.phase1_sqp()
         if sqp is not None:
             start = self._cold_start(x0)
             w_all, ok, _, _, _ = sqp(start, x0)

@@ -1,4 +1,4 @@
-"""The hand-written C programs compile without warnings under -Wall -Wextra.
+"""The hand-written C programs compile without warnings under -Wall -Wextra -Wconversion.
 
 Each program is compiled as the tool compiles it: CasADi's generated code for the paper's
 problem, then the problem's defines and the ``.c`` file. Warnings in CasADi's part are
@@ -18,6 +18,7 @@ from satmpc_bench.config.problem import problem_of
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.native.cache import compiler, daqp_available, generated_code, include_flags
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
+from satmpc_bench.solvers import riccati
 from tests.helpers import CONFIGS
 
 pytestmark = pytest.mark.native
@@ -34,8 +35,9 @@ def _warnings_in_our_part(tmp_path: Path, name: str, functions: list, extra: str
     ours_from = code.count(b"\n") + 2  # the line after the separating newline
     source = tmp_path / f"{name}.c"
     source.write_bytes(code + b"\n" + extra.encode())
+    warnings = ["-Wall", "-Wextra", "-Wconversion"]
     proc = subprocess.run(
-        [cc, "-Wall", "-Wextra", "-fsyntax-only", *include_flags(code), str(source)],
+        [cc, *warnings, "-fsyntax-only", *include_flags(code), str(source)],
         capture_output=True,
         text=True,
         check=False,
@@ -66,6 +68,13 @@ def test_compiled_loop_c_compiles_without_warnings(tmp_path: Path) -> None:
     assert _warnings_in_our_part(tmp_path, "satmpc_loop", functions, extra) == []
 
 
+def test_riccati_sqp_c_compiles_without_warnings(tmp_path: Path) -> None:
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    for gauss_newton in (False, True):  # both programs riccati.py writes
+        functions, extra = riccati.program(problem, 1e-8, 50, gauss_newton=gauss_newton)
+        assert _warnings_in_our_part(tmp_path, "satmpc_riccati", functions, extra) == []
+
+
 def test_a_warning_in_our_part_is_seen(tmp_path: Path) -> None:
     # The check above means something only if it sees a warning where there is one.
     problem = problem_of(load_config(CONFIGS / "paper.yaml"))
@@ -73,3 +82,30 @@ def test_a_warning_in_our_part_is_seen(tmp_path: Path) -> None:
     bad = extra + "\nstatic int satmpc_unused(int a) { int b; return a; }\n"
     found = _warnings_in_our_part(tmp_path, "satmpc_loop", functions, bad)
     assert any("unused" in w for w in found)
+    narrowing = extra + "\nstatic int satmpc_narrow(double a) { int b = a; return b; }\n"
+    found = _warnings_in_our_part(tmp_path, "satmpc_loop", functions, narrowing)
+    assert any("conversion" in w for w in found)  # -Wconversion is on
+
+
+def test_every_ctypes_binding_declares_its_argument_types() -> None:
+    """ctypes without ``argtypes`` converts a Python int to a C int: a pointer or a size
+    above 2**31 is cut silently. Every binding that sets a result type sets the arguments'."""
+    from satmpc_bench.feasibility import quick_sqp as quick_module
+    from satmpc_bench.simulation import compiled_loop
+
+    for module in (quick_module, compiled_loop, riccati):
+        text = Path(str(module.__file__)).read_text()
+        assert text.count(".restype") == text.count(".argtypes") > 0, module.__name__
+
+
+def test_the_quick_tests_return_codes_are_one_table() -> None:
+    """quick_sqp.c's enum names every code by the QS_* value that quick_sqp.py writes from
+    QuickCode: the two languages cannot disagree on what a code means."""
+    c_source = (Path(str(quick_sqp.__file__)).parent / "quick_sqp.c").read_text()
+    named = dict(re.findall(r"QUICK_(\w+) = QS_(\w+)", c_source))
+    assert named == {code.name: code.name for code in quick_sqp.QuickCode}
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    got = quick_sqp.program(problem, 20, 1e-8, 1e-8)
+    assert got is not None
+    for code in quick_sqp.QuickCode:
+        assert f"#define QS_{code.name} {code.value}\n" in got[1]

@@ -40,6 +40,7 @@ from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w, spli
 from satmpc_bench.feasibility import reach as reach_module
 from satmpc_bench.feasibility import stagewise
 from satmpc_bench.feasibility.outer import OuterSet
+from satmpc_bench.feasibility.quick_sqp import QuickCode
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import (
@@ -225,7 +226,9 @@ class SqpFeasibility:
         self._whole = False
         self._sqp: BufferedSqp | None = None
         if compiled and small:
-            from satmpc_bench.feasibility.quick_sqp import build as build_quick
+            from satmpc_bench.feasibility.quick_sqp import (
+                build as build_quick,  # (its C: here only)
+            )
 
             quick = build_quick(problem, max_iter, tol, 1e-6)
             if quick is not None and passes_self_check(
@@ -271,12 +274,14 @@ class SqpFeasibility:
         """(verdict, the certificate's primal when feasible, seconds)."""
         t0 = time.perf_counter()
         if self._whole:
-            status, *parts = self._c.test(x0)
-            if status == "ok":
+            code, *parts = self._c.test(x0)
+            if code is QuickCode.OK:
                 u, xs, iters, v = parts
                 return self._verdict((u, xs, iters, v), t0)
-            if status == "unsure":
+            if code is QuickCode.INPUTS_NOT_FINITE:
                 return "unsure", None, time.perf_counter() - t0
+            # GUESS_NOT_FINITE (the model's errors are Python's to name) and EVAL_FAILED:
+            # the same test in Python decides
         return self._verdict(self._python_parts(x0), t0)
 
     def _test(self, x0: FloatArray) -> tuple[Verdict, Solution | None, float]:
@@ -320,12 +325,12 @@ class SqpFeasibility:
         lo, hi = problem.box_min, problem.box_max
         states = [*check_states(problem), *(lo + (hi - lo) * t for t in np.linspace(0, 1, 13))]
         for x0 in states:
-            status, u, xs, iters, v = self._c.test(x0)
-            if status == "python":
+            code, u, xs, iters, v = self._c.test(x0)
+            if code is QuickCode.GUESS_NOT_FINITE:
                 continue  # the test stays in Python there anyway
             py = self._python_parts(x0)
-            if status != "ok":
-                if status != "unsure" or py is not None:
+            if code is not QuickCode.OK:
+                if code is not QuickCode.INPUTS_NOT_FINITE or py is not None:
                     return False
                 continue
             if py is None:

@@ -1,11 +1,86 @@
 /* Compiled after CasADi's generated code for this problem (which defines casadi_real,
  * casadi_int and the functions called here) and the problem's #defines (sizes,
- * indices, bounds), which quick_sqp.py writes before this file. */
+ * indices, bounds), which quick_sqp.py writes before this file.
+ *
+ * Interface (quick_sqp.py binds it with ctypes, argtypes set):
+ *   size_t satmpc_quick_work_doubles(void), satmpc_quick_work_ints(void): the workspace
+ *     a caller allocates once and passes to every call (nothing is allocated here);
+ *   int satmpc_quick_sqp(w0, p, z_out, iters, work, iwork, qp_failures);
+ *   int satmpc_quick_test(x0, u, xs, iters, viol, work, iwork, qp_failures).
+ * Both return an enum satmpc_quick_code (quick_sqp.py's QuickCode holds the same values,
+ * written from it into the source it compiles: QS_* below).
+ * Macros the file needs (quick_sqp.program writes them): NW NG NU NXS NA MAX_ITER
+ * MAX_ITER_LS TOL_PR TOL_DU MIN_STEP SZ_IW SZ_W ARG_MAX RES_MAX QP_SZ_ARG QP_SZ_RES QT_NX
+ * QT_NM QT_N ALPHA QS_OK QS_EVAL_FAILED QS_GUESS_NOT_FINITE QS_INPUTS_NOT_FINITE, and the
+ * arrays ROW_OF UCOL_OF X_INDEX U_INDEX STATE_OF_ROW H_COLIND H_ROW PMAT X_MIN X_MAX U_MIN
+ * U_MAX LBZ UBZ. tests/test_native_sources.py compiles it with -Wall -Wextra -Wconversion. */
 #include <math.h>
-#include <stdlib.h>
+#include <stddef.h>
 #include <string.h>
 
 /* satmpc-bench: sqpmethod's loop around condensed QPs (see quick_sqp.py). */
+
+enum satmpc_quick_code {
+  QUICK_OK = QS_OK,                          /* the SQP stopped (converged or at a limit) */
+  QUICK_EVAL_FAILED = QS_EVAL_FAILED,        /* a generated function failed: z is the last iterate */
+  QUICK_GUESS_NOT_FINITE = QS_GUESS_NOT_FINITE,   /* test: the rollout of u = 0 left the finite numbers */
+  QUICK_INPUTS_NOT_FINITE = QS_INPUTS_NOT_FINITE  /* test: the SQP's inputs are not finite */
+};
+
+/* The workspace, as one table: each field and its number of doubles, in the order they
+ * are carved from the caller's work vector after CasADi's own (SZ_W); the struct
+ * quick_ws, QUICK_WS_DOUBLES and quick_carve are all made from it. */
+#define QUICK_WS_FIELDS(X) \
+  X(z, NW + NG)     /* the iterate: w, then g(w) */ \
+  X(lam, NW + NG) \
+  X(gf, NW) \
+  X(J, NG * NW) \
+  X(B, NW * NW) \
+  X(gLag, NW) \
+  X(dx, NW) \
+  X(dlam, NW + NG) \
+  X(lbdz, NW + NG) \
+  X(ubdz, NW + NG) \
+  X(zc, NW + NG) \
+  X(T, NW * NU)     /* the condensing: dx = T du + t0 */ \
+  X(t0, NW) \
+  X(Hc, NU * NU) \
+  X(gc, NU) \
+  X(Ac, NA * NU) \
+  X(lba, NA) \
+  X(uba, NA) \
+  X(lbu, NU) \
+  X(ubu, NU) \
+  X(du, NU) \
+  X(lam_a, NA) \
+  X(lam_u, NU) \
+  X(BT, NW * NU) \
+  X(tmp, NW) \
+  X(wz, NW)         /* the test's guess and SQP answer */ \
+  X(u0, QT_N * QT_NM)
+
+#define QUICK_FIELD(name, count) double *name;
+typedef struct {
+  double *casadi_w; /* CasADi's work vector (SZ_W) */
+  casadi_int *iw;   /* CasADi's integer work (SZ_IW) */
+  QUICK_WS_FIELDS(QUICK_FIELD)
+} quick_ws;
+#undef QUICK_FIELD
+
+#define QUICK_COUNT(name, count) +(count)
+#define QUICK_WS_DOUBLES ((size_t)(SZ_W + 1) + (size_t)(0 QUICK_WS_FIELDS(QUICK_COUNT)))
+
+static void quick_carve(quick_ws *s, double *w, casadi_int *iw) {
+  s->casadi_w = w;
+  s->iw = iw;
+  w += SZ_W + 1;
+#define TAKE(field, count) s->field = w, w += (count);
+  QUICK_WS_FIELDS(TAKE)
+#undef TAKE
+}
+
+CASADI_SYMBOL_EXPORT size_t satmpc_quick_work_doubles(void) { return QUICK_WS_DOUBLES; }
+CASADI_SYMBOL_EXPORT size_t satmpc_quick_work_ints(void) { return (size_t)SZ_IW + 1; }
 
 typedef int (*satmpc_fn_t)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
@@ -16,7 +91,7 @@ static int satmpc_call(satmpc_fn_t f, int (*checkout)(void), void (*release)(int
   release(mem);
   return flag;
 }
-#define CALL(name, a, r) satmpc_call(name, name##_checkout, name##_release, a, r, iw, w)
+#define CALL(name, a, r) satmpc_call(name, name##_checkout, name##_release, a, r, s->iw, s->casadi_w)
 
 static double satmpc_sum_viol(int n, const double *z, const double *lb, const double *ub) {
   double s = 0.0;
@@ -44,13 +119,16 @@ static double satmpc_norm_inf(int n, const double *x) {
 
 /* Condense the QP  min 1/2 dx'B dx + gf'dx,  J dx in [lbg, ubg] - g,  dx in [lbx, ubx] - w,
    whose first NXS rows of J are the dynamics, solve it with the dense conic, and return the
-   multiple-shooting dx and multipliers (dlam: NW bounds, then NG constraints). */
-static int satmpc_qp(const double *B, const double *gf, const double *J, const double *lbdz,
-                     const double *ubdz, double *dx, double *dlam, casadi_int *iw, casadi_real *w,
-                     double *T, double *t0, double *Hc, double *gc, double *Ac, double *lba,
-                     double *uba, double *lbu, double *ubu, double *du, double *lam_a,
-                     double *lam_u, double *BT, double *tmp) {
-  int i, j, k, c;
+   multiple-shooting dx and multipliers (dlam: NW bounds, then NG constraints). Its data
+   are the workspace's (B, gf, J, lbdz, ubdz in; dx, dlam out). Returns the QP solver's
+   flag: sqpmethod goes on with the QP's answer whatever it says (a failed QP's partial
+   answer is its step), and so does this loop; the caller counts the failures. */
+static int satmpc_qp(quick_ws *s) {
+  const double *B = s->B, *gf = s->gf, *J = s->J, *lbdz = s->lbdz, *ubdz = s->ubdz;
+  double *dx = s->dx, *dlam = s->dlam, *T = s->T, *t0 = s->t0, *Hc = s->Hc, *gc = s->gc;
+  double *Ac = s->Ac, *lba = s->lba, *uba = s->uba, *lbu = s->lbu, *ubu = s->ubu;
+  double *du = s->du, *lam_a = s->lam_a, *lam_u = s->lam_u, *BT = s->BT, *tmp = s->tmp;
+  int i, j, k, c, flag;
   /* dx = T du + t0, rows in w's order */
   for (i = 0; i < NW; ++i) {
     for (j = 0; j < NU; ++j) T[i * NU + j] = 0.0;
@@ -104,9 +182,9 @@ static int satmpc_qp(const double *B, const double *gf, const double *J, const d
     double s0 = 0.0;
     for (c = 0; c < NW; ++c) s0 += J[r * NW + c] * t0[c];
     for (j = 0; j < NU; ++j) {
-      double s = 0.0;
-      for (c = 0; c < NW; ++c) s += J[r * NW + c] * T[c * NU + j];
-      Ac[j * NA + NXS + k] = s;
+      double sj = 0.0;
+      for (c = 0; c < NW; ++c) sj += J[r * NW + c] * T[c * NU + j];
+      Ac[j * NA + NXS + k] = sj;
     }
     lba[NXS + k] = lbdz[NW + r] - s0;
     uba[NXS + k] = ubdz[NW + r] - s0;
@@ -126,13 +204,13 @@ static int satmpc_qp(const double *B, const double *gf, const double *J, const d
     arg[0] = Hc; arg[1] = gc; arg[2] = Ac; arg[3] = lba; arg[4] = uba; arg[5] = lbu;
     arg[6] = ubu;
     res[0] = du; res[2] = lam_a; res[3] = lam_u;
-    CALL(satmpc_cqp, arg, res);
+    flag = CALL(satmpc_cqp, arg, res);
   }
   /* back to multiple shooting */
   for (i = 0; i < NW; ++i) {
-    double s = t0[i];
-    for (j = 0; j < NU; ++j) s += T[i * NU + j] * du[j];
-    dx[i] = s;
+    double si = t0[i];
+    for (j = 0; j < NU; ++j) si += T[i * NU + j] * du[j];
+    dx[i] = si;
     dlam[i] = 0.0;
   }
   for (j = 0; j < NU; ++j) dlam[U_INDEX[j]] = lam_u[j];
@@ -146,49 +224,27 @@ static int satmpc_qp(const double *B, const double *gf, const double *J, const d
     for (k = H_COLIND[c]; k < H_COLIND[c + 1]; ++k) tmp[H_ROW[k]] += B[k] * dx[c];
   for (k = NXS - 1; k >= 0; --k) {
     int v = STATE_OF_ROW[k];
-    double s = gf[v] + dlam[v] + tmp[v];
+    double sk = gf[v] + dlam[v] + tmp[v];
     for (int r = 0; r < NG; ++r) {
       if (r == k) continue;
       double a = J[r * NW + v];
-      if (a != 0.0) s += a * dlam[NW + r];
+      if (a != 0.0) sk += a * dlam[NW + r];
     }
-    dlam[NW + k] = -s;
+    dlam[NW + k] = -sk;
   }
-  return 0;
+  return flag;
 }
 
-int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iters) {
-  casadi_int *iw = (casadi_int *)malloc(sizeof(casadi_int) * (SZ_IW + 1));
-  casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + SCRATCH + 1));
-  if (!iw || !w) { free(iw); free(w); return 1; }
-  double *s = w + SZ_W;
-  double *z = s; s += NW + NG;          /* the iterate: w, then g(w) */
-  double *lam = s; s += NW + NG;
-  double *gf = s; s += NW;
-  double *J = s; s += NG * NW;
-  double *B = s; s += NW * NW;
-  double *gLag = s; s += NW;
-  double *dx = s; s += NW;
-  double *dlam = s; s += NW + NG;
-  double *lbdz = s; s += NW + NG;
-  double *ubdz = s; s += NW + NG;
-  double *zc = s; s += NW + NG;
-  double *T = s; s += NW * NU;
-  double *t0 = s; s += NW;
-  double *Hc = s; s += NU * NU;
-  double *gc = s; s += NU;
-  double *Ac = s; s += NA * NU;
-  double *lba = s; s += NA;
-  double *uba = s; s += NA;
-  double *lbu = s; s += NU;
-  double *ubu = s; s += NU;
-  double *du = s; s += NU;
-  double *lam_a = s; s += NA;
-  double *lam_u = s; s += NU;
-  double *BT = s; s += NW * NU;
-  double *tmp = s; s += NW;
+/* sqpmethod's loop from w0 at parameter p: the last iterate into z_out (QUICK_OK, or
+ * QUICK_EVAL_FAILED with the iterate where an evaluation failed), its iterations into
+ * *iters and the QPs whose solver reported a failure into *qp_failures. */
+static int quick_sqp(quick_ws *s, const double *w0, const double *p, double *z_out, int *iters,
+                     int *qp_failures) {
+  double *z = s->z, *lam = s->lam, *gf = s->gf, *J = s->J, *B = s->B, *gLag = s->gLag;
+  double *dx = s->dx, *dlam = s->dlam, *lbdz = s->lbdz, *ubdz = s->ubdz, *zc = s->zc;
   double f = 0.0, fc = 0.0, sigma = 0.0, one = 1.0;
-  int iter_count = 0, i, flag = 0;
+  int iter_count = 0, i, flag = QUICK_OK;
+  *qp_failures = 0;
   const casadi_real *arg[ARG_MAX];
   casadi_real *res[RES_MAX];
   memcpy(z, w0, sizeof(double) * NW);
@@ -199,7 +255,7 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
     for (i = 0; i < RES_MAX; ++i) res[i] = 0;
     arg[0] = z; arg[1] = p;
     res[0] = &f; res[1] = gf; res[2] = z + NW; res[3] = J;
-    if (CALL(satmpc_fgj, arg, res)) { flag = 1; break; }
+    if (CALL(satmpc_fgj, arg, res)) { flag = QUICK_EVAL_FAILED; break; }
     /* gradient of the Lagrangian */
     for (i = 0; i < NW; ++i) {
       double t = gf[i];
@@ -214,7 +270,7 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
     if (iter_count >= 1 && dx_norminf <= MIN_STEP) break;
     arg[0] = z; arg[1] = p; arg[2] = &one; arg[3] = lam + NW;
     res[0] = B; res[1] = 0; res[2] = 0; res[3] = 0;
-    if (CALL(satmpc_hess, arg, res)) { flag = 1; break; }
+    if (CALL(satmpc_hess, arg, res)) { flag = QUICK_EVAL_FAILED; break; }
     for (i = 0; i < NW + NG; ++i) {
       lbdz[i] = LBZ[i] - z[i];
       ubdz[i] = UBZ[i] - z[i];
@@ -222,8 +278,7 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
     memcpy(dlam, lam, sizeof(double) * (NW + NG));
     memset(dx, 0, sizeof(double) * NW);
     iter_count++;
-    satmpc_qp(B, gf, J, lbdz, ubdz, dx, dlam, iw, w, T, t0, Hc, gc, Ac, lba, uba, lbu, ubu,
-              du, lam_a, lam_u, BT, tmp);
+    if (satmpc_qp(s) != 0) ++*qp_failures;
     sigma = fmax(sigma, 1.01 * satmpc_norm_inf(NW + NG, dlam));
     double l1_infeas = satmpc_sum_viol(NW + NG, z, LBZ, UBZ);
     double l1 = f + sigma * l1_infeas;
@@ -255,15 +310,20 @@ int satmpc_quick_sqp(const double *w0, const double *p, double *z_out, int *iter
   }
   memcpy(z_out, z, sizeof(double) * NW);
   *iters = iter_count;
-  free(iw);
-  free(w);
   return flag;
+}
+
+CASADI_SYMBOL_EXPORT int satmpc_quick_sqp(const double *w0, const double *p, double *z_out,
+                                          int *iters, double *work, casadi_int *iwork,
+                                          int *qp_failures) {
+  quick_ws s;
+  quick_carve(&s, work, iwork);
+  return quick_sqp(&s, w0, p, z_out, iters, qp_failures);
 }
 
 /* x(0) = x0, x(k+1) = f(x(k), u(k)) through the model's generated map; 1 where a state
  * left the finite numbers (the rest is then not computed) or the map failed. */
-static int satmpc_rollout(const double *x0, const double *u, double *xs, casadi_int *iw,
-                          casadi_real *w) {
+static int satmpc_rollout(quick_ws *s, const double *x0, const double *u, double *xs) {
   const casadi_real *arg[ARG_MAX];
   casadi_real *res[RES_MAX];
   memcpy(xs, x0, sizeof(double) * QT_NX);
@@ -284,13 +344,13 @@ static int satmpc_rollout(const double *x0, const double *u, double *xs, casadi_
  * (the quadratic form summed in problem.in_terminal_set's order). */
 static double satmpc_violation(const double *xs) {
   const double *x = xs + QT_N * QT_NX;
-  double s = 0.0;
+  double q = 0.0;
   for (int c = 0; c < QT_NX; ++c) {
     double t = 0.0;
     for (int r = 0; r < QT_NX; ++r) t += x[r] * PMAT[r * QT_NX + c];
-    s += t * x[c];
+    q += t * x[c];
   }
-  double v = s - ALPHA;
+  double v = q - ALPHA;
   if (!isfinite(v)) return INFINITY;
   for (int k = 1; k <= QT_N; ++k)
     for (int i = 0; i < QT_NX; ++i) {
@@ -302,31 +362,36 @@ static double satmpc_violation(const double *xs) {
 
 /* The whole quick test (SqpFeasibility.test) in one call: the guess (the rollout of
  * u = 0), the SQP, its inputs clipped to U, their rollout (the certificate) and its
- * largest violation. Returns 0 with u, xs and *viol set; 2 where the guess left the
- * finite numbers (the caller then tests in Python, which knows the model's errors);
- * 3 where the SQP's inputs are not finite ("unsure", as in Python); 1 on a failed
- * evaluation. A certificate that leaves the finite numbers has *viol = INFINITY. */
-int satmpc_quick_test(const double *x0, double *u, double *xs, int *iters, double *viol) {
-  double wz[NW], u0[QT_N * QT_NM];
-  casadi_int iw[SZ_IW + 1];
-  casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (SZ_W + 1));
-  if (!w) return 1;
-  int code = 0;
-  memset(u0, 0, sizeof(u0));
-  if (satmpc_rollout(x0, u0, xs, iw, w)) { free(w); return 2; }
+ * largest violation. Returns QUICK_OK with u, xs and *viol set (a certificate that leaves
+ * the finite numbers has *viol = INFINITY); QUICK_GUESS_NOT_FINITE where the guess left
+ * the finite numbers (the caller then tests in Python, which knows the model's errors);
+ * QUICK_INPUTS_NOT_FINITE where the SQP's inputs are not finite ("unsure", as in Python);
+ * QUICK_EVAL_FAILED where an evaluation of the SQP failed. */
+CASADI_SYMBOL_EXPORT int satmpc_quick_test(const double *x0, double *u, double *xs, int *iters,
+                                           double *viol, double *work, casadi_int *iwork,
+                                           int *qp_failures) {
+  quick_ws ws, *s = &ws;
+  quick_carve(s, work, iwork);
+  double *wz = s->wz, *u0 = s->u0;
+  int code = QUICK_OK;
+  memset(u0, 0, sizeof(double) * QT_N * QT_NM);
+  *qp_failures = 0;
+  if (satmpc_rollout(s, x0, u0, xs)) return QUICK_GUESS_NOT_FINITE;
   for (int k = 0; k < QT_N; ++k) { /* Layout.join: block k is u(k), then x(k+1) */
     for (int j = 0; j < QT_NM; ++j) wz[k * (QT_NM + QT_NX) + j] = 0.0;
     for (int i = 0; i < QT_NX; ++i) wz[k * (QT_NM + QT_NX) + QT_NM + i] = xs[(k + 1) * QT_NX + i];
   }
-  if (satmpc_quick_sqp(wz, x0, wz, iters)) { free(w); return 1; }
-  for (int k = 0; k < QT_N && !code; ++k)
+  if (quick_sqp(s, wz, x0, wz, iters, qp_failures) != QUICK_OK) return QUICK_EVAL_FAILED;
+  for (int k = 0; k < QT_N && code == QUICK_OK; ++k)
     for (int j = 0; j < QT_NM; ++j) {
       double v = wz[k * (QT_NM + QT_NX) + j]; /* np.clip: NaN stays NaN, inf is clipped */
       if (!isnan(v)) v = v < U_MIN[j] ? U_MIN[j] : (v > U_MAX[j] ? U_MAX[j] : v);
-      if (!isfinite(v)) { code = 3; break; }
+      if (!isfinite(v)) {
+        code = QUICK_INPUTS_NOT_FINITE;
+        break;
+      }
       u[k * QT_NM + j] = v;
     }
-  if (!code) *viol = satmpc_rollout(x0, u, xs, iw, w) ? INFINITY : satmpc_violation(xs);
-  free(w);
+  if (code == QUICK_OK) *viol = satmpc_rollout(s, x0, u, xs) ? INFINITY : satmpc_violation(xs);
   return code;
 }

@@ -22,6 +22,7 @@ relies on (checked at build) and DAQP's headers ship with CasADi.
 from __future__ import annotations
 
 import ctypes
+from enum import IntEnum
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -38,15 +39,52 @@ from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian, ma
 _SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
 
 
+class QuickCode(IntEnum):
+    """What ``satmpc_quick_sqp`` and ``satmpc_quick_test`` return (quick_sqp.c's enum
+    satmpc_quick_code, whose values :func:`program` writes from this class)."""
+
+    OK = 0  # the SQP stopped (converged or at a limit); the test: u, xs and viol are set
+    EVAL_FAILED = 1  # a generated function failed; the SQP: its last iterate is returned
+    GUESS_NOT_FINITE = 2  # the test: the rollout of u = 0 left the finite numbers
+    INPUTS_NOT_FINITE = 3  # the test: the SQP's inputs are not finite ("unsure")
+
+
+_DOUBLES = ctypes.POINTER(ctypes.c_double)
+_INT = ctypes.POINTER(ctypes.c_int)
+_CASADI_INTS = ctypes.POINTER(ctypes.c_longlong)  # casadi_int: long long in CasADi's code
+
+
 class QuickSqp:
-    """x0, w0 -> the quick test's last iterate w (and its iteration count), in C."""
+    """x0, w0 -> the quick test's last iterate w (and its iteration count), in C.
+
+    The workspace (CasADi's and the program's, sized by the library itself) is allocated
+    once here and passed to every call: nothing is allocated per call. Not shared between
+    threads (each worker thread builds its own, as it builds its solvers)."""
 
     def __init__(self, lib: ctypes.CDLL, nw: int, path: Path, n: int, m: int, N: int) -> None:
         self.path = path
         self._fn = lib.satmpc_quick_sqp
         self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [_DOUBLES, _DOUBLES, _DOUBLES, _INT, _DOUBLES, _CASADI_INTS, _INT]
         self._whole = lib.satmpc_quick_test
         self._whole.restype = ctypes.c_int
+        self._whole.argtypes = [
+            _DOUBLES,
+            _DOUBLES,
+            _DOUBLES,
+            _INT,
+            _DOUBLES,
+            _DOUBLES,
+            _CASADI_INTS,
+            _INT,
+        ]
+        sizes = []
+        for name in ("satmpc_quick_work_doubles", "satmpc_quick_work_ints"):
+            size_fn = getattr(lib, name)
+            size_fn.restype, size_fn.argtypes = ctypes.c_size_t, []
+            sizes.append(int(size_fn()))
+        self._work = np.zeros(sizes[0])
+        self._iwork = np.zeros(sizes[1], dtype=np.int64)
         self._lib = lib
         self._w0 = np.zeros(nw)
         self._out = np.zeros(nw)
@@ -54,35 +92,54 @@ class QuickSqp:
         self._xs = np.zeros((N + 1, n))
         self._viol = ctypes.c_double(0.0)
         self._iters = ctypes.c_int(0)
-        self._ptr = ctypes.POINTER(ctypes.c_double)
+        self._qp_failures = ctypes.c_int(0)
+        self._work_args = (
+            self._work.ctypes.data_as(_DOUBLES),
+            self._iwork.ctypes.data_as(_CASADI_INTS),
+            ctypes.byref(self._qp_failures),
+        )
 
     def __call__(self, w0: FloatArray, x0: FloatArray) -> tuple[FloatArray, int]:
+        """The SQP's last iterate and iterations. Where an evaluation failed
+        (QuickCode.EVAL_FAILED) that is the iterate it reached, as CasADi's ``sqpmethod``
+        returns it: the caller clips its inputs and checks their rollout, a certificate
+        that is checked, never trusted, so the code changes nothing downstream."""
         self._w0[:] = w0
         p = np.ascontiguousarray(x0, dtype=float)
-        self._fn(
-            self._w0.ctypes.data_as(self._ptr),
-            p.ctypes.data_as(self._ptr),
-            self._out.ctypes.data_as(self._ptr),
-            ctypes.byref(self._iters),
-        )
+        QuickCode(
+            self._fn(
+                self._w0.ctypes.data_as(_DOUBLES),
+                p.ctypes.data_as(_DOUBLES),
+                self._out.ctypes.data_as(_DOUBLES),
+                ctypes.byref(self._iters),
+                *self._work_args,
+            )
+        )  # (a value outside the enum: a broken library, raised)
         return self._out.copy(), int(self._iters.value)
 
-    def test(self, x0: FloatArray) -> tuple[str, FloatArray, FloatArray, int, float]:
+    def test(self, x0: FloatArray) -> tuple[QuickCode, FloatArray, FloatArray, int, float]:
         """The whole quick test in one call (guess, SQP, clipped inputs, their rollout and
-        its largest violation): ``("ok", u, xs, iterations, violation)``; ``"unsure"``
-        where the SQP's inputs are not finite; ``"python"`` where the guess leaves the
-        finite numbers (the model's errors are Python's to name); ``"failed"`` where an
-        evaluation failed. Saves the Python around the SQP, ~40 % of a quick test."""
+        its largest violation): ``(QuickCode.OK, u, xs, iterations, violation)``, else the
+        code that says why not (see QuickCode; GUESS_NOT_FINITE: the model's errors are
+        Python's to name). Saves the Python around the SQP, ~40 % of a quick test."""
         p = np.ascontiguousarray(x0, dtype=float)
-        code = self._whole(
-            p.ctypes.data_as(self._ptr),
-            self._u.ctypes.data_as(self._ptr),
-            self._xs.ctypes.data_as(self._ptr),
-            ctypes.byref(self._iters),
-            ctypes.byref(self._viol),
+        code = QuickCode(
+            self._whole(
+                p.ctypes.data_as(_DOUBLES),
+                self._u.ctypes.data_as(_DOUBLES),
+                self._xs.ctypes.data_as(_DOUBLES),
+                ctypes.byref(self._iters),
+                ctypes.byref(self._viol),
+                *self._work_args,
+            )
         )
-        status = {0: "ok", 2: "python", 3: "unsure"}.get(int(code), "failed")
-        return status, self._u.copy(), self._xs.copy(), int(self._iters.value), self._viol.value
+        return code, self._u.copy(), self._xs.copy(), int(self._iters.value), self._viol.value
+
+    @property
+    def qp_failures(self) -> int:
+        """QPs of the last call whose solver (DAQP) reported a failure: the SQP goes on
+        with such a QP's answer, as ``sqpmethod`` does."""
+        return int(self._qp_failures.value)
 
     @property
     def check_key(self) -> str:
@@ -180,10 +237,6 @@ def program(
     dyn = map_function(problem, "satmpc_qdyn")  # the guess's and certificate's rollouts
     functions = [fgj, fg, hess_fn, qp, dyn]
     sz = [(f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()) for f in functions]
-    scratch = (
-        6 * (nw + ng) + 5 * nw + ng * nw + nw * nw + nw * nu_ * 2 + nu_ * nu_
-        + 5 * nu_ + na * nu_ + 3 * na + 16
-    )  # fmt: skip
     defines = "\n".join(
         [
             f"#define NW {nw}",
@@ -198,11 +251,11 @@ def program(
             "#define MIN_STEP 1e-10",
             f"#define SZ_IW {max(s[2] for s in sz)}",
             f"#define SZ_W {max(s[3] for s in sz)}",
-            f"#define SCRATCH {scratch}",
             f"#define ARG_MAX {max(max(s[0] for s in sz), 8)}",
             f"#define RES_MAX {max(max(s[1] for s in sz), 8)}",
             f"#define QP_SZ_ARG {max(sz[3][0], 12)}",
             f"#define QP_SZ_RES {max(sz[3][1], 4)}",
+            *(f"#define QS_{code.name} {code.value}" for code in QuickCode),
             ints("ROW_OF", row_of, "int"),
             ints("UCOL_OF", ucol_of, "int"),
             ints("X_INDEX", xi, "int"),

@@ -59,6 +59,24 @@ LARGE_FLAGS = ("-O1", *FLAGS[1:])
 # run's tables is the same, bit for bit (no fast-math, no contraction: IEEE arithmetic
 # in the source's order at any level; tests/test_compiled.py checks it).
 QUICK_FLAGS = ("-O0", *FLAGS[1:])
+# ``SATMPC_BENCH_SANITIZE=1`` (``make test-sanitize``): every library is compiled with
+# AddressSanitizer and UndefinedBehaviorSanitizer, stopping at the first error, into the
+# cache under keys of their own. The interpreter must load the sanitizers' runtimes first
+# (LD_PRELOAD; the make target does it): a memory error in the hand-written C would not
+# crash a normal build, it would change numbers.
+SANITIZE_ENV = "SATMPC_BENCH_SANITIZE"
+SANITIZE_FLAGS = (
+    "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g",
+)  # fmt: skip
+
+
+def _sanitized(flags: tuple[str, ...]) -> tuple[str, ...]:
+    """``flags`` with the sanitizers where SANITIZE_ENV asks for them (and -O1 for -O3:
+    the sanitizers' own advice, and a third of the compile)."""
+    if os.environ.get(SANITIZE_ENV) != "1":
+        return flags
+    first = ("-O1",) if flags[:1] == ("-O3",) else flags[:1]
+    return (*first, *flags[1:], *SANITIZE_FLAGS)
 
 
 # May a source above SMALL_SOURCE be compiled now? Set by large_sources() around the
@@ -152,8 +170,8 @@ def flags_for(code: bytes, quick: bool = False) -> tuple[str, ...]:
     """The compiler flags for this much generated C (see SMALL_SOURCE), or a short run's
     (``quick``: see quick_builds)."""
     if quick:
-        return QUICK_FLAGS
-    return FLAGS if len(code) <= SMALL_SOURCE else LARGE_FLAGS
+        return _sanitized(QUICK_FLAGS)
+    return _sanitized(FLAGS if len(code) <= SMALL_SOURCE else LARGE_FLAGS)
 
 
 CASADI_VERSION = str(getattr(ca, "__version__", "unknown"))
@@ -369,9 +387,20 @@ def _index_file(
         parts = [identity] if identity is not None else [f.serialize().encode() for f in functions]
     except RuntimeError:  # a function CasADi cannot serialise: no index, the code decides
         return None
-    meta = repr(
-        (name, sorted(CODEGEN_OPTIONS.items()), FLAGS, LARGE_FLAGS, CASADI_VERSION, Path(cc).name)
-    ) + (repr(QUICK_FLAGS) if quick else "")
+    meta = (
+        repr(
+            (
+                name,
+                sorted(CODEGEN_OPTIONS.items()),
+                FLAGS,
+                LARGE_FLAGS,
+                CASADI_VERSION,
+                Path(cc).name,
+            )
+        )
+        + (repr(QUICK_FLAGS) if quick else "")
+        + " ".join(_sanitized(()))
+    )
     key = hashlib.sha256(b"\0".join([*parts, extra.encode(), meta.encode()])).hexdigest()
     return folder / f"{name}-{key[:24]}.index"
 

@@ -18,14 +18,18 @@ static double satmpc_now(void) {
   return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
-/* x+ = f(x, u), the model's map as generated C. */
-static void satmpc_step(void **p, const double *x, const double *u, double *out) {
+/* x+ = f(x, u) (n states), the model's map as generated C. A failed evaluation (the
+ * map's flag: generated code of a pure expression has none to give, but its contract
+ * allows one) gives a state of NaNs, which the callers' finiteness tests then meet, as
+ * the Python loop meets a failed CasADi call. */
+static void satmpc_step(void **p, long long n, const double *x, const double *u, double *out) {
   const casadi_real **arg = PTR(const casadi_real **, darg);
   casadi_real **res = PTR(casadi_real **, dres);
   arg[0] = x;
   arg[1] = u;
   res[0] = out;
-  satmpc_dyn(arg, res, PTR(casadi_int *, diw), PTR(casadi_real *, dwork), 0);
+  if (satmpc_dyn(arg, res, PTR(casadi_int *, diw), PTR(casadi_real *, dwork), 0) != 0)
+    for (long long i = 0; i < n; i++) out[i] = NAN;
 }
 
 /* (v @ A) @ v, summed in the order NumPy's matmul writes it. */
@@ -44,7 +48,7 @@ static void satmpc_shift_w(void **p, long long *iv, const double *src, double *d
   long long n = IV(n), b = IV(n) + IV(m), nw = IV(nw);
   memcpy(dst, src + b, (size_t)(nw - b) * sizeof(double));
   memcpy(dst + nw - b, src + nw - b, (size_t)(b - n) * sizeof(double));
-  satmpc_step(p, src + nw - n, src + nw - b, dst + nw - n);
+  satmpc_step(p, n, src + nw - n, src + nw - b, dst + nw - n);
 }
 
 /* The multipliers one step later (Layout.shift_duals). */
@@ -164,10 +168,12 @@ CASADI_SYMBOL_EXPORT int satmpc_loop(long long *iv, double *dv, void **p) {
         res[4] = PTR(double *, kkt);
         double t0 = satmpc_now();
         satmpc_solver_t solve = (satmpc_solver_t)p[P_solver];
-        solve(arg, res, PTR(casadi_int *, iw), PTR(casadi_real *, work), (int)IV(mem));
+        /* A solver that returns non-zero (an evaluation failed) may leave its outputs
+           half written: that solve is not converged, whatever its kkt cells hold. */
+        int flag = solve(arg, res, PTR(casadi_int *, iw), PTR(casadi_real *, work), (int)IV(mem));
         secs[IV(n_nlp)] = satmpc_now() - t0;
         const double *kkt = PTR(const double *, kkt);
-        int ok = kkt[0] < dv[D_tol_pr] && kkt[1] < dv[D_tol_du];
+        int ok = flag == 0 && kkt[0] < dv[D_tol_pr] && kkt[1] < dv[D_tol_du];
         ok = ok && satmpc_finite(res[0], nw) && satmpc_finite(res[1], ng);
         if (!ok) return FALLBACK; /* secs[n_nlp] holds this attempt's time */
         memcpy(wp, res[0], (size_t)nw * sizeof(double));
@@ -190,7 +196,7 @@ CASADI_SYMBOL_EXPORT int satmpc_loop(long long *iv, double *dv, void **p) {
     }
     dv[D_cost] += satmpc_quad(PTR(const double *, Q), x, n) +
                   satmpc_quad(PTR(const double *, R), uc, m);
-    satmpc_step(p, x, uc, xn);
+    satmpc_step(p, n, x, uc, xn);
     long long k = IV(k);
     if (IV(has_dist))
       for (long long i = 0; i < n; i++) xn[i] = xn[i] + dist[k * n + i];

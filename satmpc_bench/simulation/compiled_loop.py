@@ -119,12 +119,17 @@ class CompiledLoop:
         self._dv[DOUBLES.index("tol_pr")] = tol_pr
         self._dv[DOUBLES.index("tol_du")] = tol_du
         self._solver_lib = solver_lib  # keeps the solver's library loaded
-        getattr(solver_lib, f"{solver_name}_incref")()
+        # CasADi's generated-code interface (void incref(void), int checkout(void), void
+        # release(int), int work(casadi_int*, casadi_int*, casadi_int*, casadi_int*)).
+        incref = getattr(solver_lib, f"{solver_name}_incref")
+        incref.restype, incref.argtypes = None, []
+        incref()
         checkout = getattr(solver_lib, f"{solver_name}_checkout")
-        checkout.restype = ctypes.c_int
+        checkout.restype, checkout.argtypes = ctypes.c_int, []
         with _SLOTS:
             self._mem = int(checkout())  # this loop's own memory slot (-1: none left)
         self._release = getattr(solver_lib, f"{solver_name}_release")
+        self._release.restype, self._release.argtypes = None, [ctypes.c_int]
         if self._mem < 0:
             raise OSError(f"{solver_name}: no free memory slot")
         self._iv[INTS.index("mem")] = self._mem
@@ -132,6 +137,7 @@ class CompiledLoop:
         sizes: dict[str, NDArray[Any]] = {}
         for prefix, owner, name in (("", solver_lib, solver_name), ("d", lib, "satmpc_dyn")):
             work = getattr(owner, f"{name}_work")
+            work.restype, work.argtypes = ctypes.c_int, [ctypes.POINTER(ctypes.c_longlong)] * 4
             cells = [ctypes.c_longlong() for _ in range(4)]
             work(*(ctypes.byref(c) for c in cells))
             sz_arg, sz_res, sz_iw, sz_w = (max(int(c.value), 1) for c in cells)

@@ -278,7 +278,9 @@ def qp_counts(path: Path) -> tuple[int, int]:
     predicted active set and by the interior point method (a library loaded again by
     path is the same one: the counts are per process and library)."""
     out = (ctypes.c_longlong * 2)()
-    ctypes.CDLL(str(path)).satmpc_riccati_counts(out)
+    counts = ctypes.CDLL(str(path)).satmpc_riccati_counts
+    counts.restype, counts.argtypes = None, [ctypes.POINTER(ctypes.c_longlong)]
+    counts(out)
     return int(out[0]), int(out[1])
 
 

@@ -102,70 +102,72 @@ static void rq_chol_solve(const double *L, double *b, int n) {
  * map f, its Jacobians A, B and the Lagrangian's Hessian H; the residuals c = f - x(k+1);
  * the Riccati matrices P, vectors pv, the inverse L of each reduced input Hessian, the
  * gains K, Qux and kk. Per variable of w: the QP step d, slacks sl/su and multipliers
- * tl/tu of its lower/upper bound, their Newton steps and the barrier's diagonal Dg. */
+ * tl/tu of its lower/upper bound, their Newton steps and the barrier's diagonal Dg.
+ * One table, RQ_WS_FIELDS: each field and its number of doubles, in the order they are
+ * carved from the work vector; WS_DOUBLES, the struct rq_ws and rq_carve are all made
+ * from it, so they cannot disagree. After them: the nested functions' work (NESTED_W). */
+#define RQ_WS_FIELDS(X) \
+  X(f, NH * NX) \
+  X(A, NH * NX * NX) \
+  X(B, NH * NX * NM) \
+  X(H, NH * NZ * NZ) \
+  X(c, NH * NX) \
+  X(gf, NW) \
+  X(wc, NW) \
+  X(lw, NW) \
+  X(lg, NG) \
+  X(wt, NW) \
+  X(ft, NH * NX) \
+  X(P, (NH + 1) * NX * NX) \
+  X(pv, (NH + 1) * NX) \
+  X(L, NH * NM * NM) \
+  X(K, NH * NM * NX) \
+  X(Qux, NH * NM * NX) \
+  X(kk, NH * NM) \
+  X(Dg, NW) \
+  X(rho, NW) \
+  X(rd, NW) \
+  X(re, NH * NX) \
+  X(d, NW) \
+  X(nu, NH * NX) \
+  X(sl, NW) \
+  X(su, NW) \
+  X(tl, NW) \
+  X(tu, NW) \
+  X(lbd, NW) \
+  X(ubd, NW) \
+  X(dd, NW) \
+  X(dnu, NH * NX) \
+  X(dsl, NW) \
+  X(dsu, NW) \
+  X(dtl, NW) \
+  X(dtu, NW) \
+  X(asl, NW) \
+  X(asu, NW) \
+  X(atl, NW) \
+  X(atu, NW) \
+  X(tmp, 2 * NZ * NZ) \
+  X(tmp2, 2 * NW) \
+  X(aT, NX) \
+  X(HN, NX * NX) \
+  X(dd2, NW) \
+  X(dnu2, NH * NX) \
+  X(e2, NW) \
+  X(z2, NH * NX) \
+
+#define RQ_FIELD(name, count) double *name;
 typedef struct {
-  double *f, *A, *B, *H, *c, *gf, *wc, *lw, *lg, *wt, *ft;
-  double *P, *pv, *L, *K, *Qux, *kk, *Dg, *rho, *rd, *re;
-  double *d, *nu, *sl, *su, *tl, *tu, *lbd, *ubd;
-  double *dd, *dnu, *dsl, *dsu, *dtl, *dtu, *asl, *asu, *atl, *atu;
-  double *tmp, *tmp2, *aT, *HN, *dd2, *dnu2, *e2, *z2;
+  RQ_WS_FIELDS(RQ_FIELD)
   double *nested;
 } rq_ws;
+#undef RQ_FIELD
 
-#define WS_DOUBLES                                                                      \
-  (6 * NH * NX + NH * NX * NX + NH * NX * NM + NH * NZ * NZ + NG + 27 * NW + 2 * NH * NX + \
-   (NH + 1) * NX * NX + (NH + 1) * NX + NH * NM * NM + 2 * NH * NM * NX + NH * NM +     \
-   2 * NZ * NZ + NX + NX * NX)
+#define RQ_COUNT(name, count) +(count)
+#define WS_DOUBLES (0 RQ_WS_FIELDS(RQ_COUNT))
 
 static void rq_carve(rq_ws *s, double *w) {
-#define TAKE(field, count) (s->field = w, w += (count))
-  TAKE(f, NH * NX);
-  TAKE(A, NH * NX * NX);
-  TAKE(B, NH * NX * NM);
-  TAKE(H, NH * NZ * NZ);
-  TAKE(c, NH * NX);
-  TAKE(gf, NW);
-  TAKE(wc, NW);
-  TAKE(lw, NW);
-  TAKE(lg, NG);
-  TAKE(wt, NW);
-  TAKE(ft, NH * NX);
-  TAKE(P, (NH + 1) * NX * NX);
-  TAKE(pv, (NH + 1) * NX);
-  TAKE(L, NH * NM * NM);
-  TAKE(K, NH * NM * NX);
-  TAKE(Qux, NH * NM * NX);
-  TAKE(kk, NH * NM);
-  TAKE(Dg, NW);
-  TAKE(rho, NW);
-  TAKE(rd, NW);
-  TAKE(re, NH * NX);
-  TAKE(d, NW);
-  TAKE(nu, NH * NX);
-  TAKE(sl, NW);
-  TAKE(su, NW);
-  TAKE(tl, NW);
-  TAKE(tu, NW);
-  TAKE(lbd, NW);
-  TAKE(ubd, NW);
-  TAKE(dd, NW);
-  TAKE(dnu, NH * NX);
-  TAKE(dsl, NW);
-  TAKE(dsu, NW);
-  TAKE(dtl, NW);
-  TAKE(dtu, NW);
-  TAKE(asl, NW);
-  TAKE(asu, NW);
-  TAKE(atl, NW);
-  TAKE(atu, NW);
-  TAKE(tmp, 2 * NZ * NZ);
-  TAKE(tmp2, 2 * NW);
-  TAKE(aT, NX);
-  TAKE(HN, NX * NX);
-  TAKE(dd2, NW);
-  TAKE(dnu2, NH * NX);
-  TAKE(e2, NW);
-  TAKE(z2, NH * NX);
+#define TAKE(field, count) s->field = w, w += (count);
+  RQ_WS_FIELDS(TAKE)
   s->nested = w;
 #undef TAKE
 }
@@ -512,7 +514,7 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
 /* The QP at the current iterate (data in s): min 1/2 d'Hd + gf'd, linearised dynamics,
  * lbd <= d <= ubd, aT'dx(N) <= bT. Returns 0 (converged: s->d, s->nu, tl, tu, *tT) or -1. */
 static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
-  double sT, tT, dsT = 0.0, dtT = 0.0, asT = 0.0, atT = 0.0;
+  double sT, tT, dsT = 0.0, dtT = 0.0;
   int ncomp = 1;
   for (int i = 0; i < NW; ++i) ncomp += HAS_LB[i] + HAS_UB[i];
   /* start: d = 0, the multipliers from the SQP iterate's (a bound's own side), slacks
@@ -751,7 +753,7 @@ static int rq_eval(rq_ws *s, const double *w, const double *p, const double *lam
   /* the Lagrangian's gradient */
   double dmax = 0.0, mu = lam_g[NDYN];
   for (int k = 0; k < NH; ++k) {
-    const double *A = s->A + k * NX * NX, *B = s->B + k * NX * NM;
+    const double *B = s->B + k * NX * NM;
     const double *nu = lam_g + k * NX;
     for (int r = 0; r < NM; ++r) {
       double v = s->gf[k * NZ + r] + lam_w[k * NZ + r];

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_SAMPLES ?= 300
 
-.PHONY: install run test test-no-cc test-slow lint docs bench bench-dask bench-horizons bench-memory bench-first-run calibrate golden paper systems sweeps policies clean
+.PHONY: install run test test-no-cc test-sanitize test-slow lint docs bench bench-dask bench-horizons bench-memory bench-first-run calibrate golden paper systems sweeps policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV) && $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e '.[dev]' && touch $(STAMP)
@@ -23,6 +23,11 @@ test: $(STAMP)
 # program of this machine but the compilers; the native tests skip, the rest must pass.
 test-no-cc: $(STAMP)
 	d=$$(mktemp -d) && for f in /usr/local/bin/* /usr/bin/* /bin/*; do n=$${f##*/}; case $$n in cc|gcc|gcc-*|*-gcc|*-gcc-*|c89|c99|clang|clang-*|tcc) ;; *) [ -e $$d/$$n ] || ln -s $$f $$d/$$n ;; esac; done && CC=/nonexistent/cc PATH=$(CURDIR)/$(BIN):$$d $(BIN)/pytest -m "not slow"; s=$$?; rm -rf $$d; exit $$s
+
+# The native code under AddressSanitizer and UndefinedBehaviorSanitizer: the tests of the
+# hand-written C and a short study of every library system; any sanitizer report fails it.
+test-sanitize: $(STAMP)
+	BIN=$(BIN) bash tests/native/sanitize.sh
 
 test-slow: $(STAMP)
 	command -v chromium > /dev/null || (apt-get update -q && apt-get install -y -q chromium) && $(BIN)/pytest -m slow

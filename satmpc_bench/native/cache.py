@@ -234,11 +234,15 @@ def _compile(
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
     try:
+        # The compiler without the interpreter's preloads (make test-sanitize preloads
+        # the sanitizers' runtimes, whose allocator made gcc itself several times slower).
+        env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
         proc = subprocess.run(
             [cc, *flags, str(source), "-o", tmp, *link, "-lm"],
             capture_output=True,
             text=True,
             check=False,
+            env=env,
         )
         if proc.returncode != 0:
             lines = (proc.stderr or proc.stdout).strip().splitlines()

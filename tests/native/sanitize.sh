@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # `make test-sanitize`: the native code (CasADi's generated C and the hand-written C
-# programs) built with AddressSanitizer and UndefinedBehaviorSanitizer, then the native
-# tests and a short study of every library system run on it. Any sanitizer report, from
-# this process or any worker, fails the target (reports go to files, checked at the end):
-# a memory error in that C would not crash a normal build, it would change numbers.
+# programs) built with AddressSanitizer and UndefinedBehaviorSanitizer, then the tests of
+# the hand-written C and a short study of every library system run on it (about 5 min on
+# 2 cores). Any sanitizer report, from this process or any worker, fails the target
+# (reports go to files, checked at the end): a memory error in that C would not crash a
+# normal build, it would change numbers.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
@@ -22,8 +23,11 @@ export SATMPC_BENCH_SANITIZE=1 SATMPC_BENCH_CACHE="$work/cache"
 export ASAN_OPTIONS="detect_leaks=0:verify_asan_link_order=0:halt_on_error=1:log_path=$work/reports/asan"
 export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:log_path=$work/reports/ubsan"
 status=0
-LD_PRELOAD="$work/nodeepbind.so $asan $ubsan" "$BIN/pytest" -m "native and not slow" -q --durations=12 \
-    -p no:cacheprovider || status=$?
+# The tests of the hand-written C (each against its Python or library twin); the rest of
+# the native tests check the cache and CasADi's own generated code, not ours.
+LD_PRELOAD="$work/nodeepbind.so $asan $ubsan" "$BIN/pytest" -m "native and not slow" -q \
+    -p no:cacheprovider --durations=8 tests/test_native_sources.py tests/test_quick_sqp.py \
+    tests/test_riccati.py tests/test_compiled_loop.py || status=$?
 LD_PRELOAD="$work/nodeepbind.so $asan $ubsan" "$BIN/python" -m tests.native.systems \
     "$work/runs" || status=$?
 if compgen -G "$work/reports/*" > /dev/null; then
@@ -32,6 +36,6 @@ if compgen -G "$work/reports/*" > /dev/null; then
     status=1
 fi
 if [ "$status" -eq 0 ]; then
-    echo "test-sanitize: clean (native tests and every library system, ASan + UBSan)"
+    echo "test-sanitize: clean (the hand-written C tests and every library system, ASan + UBSan)"
 fi
 exit "$status"

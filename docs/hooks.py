@@ -77,17 +77,19 @@ def _models(model: type[BaseModel], seen: list[type[BaseModel]]) -> list[type[Ba
 
 
 def config_reference() -> str:
-    """Every block of an experiment config: its keys, types, defaults and bounds."""
+    """Every block of an experiment config: its keys, types, defaults, bounds and what each
+    means (the field's docstring: ``use_attribute_docstrings``)."""
     parts = []
     for model in _models(Experiment, []):
         doc = " ".join((model.__doc__ or "").split())
         rows = [
-            f"| `{name}` | {_type_name(f.annotation)} | {_default(f)} | {_constraints(f)} |"
+            f"| `{name}` | {_type_name(f.annotation)} | {_default(f)} | {_constraints(f)} "
+            f"| {' '.join((f.description or '').split())} |"
             for name, f in model.model_fields.items()
         ]
         parts.append(
-            f"### {model.__name__}\n\n{doc}\n\n| key | type | default | bounds |\n"
-            "|---|---|---|---|\n" + "\n".join(rows) + "\n"
+            f"### {model.__name__}\n\n{doc}\n\n| key | type | default | bounds | meaning |\n"
+            "|---|---|---|---|---|\n" + "\n".join(rows) + "\n"
         )
     return "\n".join(parts)
 

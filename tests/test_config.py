@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 import yaml
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment, SqpConfig, apply_overrides, load_config
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.bench import baseline_of
 from tests.helpers import BAD, CONFIGS, base_config, set_dotted
@@ -94,3 +94,32 @@ def test_the_baseline_preset_is_ipopt_everywhere_in_one_line() -> None:
     # and it is the experiment the bench compares against: the paper's with IPOPT
     paper = load_config(CONFIGS / "paper.yaml")
     assert baseline_of(paper).solver.model_dump() == s.model_dump()
+
+
+def test_every_config_field_says_what_it_means() -> None:
+    """The generated config reference (docs/hooks.py) shows each field's description:
+    a field without one would be a row that explains nothing (``auto`` / ``always`` /
+    ``off`` of the solver switches among them)."""
+    import typing
+
+    from pydantic import BaseModel
+
+    seen: list[type[BaseModel]] = []
+    stack: list[Any] = [Experiment]
+    while stack:
+        tp = stack.pop()
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if tp in seen:
+                continue
+            seen.append(tp)
+            stack.extend(f.annotation for f in tp.model_fields.values())
+        stack.extend(typing.get_args(tp))
+    bare = [
+        f"{model.__name__}.{name}"
+        for model in seen
+        for name, field in model.model_fields.items()
+        if not (field.description or "").strip()
+    ]
+    assert len(seen) >= 15 and bare == []
+    compiled = SqpConfig.model_fields["compiled"].description or ""
+    assert all(f"`{value}`" in compiled for value in ("auto", "always", "off"))

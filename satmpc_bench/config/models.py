@@ -83,7 +83,10 @@ class _Model(BaseModel):
     # reads 1e-6 as a number, as YAML 1.2 does), no infinite or NaN number anywhere (a
     # cost matrix with .inf made every draw infeasible), and no boolean where a number is
     # expected (`horizon: true` must not run with N = 1).
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, strict=True, allow_inf_nan=False,
+        use_attribute_docstrings=True,  # each field's docstring is its description
+    )  # fmt: skip
 
     @model_validator(mode="before")
     @classmethod
@@ -103,7 +106,9 @@ class DiscretizationConfig(_Model):
     """How a continuous-time model becomes the discrete map the NMPC predicts with."""
 
     method: Literal["euler", "rk4"]
+    """`euler` (explicit Euler) or `rk4` (classic Runge-Kutta, one step per sample)."""
     h: Annotated[float, Field(gt=0.0)]
+    """The sampling time: one step of the discrete map, in the model's time unit."""
 
 
 class OperatingPointConfig(_Model):
@@ -114,7 +119,9 @@ class OperatingPointConfig(_Model):
     """
 
     u: list[float]
+    """The steady inputs, one per input."""
     x: list[float]
+    """The state they hold (the equilibrium is computed near it)."""
 
 
 _MODELS: dict[str, Model] = {}  # SystemConfig.model(), by the block's JSON
@@ -128,13 +135,23 @@ class SystemConfig(_Model):
     """
 
     name: str = "chen_allgower"
+    """A library system (`chen_allgower`, `cstr`, `quadruple_tank`, `van_de_vusse`,
+    `cart_pendulum`), a plugin's, or the name of a system stated here."""
     params: dict[str, float] = Field(default_factory=dict)
+    """Parameter values by name: a library system's overrides, or a YAML system's constants."""
     states: list[str] | None = None
+    """A YAML system's state names, in order."""
     inputs: list[str] | None = None
+    """A YAML system's input names, in order."""
     ode: list[str] | dict[str, str] | None = None
+    """A YAML system's d/dt of each state (a list in state order, or a mapping by name);
+    needs `discretization`."""
     map: list[str] | dict[str, str] | None = None
+    """A YAML system's discrete map x(k+1) of each state, instead of `ode`."""
     discretization: DiscretizationConfig | None = None
+    """How `ode` becomes the discrete map."""
     operating_point: OperatingPointConfig | None = None
+    """The equilibrium to steer to; left out, the origin with zero inputs."""
 
     @model_validator(mode="after")
     def _known(self) -> SystemConfig:
@@ -222,9 +239,13 @@ class ConstraintsConfig(_Model):
     """
 
     x_min: list[float]
+    """Lower bound of each state."""
     x_max: list[float]
+    """Upper bound of each state."""
     u_min: list[float]
+    """Lower bound of each input."""
     u_max: list[float]
+    """Upper bound of each input."""
 
     @model_validator(mode="after")
     def _boxes(self) -> ConstraintsConfig:
@@ -305,23 +326,31 @@ class TerminalConfig(_Model):
     the decrease condition.
     """
 
-    # Left out: ``given`` where cost.P or cost.alpha is stated, else ``auto``.
     method: Literal["given", "auto"] = Field(
         default="given",
         json_schema_extra={"default_text": "`given` where P or alpha is stated, else `auto`"},
     )
+    """`given`: cost.P and cost.alpha as stated. `auto`: computed from the LQR of the
+    linearisation (printed by `validate` and `run`)."""
     kappa: Annotated[float, Field(ge=1.0)] = 1.1
+    """With `auto`: P is the Lyapunov solution scaled by kappa >= 1."""
     K: list[list[float]] | None = None
+    """With `auto`: the terminal feedback u = K x; left out, the discrete LQR gain."""
 
 
 class CostConfig(_Model):
     """Stage cost x'Qx + u'Ru, terminal cost x'Px, terminal set x'Px <= alpha."""
 
     Q: list[list[float]]
+    """State weight: a matrix, a list (its diagonal) or a scalar (times the identity)."""
     R: list[list[float]]
+    """Input weight: a matrix, a list (its diagonal) or a scalar (times the identity)."""
     P: list[list[float]] | None = None
+    """Terminal weight (with `alpha`, or computed by `terminal: auto`)."""
     alpha: Annotated[float, Field(gt=0.0)] | None = None
+    """Terminal set level: T = {x : x'Px <= alpha}."""
     terminal: TerminalConfig = Field(default_factory=TerminalConfig)
+    """How P and alpha are obtained."""
 
     @model_validator(mode="after")
     def _terminal(self) -> CostConfig:
@@ -350,7 +379,9 @@ class BoxConfig(_Model):
     """A box [x_min, x_max] in the system's own units."""
 
     x_min: list[float]
+    """Lower corner, one value per state."""
     x_max: list[float]
+    """Upper corner, one value per state."""
 
 
 class SamplingConfig(_Model):
@@ -361,9 +392,14 @@ class SamplingConfig(_Model):
     """
 
     n_samples: PosInt = 5000
+    """Feasible initial states to draw (each runs every controller)."""
     seed: Annotated[int, Field(ge=0)] = 20190612
+    """Base seed: sample i's random numbers depend on (seed, i) only, never on the controller
+    or the number of workers."""
     max_draws: PosInt = 100_000
+    """Draws per sample before it is given up (`no_feasible_draw`)."""
     box: BoxConfig | None = None
+    """Where states are drawn; left out, the state constraints' box X."""
 
 
 class DisturbanceConfig(_Model):
@@ -374,8 +410,12 @@ class DisturbanceConfig(_Model):
     """
 
     enabled: bool = True
+    """Whether the disturbed study runs besides the nominal one."""
     bound: list[Annotated[float, Field(ge=0.0)]] | None = None
+    """Per state: w(k) is uniform in [-bound, bound], independent per step."""
     samples: Literal["saturated", "all"] = "saturated"
+    """`saturated`: the disturbed study runs only the samples whose first input is saturated
+    (as the paper); `all`: every sample."""
 
     @model_validator(mode="after")
     def _bound(self) -> DisturbanceConfig:
@@ -391,11 +431,19 @@ class ClosedLoopConfig(_Model):
     """Closed-loop simulation settings and the reuse rule."""
 
     max_steps: PosInt = 200
+    """Steps before a trajectory that has not converged ends (`max_steps`)."""
     state_tol: Annotated[float, Field(ge=0.0)] = 1e-6
+    """A trajectory has converged when every state is within this of the equilibrium."""
     reuse_rule: Literal["first", "every"] = "first"
+    """`first`: Algorithm 1, reuse only after the first NLP of a trajectory; `every`: after
+    any NLP whose first input saturates."""
     # Variants beyond the paper; the defaults are its Algorithm 1.
-    min_run: Annotated[int, Field(ge=2)] = 2  # reuse only when >= min_run inputs are saturated
-    max_reuse: Annotated[int, Field(ge=0)] | None = None  # at most this many inputs open loop
+    min_run: Annotated[int, Field(ge=2)] = 2
+    """Reuse only when at least this many predicted inputs (the first included) saturate at
+    the same bound."""
+    max_reuse: Annotated[int, Field(ge=0)] | None = None
+    """At most this many inputs applied open loop per reuse; left out, the whole saturated
+    run."""
 
 
 _LABEL = re.compile(r"^[A-Za-z0-9_.+-]+$")
@@ -410,8 +458,13 @@ class ControllerConfig(_Model):
     """
 
     policy: str
+    """A built-in policy (`classic`, `reuse`, `event`, `periodic`, `reuse+event`, `rti`) or a
+    plugin's name."""
     name: str | None = None
+    """Its label in the tables (to compare one policy with several option sets); left out,
+    the policy's name."""
     options: dict[str, Any] = Field(default_factory=dict)
+    """The policy's own options (written inline in YAML)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -478,6 +531,7 @@ class SaturationConfig(_Model):
     """An input is at a bound when it lies within ``tol`` of it."""
 
     tol: Annotated[float, Field(gt=0.0)] = 1e-6
+    """An input within this of a bound is at that bound."""
 
 
 class IpoptConfig(_Model):
@@ -489,31 +543,35 @@ class IpoptConfig(_Model):
     """
 
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    """IPOPT's convergence tolerance (tight, so that a bound's activity is unambiguous)."""
     max_iter: PosInt = 200
+    """IPOPT's iteration limit per NLP."""
     retry: bool = True
+    """Before an NLP counts as infeasible, try the phase-1 problem and other starts."""
 
 
 class SqpConfig(_Model):
     """CasADi sqpmethod + qrqp (exact Hessian); an active-set method lands on bounds."""
 
     tol: Annotated[float, Field(gt=0.0)] = 1e-10
+    """SQP's convergence tolerance (primal and dual)."""
     max_iter: PosInt = 50
-    # auto: the solver as generated C, compiled once per machine (same iterates, no
-    # timers); the library solver where no C compiler is found. A large solver (over
-    # 500 KB of C: 4-state systems) is compiled only in runs long enough to pay for it,
-    # else loaded from the cache if there. always: compile it in any run. off: the
-    # library solver.
+    """SQP's iteration limit per NLP (IPOPT answers where it is reached)."""
     compiled: Literal["auto", "always", "off"] = "auto"
-    # auto: where the stage-wise solver (below) is off or cannot be built, warm-started
-    # closed-loop NLPs are solved in condensed form (inputs only, QPs by DAQP), multiple
-    # shooting where that does not converge; needs the compiled path. off: not used.
-    # Same solutions either way (see condensed.py).
+    """`auto`: the SQP as generated C, compiled once per machine (the same iterates); a large
+    one (over 500 KB of C) only in runs of 500 samples or more, or when cached; without a
+    C compiler the library solver. `always`: compile in any run, fully optimised. `off`:
+    CasADi's library solver."""
     condensed: Literal["auto", "off"] = "auto"
-    # auto: warm-started closed-loop NLPs are solved by an SQP whose QPs are solved stage
-    # by stage (the predicted active set, else an interior point method, both on Riccati
-    # recursions; riccati.py), compiled C; the multiple-shooting solver where that fails.
-    # off: the condensed solver where it builds, else multiple shooting + qrqp.
+    """`auto`: where the stage-wise solver is off or cannot be built, warm-started closed-loop
+    NLPs are solved in condensed form (inputs only, QPs by DAQP), multiple shooting
+    where that does not converge; needs `compiled`. `off`: not used. The same solutions
+    either way."""
     riccati: Literal["auto", "off"] = "auto"
+    """`auto`: warm-started closed-loop NLPs are solved by an SQP whose QPs are solved stage
+    by stage (the predicted active set, else an interior point method, on Riccati
+    recursions), compiled C; multiple shooting where that fails. `off`: the condensed
+    solver where it builds, else multiple shooting."""
 
 
 class FeasibilityConfig(_Model):
@@ -532,11 +590,20 @@ class FeasibilityConfig(_Model):
     """
 
     method: Literal["auto", "ipopt", "sqp"] = "auto"
+    """`ipopt`: the reference solve decides; `sqp`: the quick test (a certificate: its
+    inputs, rolled out, meet every constraint); `auto`: the fast choice."""
     max_iter: PosInt = 15
+    """The quick test's SQP iterations."""
     tol: Annotated[float, Field(gt=0.0)] = 1e-8
+    """How far a certificate's rollout may violate a constraint."""
     grid: Annotated[int, Field(ge=0)] = 0
+    """Points per axis of a lattice decided first (2 states only; 0: none)."""
     confirm: Literal["phase1", "none"] = "phase1"
+    """`phase1`: a state the quick test cannot certify is decided by the minimum-violation
+    problem; `none`: the quick test's verdict stands."""
     outer: Literal["auto", "off"] = "auto"
+    """`auto`: rule out draws outside a proven outer bound of the feasible set (with `sqp`,
+    no grid, up to 3 states); `off`: not used. A proof: verdicts are unchanged."""
 
     @model_validator(mode="after")
     def _grid(self) -> FeasibilityConfig:
@@ -566,16 +633,23 @@ class SolverConfig(_Model):
     ``sqp`` solve falls back to the reference whenever it does not converge.
     """
 
-    # ``preset: baseline``: IPOPT for every NLP from cold starts and plain rejection
-    # sampling, in one line; the settings it fixes may be stated only with its values.
     preset: Literal["baseline"] | None = None
+    """`baseline`: IPOPT for every NLP from cold starts and plain rejection sampling, in one
+    line; a setting it fixes may be stated only with the value it fixes."""
     reference: IpoptConfig = Field(default_factory=IpoptConfig)
+    """The reference solver (IPOPT): the baseline, and every fast solver's fallback."""
     feasibility: FeasibilityConfig = Field(default_factory=FeasibilityConfig)
-    # auto: the fast setup (see resolve_solver); ipopt / sqp as stated.
+    """How a drawn state is decided feasible."""
     first: Literal["auto", "ipopt", "sqp"] = "auto"
+    """The NLP at x0, which classifies the sample: `ipopt`, `sqp` (warm-started from the
+    certificate), or `auto`."""
     closed_loop: Literal["auto", "ipopt", "sqp"] = "auto"
+    """The later NLPs: `ipopt`, `sqp` (warm-started from the shifted previous solution and
+    multipliers), or `auto`."""
     warm_start: bool = False
+    """With `closed_loop: ipopt`: warm-start IPOPT from the shifted previous solution."""
     sqp: SqpConfig = Field(default_factory=SqpConfig)
+    """The SQP's settings and implementations."""
 
     @model_validator(mode="before")
     @classmethod
@@ -654,9 +728,14 @@ class ParallelConfig(_Model):
     """
 
     jobs: int = -1
+    """Worker processes (-1: every core; 1: in this process)."""
     chunk_size: PosInt = 25
+    """Samples per task (a chunk is saved as it finishes: an interrupted run keeps it)."""
     backend: Literal["loky", "dask"] = "loky"
+    """`loky`: worker processes here; `dask`: Dask futures."""
     scheduler: str | None = None
+    """With `dask`: the scheduler's address (e.g. tcp://127.0.0.1:8786); left out, a local
+    cluster of `jobs` workers."""
 
     @model_validator(mode="after")
     def _jobs(self) -> ParallelConfig:
@@ -670,23 +749,33 @@ class ParallelConfig(_Model):
 class Experiment(_Model):
     """One Monte-Carlo experiment: system, OCP, sampling, disturbances, execution."""
 
-    # Left out: the system's name (the run directory and the report's title use it).
     name: str = Field(json_schema_extra={"default_text": "the system's name"})
+    """The run's name: its default directory and the report's title."""
     system: SystemConfig = Field(default_factory=SystemConfig)
+    """The model."""
     constraints: ConstraintsConfig
+    """The state and input boxes X and U."""
     cost: CostConfig
+    """The stage and terminal costs and the terminal set."""
     horizon: PosInt
+    """The prediction horizon N (steps)."""
     sampling: SamplingConfig = Field(default_factory=SamplingConfig)
+    """How initial states are drawn."""
     disturbance: DisturbanceConfig = Field(
         default_factory=lambda: DisturbanceConfig.model_validate(NO_DISTURBANCE),
         json_schema_extra={"default_text": "none (`enabled: false`)"},
     )
+    """The bounded additive disturbance of the disturbed study."""
     closed_loop: ClosedLoopConfig = Field(default_factory=ClosedLoopConfig)
-    # None: the paper's pair, classic NMPC and Algorithm 1 (closed_loop's reuse options).
+    """The closed-loop simulation and the reuse rule."""
     controllers: list[ControllerConfig] | None = None
+    """The controllers compared; left out, the paper's pair: classic NMPC and Algorithm 1."""
     saturation: SaturationConfig = Field(default_factory=SaturationConfig)
+    """When an input counts as saturated."""
     solver: SolverConfig = Field(default_factory=SolverConfig)
+    """Which solver answers which NLP."""
     parallel: ParallelConfig = Field(default_factory=ParallelConfig)
+    """Where the work runs."""
 
     @model_validator(mode="before")
     @classmethod
@@ -969,7 +1058,9 @@ def read_yaml(path: Path) -> Any:
 def apply_overrides(exp: Experiment, **overrides: Any) -> Experiment:
     """Return a copy with CLI overrides applied (``None`` means "not given")."""
     sampling: dict[str, Any] = {}
+    """How initial states are drawn."""
     parallel: dict[str, Any] = {}
+    """Where the work runs."""
     if overrides.get("samples") is not None:
         sampling["n_samples"] = overrides["samples"]
     if overrides.get("seed") is not None:

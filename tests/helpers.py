@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.models import Experiment, load_config, read_yaml
 from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.core.problem import Solution
 from satmpc_bench.execution.worker import Worker
@@ -76,7 +76,7 @@ def worker_for(config: Path, samples: int | None = None, **solver: Any) -> Worke
 
 def two_inputs_config(tmp: Path) -> Path:
     """The paper's system with a second input on x2 (two inputs, both saturating)."""
-    data = yaml.safe_load((CONFIGS / "paper-as-yaml.yaml").read_text())
+    data = read_yaml(CONFIGS / "paper-as-yaml.yaml")
     data["system"]["inputs"] = ["u1", "u2"]
     data["system"]["map"] = {
         "x1": "x1 + h * x2 + h * (mu + (1.0 - mu) * x1) * u1",
@@ -136,7 +136,7 @@ def set_dotted(d: dict[str, Any], dotted: str, value: Any) -> None:
 
 
 def base_config() -> dict[str, Any]:
-    return yaml.safe_load((CONFIGS / "paper.yaml").read_text())
+    return read_yaml(CONFIGS / "paper.yaml")
 
 
 def assert_same_results(a: Path, b: Path) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from satmpc_bench.config.models import read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.interface.api import RunResult, SweepResult, open_results, run_study
 from tests.helpers import ROOT
@@ -43,9 +44,8 @@ def test_docs_notebook_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
 
 def test_run_study_of_a_sweep_dict_and_bad_dicts(tmp_path: Path) -> None:
-    import yaml
 
-    data = yaml.safe_load((ROOT / "configs" / "smoke.yaml").read_text())
+    data = read_yaml(ROOT / "configs" / "smoke.yaml")
     data["solver"]["feasibility"]["grid"] = 0
     data["parallel"] = {"jobs": 1, "chunk_size": 5}
     data["sweep"] = {"axes": {"closed_loop.max_reuse": [0, 3]}}

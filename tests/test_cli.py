@@ -41,7 +41,7 @@ def test_validate_ok() -> None:
 
 def test_validate_bad_is_one_line_exit_2(tmp_path: Path) -> None:
     p = tmp_path / "c.yaml"
-    p.write_text((CONFIGS / "smoke.yaml").read_text().replace("horizon: 12", "horizon: -1"))
+    p.write_text((CONFIGS / "paper.yaml").read_text().replace("horizon: 12", "horizon: -1"))
     r = runner.invoke(app, ["validate", str(p)])
     assert r.exit_code == 2
     assert r.output.strip().count("\n") == 0

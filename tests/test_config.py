@@ -11,7 +11,7 @@ import yaml
 from satmpc_bench.config.models import Experiment, SqpConfig, apply_overrides, load_config
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.bench import baseline_of
-from tests.helpers import BAD, CONFIGS, base_config, set_dotted
+from tests.helpers import BAD, CONFIGS, ROOT, base_config, set_dotted
 
 
 def test_paper_config_states_the_paper(paper_exp: Experiment) -> None:
@@ -123,3 +123,53 @@ def test_every_config_field_says_what_it_means() -> None:
     assert len(seen) >= 15 and bare == []
     compiled = SqpConfig.model_fields["compiled"].description or ""
     assert all(f"`{value}`" in compiled for value in ("auto", "always", "off"))
+
+
+def test_every_packaged_config_resolves_to_the_recorded_config() -> None:
+    """The packaged variants of the paper's experiment say only what they change (``base:
+    paper``); each resolves, field for field, to what it resolved to when it was a full
+    copy (tests/data/packaged-configs.json, written by ``python -m tests.make_golden
+    --configs`` before the rewrite). A deliberate change of a packaged config rewrites it."""
+    import json
+
+    from tests.make_golden import packaged_resolutions
+
+    recorded = json.loads((ROOT / "tests" / "data" / "packaged-configs.json").read_text())
+    assert packaged_resolutions() == recorded
+    for name in ("smoke", "paper-baseline", "paper-as-yaml", "policies/paper"):
+        # a few lines each, not a copy of the paper's 48
+        text = (CONFIGS / f"{name}.yaml").read_text()
+        lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+        assert lines[0] == "base: paper" and len(lines) <= 12, name
+
+
+def test_a_base_is_merged_key_by_key_and_null_removes(tmp_path: Path) -> None:
+    (tmp_path / "mine.yaml").write_text(
+        "base: paper\nname: mine\nsampling: {n_samples: 7}\ndisturbance: null\ncost: {R: 0.2}\n"
+    )
+    exp = load_config(tmp_path / "mine.yaml")
+    paper = load_config(CONFIGS / "paper.yaml")
+    assert exp.name == "mine" and exp.sampling.n_samples == 7
+    assert exp.sampling.seed == paper.sampling.seed  # the rest of the block: the base's
+    assert not exp.disturbance.enabled  # removed: the default (none)
+    assert exp.cost.R == [[0.2]] and exp.cost.Q == paper.cost.Q and exp.cost.P == paper.cost.P
+    (tmp_path / "child.yaml").write_text("base: mine.yaml\nhorizon: 10\n")  # a path, a chain
+    child = load_config(tmp_path / "child.yaml")
+    assert child.horizon == 10 and child.name == "mine" and child.sampling.n_samples == 7
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("base: nowhere\n", "base: no file"),
+        ("base: 3\n", "base: must be a packaged config's name"),
+        ("base: loop.yaml\n", "the bases form a cycle"),
+    ],
+)
+def test_a_bad_base_is_one_line_naming_the_file(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "loop.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert len(err.value.lines) == 1 and err.value.lines[0].startswith(f"{path}: ")
+    assert message in err.value.lines[0]

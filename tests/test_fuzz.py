@@ -23,11 +23,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from satmpc_bench.config.models import read_yaml
 from satmpc_bench.interface.cli import app
 from tests.helpers import CONFIGS
 
 runner = CliRunner()
-PAPER: dict[str, Any] = yaml.safe_load((CONFIGS / "paper.yaml").read_text())
+PAPER: dict[str, Any] = read_yaml(CONFIGS / "paper.yaml")
 
 
 def _paths(d: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:

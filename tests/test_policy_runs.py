@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from satmpc_bench.config.models import load_config
+from satmpc_bench.config.models import load_config, read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.reporting.report import build_report
@@ -44,7 +44,7 @@ CONTROLLERS: list[Any] = [
 
 
 def _config(tmp: Path, controllers: list[Any], samples: int = 16, **extra: Any) -> Path:
-    data = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data = read_yaml(CONFIGS / "smoke.yaml")
     data["controllers"] = controllers
     data["sampling"]["n_samples"] = samples
     data["disturbance"]["samples"] = "all"  # a disturbed loop for every sample

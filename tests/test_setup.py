@@ -6,16 +6,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from satmpc_bench.config.models import parse_config, resolve_solver
+from satmpc_bench.config.models import parse_config, read_yaml, resolve_solver
 from satmpc_bench.execution.bench import agreement_of, baseline_of
 from satmpc_bench.execution.runner import run_experiment
 from tests.helpers import CONFIGS, ROOT
 
 
 def _without_solver(samples: int = 12) -> dict[str, Any]:
-    data = yaml.safe_load((CONFIGS / "paper.yaml").read_text())
+    data = read_yaml(CONFIGS / "paper.yaml")
     data.pop("solver")
     data["sampling"]["n_samples"] = samples
     data["parallel"] = {"jobs": 1, "chunk_size": samples}
@@ -63,7 +61,7 @@ def test_the_benchmarked_user_configs_have_no_solver_block() -> None:
     # docs/performance.md's "Fast by default" figures come from these: the defaults.
     for name in ("oscillator", "three_state"):
         path = ROOT / "benchmarks" / "configs" / f"{name}.yaml"
-        data = yaml.safe_load(path.read_text())
+        data = read_yaml(path)
         assert "solver" not in data
         resolved, line = resolve_solver(parse_config(data, path))
         assert line is not None and line.startswith("setup: fast")

@@ -10,6 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from satmpc_bench.config.models import read_yaml
 from satmpc_bench.interface import api
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import read_run
@@ -19,7 +20,7 @@ runner = CliRunner()
 
 
 def _sweep(tmp_path: Path, sweep: dict[str, Any], **changes: Any) -> Path:
-    data: dict[str, Any] = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data: dict[str, Any] = read_yaml(CONFIGS / "smoke.yaml")
     data["sweep"] = sweep
     data["parallel"] = {"jobs": 1, "chunk_size": 5}
     data["solver"]["feasibility"]["grid"] = 0
@@ -157,7 +158,7 @@ def test_points_that_differ_only_in_reuse_options_share_one_pass(tmp_path: Path)
     assert [sorted(g) for g in manifest["shared_work"]] == [
         sorted(p["slug"] for p in manifest["points"])
     ]
-    _, points = expand(yaml.safe_load(path.read_text()), path, samples=12)
+    _, points = expand(read_yaml(path), path, samples=12)
     for p in points:
         alone = tmp_path / "alone" / p.slug
         run_experiment(apply_overrides(p.exp), alone, progress=False)

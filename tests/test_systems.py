@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment, apply_overrides, load_config, read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.core.systems import Model, equilibrium, get_system
@@ -167,7 +167,7 @@ def test_entry_point_plugin_system(monkeypatch: pytest.MonkeyPatch, tmp_path: Pa
     from satmpc_bench.core.systems import available
 
     assert "double_integrator" in available()
-    data = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data = read_yaml(CONFIGS / "smoke.yaml")
     data["system"] = {"name": "double_integrator", "params": {"h": 0.1}}
     data["cost"] = {"Q": [[1.0, 0.0], [0.0, 1.0]], "R": 1.0, "terminal": {"method": "auto"}}
     data["disturbance"]["bound"] = [0.001, 0.001]
@@ -188,7 +188,7 @@ def test_plugin_that_raises_on_import_is_named(
     monkeypatch.syspath_prepend(str(PLUGINS))
     monkeypatch.delitem(sys.modules, "satmpc_demo_plugin", raising=False)  # import it afresh
     monkeypatch.setenv("SATMPC_DEMO_PLUGIN_BROKEN", "1")
-    data = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data = read_yaml(CONFIGS / "smoke.yaml")
     data["system"] = {"name": "double_integrator"}
     path = tmp_path / "plugin.yaml"
     path.write_text(yaml.safe_dump(data))

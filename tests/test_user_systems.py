@@ -10,6 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from satmpc_bench.config.models import read_yaml
 from satmpc_bench.core.systems import Model
 from satmpc_bench.core.systems.expressions import CASADI_OPS, FLOAT_OPS, parse
 from satmpc_bench.core.systems.terminal import dlqr, lyapunov, terminal_ingredients
@@ -21,7 +22,7 @@ runner = CliRunner()
 
 
 def _yaml_paper() -> dict[str, Any]:
-    data: dict[str, Any] = yaml.safe_load((CONFIGS / "paper-as-yaml.yaml").read_text())
+    data: dict[str, Any] = read_yaml(CONFIGS / "paper-as-yaml.yaml")
     return data
 
 
@@ -90,7 +91,7 @@ def test_bad_user_system_is_one_line_exit_2(
 def test_bad_sampling_box_and_terminal(
     tmp_path: Path, field: str, value: Any, message: str
 ) -> None:
-    data = yaml.safe_load((CONFIGS / "smoke.yaml").read_text())
+    data = read_yaml(CONFIGS / "smoke.yaml")
     section, key = field.split(".")
     if field == "cost.terminal":
         del data["cost"]["P"], data["cost"]["alpha"]

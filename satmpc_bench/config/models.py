@@ -24,6 +24,7 @@ from pydantic import (
     model_validator,
 )
 
+from satmpc_bench.config.bases import with_bases
 from satmpc_bench.config.yaml12 import YAML_ERRORS, load_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.policies import Policy, policy_class
@@ -1038,7 +1039,13 @@ def load_config(path: Path) -> Experiment:
 
 
 def read_yaml(path: Path) -> Any:
-    """The parsed YAML of a config file, or a ConfigError naming the file and the place."""
+    """The parsed YAML of a config file merged over the bases it names (``base: paper``:
+    config.bases), or a ConfigError naming the file and the place."""
+    return with_bases(_read_one(path), path, _read_one)
+
+
+def _read_one(path: Path) -> Any:
+    """One file's parsed YAML, its ``base`` not followed."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

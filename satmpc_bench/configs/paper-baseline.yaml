@@ -1,42 +1,9 @@
-# The baseline setup of the paper's experiment: IPOPT everywhere, cold start, plain
-# rejection sampling. Same experiment as configs/paper.yaml (Dyrska, Mitze,
-# Moennigmann: "Accelerated Nonlinear Model Predictive Control by Exploiting
-# Saturation", Section 4).
+# The baseline setup of the paper's experiment (configs/paper.yaml): IPOPT for every NLP
+# from cold starts, plain rejection sampling (a draw is feasible when IPOPT solves its OCP).
+base: paper
 name: paper-baseline
-system:
-  name: chen_allgower      # eq. (12): Chen-Allgoewer example, explicit Euler
-  params: {h: 0.1, mu: 0.5}
-constraints:               # -2 <= x1, x2 <= 2, -0.5 <= u <= 0.5
-  x_min: [-2.0, -2.0]
-  x_max: [2.0, 2.0]
-  u_min: [-0.5]
-  u_max: [0.5]
-cost:
-  Q: [[0.05, 0.0], [0.0, 0.05]]
-  R: 0.1
-  P: [[5.9353, 5.2774], [5.2774, 5.9353]]
-  alpha: 0.0606            # terminal set T = {x : x'Px <= alpha}
-horizon: 12
-sampling:
-  n_samples: 5000          # feasible initial states, uniform in the state box
-  seed: 20190612
-  max_draws: 100000        # per sample, before giving up
-disturbance:
-  enabled: true
-  bound: [0.01, 0.01]      # w uniform in [-0.01, 0.01]^2
-  samples: saturated       # as in the paper: only initial states with saturated u(0)
-closed_loop:
-  max_steps: 200
-  state_tol: 1.0e-6
-  reuse_rule: first        # Algorithm 1: reuse after the first NLP only
-saturation:
-  tol: 1.0e-6              # |u - bound| <= tol counts as saturated
 solver:
-  preset: baseline         # IPOPT for every NLP from cold starts; a draw is feasible
-                           # when IPOPT solves its OCP
-  reference:
-    tol: 1.0e-10           # converge tightly before classifying saturation
-    max_iter: 200          # feasible OCPs converge in < 30 iterations
-parallel:
-  jobs: 2
-  chunk_size: 100
+  preset: baseline
+  feasibility: null        # the paper's fast choices, removed: the preset sets them
+  first: null
+  closed_loop: null

@@ -16,6 +16,7 @@ from typing import Any
 import pandas as pd
 
 from satmpc_bench.config import packaged
+from satmpc_bench.config.bases import with_bases
 from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError, WriteError
@@ -567,6 +568,16 @@ def open_results(path: Path | str) -> RunResult | SweepResult:
     return _open_run(p)
 
 
+def read_config(config: str | Path) -> dict[str, Any]:
+    """A config file (or a packaged config's name) as the dict it stands for, its
+    ``base`` merged in: the data to change in a notebook before :func:`run_study`."""
+    path = packaged.resolve(Path(config))
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config must be a mapping of settings")
+    return data
+
+
 def run_study(
     config: Path | str | Mapping[str, Any],
     out: Path | str | None = None,
@@ -587,7 +598,8 @@ def run_study(
                    seed=seed, jobs=jobs, force=force, progress=progress)  # fmt: skip
         return open_results(path)
     source = Path("<dict>")
-    data = dict(config)
+    # A base a dict names is a packaged config or a path from the working folder.
+    data = with_bases(dict(config), source, read_yaml)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     target = (
         Path(out) if out is not None else DEFAULT_RESULTS / f"{data.get('name', 'run')}-{stamp}"

@@ -26,6 +26,7 @@ import yaml
 from pydantic import BaseModel
 from typer.testing import CliRunner
 
+from satmpc_bench.config.bases import BASE_KEY, with_bases
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.interface.cli import app
 from tests.helpers import ROOT
@@ -112,6 +113,12 @@ def test_yaml_example_uses_only_config_keys(where: str, text: str) -> None:
     data = yaml.safe_load(text)
     assert isinstance(data, dict)
     if text.startswith(NOT_CONFIGS):
+        return
+    if BASE_KEY in data:  # a config from a base: merged, it must be a whole valid config
+        from satmpc_bench.config.models import parse_config, read_yaml
+
+        merged = with_bases(data, ROOT / "docs" / "example.yaml", read_yaml)
+        assert isinstance(parse_config(merged, Path(where)), Experiment)
         return
     assert _unknown_keys(data, Experiment, "config") == []
 

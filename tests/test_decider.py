@@ -14,7 +14,7 @@ from satmpc_bench.config.models import Experiment, apply_overrides, load_config
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import iter_chunks
 from satmpc_bench.execution.worker import Worker
-from satmpc_bench.feasibility.decider import FeasibilityGrid
+from satmpc_bench.feasibility.lattice import FeasibilityGrid
 from tests.helpers import CONFIGS
 
 
@@ -124,7 +124,7 @@ def test_the_quick_tests_qp_solver_follows_the_qp_size() -> None:
     import dataclasses
 
     from satmpc_bench.config.problem import problem_of
-    from satmpc_bench.feasibility.decider import DAQP_MAX_VARIABLES, SqpFeasibility
+    from satmpc_bench.feasibility.quick import DAQP_MAX_VARIABLES, SqpFeasibility
 
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))
     assert pb.horizon * (pb.n + pb.m) <= DAQP_MAX_VARIABLES
@@ -185,7 +185,7 @@ def test_the_phase1_ipopt_is_built_when_first_asked(problem: Problem) -> None:
     """A run whose draws are all certified (van de Vusse's) builds no phase-1 IPOPT, nor
     compiles its derivatives; the first question builds it, and its answer is the
     eagerly built solver's: the violation IPOPT finds, 0 inside F."""
-    from satmpc_bench.feasibility.decider import Phase1
+    from satmpc_bench.feasibility.phase1 import Phase1
 
     phase1 = Phase1(problem)
     assert phase1._ipopt is None

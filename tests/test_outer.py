@@ -17,8 +17,9 @@ import pytest
 from satmpc_bench.config.models import parse_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem
-from satmpc_bench.feasibility.decider import Phase1, SqpFeasibility
 from satmpc_bench.feasibility.outer import OuterSet, build_outer
+from satmpc_bench.feasibility.phase1 import Phase1
+from satmpc_bench.feasibility.quick import SqpFeasibility
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from tests.helpers import ROOT
 

@@ -12,9 +12,10 @@ import pytest
 from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem, join_w
-from satmpc_bench.feasibility import decider as feasibility
+from satmpc_bench.feasibility import quick as feasibility
 from satmpc_bench.feasibility import quick_sqp
-from satmpc_bench.feasibility.decider import FeasibilityGrid, SqpFeasibility
+from satmpc_bench.feasibility.lattice import FeasibilityGrid
+from satmpc_bench.feasibility.quick import SqpFeasibility
 from satmpc_bench.solvers.buffered import BufferedSqp
 from tests.helpers import CONFIGS, two_inputs_config, worker_for
 

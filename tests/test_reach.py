@@ -16,7 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from satmpc_bench.core.problem import Problem
-from satmpc_bench.feasibility.decider import Decider, FeasibilityGrid, SqpFeasibility
+from satmpc_bench.feasibility.decider import Decider
+from satmpc_bench.feasibility.lattice import FeasibilityGrid
+from satmpc_bench.feasibility.quick import SqpFeasibility
 from satmpc_bench.feasibility.reach import IntervalFunction, ReachBound
 from satmpc_bench.solvers.ipopt import IpoptSolver
 

@@ -14,7 +14,8 @@ import pytest
 from satmpc_bench.config.models import load_config, resolve_solver
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.core.problem import Problem, Solution
-from satmpc_bench.feasibility.decider import Phase1, rollout, violation
+from satmpc_bench.feasibility.phase1 import Phase1
+from satmpc_bench.feasibility.quick import rollout, violation
 from satmpc_bench.feasibility.rescue import RETRY, Rescue
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.solvers.ipopt import IpoptSolver

@@ -267,7 +267,7 @@ def test_the_convex_quick_test_certifies_feasible_states() -> None:
     rollout meets X and T, and IPOPT on the OCP converges there), and it certifies at
     least 80 % of the states multiple shooting certifies (on 300 draws: 181 of 202; the
     others go to the phase-1 problem, no verdict changes)."""
-    from satmpc_bench.feasibility.decider import SqpFeasibility, violation
+    from satmpc_bench.feasibility.quick import SqpFeasibility, violation
 
     exp = resolve_terminal(load_config(SYSTEMS / "cart_pendulum.yaml"))[0]
     pb = problem_of(exp)

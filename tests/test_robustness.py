@@ -656,7 +656,7 @@ def test_numerical_overflow_is_data_not_a_warning() -> None:
 
     from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of
-    from satmpc_bench.feasibility.decider import rollout, violation
+    from satmpc_bench.feasibility.quick import rollout, violation
 
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))
     with warnings.catch_warnings():

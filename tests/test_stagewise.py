@@ -12,13 +12,12 @@ from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.bench import prepare_machine
 from satmpc_bench.execution.worker import Worker
-from satmpc_bench.feasibility.decider import (
+from satmpc_bench.feasibility.phase1 import (
     FATROP_SURE_ABOVE,
     PHASE1_CONFIRM_BELOW,
     PHASE1_SQP_CLEAR,
-    rollout,
-    violation,
 )
+from satmpc_bench.feasibility.quick import rollout, violation
 from satmpc_bench.native.cache import large_sources
 from tests.helpers import CONFIGS
 

@@ -41,7 +41,7 @@ from satmpc_bench.execution.worker import (
     grid_row,
     warm_up,
 )
-from satmpc_bench.feasibility.decider import FeasibilityGrid
+from satmpc_bench.feasibility.lattice import FeasibilityGrid
 from satmpc_bench.feasibility.outer import budget_for, build_outer
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table

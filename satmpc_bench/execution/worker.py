@@ -32,7 +32,9 @@ from satmpc_bench.core.policies import (
     saturation,
 )
 from satmpc_bench.core.problem import OCPSolver, Solution
-from satmpc_bench.feasibility.decider import Decider, Phase1, SqpFeasibility
+from satmpc_bench.feasibility.decider import Decider
+from satmpc_bench.feasibility.phase1 import Phase1
+from satmpc_bench.feasibility.quick import SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
 from satmpc_bench.native.cache import NothingToCompileAheadError, build_rules, compile_ahead
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop

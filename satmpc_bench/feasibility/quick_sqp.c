@@ -340,7 +340,7 @@ static int satmpc_rollout(quick_ws *s, const double *x0, const double *u, double
   return 0;
 }
 
-/* decider.violation: the largest violation of x(1..N) in X and of x(N)'P x(N) <= alpha
+/* quick.violation: the largest violation of x(1..N) in X and of x(N)'P x(N) <= alpha
  * (the quadratic form summed in problem.in_terminal_set's order). */
 static double satmpc_violation(const double *xs) {
   const double *x = xs + QT_N * QT_NX;

@@ -1,6 +1,6 @@
 """The quick feasibility test's SQP in C, with each QP solved condensed.
 
-The quick test (:class:`satmpc_bench.feasibility.decider.SqpFeasibility`) is CasADi's
+The quick test (:class:`satmpc_bench.feasibility.quick.SqpFeasibility`) is CasADi's
 ``sqpmethod`` on the multiple-shooting NLP with a convex Hessian and DAQP for its QPs.
 DAQP is dense: each QP's 24 dynamics equalities enter its active set one by one, which
 is ~60 % of the test (``update_LDL_add``, ``update_Rinv``, ``update_M`` in ``perf``). The

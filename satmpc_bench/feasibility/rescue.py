@@ -10,7 +10,7 @@ setup and in the baseline alike, :class:`Rescue`:
    (:mod:`satmpc_bench.feasibility.outer`, where the run built one) is infeasible and
    nothing is retried;
 1. solves the phase-1 (minimum-violation) problem (:class:`~satmpc_bench.feasibility.
-   decider.Phase1`, the same computation the fast path's feasibility decision uses, so
+   phase1.Phase1`, the same computation the fast path's feasibility decision uses, so
    both setups reach the same verdict by construction): a violation above its threshold
    is the verdict "infeasible", and no further solve is tried;
 2. otherwise retries IPOPT from other starts, in order: the starts the caller has (the
@@ -32,8 +32,8 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, split_w
 from satmpc_bench.core.systems.terminal import dlqr, linearise
-from satmpc_bench.feasibility.decider import Phase1
 from satmpc_bench.feasibility.outer import OuterSet
+from satmpc_bench.feasibility.phase1 import Phase1
 
 RETRY = " (retry from "  # a rescued solve's status: "<status> (retry from <start>)"
 

@@ -2,18 +2,18 @@
 
 IPOPT's phase-1 solve takes ~13 ms per start on the library's 4-state systems (two
 starts where the state is infeasible: 27-34 ms), and a compiled SQP on the same problem
-did not converge there (see ``decider.PHASE1_SQP_MAX_STATES``). FATROP is IPOPT's
+did not converge there (see ``phase1.PHASE1_SQP_MAX_STATES``). FATROP is IPOPT's
 algorithm (filter line search, the same barrier updates, bounds relaxed by 1e-8 alike)
 with a Riccati recursion over the stages in place of a sparse LDL' factorisation of the
 whole KKT matrix. From IPOPT's cold start it found IPOPT's local minimum of the violation
 at 46 of 46 infeasible states of the quadruple tank and the cart-pendulum; from IPOPT's
 second start (the rollout of u = 0) at 30 of 30 on the quadruple tank but 11 of 16 on the
 cart-pendulum, whose violation has several local minima. So the decider uses it only
-where a trust check finds IPOPT's minima (``decider.Phase1._fatrop_trusted``): 5.5 ms per
+where a trust check finds IPOPT's minima (``phase1.Phase1._fatrop_trusted``): 5.5 ms per
 uncertified quadruple-tank state with its functions as compiled C (7 ms with CasADi's),
 against 31.5 ms for IPOPT's two starts. ``tests/test_stagewise.py`` checks both systems.
 Its value is a verdict only where it is far from the threshold, as the compiled SQP's is
-(:meth:`satmpc_bench.feasibility.decider.Phase1.violation`).
+(:meth:`satmpc_bench.feasibility.phase1.Phase1.violation`).
 
 FATROP needs the variables and constraints ordered by stage: stage 0 holds u(0); stage k
 = 1..N-1 holds x(k) and then (u(k), s(k)); stage N holds x(N) and (s(N), s_T). Each stage's
@@ -37,7 +37,7 @@ from satmpc_bench.native.cache import (
 from satmpc_bench.solvers.ipopt import compiled_nlpsol, oracle_identity
 from satmpc_bench.solvers.nlp import check_states
 
-# IPOPT's phase-1 settings (decider.Phase1): the same tolerance and iteration limit.
+# IPOPT's phase-1 settings (phase1.Phase1): the same tolerance and iteration limit.
 OPTIONS: dict[str, Any] = {"print_level": 0, "tol": 1e-9, "max_iter": 200}
 
 
@@ -48,7 +48,7 @@ class StagewisePhase1:
     def __init__(
         self, problem: Problem, nlp: dict[str, ca.SX], bounds: dict[str, FloatArray]
     ) -> None:
-        """``nlp`` and ``bounds``: decider.Phase1's problem (x = (w, s), g = (dynamics,
+        """``nlp`` and ``bounds``: phase1.Phase1's problem (x = (w, s), g = (dynamics,
         x + s >= x_min, x - s <= x_max, terminal)), reordered here, not rebuilt."""
         self.problem = problem
         n, m, N = problem.n, problem.m, problem.horizon
@@ -142,7 +142,7 @@ class StagewisePhase1:
 
     def solve(self, x0: FloatArray, start: FloatArray) -> tuple[float, FloatArray, bool]:
         """(the slacks' sum, w, converged) from ``start`` = (w, slacks), the layout of
-        decider.Phase1's IPOPT problem."""
+        phase1.Phase1's IPOPT problem."""
         self.build()
         assert self._solver is not None
         try:

@@ -302,6 +302,17 @@ def agrees(problem: Problem, ms: BufferedSqp, riccati: RiccatiSqp) -> bool:
     return True
 
 
+def unchecked(
+    problem: Problem, ms: BufferedSqp, tol: float, max_iter: int, gauss_newton: bool = False
+) -> RiccatiSqp | None:
+    """The compiled Riccati SQP without its self-check (None: no compiler, compile
+    failed): what the differential tests hold against independent solvers. The product
+    uses :func:`build` and :func:`build_convex`, which check it first."""
+    functions, source = program(problem, tol, max_iter, gauss_newton=gauss_newton)
+    loaded = _load(problem, ms, functions, source)
+    return None if loaded is None else loaded[0]
+
+
 def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> RiccatiSqp | None:
     """The compiled Riccati SQP beside the multiple-shooting ``ms``, or None (no compiler,
     compile failed, or it disagrees with ``ms``)."""

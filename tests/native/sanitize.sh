@@ -27,7 +27,7 @@ status=0
 # the native tests check the cache and CasADi's own generated code, not ours.
 LD_PRELOAD="$work/nodeepbind.so $asan $ubsan" "$BIN/pytest" -m "native and not slow" -q \
     -p no:cacheprovider --durations=8 tests/test_native_sources.py tests/test_quick_sqp.py \
-    tests/test_riccati.py tests/test_compiled_loop.py || status=$?
+    tests/test_riccati.py tests/test_compiled_loop.py tests/test_differential.py || status=$?
 LD_PRELOAD="$work/nodeepbind.so $asan $ubsan" "$BIN/python" -m tests.native.systems \
     "$work/runs" || status=$?
 if compgen -G "$work/reports/*" > /dev/null; then

@@ -1,5 +1,6 @@
 /* How fast is the HPIPM that ships in CasADi's wheel on an OCP-QP of the library's
- * 4-state systems' size? (Issue 21: a Riccati-based QP, linear in N, for the closed loop.)
+ * 4-state systems' size? (The question behind the closed loop's stage-wise QPs: a
+ * Riccati-based QP, linear in N.)
  *
  * An OCP-QP with nx = 4, nu = 2 (x0 eliminated), box bounds on every input and state,
  * one linear constraint at stage N (the linearised terminal set), N stages; solved by
@@ -10,13 +11,7 @@
  *   gcc -O2 benchmarks/hpipm_ocp_qp.c -I$C/include -L$C -lhpipm -lblasfeo -lm \
  *       -Wl,-rpath,$C -o /tmp/hpipm_ocp_qp && /tmp/hpipm_ocp_qp 20 2
  *
- * Measured 2026-12-17 (2 cores, noisy): N = 20: 8-9 iterations, 280-550 us per QP in
- * any mode, i.e. 35-68 us per IPM iteration; N = 12 / 24 / 48 (BALANCE): 376 / 890 /
- * 1122 us. The library's BLASFEO is built for its generic target (blasfeo_target.h:
- * TARGET_GENERIC, no AVX), and one QP costs about what a whole warm closed-loop solve
- * costs today with sqpmethod + qrqp (0.44-0.65 ms on the quadruple tank, 2-4 QPs). So
- * this build is no way to the issue's 0.2 ms; a Riccati recursion of our own in the
- * generated C (active set, warm-started) is.
+ * What it measured, and what was decided from it: docs/performance-log.md, "HPIPM".
  */
 #include <stdio.h>
 #include <stdlib.h>

@@ -220,9 +220,9 @@ def jobs_for(exp: Experiment, n_chunks: int) -> int:
     """How many workers the run starts: the configured number (every core for -1), but
     on one machine (loky) never more than it has tasks. A run of one chunk and no
     lattice (at most ``chunk_size`` samples: a first try of a new model) then runs in
-    this process: starting two workers, each importing CasADi and building every solver,
-    cost 0.7 s of a 2.1 s run of 3 samples of the getting-started pendulum (1.4 s in
-    process, the same numbers: seeds depend on the sample only). What such a run gives up
+    this process: two workers, each importing CasADi and building every solver, would
+    cost a third of such a run (docs/performance-log.md, "jobs_for"), and the numbers are
+    the same (seeds depend on the sample only). What such a run gives up
     is a worker's isolation: a crash of the solver's C is the run's, not one chunk's."""
     par = exp.parallel
     jobs = par.jobs if par.jobs > 0 else (os.cpu_count() or 1)

@@ -71,11 +71,10 @@ LARGE_COMPILE_MIN_SAMPLES = 500
 
 # Samples below which a run compiles what is missing without optimisation
 # (native.cache.quick_builds; a fully optimised library in the cache is used all the
-# same). The pendulum of docs/getting-started.md on 2 cores: -O3 costs ~2.8 s more of
-# compiling than -O0, once per model, and saves ~4 ms of solving per sample, so -O3 pays
-# from ~700 samples; the 4-state systems' small libraries pay sooner. 100 keeps every
-# study and every packaged config (200 samples and more) fully optimised, and makes the
-# first try of a new model (a few samples) wait for -O0 only.
+# same). -O3's longer compile pays back in solve time only over hundreds of samples;
+# 100 keeps every study and every packaged config (200 samples and more) fully
+# optimised, and makes the first try of a new model (a few samples) wait for -O0 only
+# (docs/performance-log.md, "QUICK_COMPILE_MAX_SAMPLES").
 QUICK_COMPILE_MAX_SAMPLES = 100
 
 

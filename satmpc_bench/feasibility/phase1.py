@@ -159,8 +159,7 @@ class Phase1:
         # would take ~15 ms to say the same); anything else goes to IPOPT as before.
         # Built when first asked, as IPOPT is: most draws of a small model never get here
         # (the quick test certifies or the outer bound rules them out), and its compile
-        # was a quarter of the first try's (3 samples of the getting-started pendulum:
-        # 0.6 s of gcc -O0, 2.3 s of -O3).
+        # is a good part of a first try's wait.
         self._sqp: BufferedSqp | None = None
         self._sqp_planned = compiled and problem.n <= PHASE1_SQP_MAX_STATES
         self._sqp_built = False

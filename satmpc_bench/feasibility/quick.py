@@ -47,11 +47,10 @@ TestParts = tuple[FloatArray, FloatArray, int, float]
 # (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
 QP_MAX_ITER = 20
 # The quick test's QPs are strictly convex (see convex_hessian): DAQP, a dense dual
-# active-set solver, solves small ones faster than qrqp's sparse QR (compiled: 3.04 ->
-# 2.22 s over the 3721 lattice points of the paper's system, 36 variables) with the same
-# verdict at every one of them. Dense, it grows with the cube of the QP's size where qrqp
-# grows about linearly in N: the paper's lattice at N = 24 (72 variables) took as long
-# with either (4.0 / 4.1 s), at N = 48 (144) 28.6 s against 11.7 s. So DAQP up to 48.
+# active-set solver, solves small ones faster than qrqp's sparse QR, with the same
+# verdicts. Dense, it grows with the cube of the QP's size where qrqp grows about
+# linearly in N, so DAQP up to DAQP_MAX_VARIABLES, qrqp beyond (measurements:
+# docs/performance-log.md, "DAQP_MAX_VARIABLES").
 DAQP_OPTIONS: dict[str, Any] = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False}}
 DAQP_MAX_VARIABLES = 48
 

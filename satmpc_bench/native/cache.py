@@ -38,11 +38,8 @@ MAX_THREADS = 64
 # Bytes of generated C: up to SMALL_SOURCE it is compiled with -O3; larger sources (the
 # 4-state systems' solvers, 1.2-2.7 MB at N = 20) with -O1, and only where the run asks
 # for it (see large_sources) or the library is in the cache already; nothing above
-# MAX_SOURCE. Measured on this machine (gcc 12, the OCP's sqpmethod at N = 20): -O1
-# compiles in 40 % of -O3's time (quadruple_tank 7.7 s against 19.0 s, van de Vusse 11.8
-# against 36.9, cart-pendulum 8.8 against 32.8) for 85-93 % of its speed (median cold
-# solve 1.33 against 1.12 ms, 1.79 against 1.65, 68 against 61) and bit-identical
-# iterates; -O0 compiles in 2.5 s but solves 4x slower than -O3.
+# MAX_SOURCE. -O1 compiles large sources in well under half of -O3's time for most of
+# its speed, with bit-identical iterates (docs/performance-log.md, "SMALL_SOURCE").
 SMALL_SOURCE = 500_000
 MAX_SOURCE = 8_000_000
 # -ffp-contract=off: no fused multiply-adds (GCC contracts by default where the target
@@ -52,12 +49,11 @@ FLAGS = (
     f"-DCASADI_MAX_NUM_THREADS={MAX_THREADS}",
 )  # fmt: skip
 LARGE_FLAGS = ("-O1", *FLAGS[1:])
-# A short run's flags (see quick_builds): no optimisation. Measured (gcc 12, the
-# pendulum of docs/getting-started.md, N = 15): its five libraries compile in 2.0 s of
-# CPU against 7.6 s at -O3 (ocp_sqp_kkt 0.61 s against 2.11), the closed loop solves in
-# 1.6x the time (200 samples, one core: 4.2 s against 2.7), and every column of the
-# run's tables is the same, bit for bit (no fast-math, no contraction: IEEE arithmetic
-# in the source's order at any level; tests/test_compiled.py checks it).
+# A short run's flags (see quick_builds): no optimisation. A quarter of -O3's compile,
+# slower solves, which a few samples never notice, and every column of a run's tables
+# the same, bit for bit (no fast-math, no contraction: IEEE arithmetic in the source's
+# order at any level; tests/test_compiled.py checks it). Measurements:
+# docs/performance-log.md, "QUICK_FLAGS".
 QUICK_FLAGS = ("-O0", *FLAGS[1:])
 # ``SATMPC_BENCH_SANITIZE=1`` (``make test-sanitize``): every library is compiled with
 # AddressSanitizer and UndefinedBehaviorSanitizer, stopping at the first error, into the
@@ -235,7 +231,7 @@ def _compile(
     os.close(fd)
     try:
         # The compiler without the interpreter's preloads (make test-sanitize preloads
-        # the sanitizers' runtimes, whose allocator made gcc itself several times slower).
+        # the sanitizers' runtimes, whose allocator slows gcc itself down).
         env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
         proc = subprocess.run(
             [cc, *flags, str(source), "-o", tmp, *link, "-lm"],
@@ -568,11 +564,8 @@ def load_with_path(
     while the others wait for it, then load the same file. A source larger than
     ``max_source`` bytes is not compiled, nor one above SMALL_SOURCE outside
     :func:`large_sources` (silently: the library solver is the designed answer there).
-    An earlier note here said the generated van de Vusse solver (2.7 MB) took other
-    iterates than the library's (cold solves 20 ms against 3.4 ms); not reproducible on
-    today's code (2026-12-17: 40 random cold starts, every iterate within 1e-8 of the
-    library's, median 1.7 ms compiled against 6.7 ms), and the self-check
-    (BufferedSqp._agrees) still decides per machine and problem.
+    Whether a compiled solver is used at all is its self-check's decision
+    (BufferedSqp._agrees), per machine and problem.
     """
     name = function.name()
     try:

@@ -173,13 +173,9 @@ class ExternalSqp(SqpBuffers):
 STALLED = "Search_Direction_Becomes_Too_Small"
 CONVERGED_TO_PRECISION = "Solve_Succeeded (to precision: scaled dual test)"
 # qrqp's active-set iterations per QP. A QP of these OCPs (<= 50k variables, warm SQP
-# iterates) that needs more is one whose SQP does not converge: on the cart-pendulum the
-# failing warm solves ran 35-50 SQP iterations at ~10 ms each (QPs up to the old limit of
-# 200), 0.4 s per failure, 65 % of the study's solve time before IPOPT answered. At 50:
-# cart-pendulum, 200 samples, the same status and NLP count for all 672 trajectories,
-# costs within 2.2e-9 relative, 105 instead of 109 fallbacks (4 QPs that used to fail
-# now solve), solve time 68 -> 26 s; van de Vusse, quadruple tank (200 samples each) and
-# the paper's study (every column of every table) unchanged.
+# iterates) that needs more is one whose SQP does not converge: a higher limit only
+# spends time before IPOPT answers (measurements: docs/performance-log.md,
+# "QP_MAX_ITER").
 QP_MAX_ITER = 50
 
 

@@ -74,12 +74,9 @@ IPM_MAX_ITER = 40
 # bounds' penalty weight is ACT_W times the stage Hessians' largest diagonal entry (large
 # enough that the multipliers' iterations converge in 2-3 solves, small enough that the
 # factorisation keeps the other entries: the residual test decides); the held variables
-# must meet their bounds to ACT_TOL (relative) within ACT_MAX_ITER solves. Measured on the
-# closed-loop warm starts of `python -m benchmarks.solves` (2026-12-17): the prediction
-# answered 100 % of the quadruple tank's QPs, 94 % of van de Vusse's and 97 % of the
-# cart-pendulum's; a warm solve took 0.057 / 0.154 / 0.062 ms against 0.141 / 0.354 /
-# 0.146 ms with the interior point method alone, the answers within 1e-8 of multiple
-# shooting as before.
+# must meet their bounds to ACT_TOL (relative) within ACT_MAX_ITER solves. On warm starts
+# the prediction answers nearly every QP, in well under half the interior point method's
+# time (measurements: docs/performance-log.md, "ACT_THR").
 ACT_THR = 1e-9
 ACT_W = 1e6
 ACT_TOL = 1e-13

@@ -163,8 +163,8 @@ def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
 
 
 # Parquet's dictionary encoding does not pay on these tables: plain pages compress
-# better under zstd and cost less to write (the paper's three tables: 3.3 MB against
-# 4.2 MB, written in 95 ms against 264 ms). The columns read back the same.
+# better under zstd and cost less to write (docs/performance-log.md, "USE_DICTIONARY").
+# The columns read back the same.
 USE_DICTIONARY = False
 
 

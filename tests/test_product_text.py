@@ -1,0 +1,45 @@
+"""The product says what it is, not how it got there: no dates, before/after timing
+pairs, "used to", "earlier" or issue numbers in the package's code comments, C sources
+and configs, nor in the benchmarks' C. The record of what changed what lives in
+CHANGELOG.md and docs/performance-log.md (the code points there by name).
+
+(The docs pages are not checked yet: docs/performance.md still carries its dated
+sections, to be moved into the log.)"""
+
+from __future__ import annotations
+
+import re
+
+from tests.helpers import ROOT
+
+HISTORY = re.compile(
+    r"20\d\d-\d\d-\d\d"  # a date
+    r"|\d(?:\.\d+)? ?m?s ?(?:->|→) ?\d"  # a timing before -> after
+    r"|\bused to\b|\b[Ee]arlier\b"  # narration
+    r"|\b[Ii]ssue \d+"  # an issue reference
+)
+CHECKED = [
+    *(ROOT / "satmpc_bench").rglob("*.py"),
+    *(ROOT / "satmpc_bench").rglob("*.c"),
+    *(ROOT / "satmpc_bench" / "configs").rglob("*.yaml"),
+    *(ROOT / "benchmarks").glob("*.c"),
+]
+
+
+def history_lines(text: str) -> list[str]:
+    return [line.strip() for line in text.splitlines() if HISTORY.search(line)]
+
+
+def test_no_history_in_the_product() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}: {line}"
+        for path in CHECKED
+        for line in history_lines(path.read_text(encoding="utf-8"))
+    ]
+    assert len(CHECKED) > 50 and found == []
+
+
+def test_the_guard_sees_history() -> None:
+    text = "# measured 2026-12-17\n# 68 s -> 26 s\n# the QPs that used to fail\n# Issue 21\n"
+    assert len(history_lines(text)) == 4
+    assert history_lines("# a rate of 0.5 s per sample; x -> y\n") == []

@@ -3,8 +3,10 @@ pairs, "used to", "earlier" or issue numbers in the package's code comments, C s
 and configs, nor in the benchmarks' C. The record of what changed what lives in
 CHANGELOG.md and docs/performance-log.md (the code points there by name).
 
-(The docs pages are not checked yet: docs/performance.md still carries its dated
-sections, to be moved into the log.)"""
+docs/performance.md is checked too: today's figures (rendered from results/bench/ at
+build time, so its source holds no date), how the fast path works, how to reproduce.
+The other docs pages are not checked yet (findings.md and ci.md cite the dates of the
+results they discuss)."""
 
 from __future__ import annotations
 
@@ -23,11 +25,16 @@ CHECKED = [
     *(ROOT / "satmpc_bench").rglob("*.c"),
     *(ROOT / "satmpc_bench" / "configs").rglob("*.yaml"),
     *(ROOT / "benchmarks").glob("*.c"),
+    ROOT / "docs" / "performance.md",
 ]
 
 
 def history_lines(text: str) -> list[str]:
     return [line.strip() for line in text.splitlines() if HISTORY.search(line)]
+
+
+def test_the_performance_page_is_short() -> None:
+    assert len((ROOT / "docs" / "performance.md").read_text().splitlines()) <= 300
 
 
 def test_no_history_in_the_product() -> None:

@@ -19,15 +19,16 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.config.reading import apply_overrides, load_config
 from satmpc_bench.execution.bench import (
-    PeakMemory,
     compare_setups,
     run_figures,
     summary,
     warm_up_config,
 )
+from satmpc_bench.execution.memory import PeakMemory
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.worker import Worker
 

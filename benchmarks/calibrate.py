@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import apply_overrides, load_config
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.interface import api
 from satmpc_bench.reporting.check import report_intervals, report_numbers

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, cold_guess
 from satmpc_bench.native.cache import large_sources
 from satmpc_bench.solvers.buffered import BufferedSqp

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import problem_of
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.native.cache import compiler

@@ -11,8 +11,9 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from satmpc_bench.config.models import Experiment, load_config, read_yaml
+from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.config.reading import load_config, read_yaml
 from satmpc_bench.core.problem import Solution
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.storage.runs import read_run

@@ -12,7 +12,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from satmpc_bench.config.models import load_config, read_yaml
+from satmpc_bench.config.reading import load_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.reporting.report import build_report

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench.config.models import read_yaml
+from satmpc_bench.config.reading import read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.interface.api import RunResult, SweepResult, open_results, run_study
 from tests.helpers import ROOT

@@ -242,7 +242,7 @@ def test_check_against_the_paper_fails_on_a_broken_run(tmp_path: Path) -> None:
 def test_todays_code_gives_the_reference_run_and_the_papers_numbers(tmp_path: Path) -> None:
     """The project's own gate: the full paper study, run now, against the committed
     results/paper (exact: same config and seed) and against the paper's tables."""
-    from satmpc_bench.config.models import load_config
+    from satmpc_bench.config.reading import load_config
     from satmpc_bench.execution.runner import run_experiment
 
     out = tmp_path / "paper"

@@ -213,7 +213,7 @@ def test_bench_refuses_an_unwritable_json_path_before_running() -> None:
 
 
 def test_a_repeated_first_setup_takes_the_median_of_its_walls() -> None:
-    from satmpc_bench.config.models import apply_overrides, load_config
+    from satmpc_bench.config.reading import apply_overrides, load_config
     from satmpc_bench.execution.bench import baseline_of, compare_setups, summary
 
     exp = apply_overrides(load_config(CONFIGS / "smoke.yaml"), samples=2, jobs=1)

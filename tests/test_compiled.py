@@ -364,8 +364,8 @@ def test_a_stall_is_confirmed_by_the_compiled_solver_as_by_the_library() -> None
     the verdict and the answer are the library-only solver's. Checked on the
     cart-pendulum (objective gradient ~1e3, so the scaled dual test differs from the
     absolute one) at a converged solution whose multipliers are moved by hand."""
-    from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.config.reading import load_config
     from satmpc_bench.solvers.ipopt import IpoptSolver
     from tests.helpers import CONFIGS
 

@@ -8,7 +8,8 @@ from typing import Any
 import pytest
 import yaml
 
-from satmpc_bench.config.models import Experiment, SqpConfig, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment, SqpConfig
+from satmpc_bench.config.reading import apply_overrides, load_config
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.bench import baseline_of
 from tests.helpers import BAD, CONFIGS, ROOT, base_config, set_dotted

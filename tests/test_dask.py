@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import apply_overrides
+from satmpc_bench.config.reading import apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_experiment
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import read_run

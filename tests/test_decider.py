@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from tqdm import tqdm
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import apply_overrides, load_config
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.runner import iter_chunks
 from satmpc_bench.execution.worker import Worker

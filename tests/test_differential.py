@@ -31,8 +31,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from satmpc_bench.config.models import parse_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.reading import parse_config
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem, cold_guess, join_w
 from satmpc_bench.feasibility import quick as feasibility

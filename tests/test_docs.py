@@ -115,7 +115,7 @@ def test_yaml_example_uses_only_config_keys(where: str, text: str) -> None:
     if text.startswith(NOT_CONFIGS):
         return
     if BASE_KEY in data:  # a config from a base: merged, it must be a whole valid config
-        from satmpc_bench.config.models import parse_config, read_yaml
+        from satmpc_bench.config.reading import parse_config, read_yaml
 
         merged = with_bases(data, ROOT / "docs" / "example.yaml", read_yaml)
         assert isinstance(parse_config(merged, Path(where)), Experiment)

@@ -13,7 +13,8 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.execution.backends import LokyExecutor, Task
 from satmpc_bench.execution.bench import run_figures
 from tests.helpers import CONFIGS

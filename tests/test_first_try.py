@@ -14,7 +14,8 @@ import yaml
 from typer.testing import CliRunner
 
 from satmpc_bench.config import packaged
-from satmpc_bench.config.models import Experiment, load_config, parse_config
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import load_config, parse_config
 from satmpc_bench.config.yaml12 import load_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.systems.expressions import ExpressionError, parse

@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import read_yaml
+from satmpc_bench.config.reading import read_yaml
 from satmpc_bench.interface.cli import app
 from tests.helpers import CONFIGS
 

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.systems import terminal
 from satmpc_bench.native import cache
 from tests.helpers import CONFIGS

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.native.cache import compiler, daqp_available, generated_code, include_flags
 from satmpc_bench.simulation.compiled_loop import CompiledLoop

@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from satmpc_bench.config.models import parse_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.reading import parse_config
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.feasibility.outer import OuterSet, build_outer
 from satmpc_bench.feasibility.phase1 import Phase1

@@ -8,7 +8,14 @@ import matplotlib
 import numpy as np
 import pytest
 
-from satmpc_bench.reporting.plots import default_sample, feasible_set, plot_run, trajectory, view_of
+from satmpc_bench.reporting.plots import (
+    default_sample,
+    feasible_set,
+    run_figures,
+    trajectory,
+    view_of,
+)
+from satmpc_bench.storage.figures import save_figures
 from satmpc_bench.storage.runs import read_run
 
 matplotlib.use("Agg")
@@ -17,7 +24,7 @@ FIXTURE = Path(__file__).resolve().parent / "data" / "fixture-run"
 
 
 def test_plot_run_writes_every_figure(tmp_path: Path) -> None:
-    files = plot_run(FIXTURE, tmp_path)
+    files = save_figures(run_figures(read_run(FIXTURE)), tmp_path)
     names = {f.name for f in files}
     for stem in ("fig1-feasible-set", "fig2-trajectory", "fig3-trajectories"):
         assert {f"{stem}.png", f"{stem}.pdf"} <= names

@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from satmpc_bench.config.models import load_config, read_yaml
+from satmpc_bench.config.reading import load_config, read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.reporting.report import build_report

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, join_w
 from satmpc_bench.feasibility import quick as feasibility
 from satmpc_bench.feasibility import quick_sqp

@@ -12,8 +12,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, Solution, cold_guess
 from satmpc_bench.solvers import riccati
 from satmpc_bench.solvers.ipopt import IpoptSolver

@@ -23,7 +23,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import Experiment, apply_overrides
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import apply_overrides
 from satmpc_bench.execution.runner import FAULT_ENV, run_chunk, run_experiment
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import SCHEMA_VERSION
@@ -654,8 +655,8 @@ def test_numerical_overflow_is_data_not_a_warning() -> None:
 
     import numpy as np
 
-    from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of
+    from satmpc_bench.config.reading import load_config
     from satmpc_bench.feasibility.quick import rollout, violation
 
     pb = problem_of(load_config(CONFIGS / "paper.yaml"))

@@ -88,8 +88,8 @@ def test_a_stalled_iterate_converged_to_precision_is_accepted() -> None:
     ~3e3) its stalled iterates at KKT points failed it and went to IPOPT. The scaled test
     accepts a dual residual up to 1e-10 max(1, |grad f|) and nothing else: here checked
     at a converged SQP solution, with its multipliers moved by hand."""
-    from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.config.reading import load_config
     from satmpc_bench.solvers.buffered import BufferedSqp
     from tests.helpers import CONFIGS
 
@@ -138,8 +138,8 @@ def test_a_warm_solve_that_fails_with_its_multipliers_is_restarted_without_them(
     converges, to IPOPT's own cold-start answer (an independent solver and start)."""
     import json
 
-    from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.config.reading import load_config
     from satmpc_bench.core.problem import Solution
     from tests.helpers import CONFIGS
 
@@ -172,8 +172,8 @@ def test_the_nlp_is_the_one_traced_stage_by_stage(config: str) -> None:
     """build_nlp traces the model's map once and calls it per stage; the NLP (objective
     and constraints) is the one tracing the map at every stage gives, to the byte of
     CasADi's serialisation, so generated code and cache keys do not change."""
-    from satmpc_bench.config.models import load_config
     from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.config.reading import load_config
     from tests.helpers import CONFIGS
 
     pb = problem_of(resolve_terminal(load_config(CONFIGS / config))[0])

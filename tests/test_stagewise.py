@@ -8,8 +8,8 @@ from functools import cache
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import load_config
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.execution.bench import prepare_machine
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.phase1 import (

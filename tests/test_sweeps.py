@@ -10,7 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import read_yaml
+from satmpc_bench.config.reading import read_yaml
 from satmpc_bench.interface import api
 from satmpc_bench.interface.cli import app
 from satmpc_bench.storage.runs import read_run
@@ -144,7 +144,7 @@ def test_report_of_a_partial_sweep_names_the_point(tmp_path: Path) -> None:
 
 def test_points_that_differ_only_in_reuse_options_share_one_pass(tmp_path: Path) -> None:
     """Shared work: the same run directories as separate runs, samples computed once."""
-    from satmpc_bench.config.models import apply_overrides
+    from satmpc_bench.config.reading import apply_overrides
     from satmpc_bench.config.sweeps import expand
     from satmpc_bench.execution.runner import run_experiment
     from tests.helpers import assert_same_results

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from satmpc_bench.config.models import Experiment, apply_overrides, load_config, read_yaml
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import apply_overrides, load_config, read_yaml
 from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.core.systems import Model, equilibrium, get_system

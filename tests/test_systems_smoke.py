@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import load_config
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.interface import api
 from satmpc_bench.reporting.formats import FORMATS
@@ -66,7 +66,7 @@ def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["cstr", "cart_pendulum", "quadruple_tank", "van_de_vusse"])
 def test_fast_setup_equals_ipopt_everywhere(name: str, tmp_path: Path) -> None:
     """The central claim per system, on 20 samples: same draws, classes, NLPs, costs."""
-    from satmpc_bench.config.models import apply_overrides
+    from satmpc_bench.config.reading import apply_overrides
     from satmpc_bench.execution.bench import agreement_of, baseline_of
 
     exp = apply_overrides(load_config(CONFIGS / "systems" / f"{name}.yaml"), samples=20)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from satmpc_bench.config.models import read_yaml
+from satmpc_bench.config.reading import read_yaml
 from satmpc_bench.core.systems import Model
 from satmpc_bench.core.systems.expressions import CASADI_OPS, FLOAT_OPS, parse
 from satmpc_bench.core.systems.terminal import dlqr, lyapunov, terminal_ingredients

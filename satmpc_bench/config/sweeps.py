@@ -27,7 +27,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from satmpc_bench.config.models import Experiment, apply_overrides, format_errors
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import apply_overrides, format_errors
 from satmpc_bench.core.errors import ConfigError
 
 # Fields whose value is a free mapping: a sweep may set a key that the base omits.

@@ -9,12 +9,10 @@ one machine state (2-core machines are noisy: a ratio from two sessions means li
 from __future__ import annotations
 
 import math
-import os
 import re
 import shutil
 import statistics
 import tempfile
-import threading
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,12 +21,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from satmpc_bench.config.models import (
-    BASELINE_FEASIBILITY_FIXES,
-    BASELINE_FIXES,
-    Experiment,
-)
+from satmpc_bench.config.models import BASELINE_FEASIBILITY_FIXES, BASELINE_FIXES, Experiment
 from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.execution.memory import PeakMemory
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.rescue import RETRY
@@ -47,79 +42,6 @@ def baseline_of(exp: Experiment) -> Experiment:
     }
     data["solver"] = {**solver, "preset": "baseline"}
     return Experiment.model_validate(data)
-
-
-def _pss_bytes(pid: int) -> int:
-    # Proportional set size: shared library pages split among the processes using them,
-    # so a tree of processes that all import casadi is not counted several times over.
-    try:
-        with open(f"/proc/{pid}/smaps_rollup") as fh:
-            for line in fh:
-                if line.startswith("Pss:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
-
-
-def _tree_pids(root: int) -> list[int]:
-    """A process and all its descendants (Linux /proc; just ``root`` elsewhere)."""
-    children: dict[int, list[int]] = {}
-    try:
-        entries = os.listdir("/proc")
-    except OSError:
-        return [root]
-    for entry in entries:
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        children.setdefault(ppid, []).append(int(entry))
-    pids, stack = [], [root]
-    while stack:
-        pid = stack.pop()
-        pids.append(pid)
-        stack.extend(children.get(pid, []))
-    return pids
-
-
-class PeakMemory:
-    """Polls the memory (PSS) of this process tree in a thread; ``peak`` in bytes."""
-
-    def __init__(self, interval: float = 0.25, root: int | None = None) -> None:
-        self.peak = 0
-        self.root = os.getpid() if root is None else root
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._poll, args=(interval,), daemon=True)
-
-    #: The process tree is listed again every this many polls: listing it reads every
-    #: process's /proc entry (~4 ms on a quiet machine), while the workers of a run rarely
-    #: change. Each poll reads each process's PSS (~1.8 ms for a worker of ~300 MB, in
-    #: the kernel): polled every 0.1 s, tree and PSS took ~5 % of a 2-core paper run's
-    #: wall; every 0.25 s with the tree every 1 s, ~1 %. The poller is measurement
-    #: overhead, and the fast setup's short runs felt it most.
-    TREE_EVERY = 4
-
-    def _poll(self, interval: float) -> None:
-        polls = 0
-        pids: list[int] = []
-        while not self._stop.is_set():
-            if polls % self.TREE_EVERY == 0:
-                pids = _tree_pids(self.root)
-            self.peak = max(self.peak, sum(_pss_bytes(pid) for pid in pids))
-            polls += 1
-            self._stop.wait(interval)
-
-    def __enter__(self) -> PeakMemory:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
 
 
 def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:

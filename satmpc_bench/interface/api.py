@@ -17,7 +17,7 @@ import pandas as pd
 
 from satmpc_bench.config import packaged
 from satmpc_bench.config.bases import with_bases
-from satmpc_bench.config.models import apply_overrides, parse_config, read_yaml
+from satmpc_bench.config.reading import apply_overrides, parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError, UserError, WriteError
 from satmpc_bench.execution.bench import bench as bench_config
@@ -30,7 +30,14 @@ from satmpc_bench.interface.configs import (  # re-exported: the notebook API is
 from satmpc_bench.reporting.render import render
 from satmpc_bench.reporting.report import build_report
 from satmpc_bench.reporting.sweep import render_sweep, sweep_rows
-from satmpc_bench.storage.runs import Run, newest_run, read_run, recorded_config, write_json
+from satmpc_bench.storage.runs import (
+    Run,
+    has_steps,
+    newest_run,
+    read_run,
+    recorded_config,
+    write_json,
+)
 from satmpc_bench.storage.sweeps import is_sweep, read_sweep
 
 DEFAULT_RESULTS = Path("results")
@@ -196,11 +203,12 @@ def _pngs(make: Any) -> dict[str, bytes]:
 def _html_run(r: Run) -> str:
     from satmpc_bench.reporting.html import run_page
     from satmpc_bench.reporting.model import Report
-    from satmpc_bench.reporting.plots import plot_run
+    from satmpc_bench.reporting.plots import run_figures
+    from satmpc_bench.storage.figures import save_figures
 
     rep = build_report(r.samples, r.trajectories, _meta(r))
     try:
-        figures = _pngs(lambda d: plot_run(r.path, d))
+        figures = _pngs(lambda d: save_figures(run_figures(r), d))
     except UserError:  # e.g. no sample with ok trajectories: the page has no figures
         figures = {}
     return run_page(Report.from_json(rep), figures, r.manifest)
@@ -221,11 +229,13 @@ def sweep_report(path: Path, fmt: str = "text") -> str:
     manifest, rows = _sweep_rows(path)
     if fmt == "html":
         from satmpc_bench.reporting.html import sweep_page
-        from satmpc_bench.reporting.plots import plot_sweep
+        from satmpc_bench.reporting.plots import sweep_figure
         from satmpc_bench.reporting.sweep import sweep_cells
+        from satmpc_bench.storage.figures import save_figures
 
         header, body = sweep_cells(rows, list(manifest["axes"]))
-        figures = _pngs(lambda d: plot_sweep(rows, list(manifest["axes"]), d))
+        axes = list(manifest["axes"])
+        figures = _pngs(lambda d: save_figures({"sweep": sweep_figure(rows, axes)}, d))
         return sweep_page(header, body, figures, manifest, f"satmpc-bench sweep: {path}")
     return render_sweep(rows, list(manifest["axes"]), fmt)
 
@@ -429,22 +439,22 @@ def plot(
 
     ``states`` is "x1,x3" (names or 1-based numbers): the pair Fig. 1 and 3 show.
     """
-    from satmpc_bench.reporting.plots import plot_run
+    from satmpc_bench.storage.figures import save_figures
 
     path = run_path(run_dir)
     if is_sweep(path):
-        from satmpc_bench.reporting.plots import plot_sweep
+        from satmpc_bench.reporting.plots import sweep_figure
 
         manifest, rows = _sweep_rows(path)
-        return plot_sweep(rows, list(manifest["axes"]), out)
+        return save_figures({"sweep": sweep_figure(rows, list(manifest["axes"]))}, out)
+    from satmpc_bench.reporting.plots import run_figures
+
     pair = None if states is None else [s.strip() for s in states.split(",")]
-    return plot_run(path, out, sample, pair)
+    return save_figures(run_figures(read_run(path), sample, pair), out)
 
 
 def plot_note(run_dir: Path | None) -> str | None:
     """What ``plot`` could not draw for this run directory, and how to get it."""
-    from satmpc_bench.reporting.plots import has_steps
-
     path = run_path(run_dir)
     if is_sweep(path) or has_steps(path):
         return None

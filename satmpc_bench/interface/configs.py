@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from satmpc_bench.config import packaged
-from satmpc_bench.config.models import parse_config, read_yaml
 from satmpc_bench.config.problem import preflight, problem_record
+from satmpc_bench.config.reading import parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
 from satmpc_bench.core.errors import ConfigError
 

@@ -1,14 +1,14 @@
 """The paper's figures from result tables (matplotlib, Agg: no display needed).
 
-The figure functions take DataFrames and return matplotlib Figures; only
-:func:`plot_run` reads a run directory and writes files (PNG and PDF).
+The figure functions take DataFrames (or an opened run) and return matplotlib Figures;
+reading a run directory and writing the files is the storage layer's
+(:func:`satmpc_bench.storage.figures.save_figures`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from satmpc_bench.core.errors import UserError
 from satmpc_bench.reporting.model import Policies, Report
-from satmpc_bench.storage.runs import read_run
+from satmpc_bench.storage.runs import Run
 
 COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
 LABELS = {"upper": "u(0) at upper bound", "lower": "u(0) at lower bound", "none": "unsaturated"}
@@ -252,24 +252,18 @@ def trajectories_over_set(
     return fig
 
 
-def has_steps(run_dir: Path) -> bool:
-    """Does the run directory keep its per-step table (Fig. 2 and 3 need it)?"""
-    return (run_dir / "steps.parquet").is_file()
-
-
-def plot_run(
-    run_dir: Path, out: Path, sample: int | None = None, states: Sequence[str] | None = None
-) -> list[Path]:
-    """Write Fig. 1-3 of a run as PNG and PDF into ``out``; returns the files written
-    (Fig. 1 alone where the run keeps no per-step table: see :func:`has_steps`).
+def run_figures(
+    r: Run, sample: int | None = None, states: Sequence[str] | None = None
+) -> dict[str, Figure]:
+    """Fig. 1-3 of a run, by file stem (Fig. 1 alone where the run keeps no per-step
+    table: :attr:`Run.has_steps`), and the policies' figure where it compares policies.
 
     ``states`` names the two states Fig. 1 and 3 show (names or 1-based numbers;
     default the first two); Fig. 2 shows every input and state.
     """
-    r = read_run(run_dir)
     view = view_of(r.manifest, states)
     figs = {"fig1-feasible-set": feasible_set(r.samples, view)}
-    if has_steps(run_dir):  # a reference run may be kept without its per-step table
+    if r.has_steps:  # a reference run may be kept without its per-step table
         steps = r.steps()
         sid = sample if sample is not None else default_sample(r.samples, r.trajectories)
         figs["fig2-trajectory"] = trajectory(steps, sid, view=view)
@@ -280,7 +274,7 @@ def plot_run(
         policies = Report.from_json(build_report(r.samples, r.trajectories, r.manifest)).policies
         if policies is not None:
             figs["policies"] = policy_figure(policies)
-    return _save(figs, out)
+    return figs
 
 
 def policy_figure(pol: Policies) -> Figure:
@@ -317,19 +311,6 @@ def policy_figure(pol: Policies) -> Figure:
         ax.set_title(f"{scenario} (paired, 95 % intervals)", fontsize=9)
     axes[0][-1].legend(fontsize=6)
     return fig
-
-
-def _save(figs: dict[str, Figure], out: Path) -> list[Path]:
-    """Each figure as PNG and PDF into ``out`` (closed afterwards); the files written."""
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, fig in figs.items():
-        for ext in ("png", "pdf"):
-            path = out / f"{name}.{ext}"
-            fig.savefig(path, dpi=200)
-            written.append(path)
-        plt.close(fig)
-    return written
 
 
 def sweep_figure(rows: list[dict[str, Any]], axes: list[str]) -> Figure:
@@ -375,8 +356,3 @@ def sweep_figure(rows: list[dict[str, Any]], axes: list[str]) -> Figure:
     bottom.legend(fontsize=6)
     top.set_title("Sweep: over all feasible samples, nominal (95 % bands)", fontsize=9)
     return fig
-
-
-def plot_sweep(rows: list[dict[str, Any]], axes: list[str], out: Path) -> list[Path]:
-    """Write the sweep figure as PNG and PDF into ``out``."""
-    return _save({"sweep": sweep_figure(rows, axes)}, out)

@@ -66,12 +66,23 @@ class Run:
     samples: pd.DataFrame
     trajectories: pd.DataFrame
 
+    @property
+    def has_steps(self) -> bool:
+        """Does the run directory keep its per-step table (Fig. 2 and 3 need it)?"""
+        return has_steps(self.path)
+
     def steps(self) -> pd.DataFrame:
         """Per-step data, read on demand (it is the largest table; a reference run may
         be kept without it, as the library systems' are in the repository), checked
         against the manifest's checksum when it is read."""
         verify_tables(self.path, self.manifest, ("steps",))
         return _read_table(self.path, "steps")
+
+
+def has_steps(run_dir: Path) -> bool:
+    """Does the run directory keep its per-step table? A reference run may be kept
+    without it (the library systems' in the repository are)."""
+    return (run_dir / "steps.parquet").is_file()
 
 
 def versions() -> dict[str, str]:

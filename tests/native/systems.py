@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from satmpc_bench.config.models import Experiment, load_config
+from satmpc_bench.config.models import Experiment
+from satmpc_bench.config.reading import load_config
 from satmpc_bench.execution.runner import run_experiment
 from tests.helpers import CONFIGS
 

@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.config.models import resolve_solver
-from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.config.problem import problem_of, resolve_solver, resolve_terminal
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, Solution
 from satmpc_bench.feasibility.phase1 import Phase1

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from satmpc_bench.config.models import resolve_solver
+from satmpc_bench.config.problem import resolve_solver
 from satmpc_bench.config.reading import parse_config, read_yaml
 from satmpc_bench.execution.bench import agreement_of, baseline_of
 from satmpc_bench.execution.runner import run_experiment

@@ -19,8 +19,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from satmpc_bench.config.models import ClosedLoopConfig, Experiment, resolve_solver
-from satmpc_bench.config.problem import problem_of
+from satmpc_bench.config.models import ClosedLoopConfig, Experiment
+from satmpc_bench.config.problem import problem_of, resolve_solver
 from satmpc_bench.core.policies import (
     Classic,
     NoOptions,

@@ -95,6 +95,14 @@ def test_workers_run_one_blas_thread_unless_told_otherwise(
     assert got == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "3"}
 
 
+def _tank(samples: int, compiled: str) -> Experiment:
+    """The quadruple tank's study with this many samples and this ``sqp.compiled``."""
+    data = load_config(CONFIGS / "systems" / "quadruple_tank.yaml").model_dump()
+    data["sampling"]["n_samples"] = samples
+    data["solver"]["sqp"]["compiled"] = compiled
+    return Experiment.model_validate(data)
+
+
 @pytest.mark.parametrize(
     ("samples", "compiled", "expected"),
     [(499, "auto", False), (500, "auto", True), (6, "always", True), (5000, "off", False)],
@@ -105,10 +113,7 @@ def test_large_solvers_compile_only_in_runs_long_enough_to_pay(
     from satmpc_bench.execution.worker import LARGE_COMPILE_MIN_SAMPLES, compiles_large
 
     assert LARGE_COMPILE_MIN_SAMPLES == 500  # the measured break-even (see worker.py)
-    data = load_config(CONFIGS / "systems" / "quadruple_tank.yaml").model_dump()
-    data["sampling"]["n_samples"] = samples
-    data["solver"]["sqp"]["compiled"] = compiled
-    assert compiles_large(Experiment.model_validate(data)) is expected
+    assert compiles_large(_tank(samples, compiled)) is expected
 
 
 @pytest.mark.parametrize(
@@ -121,10 +126,7 @@ def test_only_short_runs_compile_without_optimisation(
     from satmpc_bench.execution.worker import QUICK_COMPILE_MAX_SAMPLES, compiles_quick
 
     assert QUICK_COMPILE_MAX_SAMPLES == 100  # the measured trade-off (see worker.py)
-    data = load_config(CONFIGS / "systems" / "quadruple_tank.yaml").model_dump()
-    data["sampling"]["n_samples"] = samples
-    data["solver"]["sqp"]["compiled"] = compiled
-    assert compiles_quick(Experiment.model_validate(data)) is expected
+    assert compiles_quick(_tank(samples, compiled)) is expected
 
 
 def test_a_run_starts_no_more_local_workers_than_it_has_chunks() -> None:

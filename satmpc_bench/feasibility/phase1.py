@@ -21,6 +21,7 @@ from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import (
     CASADI_VERSION,
     build_rules,
+    compiler,
     current_build_rules,
     fingerprint,
 )
@@ -161,7 +162,11 @@ class Phase1:
         # (the quick test certifies or the outer bound rules them out), and its compile
         # is a good part of a first try's wait.
         self._sqp: BufferedSqp | None = None
-        self._sqp_planned = compiled and problem.n <= PHASE1_SQP_MAX_STATES
+        # Planned where it can compile (a C compiler is there): the manifest's label says
+        # what a run would use, built or not; built and failed, it says IPOPT.
+        self._sqp_planned = (
+            compiled and problem.n <= PHASE1_SQP_MAX_STATES and compiler() is not None
+        )
         self._sqp_built = False
         self._phase1_prob = prob
         # Beyond that, the same problem by FATROP in stage order (feasibility.stagewise),

@@ -17,6 +17,7 @@ from satmpc_bench.config.problem import problem_of
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.native.cache import compiler, daqp_available, generated_code, include_flags
+from satmpc_bench.simulation import compiled_loop as compiled_loop_module
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.solvers import riccati
 from tests.helpers import CONFIGS
@@ -109,3 +110,24 @@ def test_the_quick_tests_return_codes_are_one_table() -> None:
     assert got is not None
     for code in quick_sqp.QuickCode:
         assert f"#define QS_{code.name} {code.value}\n" in got[1]
+
+
+def test_the_c_programs_return_named_codes() -> None:
+    """No bare ``return -N;`` in the hand-written C: every failure has a name (the Riccati
+    SQP's ``enum rq_code``, the quick test's ``enum satmpc_quick_code`` from QuickCode,
+    the closed loop's DONE / FALLBACK from compiled_loop.py), and an enum's names have
+    distinct values."""
+    sources = {
+        name: (Path(str(module.__file__)).parent / name).read_text()
+        for module, name in (
+            (riccati, "riccati_sqp.c"),
+            (quick_sqp, "quick_sqp.c"),
+            (compiled_loop_module, "compiled_loop.c"),
+        )
+    }
+    for name, text in sources.items():
+        assert re.findall(r"return -\d+;", text) == [], name
+    enum = re.search(r"enum rq_code \{(.*?)\};", sources["riccati_sqp.c"], re.S)
+    assert enum is not None
+    values = [int(v) for v in re.findall(r"= (-?\d+)", enum.group(1))]
+    assert len(values) >= 8 and len(set(values)) == len(values)

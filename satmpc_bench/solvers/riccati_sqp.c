@@ -11,6 +11,25 @@
  * (w0, p, lam_w0, lam_g0) -> (w, g, lam_w, lam_g, [primal, dual infeasibility]). */
 
 #define NZ (NX + NM)
+
+/* What the internal steps return. The SQP (satmpc_riccati_body) handles each alike by
+ * its place: any code but RQ_OK from the predicted active set (rq_qp_active) hands the
+ * QP to the interior point method (rq_qp); any from rq_qp, or RQ_EVAL_FAILED /
+ * RQ_NOT_FINITE from the evaluation, stops the SQP unconverged (its kkt output then says
+ * so: the caller's next solver answers); from a line-search trial (rq_trial) the step is
+ * shortened. The caller sees only converged or not; the codes say why, for a reader and
+ * a debugger. */
+enum rq_code {
+  RQ_OK = 0,
+  RQ_NOT_POSITIVE_DEFINITE = -1, /* a reduced Hessian (a Cholesky) is not positive definite */
+  RQ_TERMINAL_ROW_SINGULAR = -3, /* the held terminal row's Schur complement is zero */
+  RQ_BOUNDS_NOT_MET = -4,        /* the held variables missed their bounds (multipliers) */
+  RQ_ACTIVE_SET_CYCLING = -5,    /* the active set still changing after ACT_ROUNDS rounds */
+  RQ_RESIDUAL_TOO_LARGE = -8,    /* the predicted active set's answer fails the QP's test */
+  RQ_NOT_FINITE = -9,            /* a residual, constraint or objective left the numbers */
+  RQ_ITERATION_LIMIT = -10,      /* the interior point method reached IPM_MAX_ITER */
+  RQ_EVAL_FAILED = -11           /* a generated function (stage, map) returned non-zero */
+};
 /* max/min without libm's NaN rules (not inlined at -O3): NaNs are tested for explicitly */
 #define RQ_MAX(a, b) ((a) > (b) ? (a) : (b))
 #define RQ_MIN(a, b) ((a) < (b) ? (a) : (b))
@@ -67,12 +86,13 @@ static const double *rq_x(const double *w, const double *p, int k) {
   return k == 0 ? p : w + (k - 1) * NZ + NM;
 }
 
-/* In-place Cholesky of an n x n SPD matrix (row-major, lower triangle used): 0 or -1. */
+/* In-place Cholesky of an n x n SPD matrix (row-major, lower triangle used): RQ_OK or
+ * RQ_NOT_POSITIVE_DEFINITE. */
 static int rq_chol(double *L, int n) {
   for (int j = 0; j < n; ++j) {
     double s = L[j * n + j];
     for (int k = 0; k < j; ++k) s -= L[j * n + k] * L[j * n + k];
-    if (!(s > 0.0)) return -1;
+    if (!(s > 0.0)) return RQ_NOT_POSITIVE_DEFINITE;
     s = sqrt(s);
     L[j * n + j] = s;
     for (int i = j + 1; i < n; ++i) {
@@ -81,7 +101,7 @@ static int rq_chol(double *L, int n) {
       L[i * n + j] = t / s;
     }
   }
-  return 0;
+  return RQ_OK;
 }
 
 /* Solve (L L') x = b in place. */
@@ -173,8 +193,9 @@ static void rq_carve(rq_ws *s, double *w) {
 }
 
 /* Riccati factorisation of the QP's Newton system: stage Hessians H (with cost) plus the
- * barrier's diagonal Dg (the terminal row is handled apart, see rq_qp). 0 or -1 (a stage's
- * reduced Hessian is not positive definite). reg is added to the whole diagonal. */
+ * barrier's diagonal Dg (the terminal row is handled apart, see rq_qp). RQ_OK, or
+ * RQ_NOT_POSITIVE_DEFINITE (a stage's reduced Hessian is not). reg is added to the whole
+ * diagonal. */
 static int rq_factor(rq_ws *s, double reg) {
   double *PN = s->P + NH * NX * NX;
   /* P_N = H_N (the terminal Hessian, row-major) + diag */
@@ -216,7 +237,7 @@ static int rq_factor(rq_ws *s, double reg) {
         Qux[r * NX + c] = v;
       }
     }
-    if (rq_chol(L, NM) != 0) return -1;
+    if (rq_chol(L, NM) != RQ_OK) return RQ_NOT_POSITIVE_DEFINITE;
     /* L <- Quu^-1 (kept for the solves), K = -Quu^-1 Qux */
     double inv[NM * NM];
     for (int c = 0; c < NM; ++c) {
@@ -245,7 +266,7 @@ static int rq_factor(rq_ws *s, double reg) {
       }
     for (int r = 0; r < NX; ++r) Pk[r * NX + r] += s->Dg[(k - 1) * NZ + NM + r] + reg;
   }
-  return 0;
+  return RQ_OK;
 }
 
 /* Solve the factorised system for the gradient rho and the dynamics' right-hand sides
@@ -431,7 +452,7 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
       target[i] = act[i] > 0 ? s->ubd[i] : act[i] < 0 ? s->lbd[i] : 0.0;
       s->Dg[i] = act[i] ? W : 0.0;
     }
-    if (rq_factor(s, 0.0) != 0) return -2;
+    if (rq_factor(s, 0.0) != RQ_OK) return RQ_NOT_POSITIVE_DEFINITE;
     double a2 = 0.0;
     if (actT) {
       memset(s->e2, 0, NW * sizeof(double));
@@ -439,7 +460,7 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
       for (int r = 0; r < NX; ++r) s->e2[(NH - 1) * NZ + NM + r] = s->aT[r];
       rq_solve(s, s->e2, s->z2, s->dd2, s->dnu2);
       for (int r = 0; r < NX; ++r) a2 += s->aT[r] * s->dd2[(NH - 1) * NZ + NM + r];
-      if (!(fabs(a2) > 0.0)) return -3;
+      if (!(fabs(a2) > 0.0)) return RQ_TERMINAL_ROW_SINGULAR;
     }
     double tT = 0.0;
     int met = 0;
@@ -463,7 +484,7 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
         }
       met = err <= ACT_TOL * sc_s;
     }
-    if (!met) return -4;
+    if (!met) return RQ_BOUNDS_NOT_MET;
     /* a held bound whose multiplier has the wrong sign is released, a left-out bound the
        answer violates is held (its multiplier from 0), and the QP solved again: an
        active-set change of a few bounds at once, as the previous QP's answer at a
@@ -504,15 +525,16 @@ static int rq_qp_active(rq_ws *s, double bT, double *tT_out) {
     rq_residuals(s, tT);
     const double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
     if (!(rd_max <= IPM_LOOSE * IPM_TOL_RES * sc_d && re_max <= IPM_LOOSE * IPM_TOL_RES * sc_e))
-      return -8;
+      return RQ_RESIDUAL_TOO_LARGE;
     *tT_out = tT;
-    return 0;
+    return RQ_OK;
   }
-  return -5; /* the active set still changing after ACT_ROUNDS rounds */
+  return RQ_ACTIVE_SET_CYCLING; /* the active set still changing after ACT_ROUNDS rounds */
 }
 
 /* The QP at the current iterate (data in s): min 1/2 d'Hd + gf'd, linearised dynamics,
- * lbd <= d <= ubd, aT'dx(N) <= bT. Returns 0 (converged: s->d, s->nu, tl, tu, *tT) or -1. */
+ * lbd <= d <= ubd, aT'dx(N) <= bT. Returns RQ_OK (converged: s->d, s->nu, tl, tu, *tT) or the reason it did not
+ * (RQ_NOT_FINITE, RQ_NOT_POSITIVE_DEFINITE, RQ_ITERATION_LIMIT). */
 static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
   double sT, tT, dsT = 0.0, dtT = 0.0;
   int ncomp = 1;
@@ -551,10 +573,10 @@ static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
     rs_max = RQ_MAX(rs_max, fabs(rsT));
     double rd_max = rq_amax(s->rd, NW), re_max = rq_amax(s->re, NDYN);
     *iters = it;
-    if (!isfinite(rd_max + re_max + rs_max + mu)) return -1;
+    if (!isfinite(rd_max + re_max + rs_max + mu)) return RQ_NOT_FINITE;
     if (rd_max <= tol_d && re_max <= tol_e && rs_max <= tol_s && mu <= IPM_TOL_MU) {
       *tT_out = tT;
-      return 0;
+      return RQ_OK;
     }
     if (it + 1 == IPM_MAX_ITER) {
       /* the last iteration: its iterate is the answer where it is nearly converged (the
@@ -562,7 +584,7 @@ static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
       if (rd_max <= IPM_LOOSE * tol_d && re_max <= IPM_LOOSE * tol_e &&
           rs_max <= IPM_LOOSE * tol_s && mu <= IPM_TOL_MU_LOOSE) {
         *tT_out = tT;
-        return 0;
+        return RQ_OK;
       }
       break;
     }
@@ -571,19 +593,19 @@ static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
       s->Dg[i] = (HAS_LB[i] ? s->tl[i] / s->sl[i] : 0.0) + (HAS_UB[i] ? s->tu[i] / s->su[i] : 0.0);
     double reg = 0.0;
     int fact = rq_factor(s, reg);
-    for (int tries = 0; fact != 0 && tries < 17; ++tries) {
+    for (int tries = 0; fact != RQ_OK && tries < 17; ++tries) {
       reg = reg == 0.0 ? 1e-8 : reg * 10.0;
       fact = rq_factor(s, reg);
     }
-    if (fact != 0) {
+    if (fact != RQ_OK) {
       /* the barrier's terms have outgrown double precision: the iterate is the answer
          where it already meets the residual test and a looser complementarity */
       if (rd_max <= IPM_LOOSE * tol_d && re_max <= IPM_LOOSE * tol_e &&
           rs_max <= IPM_LOOSE * tol_s && mu <= IPM_TOL_MU_LOOSE) {
         *tT_out = tT;
-        return 0;
+        return RQ_OK;
       }
-      return -1;
+      return RQ_NOT_POSITIVE_DEFINITE;
     }
     /* predictor (sigma = 0), then corrector; the residuals r_s are kept in asl/asu */
     /* The terminal row is kept out of the factorisation (its barrier term wT a a' grows
@@ -698,7 +720,7 @@ static int rq_qp(rq_ws *s, double bT, double *tT_out, int *iters) {
     }
   }
   *iters = IPM_MAX_ITER;
-  return -1;
+  return RQ_ITERATION_LIMIT;
 }
 
 /* Evaluate the NLP at w (stage data, constraints g, objective gradient) and its test. */
@@ -712,7 +734,7 @@ static int rq_eval(rq_ws *s, const double *w, const double *p, const double *lam
     double *H = s->H + k * NZ * NZ;
     if (rq_stage(x, u, lam_g + k * NX, s->f + k * NX, s->A + k * NX * NX,
                  s->B + k * NX * NM, H, iw, s->nested))
-      return -1;
+      return RQ_EVAL_FAILED;
     for (int r = 0; r < NX; ++r)
       for (int c = 0; c < NX; ++c) H[r + c * NZ] += Q2[r * NX + c];
     for (int r = 0; r < NM; ++r)
@@ -775,8 +797,8 @@ static int rq_eval(rq_ws *s, const double *w, const double *p, const double *lam
   *du = dmax;
   *obj = F;
   for (int i = 0; i < NG; ++i)
-    if (!isfinite(g[i])) return -1;
-  return isfinite(F) && isfinite(dmax) ? 0 : -1;
+    if (!isfinite(g[i])) return RQ_NOT_FINITE;
+  return isfinite(F) && isfinite(dmax) ? RQ_OK : RQ_NOT_FINITE;
 }
 
 /* Complementarity at an iterate: every bound (and the terminal row) is either met with
@@ -806,7 +828,7 @@ static int rq_trial(rq_ws *s, const double *w, const double *p, double *g, doubl
   double F = 0.0;
   for (int k = 0; k < NH; ++k) {
     const double *x = rq_x(w, p, k), *u = rq_u(w, k);
-    if (rq_map(x, u, s->ft + k * NX, iw, s->nested)) return -1;
+    if (rq_map(x, u, s->ft + k * NX, iw, s->nested)) return RQ_EVAL_FAILED;
     F += rq_quad(QW, x, NX) + rq_quad(RW, u, NM);
     const double *xn = rq_x(w, p, k + 1);
     for (int r = 0; r < NX; ++r) g[k * NX + r] = xn[r] - s->ft[k * NX + r];
@@ -815,8 +837,8 @@ static int rq_trial(rq_ws *s, const double *w, const double *p, double *g, doubl
   g[NDYN] = T;
   *obj = F + T;
   for (int i = 0; i < NDYN + 1; ++i)
-    if (!isfinite(g[i])) return -1;
-  return isfinite(*obj) ? 0 : -1;
+    if (!isfinite(g[i])) return RQ_NOT_FINITE;
+  return isfinite(*obj) ? RQ_OK : RQ_NOT_FINITE;
 }
 
 
@@ -831,7 +853,7 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
   for (int i = 0; i < NG; ++i) s->lg[i] = arg[3] ? arg[3][i] : 0.0;
   int ok = 0, failed = 0, qp_iters = 0, rejected = 0;
   for (int it = 0; it <= MAX_ITER; ++it) {
-    if (rq_eval(s, s->wc, p, s->lw, s->lg, g, &obj, &pr, &du, iw)) {
+    if (rq_eval(s, s->wc, p, s->lw, s->lg, g, &obj, &pr, &du, iw) != RQ_OK) {
       failed = 1;
       break;
     }
@@ -845,11 +867,11 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
       s->ubd[i] = UBW[i] - s->wc[i];
     }
     double tT = 0.0;
-    if (rq_qp_active(s, ALPHA - g[NDYN], &tT) == 0) {
+    if (rq_qp_active(s, ALPHA - g[NDYN], &tT) == RQ_OK) {
       __atomic_fetch_add(&rq_count_active, 1, __ATOMIC_RELAXED);
     } else {
       __atomic_fetch_add(&rq_count_interior, 1, __ATOMIC_RELAXED);
-      if (rq_qp(s, ALPHA - g[NDYN], &tT, &qp_iters) != 0) break;
+      if (rq_qp(s, ALPHA - g[NDYN], &tT, &qp_iters) != RQ_OK) break;
     }
     /* penalty and merit (sqpmethod's l1 merit) */
     double lmax = fabs(tT);
@@ -865,7 +887,7 @@ static int satmpc_riccati_body(const casadi_real **arg, casadi_real **res, casad
     for (int ls = 0; ls < MAX_ITER_LS; ++ls) {
       for (int i = 0; i < NW; ++i) s->wt[i] = s->wc[i] + t * s->d[i];
       double ot = 0.0;
-      if (rq_trial(s, s->wt, p, gt, &ot, iw) == 0 &&
+      if (rq_trial(s, s->wt, p, gt, &ot, iw) == RQ_OK &&
           ot + sigma * rq_l1_infeas(s->wt, gt) <= merit + 1e-4 * t * dirder) {
         accepted = 1;
         break;

@@ -193,14 +193,21 @@ def compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
 
 
+def say(line: str) -> None:
+    """One line on stderr in one write: the workers and the driver share the terminal,
+    and print's text and newline, written apart, interleave between processes (seen: two
+    notes on one line, then an empty one)."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
 def note(reason: str) -> None:
     """One line on stderr per reason and process: the fast path is off, not broken."""
     with _LOCK:
         if reason in _NOTED:
             return
         _NOTED.add(reason)
-    print(f"satmpc-bench: {reason}; CasADi's library solver is used instead",
-          file=sys.stderr)  # fmt: skip
+    say(f"satmpc-bench: {reason}; CasADi's library solver is used instead")
 
 
 def _daqp_paths() -> tuple[Path, Path]:
@@ -279,12 +286,10 @@ def _ensure(
         # Measured (gcc 12): -O0 ~2.3 s per MB of generated C, -O1 4.4-6.6, -O3 ~8.
         seconds = SECONDS_PER_MB.get(flags[0], 8) * size / 1e6
         if seconds >= 0.5:
-            print(
+            say(
                 f"satmpc-bench: compiling {target.name.split('-')[0]} ({size / 1e6:.2f} MB of "
                 f"generated C, {Path(cc).name} {flags[0]}, about {max(seconds, 1):.0f} s; once "
-                "per machine and model)",
-                file=sys.stderr,
-                flush=True,
+                "per machine and model)"
             )
         error = _compile(cc, src, target, flags, link)
     if error is not None:

@@ -163,6 +163,7 @@ def test_a_base_is_merged_key_by_key_and_null_removes(tmp_path: Path) -> None:
     ("text", "message"),
     [
         ("base: nowhere\n", "base: no file"),
+        ("base: nowhere.yaml\n", "base: no file"),  # a path: this folder's, not the cwd's
         ("base: 3\n", "base: must be a packaged config's name"),
         ("base: loop.yaml\n", "the bases form a cycle"),
     ],

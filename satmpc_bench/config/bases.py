@@ -45,14 +45,14 @@ def base_path(name: object, config: Path) -> Path:
     local = config.parent / name
     if local.is_file():
         return local
-    try:
-        return packaged.resolve(Path(name))
-    except ConfigError:
-        listed = ", ".join(packaged.names()[:6])
-        raise ConfigError(
-            f"{config}: {BASE_KEY}: no file {local} and no packaged config named {name!r} "
-            f"(packaged: {listed}, ...; satmpc-bench validate --list)"
-        ) from None
+    packaged_name = name.removesuffix(packaged.SUFFIX)
+    if packaged_name in packaged.names():  # a name, never a path from the working folder
+        return packaged.resolve(Path(packaged_name))
+    listed = ", ".join(packaged.names()[:6])
+    raise ConfigError(
+        f"{config}: {BASE_KEY}: no file {local} and no packaged config named {name!r} "
+        f"(packaged: {listed}, ...; satmpc-bench validate --list)"
+    )
 
 
 def with_bases(data: Any, config: Path, read: Callable[[Path], Any]) -> Any:

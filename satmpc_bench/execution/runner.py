@@ -231,11 +231,6 @@ def jobs_for(exp: Experiment, n_chunks: int) -> int:
     return jobs
 
 
-def _executor_for(exp: Experiment, jobs: int) -> Executor:
-    par = exp.parallel
-    return make_executor(par.backend, jobs, par.scheduler)
-
-
 def iter_chunks(
     exp: Experiment,
     chunks: Mapping[int, Sequence[int]],
@@ -265,7 +260,7 @@ def iter_chunks(
         bar = progress_bar(sum(len(c) for c in chunks.values()) * copies, exp.name, progress)
     t0 = time.perf_counter()
     jobs = jobs_for(exp, len(chunks))
-    executor = _executor_for(exp, jobs)
+    executor = make_executor(exp.parallel.backend, jobs, exp.parallel.scheduler)
     try:
         with bar if own else contextlib.nullcontext():
             grid: GridValues | None = None

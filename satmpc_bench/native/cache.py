@@ -111,12 +111,6 @@ def quick_builds(quick: bool) -> Iterator[None]:
         _QUICK.reset(token)
 
 
-def quick_builds_active() -> bool:
-    """Whether this thread compiles missing libraries with QUICK_FLAGS now (see
-    quick_builds): for a solver built later, outside the block, under the same rule."""
-    return _QUICK.get()
-
-
 @contextlib.contextmanager
 def build_rules(rules: tuple[bool, bool]) -> Iterator[None]:
     """Both rules of a run's builds at once: (large_sources, quick_builds)."""
@@ -320,9 +314,7 @@ def library(
     folder.mkdir(parents=True, exist_ok=True)
     quick = _QUICK.get()
     full_index = None if replace else _index_file(folder, name, functions, extra, cc, identity)
-    quick_index = None  # a fully optimised library first, else a quick one
-    if quick and full_index is not None:
-        quick_index = _index_file(folder, name, functions, extra, cc, identity, quick=True)
+    full_index, quick_index = _tiers(full_index)  # a fully optimised library first
     for index in (full_index, quick_index):
         known = _indexed(index, max_source)
         if known is not None:
@@ -384,30 +376,29 @@ def _index_file(
     extra: str,
     cc: str,
     identity: bytes | None = None,
-    quick: bool = False,
 ) -> Path | None:
-    """The index file of these functions' fully optimised library, or (``quick``) of
-    their QUICK_FLAGS one."""
+    """The index file of these functions' fully optimised library."""
     try:
         parts = [identity] if identity is not None else [f.serialize().encode() for f in functions]
     except RuntimeError:  # a function CasADi cannot serialise: no index, the code decides
         return None
-    meta = (
-        repr(
-            (
-                name,
-                sorted(CODEGEN_OPTIONS.items()),
-                FLAGS,
-                LARGE_FLAGS,
-                CASADI_VERSION,
-                Path(cc).name,
-            )
-        )
-        + (repr(QUICK_FLAGS) if quick else "")
-        + " ".join(_sanitized(()))
-    )
+    meta = repr(
+        (name, sorted(CODEGEN_OPTIONS.items()), FLAGS, LARGE_FLAGS, CASADI_VERSION, Path(cc).name)
+    ) + " ".join(_sanitized(()))
     key = hashlib.sha256(b"\0".join([*parts, extra.encode(), meta.encode()])).hexdigest()
     return folder / f"{name}-{key[:24]}.index"
+
+
+def _quick_index(full: Path) -> Path:
+    """The index of the same functions' QUICK_FLAGS library, beside the full one (named
+    from it and the quick flags: the functions are serialised once per lookup)."""
+    tag = hashlib.sha256(repr(QUICK_FLAGS).encode()).hexdigest()[:8]
+    return full.with_name(f"{full.stem}-quick{tag}.index")
+
+
+def _tiers(full: Path | None) -> tuple[Path | None, Path | None]:
+    """(the full index, the quick one where this thread builds quick, else None)."""
+    return full, (_quick_index(full) if full is not None and _QUICK.get() else None)
 
 
 def indexed(name: str, identity: bytes, extra: str = "") -> Path | None:
@@ -417,9 +408,8 @@ def indexed(name: str, identity: bytes, extra: str = "") -> Path | None:
     cc = compiler()
     if cc is None:
         return None
-    tiers = (False, True) if _QUICK.get() else (False,)
-    for quick in tiers:
-        known = _indexed(_index_file(cache_dir(), name, (), extra, cc, identity, quick), MAX_SOURCE)
+    for index in _tiers(_index_file(cache_dir(), name, (), extra, cc, identity)):
+        known = _indexed(index, MAX_SOURCE)
         if known is not None:
             return known
     return None

@@ -21,6 +21,7 @@ from satmpc_bench.core.policies import Periodic, PeriodicOptions
 from satmpc_bench.core.problem import Problem, Solution
 from satmpc_bench.core.systems import Model
 from satmpc_bench.core.systems.user import user_system
+from satmpc_bench.execution.plan import Method, Role
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.simulation.compiled_loop import DOUBLES, CompiledLoop
 from satmpc_bench.solvers.fallback import FallbackSolver
@@ -125,11 +126,8 @@ def test_a_loop_that_cannot_be_compiled_leaves_the_python_loop(
 
     monkeypatch.setattr(compiled_loop, "library", lambda *args, **kw: None)
     worker = worker_for(CONFIGS / "paper.yaml")
-    assert worker.fast_loop is None
-    assert (
-        worker.solvers["closed_loop"]
-        == "sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"
-    )
+    assert worker.fast_loop is None and not worker.plan.compiled_loop
+    assert worker.plan[Role.CLOSED_LOOP].method is Method.SQP_STAGEWISE
     t, _ = rows_of(worker, range(2))
     assert (t["status"] == "ok").all()
 
@@ -142,7 +140,7 @@ def test_a_solve_confirmed_after_the_c_test_failed_goes_on_as_a_solved_nlp() -> 
     plain = rows_of(worker_for(CONFIGS / "paper.yaml"), range(3))
     worker = worker_for(CONFIGS / "paper.yaml")
     loop = worker.fast_loop
-    assert loop is not None and loop.stall_check is not None  # the worker sets it
+    assert loop is not None and loop.handback.stall_check is not None  # the worker sets it
     tol_pr = float(loop._dv[DOUBLES.index("tol_pr")])
     tol_du = float(loop._dv[DOUBLES.index("tol_du")])
     loop._dv[DOUBLES.index("tol_pr")] = 0.0  # every C solve now returns to Python
@@ -157,7 +155,7 @@ def test_a_solve_confirmed_after_the_c_test_failed_goes_on_as_a_solved_nlp() -> 
             self.w, self.lam_w, self.lam_g = w.copy(), lam_w.copy(), lam_g.copy()
             return True
 
-    loop.stall_check = Accept()  # type: ignore[assignment]
+    loop.handback = replace(loop.handback, stall_check=Accept())  # type: ignore[arg-type]
     confirmed = rows_of(worker, range(3))
     assert Accept.calls > 20
     _assert_same(confirmed, plain)
@@ -171,9 +169,9 @@ def test_a_failed_warm_solve_is_restarted_without_multipliers_in_c_as_in_python(
     it is given multipliers does the same: the same trajectories, none from IPOPT."""
     worker = worker_for(CONFIGS / "paper.yaml")
     loop = worker.fast_loop
-    assert loop is not None and loop.restart is not None  # the worker sets it
+    assert loop is not None and loop.handback.restart is not None  # the worker's plan
     loop._dv[DOUBLES.index("tol_pr")] = 0.0  # every C solve now returns to Python
-    loop.stall_check = None
+    loop.handback = replace(loop.handback, stall_check=None)
     fast = rows_of(worker, range(3))
     worker.fast_loop = None
     solver = worker.closed_loop_solver
@@ -207,18 +205,19 @@ def test_the_stage_wise_solvers_retries_are_the_same_in_c_as_in_python() -> None
     the same trajectories, bit for bit, with the retries really exercised."""
     worker = worker_for(CONFIGS / "systems" / "cart_pendulum.yaml", samples=20)
     loop = worker.fast_loop
-    assert loop is not None and loop.second is not None and loop.restart is not None
-    restart = loop.restart
+    assert loop is not None and loop.handback.second is not None
+    restart = loop.handback.restart
+    assert restart is not None
     calls = []
 
     def counted(x0: np.ndarray, guess: Solution | None = None) -> Solution:
         calls.append(guess is not None and guess.lam_w is None)
         return restart.solve(x0, guess)
 
-    loop.restart = SimpleNamespace(solve=counted)  # type: ignore[assignment]
+    loop.handback = replace(loop.handback, restart=SimpleNamespace(solve=counted))  # type: ignore[arg-type]
     samples = range(10)
     fast = rows_of(worker, samples)
     assert len(calls) >= 3 and all(calls)  # restarts, each without the multipliers
-    loop.restart = restart
+    loop.handback = replace(loop.handback, restart=restart)
     worker.fast_loop = None
     _assert_same(fast, rows_of(worker, samples))

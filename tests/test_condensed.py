@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from satmpc_bench.core.problem import Problem
+from satmpc_bench.execution.plan import Method, Role
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.solvers import condensed
 from satmpc_bench.solvers.nlp import build_nlp
@@ -51,11 +52,12 @@ def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) 
     and copies; costs and applied inputs to the solvers' tolerance."""
     config = CONFIGS / "paper.yaml" if system == "paper" else two_inputs_config(tmp_path)
     fast = worker_for(config, riccati="off")  # (the stage-wise solver comes first)
-    assert fast.solvers["closed_loop"] == "sqp, condensed + DAQP first (compiled C)"
+    assert fast.plan[Role.CLOSED_LOOP].method is Method.SQP_CONDENSED
     # A cold start (the first NLP, which classifies the sample) stays multiple shooting.
-    assert fast.solvers["first"] == "sqp (compiled C)"
+    assert (fast.plan[Role.FIRST].method, fast.plan[Role.FIRST].compiled) == (Method.SQP, True)
     slow = worker_for(config, condensed="off", riccati="off")
-    assert slow.solvers["closed_loop"] == "sqp (compiled C)"
+    cl = slow.plan[Role.CLOSED_LOOP]
+    assert (cl.method, cl.compiled, cl.candidates) == (Method.SQP, True, (Method.SQP,))
     (ta, sa), (tb, sb) = rows_of(fast, range(12)), rows_of(slow, range(12))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
         assert ta[col].tolist() == tb[col].tolist(), col
@@ -127,9 +129,11 @@ def test_without_daqp_no_condensed_solver_is_built(
 ) -> None:
     monkeypatch.setattr(condensed, "daqp_available", lambda: False)
     worker: Worker = worker_for(CONFIGS / "paper.yaml", riccati="off")
-    assert worker.solvers["closed_loop"] == "sqp (compiled C)"
+    cl = worker.plan[Role.CLOSED_LOOP]
+    assert (cl.method, cl.compiled, cl.passed_over) == (Method.SQP, True, (Method.SQP_CONDENSED,))
     assert worker.fast_loop is not None  # the C loop around the multiple-shooting solver
+    assert worker.plan.compiled_loop
     # The stage-wise solver needs no DAQP: without it, it runs the closed loop by default.
     worker = worker_for(CONFIGS / "paper.yaml")
-    assert worker.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
+    assert worker.plan[Role.CLOSED_LOOP].method is Method.SQP_STAGEWISE
     assert worker.fast_loop is not None

@@ -94,7 +94,7 @@ def test_the_compiled_phase1_sqp_gives_ipopts_verdicts(problem: Problem) -> None
         if not outer.excludes(x) and quick.test(x)[0] != "feasible"
     ][:40]
     assert len(near) == 40
-    fast, plain = Phase1(problem, compiled=True), Phase1(problem)
+    fast, plain = Phase1(problem, compiled=True, first="sqp"), Phase1(problem)
     sqp = fast.phase1_sqp()  # (built when first asked)
     assert sqp is not None and sqp.compiled
     by_sqp = 0

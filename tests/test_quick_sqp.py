@@ -12,6 +12,7 @@ import pytest
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, join_w
+from satmpc_bench.execution.plan import Method, Role
 from satmpc_bench.feasibility import quick as feasibility
 from satmpc_bench.feasibility import quick_sqp
 from satmpc_bench.feasibility.lattice import FeasibilityGrid
@@ -69,13 +70,14 @@ def test_two_inputs_verdicts_equal_the_library(tmp_path: Path) -> None:
 
 
 def test_the_worker_uses_it_only_on_the_compiled_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    fast = worker_for(CONFIGS / "paper.yaml")
-    assert fast.solvers["feasibility"] == "sqp, condensed QPs by DAQP (compiled C)"
-    assert worker_for(CONFIGS / "paper.yaml", compiled="off").solvers["feasibility"] == (
-        "sqp (CasADi library)"
-    )
+    fast = worker_for(CONFIGS / "paper.yaml").plan[Role.FEASIBILITY]
+    assert (fast.method, fast.compiled) == (Method.QUICK_CONDENSED, True)
+    off = worker_for(CONFIGS / "paper.yaml", compiled="off").plan[Role.FEASIBILITY]
+    assert (off.method, off.compiled) == (Method.SQP, False)
     monkeypatch.setattr(quick_sqp, "daqp_available", lambda: False)
-    assert worker_for(CONFIGS / "paper.yaml").solvers["feasibility"] == "sqp (compiled C)"
+    plain = worker_for(CONFIGS / "paper.yaml").plan[Role.FEASIBILITY]
+    assert (plain.method, plain.compiled) == (Method.SQP, True)
+    assert plain.passed_over == (Method.QUICK_CONDENSED,)  # planned, did not build
 
 
 def test_long_horizons_keep_the_sparse_solver() -> None:

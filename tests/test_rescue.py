@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.config.problem import problem_of, resolve_solver, resolve_terminal
+from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, Solution
+from satmpc_bench.execution.plan import resolve_solver
 from satmpc_bench.feasibility.phase1 import Phase1
 from satmpc_bench.feasibility.quick import rollout, violation
 from satmpc_bench.feasibility.rescue import RETRY, Rescue

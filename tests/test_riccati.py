@@ -15,6 +15,7 @@ import pytest
 from satmpc_bench.config.problem import problem_of, resolve_terminal
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.core.problem import Problem, Solution, cold_guess
+from satmpc_bench.execution.plan import Method, Role
 from satmpc_bench.solvers import riccati
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from satmpc_bench.solvers.nlp import build_nlp
@@ -168,12 +169,12 @@ def test_closed_loops_agree_with_multiple_shooting() -> None:
     CasADi's library one (its 1.2 MB of C is compiled only for runs of 500 samples)."""
     config = SYSTEMS / "quadruple_tank.yaml"
     fast = worker_for(config, samples=20)
-    assert fast.solvers["closed_loop"].startswith("sqp, stage-wise QPs")
-    assert fast.solvers["first"].startswith("sqp, stage-wise QPs")  # from the certificate
+    assert fast.plan[Role.CLOSED_LOOP].method is Method.SQP_STAGEWISE
+    assert fast.plan[Role.FIRST].method is Method.SQP_STAGEWISE  # from the certificate
     assert fast.fast_loop is not None
     slow = worker_for(config, samples=20, riccati="off")
-    assert "stage-wise" not in slow.solvers["closed_loop"]
-    assert "stage-wise" not in slow.solvers["first"]
+    assert slow.plan[Role.CLOSED_LOOP].method is Method.SQP
+    assert slow.plan[Role.FIRST].method is Method.SQP
     (ta, sa), (tb, sb) = rows_of(fast, range(6)), rows_of(slow, range(6))
     for col in ("sample_id", "controller", "scenario", "status", "n_nlp", "n_steps", "copied"):
         assert ta[col].tolist() == tb[col].tolist(), col
@@ -187,7 +188,7 @@ def test_off_keeps_the_multiple_shooting_solver(tmp_path: Path) -> None:
     config = SYSTEMS / "quadruple_tank.yaml"
     for options in ({"riccati": "off"}, {"compiled": "off"}):
         w = worker_for(config, samples=20, **options)
-        assert "stage-wise" not in w.solvers["closed_loop"]
+        assert w.plan[Role.CLOSED_LOOP].method is Method.SQP
 
 
 def test_infinite_state_bounds() -> None:
@@ -303,7 +304,7 @@ def test_the_first_nlp_from_the_certificate_is_multiple_shootings(name: str) -> 
 
     worker = worker_for(SYSTEMS / f"{name}.yaml", samples=20)
     pb, quick = worker.problem, worker.decide.quick
-    assert quick is not None and worker.solvers["first"].startswith("sqp, stage-wise")
+    assert quick is not None and worker.plan[Role.FIRST].method is Method.SQP_STAGEWISE
     first = worker.first_solver.fast  # type: ignore[attr-defined]
     plain = SqpSolver(pb, tol=1e-10, max_iter=50)
     _, bounds = build_nlp(pb)

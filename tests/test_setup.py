@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from satmpc_bench.config.problem import resolve_solver
 from satmpc_bench.config.reading import parse_config, read_yaml
 from satmpc_bench.execution.bench import agreement_of, baseline_of
+from satmpc_bench.execution.plan import resolve_solver
 from satmpc_bench.execution.runner import run_experiment
 from tests.helpers import CONFIGS, ROOT
 

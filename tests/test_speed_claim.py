@@ -15,6 +15,7 @@ import pytest
 
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.execution.bench import agreement_of, baseline_of
+from satmpc_bench.execution.plan import label_of_record
 from satmpc_bench.execution.runner import run_chunk, run_experiment
 from satmpc_bench.native.cache import compiler
 from satmpc_bench.storage.runs import RunWriter, new_meta, read_run
@@ -31,23 +32,33 @@ def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Pat
     fast, base = read_run(smoke_run), read_run(baseline_run)
     assert fast.manifest["config"]["solver"]["sqp"]["compiled"] == "auto"
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
-    # The manifest says which solver answered each kind of NLP in the workers.
-    if compiler() is not None:
-        stagewise = ["sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"]
-        quick = ["sqp, condensed QPs by DAQP (compiled C)"]
-    else:  # a machine without a C compiler: the same SQP as CasADi's library code
-        stagewise = quick = ["sqp (CasADi library)"]
+    # The manifest says which solver answered each kind of NLP in the workers: the plan
+    # as data (role -> the plans the workers realised), its labels rendered from it.
+    plan = {role: [(e["method"], e["compiled"]) for e in entries]
+            for role, entries in fast.manifest["plan"].items()}  # fmt: skip
+    cc = compiler() is not None
+    # (on a machine without a C compiler: the same SQP as CasADi's library code)
+    stagewise = [("sqp_stagewise", True)] if cc else [("sqp", False)]
+    quick = [("quick_condensed", True)] if cc else [("sqp", False)]
     # IPOPT's functions are compiled only in long runs, and found in the cache in any:
     # this short run has them where an earlier one of the session compiled them.
-    solvers = dict(fast.manifest["solvers"])
-    reference = solvers.pop("reference")
-    assert reference in (["ipopt, NLP functions in compiled C"], ["ipopt"])
-    if compiler() is None:
-        assert reference == ["ipopt"]
-    phase1 = ["sqp (compiled C) first, ipopt where unsure" if compiler() else "ipopt"]
-    assert solvers == {"feasibility": quick, "first": stagewise,
-                       "closed_loop": stagewise, "phase1": phase1}  # fmt: skip
+    reference = plan.pop("reference")
+    assert reference in ([("ipopt", True)], [("ipopt", False)])
+    if not cc:
+        assert reference == [("ipopt", False)]
+    phase1 = [("phase1_sqp", True)] if cc else [("ipopt", False)]
+    assert plan == {"feasibility": quick, "first": stagewise,
+                    "closed_loop": stagewise, "phase1": phase1}  # fmt: skip
+    assert fast.manifest["solvers"] == {
+        role: [label_of_record(role, e) for e in entries]
+        for role, entries in fast.manifest["plan"].items()
+    }
     # The baseline is CasADi's plain IPOPT everywhere, its derivatives included.
+    base_plan = {role: [(e["method"], e["compiled"]) for e in entries]
+                 for role, entries in base.manifest["plan"].items()}  # fmt: skip
+    assert base_plan == {"reference": [("ipopt", False)], "phase1": [("ipopt", False)],
+                         **{k: [("reference", False)]
+                            for k in ("feasibility", "first", "closed_loop")}}  # fmt: skip
     assert base.manifest["solvers"] == {k: ["ipopt"] for k in ("reference", "feasibility",
                                                                "first", "closed_loop",
                                                                "phase1")}  # fmt: skip
@@ -107,7 +118,7 @@ def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
 
     rows = chunk_rows(smoke_exp.model_dump(mode="json"), None, list(range(8)), None)
     (frames,), (direct,) = tables(rows), arrow_tables(rows)
-    assert direct.solvers == frames.solvers
+    assert direct.plan == frames.plan and frames.plan
     for name in TABLES:
         expected = to_table(name, getattr(frames, name), None)
         assert expected.num_rows > 0

@@ -11,6 +11,7 @@ import pytest
 from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.config.reading import load_config
 from satmpc_bench.execution.bench import prepare_machine
+from satmpc_bench.execution.plan import Method, Role
 from satmpc_bench.execution.worker import Worker
 from satmpc_bench.feasibility.phase1 import (
     FATROP_SURE_ABOVE,
@@ -64,7 +65,7 @@ def test_fatrop_finds_ipopts_minimum_violation() -> None:
     worker = _worker("quadruple_tank")
     phase1, pb = worker.decide.phase1, worker.problem
     assert phase1 is not None and phase1._use_fatrop
-    assert worker.solvers["phase1"].startswith("fatrop")
+    assert worker.plan[Role.PHASE1].method is Method.PHASE1_FATROP
     with large_sources(False):
         assert phase1._fatrop_trusted()
     threshold = phase1.infeasible_above

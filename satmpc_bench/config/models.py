@@ -624,7 +624,7 @@ class SolverConfig(_Model):
 
     IPOPT (``reference``) is the baseline for every NLP. ``auto`` (the default of
     ``first``, ``closed_loop`` and ``feasibility.method``) is the fast setup, chosen by
-    :func:`satmpc_bench.config.problem.resolve_solver`. ``first`` solves the NLP at x0,
+    :func:`satmpc_bench.execution.plan.resolve_solver`. ``first`` solves the NLP at x0,
     which classifies the sample: ``ipopt``, or ``sqp`` warm-started from the feasibility
     certificate (cold where the lattice vouches for the state).
     ``closed_loop`` solves the later NLPs: ``ipopt`` (cold start unless ``warm_start``)

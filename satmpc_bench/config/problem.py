@@ -19,49 +19,6 @@ from satmpc_bench.core.errors import ConfigError
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.core.systems import Model
 
-FAST_SETUP = (
-    "SQP for the first and the closed-loop NLPs (warm-started; IPOPT as reference and "
-    "fallback, retried from other starts before any NLP counts as infeasible), feasibility "
-    "by a quick SQP test whose certificate is a feasible plan, a proven outer bound of F "
-    "and the phase-1 problem; compiled C where a compiler is found"
-)
-
-
-def resolve_solver(exp: Experiment) -> tuple[Experiment, str | None]:
-    """The experiment with every ``auto`` solver choice made, and the one line saying
-    which setup was chosen and why (None where the config chose everything itself).
-
-    The fast setup gives the baseline's answers by construction where it can (a
-    feasible verdict needs a certificate, an infeasible one a proof or the phase-1
-    problem IPOPT's own verdict rests on, every failed SQP solve is answered by IPOPT)
-    and measured everywhere else (``satmpc-bench bench CONFIG`` runs both and counts
-    every disagreement). ``sqp.compiled`` and ``sqp.condensed`` are ``auto`` already:
-    chosen per machine and problem where the solvers are built (the manifest records it).
-    """
-    s = exp.solver
-    auto = [k for k in ("first", "closed_loop") if getattr(s, k) == "auto"]
-    if s.feasibility.method == "auto":
-        auto.append("feasibility.method")
-    if not auto:
-        return exp, None
-    method = "sqp" if s.feasibility.method == "auto" else s.feasibility.method
-    first = s.first if s.first != "auto" else ("sqp" if method == "sqp" else "ipopt")
-    closed_loop = s.closed_loop if s.closed_loop != "auto" else "sqp"
-    feasibility = s.feasibility.model_copy(update={"method": method})
-    solver = s.model_copy(
-        update={"first": first, "closed_loop": closed_loop, "feasibility": feasibility}
-    )
-    resolved = exp.model_copy(update={"solver": solver})
-    if len(auto) == 3:
-        line = (
-            f"setup: fast, the default ({FAST_SETUP}); solver: {{preset: baseline}} asks for "
-            "IPOPT everywhere"
-        )
-    else:
-        chosen = ", ".join(f"{k}: {'sqp' if k != 'first' else first}" for k in auto)
-        line = f"setup: {chosen} (auto: the fast choice where the config leaves it open)"
-    return resolved, line
-
 
 def _shifted_bounds(exp: Experiment, model: Model) -> tuple[FloatArray, ...]:
     """(x_min, x_max, u_min, u_max, x shift) in the NLP's variables (about the equilibrium)."""
@@ -142,20 +99,19 @@ def resolve_terminal(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None
     return Experiment.model_validate(data), t.record()
 
 
-def preflight(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None, str | None]:
-    """Everything a run settles before its first sample, in the order it settles it: the
-    terminal ingredients (computed where ``terminal: auto``: linearisation,
-    stabilisability, LQR, Lyapunov, the level alpha), the solver setup, and the problem
-    in the NLP's variables. ``validate`` calls it too, so a config that validates does not
-    fail at the start of ``run``.
+def preflight(exp: Experiment) -> tuple[Experiment, dict[str, Any] | None]:
+    """Everything about the problem a run settles before its first sample: the terminal
+    ingredients (computed where ``terminal: auto``: linearisation, stabilisability, LQR,
+    Lyapunov, the level alpha) and the problem in the NLP's variables. ``validate``
+    calls it too, so a config that validates does not fail at the start of ``run``; the
+    solver setup is settled next (:func:`satmpc_bench.execution.plan.resolve_solver`).
 
-    Returns the resolved experiment, the record of the terminal computation (None where
-    given) and the one line naming the solver setup (None where the config chose it).
+    Returns the resolved experiment and the record of the terminal computation (None
+    where given).
     """
     resolved, terminal = resolve_terminal(exp)
-    resolved, setup = resolve_solver(resolved)
     problem_of(resolved)
-    return resolved, terminal, setup
+    return resolved, terminal
 
 
 def problem_record(exp: Experiment, terminal: dict[str, Any] | None) -> dict[str, Any]:

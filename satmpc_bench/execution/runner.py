@@ -27,6 +27,13 @@ from tqdm import tqdm
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import preflight, problem_of, problem_record
 from satmpc_bench.execution.backends import Executor, Task, TaskFailed, make_executor
+from satmpc_bench.execution.plan import (
+    PlanRecord,
+    label_of_record,
+    labels_of,
+    merged_record,
+    resolve_solver,
+)
 from satmpc_bench.execution.worker import (
     FAULT_ENV,
     SAMPLE_COLUMNS,
@@ -57,7 +64,12 @@ class ChunkResult:
     samples: pd.DataFrame
     trajectories: pd.DataFrame
     steps: pd.DataFrame
-    solvers: dict[str, str] | None = None  # which solver ran each kind of NLP (Worker.solvers)
+    plan: PlanRecord | None = None  # the worker's solver plan as built (Worker.plan)
+
+    @property
+    def solvers(self) -> dict[str, str]:
+        """Which solver ran each kind of NLP, as labels rendered from the plan."""
+        return labels_of(self.plan or {})
 
 
 def run_chunk(
@@ -77,11 +89,11 @@ def run_chunk_variants(
     return tables(chunk_rows(exp_data, variants, indices, grid))
 
 
-def tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkResult]:
+def tables(rows: tuple[ChunkRows, PlanRecord]) -> list[ChunkResult]:
     """A worker's chunk rows as the three tables, once per closed-loop variant."""
-    acc, solvers = rows
+    acc, plan = rows
     return [
-        ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st), dict(solvers))
+        ChunkResult(pd.DataFrame(s), pd.DataFrame(t), pd.DataFrame(st), dict(plan))
         for s, t, st in acc
     ]
 
@@ -91,16 +103,16 @@ class ChunkTables:
     """A chunk's three tables as Arrow, as the run directory stores them."""
 
     tables: dict[str, pa.Table]
-    solvers: dict[str, str] | None = None
+    plan: PlanRecord | None = None
 
 
-def arrow_tables(rows: tuple[ChunkRows, dict[str, str]]) -> list[ChunkTables]:
+def arrow_tables(rows: tuple[ChunkRows, PlanRecord]) -> list[ChunkTables]:
     """:func:`tables` for the run directory: Arrow straight from the rows, no pandas."""
-    acc, solvers = rows
+    acc, plan = rows
     return [
         ChunkTables(
             {name: rows_to_table(name, part) for name, part in zip(TABLES, parts, strict=True)},
-            dict(solvers),
+            dict(plan),
         )
         for parts in acc
     ]
@@ -302,10 +314,9 @@ def iter_chunks(
                 if isinstance(result, TaskFailed):
                     result = [_failed_tables(indices, result.reason)] * copies
                 else:
-                    result = arrow_tables(cast(tuple[ChunkRows, dict[str, str]], result))
-                seen = clock.setdefault("solvers", {})
-                for kind, name in (result[0].solvers or {}).items():
-                    seen.setdefault(kind, set()).add(name)
+                    result = arrow_tables(cast(tuple[ChunkRows, PlanRecord], result))
+                if result[0].plan:
+                    clock.setdefault("plans", []).append(result[0].plan)
                 bar.update(len(indices) * copies)
                 yield number, result
             clock["simulate_seconds"] = time.perf_counter() - t0 - clock["grid_seconds"]
@@ -377,7 +388,8 @@ def run_shared(
     t0 = time.perf_counter()
     # The terminal ingredients do not depend on the reuse options: resolved once; so is
     # the solver setup (the manifest keeps the config as given, and the choice).
-    resolved, terminal, setup = preflight(exps[0])
+    resolved, terminal = preflight(exps[0])
+    resolved, setup = resolve_solver(resolved)
     if setup is not None and progress and bar is None:
         print(setup, file=sys.stderr)
     problem = problem_record(resolved, terminal)
@@ -432,8 +444,14 @@ def run_shared(
         extra = dict(phases)
         if "grid_failed_rows" in extra:  # lattice rows lost with their workers
             meta["grid_failed_rows"] = extra.pop("grid_failed_rows")
-        # Each kind of NLP and the solver(s) that answered it in this run's workers.
-        meta["solvers"] = {k: sorted(v) for k, v in extra.pop("solvers", {}).items()}
+        # Each kind of NLP and the solver(s) that answered it in this run's workers: the
+        # plan as data, and its labels.
+        plan = merged_record(extra.pop("plans", []))
+        meta["plan"] = plan
+        meta["solvers"] = {
+            role: sorted({label_of_record(role, e) for e in entries})
+            for role, entries in plan.items()
+        }
         meta["phases"] = extra
         meta["chunks_resumed"] = len(done)
         manifests.append(writer.finalize(meta))

@@ -14,13 +14,14 @@ import os
 import signal
 import threading
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 
 from satmpc_bench.config.models import ClosedLoopConfig, Experiment
-from satmpc_bench.config.problem import problem_of, resolve_solver
+from satmpc_bench.config.problem import problem_of
 from satmpc_bench.core.policies import (
     Classic,
     NoOptions,
@@ -32,13 +33,23 @@ from satmpc_bench.core.policies import (
     saturation,
 )
 from satmpc_bench.core.problem import OCPSolver, Solution
+from satmpc_bench.execution.plan import (
+    Capabilities,
+    Fallback,
+    Method,
+    PlanRecord,
+    Role,
+    SolverPlan,
+    plan_solvers,
+    resolve_solver,
+)
 from satmpc_bench.feasibility.decider import Decider
 from satmpc_bench.feasibility.phase1 import Phase1
 from satmpc_bench.feasibility.quick import SqpFeasibility
 from satmpc_bench.feasibility.rescue import Rescue
 from satmpc_bench.native.cache import NothingToCompileAheadError, build_rules, compile_ahead
 from satmpc_bench.simulation.closed_loop import Trajectory, closed_loop
-from satmpc_bench.simulation.compiled_loop import CompiledLoop
+from satmpc_bench.simulation.compiled_loop import CompiledLoop, Handback
 from satmpc_bench.simulation.sampling import (
     disturbance_rng,
     disturbance_sequence,
@@ -104,130 +115,153 @@ class Worker:
             self._build(exp)
 
     def _build(self, exp: Experiment) -> None:
+        """Build what the solver plan says (execution.plan), role by role, and record
+        what was built (``self.plan``, the manifest's ``plan``; ``self.solvers``, its
+        labels): a candidate that does not build leaves the next one."""
         self.exp = exp
-        self.problem = problem_of(exp)
-        s = exp.solver
+        self.problem = pb = problem_of(exp)
+        s, f = exp.solver, exp.solver.feasibility
+        plan = plan_solvers(exp, Capabilities.detect(pb.n, pb.m, pb.horizon))
         compiled = s.sqp.compiled != "off"
-        # The fast setup's IPOPT evaluates the NLP's functions as compiled C (the same
-        # iterates, bit for bit); the baseline's stays CasADi's plain IPOPT.
-        fast_ipopt = compiled and s.preset != "baseline"
+        ref_plan = plan[Role.REFERENCE]
         self.reference: OCPSolver = IpoptSolver(
-            self.problem, tol=s.reference.tol, max_iter=s.reference.max_iter, compiled=fast_ipopt
+            pb, tol=s.reference.tol, max_iter=s.reference.max_iter, compiled=ref_plan.compiled
         )
-        f = s.feasibility
-        # One phase-1 problem serves the feasibility decision and the retries before
-        # "infeasible" (the same computation: both setups reach the same verdict).
-        phase1_any = (
-            Phase1(self.problem, compiled=compiled, compiled_ipopt=fast_ipopt)
-            if s.reference.retry or f.confirm == "phase1"
-            else None
-        )
+        plan = plan.realised(Role.REFERENCE, Method.IPOPT, self.reference.compiled)
+        first_by: dict[Method, Literal["sqp", "fatrop", "ipopt"]] = {
+            Method.PHASE1_SQP: "sqp",
+            Method.PHASE1_FATROP: "fatrop",
+        }
+        phase1_any = None
+        if plan.phase1_object:
+            phase1_any = Phase1(
+                pb,
+                compiled=compiled,
+                compiled_ipopt=ref_plan.compiled,
+                first=first_by.get(plan.phase1_method, "ipopt"),
+            )
         self.rescue: Rescue | None = None
         if s.reference.retry and phase1_any is not None:
-            self.rescue = Rescue(self.problem, self.reference, phase1_any)
+            self.rescue = Rescue(pb, self.reference, phase1_any)
         # One SQP solver serves the first and the closed-loop NLPs (same NLP, same options).
+        sqp_roles = [r for r in (Role.FIRST, Role.CLOSED_LOOP)
+                     if plan[r].method is not Method.REFERENCE]  # fmt: skip
         sqp = (
-            SqpSolver(self.problem, tol=s.sqp.tol, max_iter=s.sqp.max_iter, compiled=compiled)
-            if "sqp" in (s.first, s.closed_loop)
+            SqpSolver(pb, tol=s.sqp.tol, max_iter=s.sqp.max_iter, compiled=compiled)
+            if sqp_roles
             else None
         )
+        # -- the closed loop: the first candidate that builds, and the C loop around it
+        tm = (s.sqp.tol, s.sqp.max_iter)
         self.closed_loop_solver: OCPSolver = self.reference
-        # The closed loop in C around the compiled solver, for the policies it can run.
         self.fast_loop: CompiledLoop | None = None
-        cl_sqp = sqp  # the closed loop's SQP (the stage-wise one where it builds)
-        stage_wise = s.sqp.riccati == "auto" and compiled  # (closed loop, first NLP)
-        if sqp is not None and s.closed_loop == "sqp":
-            cl_sqp = sqp  # narrowed: not None here
-            if stage_wise:
-                # The stage-wise SQP with its active-set QPs, the fastest warm solve
-                # wherever measured (docs/performance.md): ~2x the condensed solver on
-                # the paper's system at N = 6 and 12, ~2.5x compiled multiple shooting on
-                # the 4-state systems, where no condensed solver is built.
-                cl_sqp = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
-            if s.sqp.condensed == "auto" and not cl_sqp.is_riccati:
-                cl_sqp = sqp.condensed(tol=s.sqp.tol, max_iter=s.sqp.max_iter)
+        if sqp is not None and Role.CLOSED_LOOP in sqp_roles:
+            cl_sqp = self._first_built(sqp, plan[Role.CLOSED_LOOP].candidates, *tm)
+            plan = plan.realised(Role.CLOSED_LOOP, _method_of(cl_sqp), cl_sqp.compiled)
             self.closed_loop_solver = FallbackSolver(cl_sqp, self.reference, rescue=self.rescue)
-            if cl_sqp.generated is not None:
-                self.fast_loop = CompiledLoop.build(
-                    self.problem, cl_sqp.generated, *cl_sqp.tolerances, self.reference
+            if plan.compiled_loop and cl_sqp.generated is not None:
+                handback = Handback(
+                    stall_check=cl_sqp.stall_check,
+                    restart=cl_sqp,
+                    # A failed Riccati solve goes to multiple shooting from the same
+                    # start, as RiccatiSqp's own call does on the Python path.
+                    second=sqp if cl_sqp.is_riccati else None,
+                    rescue=self.rescue,
                 )
-                if self.fast_loop is not None:
-                    self.fast_loop.rescue = self.rescue
-                    self.fast_loop.stall_check = cl_sqp.stall_check
-                    self.fast_loop.restart = cl_sqp
-                    # A failed Riccati solve goes to multiple shooting from the same start,
-                    # as RiccatiSqp's own call does on the Python path.
-                    self.fast_loop.second = sqp if cl_sqp.is_riccati else None
-        self.warm_start = s.warm_start or s.closed_loop == "sqp"
-        quick = (
-            SqpFeasibility(
-                self.problem,
-                max_iter=f.max_iter,
-                tol=f.tol,
-                compiled=compiled,
-                # (its verdicts but "feasible" are then confirmed by the phase-1 problem)
-                stage_wise=s.sqp.riccati == "auto" and f.confirm == "phase1" and not f.grid,
-            )
-            if f.method == "sqp"
-            else None
-        )
-        phase1 = phase1_any if quick is not None and f.confirm == "phase1" else None
-        # The reference's first NLP (``first: ipopt``) brings its retries, as the
-        # baseline's verdict does: a state it fails on is not rejected before them.
+                self.fast_loop = CompiledLoop.build(
+                    pb, cl_sqp.generated, *cl_sqp.tolerances, self.reference, handback
+                )
+        plan = replace(plan, compiled_loop=self.fast_loop is not None)
+        self.warm_start = plan.warm_start
+        # -- the quick feasibility test and the decision's phase-1 problem
+        quick: SqpFeasibility | None = None
+        q_plan = plan[Role.FEASIBILITY]
+        if q_plan.method is not Method.REFERENCE:
+            quick = SqpFeasibility(
+                pb, max_iter=f.max_iter, tol=f.tol, compiled=compiled,
+                condensed=Method.QUICK_CONDENSED in q_plan.candidates,
+                stage_wise=Method.QUICK_STAGEWISE in q_plan.candidates,
+            )  # fmt: skip
+            got = (
+                Method.QUICK_CONDENSED if quick.condensed
+                else Method.QUICK_STAGEWISE if quick.stage_wise
+                else Method.SQP
+            )  # fmt: skip
+            plan = plan.realised(Role.FEASIBILITY, got, quick.compiled)
+        decision_phase1 = plan.get(Role.PHASE1) is not None and Fallback.PHASE1 in q_plan.fallback
+        phase1 = phase1_any if quick is not None and decision_phase1 else None
+        self._phase1_of_plan = phase1
+        # -- the first NLP: the reference with its retries (``first: ipopt``), as the
+        # baseline's verdict is (a state it fails on is not rejected before them), or
+        # the SQP from the certificate with the reference behind it
         self.first_solver: OCPSolver = with_retries(self.reference, self.rescue)
-        first_sqp = sqp
-        if sqp is not None and s.first == "sqp":
-            # The stage-wise SQP from the certificate too (multiple shooting from the
-            # same start where it does not converge: RiccatiSqp's own call). Measured on
-            # 175 / 200 certified states of the quadruple tank / van de Vusse: converged
-            # at 164 / 195, to multiple shooting's answer (w within 4e-10 relative), in
-            # 0.27 / 0.29 ms against 1.45 / 1.78 ms.
-            fast = sqp.riccati(tol=s.sqp.tol, max_iter=s.sqp.max_iter) if stage_wise else sqp
-            first_sqp = fast
+        if sqp is not None and Role.FIRST in sqp_roles:
+            # Multiple shooting from the same start where the stage-wise SQP does not
+            # converge: RiccatiSqp's own call. Measured on 175 / 200 certified states of
+            # the quadruple tank / van de Vusse: converged at 164 / 195, to multiple
+            # shooting's answer (w within 4e-10 relative), in 0.27 / 0.29 ms against
+            # 1.45 / 1.78 ms.
+            fast = self._first_built(sqp, plan[Role.FIRST].candidates, *tm)
+            plan = plan.realised(Role.FIRST, _method_of(fast), fast.compiled)
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
             self.first_solver = FallbackSolver(
                 fast,
                 self.reference,
-                weak_bounds_of=(self.problem, exp.saturation.tol),
+                weak_bounds_of=(pb, exp.saturation.tol),
                 rescue=self.rescue,
             )
         self.decide = Decider(
-            self.problem,
+            pb,
             self.reference,
             self.first_solver,
             quick,
             phase1,
-            s.first == "sqp",
+            Role.FIRST in sqp_roles,
             rescue=self.rescue,
         )
-
-        def path(kind: str, fast: SqpSolver | SqpFeasibility | None) -> str:
-            if kind == "ipopt" or fast is None:
-                return "ipopt"
-            if isinstance(fast, SqpSolver) and fast.is_condensed:
-                return "sqp, condensed + DAQP first (compiled C)"
-            if isinstance(fast, SqpSolver) and fast.is_riccati:
-                return "sqp, stage-wise QPs (active set, else interior point; Riccati; compiled C)"
-            if isinstance(fast, SqpFeasibility) and fast.condensed:
-                return "sqp, condensed QPs by DAQP (compiled C)"
-            if isinstance(fast, SqpFeasibility) and fast.stage_wise:
-                return "sqp, convex Hessian, stage-wise QPs (Riccati; compiled C)"
-            return "sqp (compiled C)" if fast.compiled else "sqp (CasADi library)"
-
-        # Recorded in the manifest: the compiled path is chosen per machine and problem.
-        compiled_reference = isinstance(self.reference, IpoptSolver) and self.reference.compiled
-        self.solvers = {
-            "reference": "ipopt, NLP functions in compiled C" if compiled_reference else "ipopt",
-            "feasibility": path(f.method, quick),
-            "first": path(s.first, first_sqp),
-            "closed_loop": path(s.closed_loop, cl_sqp),
-        }
-        if phase1_any is not None:  # the decision's phase-1 solve (the retries': IPOPT)
-            self.solvers["phase1"] = phase1.description if phase1 is not None else "ipopt"
         self.classic: Policy = Classic(NoOptions(), exp.horizon, "classic")
-        self.rti_solver: OCPSolver | None = None  # built when a policy needs it
+        self.rti_solver: OCPSolver | None = None
+        if plan.get(Role.RTI) is not None:
+            rti = RtiSolver(pb, tol=s.sqp.tol, compiled=compiled)
+            plan = plan.realised(Role.RTI, Method.RTI, rti.compiled)
+            self.rti_solver = rti
+        self._built_plan = plan
         self._policies: dict[str, list[tuple[str, str, Policy]]] = {}
+
+    @staticmethod
+    def _first_built(
+        sqp: SqpSolver, candidates: Sequence[Method], tol: float, max_iter: int
+    ) -> SqpSolver:
+        """The first of the plan's candidates that builds (the plain SQP always does)."""
+        for method in candidates:
+            if method is Method.SQP_STAGEWISE:
+                got = sqp.riccati(tol=tol, max_iter=max_iter)
+                if got.is_riccati:
+                    return got
+            elif method is Method.SQP_CONDENSED:
+                got = sqp.condensed(tol=tol, max_iter=max_iter)
+                if got.is_condensed:
+                    return got
+        return sqp
+
+    @property
+    def plan(self) -> SolverPlan:
+        """The solver plan as built (the phase-1 SQP is built when a draw first needs
+        it: until then it is named as planned; built and failed, IPOPT)."""
+        plan = self._built_plan
+        phase1 = self._phase1_of_plan
+        if phase1 is not None and plan.get(Role.PHASE1) is not None:
+            got = {"sqp": Method.PHASE1_SQP, "fatrop": Method.PHASE1_FATROP}.get(
+                phase1.first, Method.IPOPT
+            )
+            plan = plan.realised(Role.PHASE1, got, got is Method.PHASE1_SQP)
+        return plan
+
+    @property
+    def solvers(self) -> dict[str, str]:
+        """Which solver answers each kind of NLP, as labels (rendered from the plan)."""
+        return self.plan.labels()
 
     def prepare(self) -> None:
         """Compute now what this machine computes once per problem on first use (checks
@@ -311,21 +345,9 @@ class Worker:
             for c in exp.controller_list()[1:]:
                 cls = policy_class(c.policy)
                 policy = cls(cls.Options.model_validate(c.options), exp.horizon, c.label)
-                if cls.solver == "rti" and self.rti_solver is None:
-                    rti = self._make_rti()
-                    self.rti_solver = rti
-                    self.solvers["rti"] = (
-                        "sqp 1 iteration (compiled C)" if rti.compiled
-                        else "sqp 1 iteration (CasADi library)"
-                    )  # fmt: skip
                 got.append((c.label, c.model_dump_json(), policy))
             self._policies[vkey] = got
         return got
-
-    def _make_rti(self) -> RtiSolver:
-        s = self.exp.solver
-        with build_rules(self._rules):
-            return RtiSolver(self.problem, tol=s.sqp.tol, compiled=s.sqp.compiled != "off")
 
     @staticmethod
     def _may_reuse(run: int, o: ReuseOptions) -> bool:
@@ -501,9 +523,9 @@ def chunk_rows(
     indices: Sequence[int],
     grid: GridValues | None = None,
     outer: dict[str, Any] | None = None,
-) -> tuple[ChunkRows, dict[str, str]]:
+) -> tuple[ChunkRows, PlanRecord]:
     """A chunk once per closed-loop variant (plain dicts), sharing samples and classic
-    loops: its rows per variant, and which solver ran each kind of NLP."""
+    loops: its rows per variant, and the worker's solver plan as built (plain data)."""
     worker = _worker_for(exp_data)
     worker.decide.use_grid(grid)
     worker.use_outer(outer)
@@ -515,7 +537,7 @@ def chunk_rows(
             _extend(s, a)
             _extend(t, b)
             _extend(st, c)
-    return acc, dict(worker.solvers)
+    return acc, worker.plan.record()
 
 
 def warm_up(exp_data: dict[str, Any], ahead: bool = False) -> None:
@@ -548,3 +570,10 @@ def grid_row(
     worker = _worker_for(exp_data)
     worker.use_outer(outer)
     return worker.decide.lattice_row(points, ruled_out)
+
+
+def _method_of(sqp: SqpSolver) -> Method:
+    """Which of the plan's SQP methods ``sqp`` is, as built."""
+    if sqp.is_riccati:
+        return Method.SQP_STAGEWISE
+    return Method.SQP_CONDENSED if sqp.is_condensed else Method.SQP

@@ -8,7 +8,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -21,7 +21,6 @@ from satmpc_bench.feasibility.stagewise import StagewisePhase1, phase1_slacks
 from satmpc_bench.native.cache import (
     CASADI_VERSION,
     build_rules,
-    compiler,
     current_build_rules,
     fingerprint,
 )
@@ -104,6 +103,7 @@ class Phase1:
         ipopt: dict[str, Any] | None = None,
         compiled: bool = False,
         compiled_ipopt: bool = False,
+        first: Literal["sqp", "fatrop", "ipopt"] = "ipopt",
     ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
@@ -162,19 +162,17 @@ class Phase1:
         # (the quick test certifies or the outer bound rules them out), and its compile
         # is a good part of a first try's wait.
         self._sqp: BufferedSqp | None = None
-        # Planned where it can compile (a C compiler is there): the manifest's label says
-        # what a run would use, built or not; built and failed, it says IPOPT.
-        self._sqp_planned = (
-            compiled and problem.n <= PHASE1_SQP_MAX_STATES and compiler() is not None
-        )
+        # ``first``: what is tried before IPOPT, as the solver plan says
+        # (execution.plan: "sqp" up to PHASE1_SQP_MAX_STATES states where a C compiler is
+        # there, "fatrop" beyond where CasADi has it). The manifest's label says what a
+        # run would use, built or not; built and failed, it says IPOPT.
+        self._sqp_planned = first == "sqp"
         self._sqp_built = False
         self._phase1_prob = prob
-        # Beyond that, the same problem by FATROP in stage order (feasibility.stagewise),
-        # built when first asked, as IPOPT is.
+        # The same problem by FATROP in stage order (feasibility.stagewise), built when
+        # first asked, as IPOPT is.
         self._fatrop: StagewisePhase1 | None = None
-        self._use_fatrop = problem.n > PHASE1_SQP_MAX_STATES and ca.has_nlpsol(
-            "fatrop"
-        )  # (a CasADi built without FATROP: IPOPT, as before)
+        self._use_fatrop = first == "fatrop"
         self._compiled = compiled
         self._trusted: bool | None = None
         self._stagewise = (
@@ -200,17 +198,12 @@ class Phase1:
         return self._sqp
 
     @property
-    def description(self) -> str:
-        """How :meth:`violation` solves it (for the manifest): where the SQP is not built
-        yet, as planned."""
+    def first(self) -> Literal["sqp", "fatrop", "ipopt"]:
+        """What :meth:`violation` tries before IPOPT (for the realised solver plan):
+        where the SQP is not built yet, as planned; built and failed, IPOPT."""
         if self._sqp is not None or (self._sqp_planned and not self._sqp_built):
-            return "sqp (compiled C) first, ipopt where unsure"
-        if self._use_fatrop:
-            return (
-                "fatrop (stage-wise interior point) first; its infeasible verdicts where its"
-                f" trust check passes, else above {FATROP_SURE_ABOVE:g} only, and ipopt's below"
-            )
-        return "ipopt"
+            return "sqp"
+        return "fatrop" if self._use_fatrop else "ipopt"
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""

@@ -76,6 +76,7 @@ class SqpFeasibility:
         unsure_below: float = 1e-3,
         compiled: bool = False,
         stage_wise: bool = False,
+        condensed: bool = True,
     ) -> None:
         self.problem = problem
         self.tol = tol
@@ -92,12 +93,13 @@ class SqpFeasibility:
             "max_iter": max_iter,
             **(DAQP_OPTIONS if small else {}),
         }
-        # The same SQP in C with condensed QPs (quick_sqp), where it builds and agrees
-        # with the library solver (built for that check only, once per machine).
+        # The same SQP in C with condensed QPs (quick_sqp), where the plan asks for it
+        # (``condensed``; execution.plan), it builds and agrees with the library solver
+        # (built for that check only, once per machine).
         self._c: Any = None
         self._whole = False
         self._sqp: BufferedSqp | None = None
-        if compiled and small:
+        if compiled and condensed and small:
             from satmpc_bench.feasibility.quick_sqp import (
                 build as build_quick,  # (its C: here only)
             )

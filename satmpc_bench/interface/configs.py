@@ -32,7 +32,7 @@ def validate(config: Path) -> str:
         return f"{config}: ok (sweep, {sweep.combine}: {len(points)} points)"
     exp = parse_config(data, config)
     try:
-        resolved, terminal, _ = preflight(exp)
+        resolved, terminal = preflight(exp)
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
         raise err.within(config) from None
     head = f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"

@@ -23,7 +23,7 @@ from __future__ import annotations
 import ctypes
 import threading
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -75,6 +75,26 @@ _SLOTS = threading.Lock()
 _SOURCE = (resources.files(__package__) / "compiled_loop.c").read_text(encoding="utf-8")
 
 
+@dataclass(frozen=True)
+class Handback:
+    """What the loop hands an unconverged compiled solve to, in this order (the order of
+    :class:`~satmpc_bench.solvers.fallback.FallbackSolver` and of the Riccati SQP's own
+    call; the worker builds it from the solver plan's fallback chain).
+
+    ``stall_check``: confirms a compiled solve that stalled at a KKT point, as the
+    library solver accepts it (BufferedSqp.confirms_stall); ``restart``: the closed
+    loop's own solver, from the primal start alone (fallback.restarts); ``second``: a
+    solver tried from the same start, multipliers included, after the restart (the
+    multiple-shooting one behind the Riccati solver, as riccati.RiccatiSqp's call does);
+    then the reference, then ``rescue``: the retries before "infeasible".
+    """
+
+    stall_check: StallCheck | None = None
+    restart: OCPSolver | None = None
+    second: OCPSolver | None = None
+    rescue: RescueFn | None = None
+
+
 class CompiledLoop:
     """One worker thread's compiled closed loop (its own solver memory and buffers).
 
@@ -91,20 +111,11 @@ class CompiledLoop:
         tol_pr: float,
         tol_du: float,
         reference: OCPSolver,
+        handback: Handback,
     ) -> None:
         self.problem = problem
         self.reference = reference
-        self.rescue: RescueFn | None = None  # retries before "infeasible" (set by the worker)
-        # Confirms a compiled solve that stalled at a KKT point, as the library solver
-        # accepts it (BufferedSqp.confirms_stall; set by the worker).
-        self.stall_check: StallCheck | None = None
-        # The closed loop's own solver, for the restart without multipliers a failed warm
-        # solve gets before IPOPT (fallback.restarts; set by the worker).
-        self.restart: OCPSolver | None = None
-        # A second solver tried from the same start, multipliers included, after the
-        # restart (the multiple-shooting one behind the Riccati solver, as its Python call
-        # does: riccati.RiccatiSqp; set by the worker).
-        self.second: OCPSolver | None = None
+        self.handback = handback
         self._lib = lib
         self._loop = lib.satmpc_loop
         self._loop.restype = ctypes.c_int
@@ -175,6 +186,7 @@ class CompiledLoop:
         tol_pr: float,
         tol_du: float,
         reference: OCPSolver,
+        handback: Handback | None = None,
     ) -> CompiledLoop | None:
         """The loop around ``solver`` (the compiled solver's library and function name),
         or None. Only the loop and the model's map are compiled here (a few KB of C);
@@ -190,7 +202,10 @@ class CompiledLoop:
                     lib = ctypes.CDLL(str(path))
                 except OSError:  # a damaged file in the cache: compile anew, once
                     continue
-                return cls(problem, lib, solver_lib, solver[1], tol_pr, tol_du, reference)
+                return cls(
+                    problem, lib, solver_lib, solver[1], tol_pr, tol_du, reference,
+                    handback or Handback(),
+                )  # fmt: skip
         except (OSError, RuntimeError) as err:  # an unwritable cache, a broken library
             note(f"the compiled closed loop is unavailable ({type(err).__name__}: {err})")
         return None
@@ -300,7 +315,7 @@ class CompiledLoop:
                 break
             i = int(iv[idx("n_nlp")])
             x = fx["x"].copy()
-            check = self.stall_check
+            check = self.handback.stall_check
             t0 = time.perf_counter()
             confirmed = check is not None and check.confirms_stall(
                 fx["wout"], fx["gout"], fx["lwout"], fx["lgout"], fx["kkt"], x
@@ -321,16 +336,17 @@ class CompiledLoop:
             u0, x0s = pb.layout.split(w0, x)
             have_lam = bool(iv[idx("have_lam")])
             tries: list[tuple[OCPSolver, Solution]] = []
-            if self.restart is not None and have_lam:
+            back = self.handback
+            if back.restart is not None and have_lam:
                 tries.append(
-                    (self.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
+                    (back.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
                 )
-            if self.second is not None:
+            if back.second is not None:
                 lw0, lg0 = (fx["lw0"].copy(), fx["lg0"].copy()) if have_lam else (None, None)
                 guess = Solution(
                     u0, x0s, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0
                 )
-                tries.append((self.second, guess))
+                tries.append((back.second, guess))
             answered = False
             for solver, start in tries:
                 again = solver.solve(x, start)
@@ -351,12 +367,12 @@ class CompiledLoop:
                 continue
             # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
             ref = self.reference.solve(x)
-            if not ref.success and self.rescue is not None:
+            if not ref.success and back.rescue is not None:
                 # The shifted previous plan, as the Python loop's warm start would be.
                 w = pb.layout.shift(fx["wp"].copy(), pb.step)
                 u_p, x_p = pb.layout.split(w, x)
                 plan = Solution(u_p, x_p, True, "guess", 0, 0.0, "shift", w=w)
-                ref = self.rescue(x, replace(ref, fallback=True), [("shifted plan", plan)])
+                ref = back.rescue(x, replace(ref, fallback=True), [("shifted plan", plan)])
                 if ref.success:
                     retried.append(retry_note(i + 1, ref))
             out["secs"][i] += ref.seconds

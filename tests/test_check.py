@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 from satmpc_bench.interface import api
 from satmpc_bench.interface.cli import app
 from satmpc_bench.reporting import check as ck
-from satmpc_bench.reporting.report import build_report
+from satmpc_bench.reporting.report import build_report, class_labels
 from satmpc_bench.storage.runs import file_digest, read_run
 from tests.helpers import ROOT
 
@@ -37,7 +37,7 @@ def synthetic(n: int, seed: int, reuse_factor: float = 1.0, shift: float = 0.0) 
     rng = np.random.default_rng(seed)
     bound = rng.choice(["lower", "upper", "none"], size=n, p=[0.15, 0.30, 0.55])
     samples = pd.DataFrame({
-        "sample_id": np.arange(n), "status": "ok", "bound": bound,
+        "sample_id": np.arange(n), "status": "ok", "bound": [[b] for b in bound],
         "n_draws": rng.geometric(0.13, size=n), "x0": rng.uniform(-2, 2, (n, 2)).tolist(),
     })  # fmt: skip
     rows = []
@@ -109,13 +109,13 @@ def test_permutation_p_value_matches_normal_theory_on_a_mean() -> None:
     a_s, a_t = synthetic(3000, 2)
     b_s, b_t = synthetic(3000, 3)
     b_t = b_t.copy()
-    lower = set(b_s.loc[b_s["bound"] == "lower", "sample_id"])
+    lower = set(b_s.loc[class_labels(b_s) == "lower", "sample_id"])
     bump = (b_t["controller"] == "classic") & b_t["sample_id"].isin(lower)
     b_t.loc[bump & (b_t["sample_id"] % 7 == 0), "n_nlp"] += 2  # a small shift of the mean
     res = ck.permutation(ck.sample_sums(b_s, b_t), ck.sample_sums(a_s, a_t), permutations=4000)
     row = {r.number: r for r in res.rows}["tables.lower/nominal.nlp_classic"]
     assert "relabelling" in res.how
-    lower_a = set(a_s.loc[a_s.bound == "lower", "sample_id"])
+    lower_a = set(a_s.loc[class_labels(a_s) == "lower", "sample_id"])
     x = a_t[(a_t.controller == "classic") & (a_t.scenario == "nominal")
             & a_t.sample_id.isin(lower_a)]["n_nlp"]  # fmt: skip
     y = b_t[
@@ -142,7 +142,7 @@ def test_same_distribution_passes_and_a_real_change_fails() -> None:
     # paired: the same samples (same ids and x0), reuse 0.5 % dearer in the lower class
     s0, t0 = synthetic(1500, 7)
     t1 = t0.copy()
-    lower = set(s0.loc[s0["bound"] == "lower", "sample_id"])
+    lower = set(s0.loc[class_labels(s0) == "lower", "sample_id"])
     t1.loc[(t1["controller"] == "reuse") & t1["sample_id"].isin(lower), "cost"] *= 1.005
     paired = ck.permutation(ck.sample_sums(s0, t1), ck.sample_sums(s0, t0), permutations=4000)
     assert "sign flips" in paired.how

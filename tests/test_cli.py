@@ -88,7 +88,11 @@ def test_parquet_contract(smoke_run: Path) -> None:
     assert str(s.schema.field("sample_id").type) == "int64"
     x0_type = s.schema.field("x0").type
     assert pa.types.is_list(x0_type) and x0_type.value_type == pa.float64()
-    assert set(s.column("bound").to_pylist()) <= {"lower", "upper", "none"}
+    # the class: one entry per input (one here), null where no first NLP was solved
+    assert s.schema.field("bound").type == pa.list_(pa.string())
+    ok = [b for b, st in zip(s.column("bound").to_pylist(), s.column("status").to_pylist(),
+                             strict=True) if st == "ok"]  # fmt: skip
+    assert ok and all(b in (["lower"], ["upper"], ["none"]) for b in ok)
     assert str(s.schema.field("sat_run").type) == "int64"
     t = pq.read_table(smoke_run / "trajectories.parquet")
     for col, typ in (
@@ -101,11 +105,14 @@ def test_parquet_contract(smoke_run: Path) -> None:
         ("n_steps", "int64"),
         ("u_gap_max", "double"),
         ("u_gap_mean", "double"),
+        ("retried_nlps", "list<element: int64>"),
+        ("retried_from", "list<element: string>"),
     ):
         assert str(t.schema.field(col).type) == typ
+    assert str(s.schema.field("first_retried_from").type) == "string"
     assert set(t.column("controller").to_pylist()) == {"classic", "reuse"}
     meta = json.loads(s.schema.metadata[b"satmpc_bench"])
-    assert meta["schema_version"] == 2 and meta["config"]["name"] == "smoke"
+    assert meta["schema_version"] == 3 and meta["config"]["name"] == "smoke"
     assert {"casadi", "numpy", "python"} <= set(meta["versions"])
     manifest = json.loads((smoke_run / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["wall_seconds"] > 0

@@ -353,7 +353,8 @@ def test_the_results_page_lists_every_column_of_every_table() -> None:
 
     text = (ROOT / "docs" / "results.md").read_text()
     types = {"string": "string", "int64": "int64", "float64": "double", "bool": "bool",
-             "list<float64>": "list<double>"}  # fmt: skip
+             "list<float64>": "list<double>", "list<int64>": "list<int64>",
+             "list<string>": "list<string>"}  # fmt: skip
     for table, columns in COLUMNS.items():
         part = text.split(f"`{table}.parquet`, one row per", 1)[1].split("\n\n", 2)[1]
         rows = [line.split("|")[1:3] for line in part.splitlines()[2:]]

@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 
 from satmpc_bench.reporting.paper import PAPER
-from satmpc_bench.reporting.report import build_report, paired
+from satmpc_bench.reporting.report import build_report, class_labels, paired
 from satmpc_bench.storage.runs import read_run
 
 RUN = Path(__file__).resolve().parents[1] / "results" / "paper"
@@ -67,7 +67,7 @@ def test_share_of_saturated_states(run: tuple[pd.DataFrame, pd.DataFrame], bound
 def test_nlp_saving_and_cost_change(run: tuple[pd.DataFrame, pd.DataFrame], key: str) -> None:
     samples, traj = run
     bound, scenario = key.split("/")
-    ids = samples.loc[samples["bound"] == bound, "sample_id"]
+    ids = samples.loc[class_labels(samples) == bound, "sample_id"]
     w = paired(traj, scenario, ids)
     w = w[w["ok"]]
     assert len(w) > 100

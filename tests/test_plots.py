@@ -15,6 +15,7 @@ from satmpc_bench.reporting.plots import (
     trajectory,
     view_of,
 )
+from satmpc_bench.reporting.report import class_labels
 from satmpc_bench.storage.figures import save_figures
 from satmpc_bench.storage.runs import read_run
 
@@ -39,14 +40,15 @@ def test_fig1_points_are_the_samples_by_class() -> None:
     plotted = {c.get_label().split(" (")[0]: c.get_offsets() for c in ax.collections[:3]}
     for bound, label in (("none", "unsaturated"), ("lower", "u(0) at lower bound"),
                          ("upper", "u(0) at upper bound")):  # fmt: skip
-        want = np.array(r.samples.loc[r.samples["bound"] == bound, "x0"].tolist()).reshape(-1, 2)
+        members = class_labels(r.samples) == bound
+        want = np.array(r.samples.loc[members, "x0"].tolist()).reshape(-1, 2)
         np.testing.assert_allclose(np.asarray(plotted[label]), want)
 
 
 def test_fig2_shows_the_stored_trajectory() -> None:
     r = read_run(FIXTURE)
     sid = default_sample(r.samples, r.trajectories)
-    assert r.samples.set_index("sample_id").loc[sid, "bound"] != "none"
+    assert list(r.samples.set_index("sample_id").loc[sid, "bound"]) != ["none"]
     steps = r.steps()
     fig = trajectory(steps, sid)
     x1_lines = fig.axes[1].get_lines()

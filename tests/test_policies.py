@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satmpc_bench.core.policies import Saturation, reused_inputs, saturation
+from satmpc_bench.core.policies import Saturation, all_saturated, reused_inputs, saturation
 
 LO, HI = np.array([-0.5]), np.array([0.5])
 
@@ -27,13 +27,14 @@ def seq(*vals: float) -> np.ndarray:
 )
 def test_hand_made(u: np.ndarray, bound: str, run: int) -> None:
     s = saturation(u, LO, HI, 1e-6)
-    assert (s.bound, s.run) == (bound, run)
+    assert (s.bounds, s.run) == ((bound,), run)
+    assert s.label == bound
 
 
 def test_tolerance_boundary() -> None:
     # IPOPT returns active bounds ~1e-8 off; 1e-6 counts them, 1e-5 away does not.
     assert saturation(seq(-0.5 + 1e-8, -0.50000001, 0.0), LO, HI, 1e-6).run == 2
-    assert saturation(seq(-0.5 + 1e-5, -0.5), LO, HI, 1e-6).bound == "none"
+    assert saturation(seq(-0.5 + 1e-5, -0.5), LO, HI, 1e-6).bounds == ("none",)
     assert saturation(seq(-0.5 + 1e-5, -0.5), LO, HI, 1e-4).run == 2
 
 
@@ -48,13 +49,17 @@ def test_several_inputs_need_all_saturated_and_take_the_shortest_run() -> None:
     lo, hi = np.array([-1.0, -2.0]), np.array([1.0, 2.0])
     u = np.array([[-1.0, 2.0], [-1.0, 2.0], [-1.0, 0.3], [-1.0, 2.0]])
     s = saturation(u, lo, hi, 1e-9)
-    assert (s.bound, s.run) == ("lower,upper", 2)
+    assert (s.bounds, s.run) == (("lower", "upper"), 2)
+    assert s.label == "lower,upper"
     both_low = np.array([[-1.0, -2.0], [-1.0, -2.0], [0.0, -2.0]])
     assert saturation(both_low, lo, hi, 1e-9) == saturation(both_low, lo, hi, 1e-9)
-    assert saturation(both_low, lo, hi, 1e-9).bound == "lower,lower"
+    assert saturation(both_low, lo, hi, 1e-9).bounds == ("lower", "lower")
     assert saturation(both_low, lo, hi, 1e-9).run == 2
     one_free = np.array([[-1.0, 0.0], [-1.0, -2.0]])
-    assert saturation(one_free, lo, hi, 1e-9) == Saturation("lower,none", 0)
+    assert saturation(one_free, lo, hi, 1e-9) == Saturation(("lower", "none"), 0)
+    assert not all_saturated(("lower", "none")) and all_saturated(("lower", "upper"))
+    with pytest.raises(TypeError, match="one entry per input"):
+        all_saturated("lower")  # a label where a class is expected
 
 
 def test_min_run_and_max_reuse_variants() -> None:

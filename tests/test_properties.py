@@ -26,11 +26,11 @@ plan = st.lists(value, min_size=1, max_size=12).map(lambda v: np.array(v).reshap
 def test_run_is_the_leading_block_at_u0s_bound(u: np.ndarray) -> None:
     s = saturation(u, LO, HI, TOL)
     assert 0 <= s.run <= len(u)
-    if s.bound == "none":
+    if s.bounds == ("none",):
         assert s.run == 0
         assert abs(u[0, 0] - LO[0]) > TOL and abs(u[0, 0] - HI[0]) > TOL
         return
-    bound = LO[0] if s.bound == "lower" else HI[0]
+    bound = LO[0] if s.bounds == ("lower",) else HI[0]
     assert np.all(np.abs(u[: s.run, 0] - bound) <= TOL)
     if s.run < len(u):
         assert abs(u[s.run, 0] - bound) > TOL

@@ -22,7 +22,7 @@ def _synthetic() -> tuple[pd.DataFrame, pd.DataFrame]:
         {
             "sample_id": [0, 1, 2, 3, 4],
             "status": ["ok", "ok", "ok", "ok", "no_feasible_draw"],
-            "bound": ["lower", "lower", "upper", "none", "none"],
+            "bound": [["lower"], ["lower"], ["upper"], ["none"], None],
             "n_draws": [3, 1, 4, 2, 10],
         }
     )
@@ -109,7 +109,9 @@ def test_bootstrap_interval_matches_the_normal_theory() -> None:
     rng = np.random.default_rng(0)
     n = 4000
     c = rng.integers(5, 20, size=n).astype(float)
-    samples = pd.DataFrame({"sample_id": range(n), "status": "ok", "bound": "lower", "n_draws": 1})
+    samples = pd.DataFrame(
+        {"sample_id": range(n), "status": "ok", "bound": [["lower"]] * n, "n_draws": 1}
+    )
     traj = pd.concat(
         [
             pd.DataFrame({"sample_id": range(n), "controller": "classic", "scenario": "nominal",

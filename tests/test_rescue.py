@@ -17,7 +17,7 @@ from satmpc_bench.core.problem import Problem, Solution
 from satmpc_bench.execution.plan import resolve_solver
 from satmpc_bench.feasibility.phase1 import Phase1
 from satmpc_bench.feasibility.quick import rollout, violation
-from satmpc_bench.feasibility.rescue import RETRY, Rescue
+from satmpc_bench.feasibility.rescue import Rescue
 from satmpc_bench.simulation.closed_loop import closed_loop
 from satmpc_bench.solvers.ipopt import IpoptSolver
 from tests.helpers import ROOT
@@ -40,7 +40,8 @@ def test_a_cold_failure_is_rescued_with_a_checked_plan(stiff: Problem) -> None:
     rescue = Rescue(stiff, ipopt, Phase1(stiff))
     sol = rescue(STATE, cold)
     assert sol.success and sol.rescued
-    assert RETRY in sol.status
+    assert sol.retried_from in ("phase-1 solution", "LQR rollout")
+    assert "retry" not in sol.status  # the solver's own status; the start is a field
     assert sol.seconds > cold.seconds  # the retries' time is counted
     # Independent check: the plan's inputs, applied open loop, meet X and T.
     u = np.clip(sol.u, stiff.u_min, stiff.u_max)
@@ -76,7 +77,7 @@ def test_a_closed_loop_keeps_going_after_a_rescued_nlp(stiff: Problem) -> None:
     # the shifted plan answers and the loop reaches T (as the warm-started SQP does).
     assert plain.status == "infeasible" and plain.n_nlp == 4
     assert kept.status == "ok" and kept.n_nlp > 4
-    assert "NLP 4 (retry from shifted plan)" in kept.detail
+    assert (4, "shifted plan") in kept.retried and kept.detail == ""
     assert problem_terminal(stiff, kept.x[-1])
 
 

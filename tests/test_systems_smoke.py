@@ -50,9 +50,10 @@ def test_smoke_run_report_plot(name: str, tmp_path: Path) -> None:
     assert prob["system"] == exp.system.name and prob["alpha"] > 0
     if exp.cost.terminal.method == "auto":
         assert prob["terminal"]["bound_by"] in ("input bounds", "state box", "decrease condition")
-    # Every sample's u(0) class has the system's number of inputs.
+    # Every feasible sample's u(0) class has one entry per input of the system.
     m = len(exp.constraints.u_min)
-    assert all(len(str(b).split(",")) in ({1} if m == 1 else {m}) for b in r.samples["bound"])
+    ok = r.samples[r.samples["status"] == "ok"]
+    assert all(len(b) == m and set(b) <= {"lower", "upper", "none"} for b in ok["bound"])
     for fmt in FORMATS:
         text = api.report(out, fmt)
         assert text.strip()

@@ -9,6 +9,7 @@ share one small interface, :class:`Policy`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Annotated, ClassVar, Literal, cast
@@ -18,8 +19,10 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from satmpc_bench.core.arrays import FloatArray
 
-# One input: "lower" | "upper" | "none". Several: the bound of each input, e.g.
-# "upper,lower" or "upper,none" (a sample's class is the tuple of bounds of u(0)).
+# A sample's class: the bound of each input of u(0), "lower" | "upper" | "none", one
+# entry per input (stored so: the samples' ``bound`` list column). Its label, for a
+# table's key or a legend, is rendered by class_label: "lower", "upper,none".
+BoundClass = tuple[str, ...]
 BoundLabel = str
 BOUNDS_OF_ONE = ("lower", "upper")
 Controller = Literal["classic", "reuse"]
@@ -34,8 +37,13 @@ class Saturation:
     applies those five inputs after one NLP and solves again at step 5.
     """
 
-    bound: BoundLabel
+    bounds: BoundClass
     run: int
+
+    @property
+    def label(self) -> BoundLabel:
+        """The class's label (:func:`class_label`)."""
+        return class_label(self.bounds)
 
 
 def saturation(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) -> Saturation:
@@ -52,28 +60,36 @@ def saturation(u: FloatArray, u_min: FloatArray, u_max: FloatArray, tol: float) 
     at_lo = np.abs(u - u_min) <= tol
     at_hi = np.abs(u - u_max) <= tol
     first_lo, first_hi = at_lo[0], at_hi[0]
-    if u.shape[1] > 1:
-        parts = [
-            "lower" if lo else "upper" if hi else "none"
-            for lo, hi in zip(first_lo, first_hi, strict=True)
-        ]
-        label = ",".join(parts)
-        if not np.all(first_lo | first_hi):
-            return Saturation(label, 0)
-    elif not np.all(first_lo | first_hi):
-        return Saturation("none", 0)
+    parts = tuple(
+        "lower" if lo else "upper" if hi else "none"
+        for lo, hi in zip(first_lo, first_hi, strict=True)
+    )
+    if not np.all(first_lo | first_hi):
+        return Saturation(parts, 0)
     # An input within tol of both bounds is impossible for a valid box (u_min < 0 < u_max)
     # unless tol is absurd; prefer the lower bound then, deterministically.
     same = np.where(first_lo, at_lo, at_hi)  # (N, m): still at the bound u(0) hit
     runs = [int(np.argmin(col)) if not np.all(col) else len(col) for col in same.T]
-    if u.shape[1] == 1:
-        label = "lower" if first_lo[0] else "upper"
-    return Saturation(label, min(runs))
+    return Saturation(parts, min(runs))
 
 
-def all_saturated(label: BoundLabel) -> bool:
-    """Every input of u(0) at a bound: the class Algorithm 1 can reuse in."""
-    return "none" not in label.split(",")
+def class_label(bounds: Sequence[str]) -> BoundLabel:
+    """A class's label: its inputs' bounds joined ("lower"; "upper,none")."""
+    return ",".join(_entries(bounds))
+
+
+def _entries(bounds: Sequence[str]) -> list[str]:
+    """A class's entries; a label given where a class is expected is an error (the
+    label "lower" would read as five one-letter inputs)."""
+    if isinstance(bounds, str):
+        raise TypeError(f"a class is one entry per input, not the label {bounds!r}")
+    return list(bounds)
+
+
+def all_saturated(bounds: Sequence[str]) -> bool:
+    """Every input of u(0) at a bound (``bounds``: a class, one entry per input): the
+    class Algorithm 1 can reuse in."""
+    return "none" not in _entries(bounds)
 
 
 def reused_inputs(

@@ -95,8 +95,9 @@ class Solution:
     # Answered by the reference after the fast solver failed (``solver`` is the reference).
     fallback: bool = False
     # Retried from other starts before counting as infeasible (feasibility.rescue); a
-    # converged retry's status names the start.
+    # converged retry names the start that answered in ``retried_from``.
     rescued: bool = False
+    retried_from: str | None = None
 
 
 class OCPSolver(Protocol):

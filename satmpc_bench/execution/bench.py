@@ -9,7 +9,6 @@ one machine state (2-core machines are noisy: a ratio from two sessions means li
 from __future__ import annotations
 
 import math
-import re
 import shutil
 import statistics
 import tempfile
@@ -26,8 +25,7 @@ from satmpc_bench.config.problem import resolve_terminal
 from satmpc_bench.execution.memory import PeakMemory
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.worker import Worker
-from satmpc_bench.feasibility.rescue import RETRY
-from satmpc_bench.reporting.report import build_report
+from satmpc_bench.reporting.report import build_report, class_labels
 from satmpc_bench.solvers.nlp import BUILD_LOCK
 from satmpc_bench.storage.runs import read_run
 
@@ -70,13 +68,15 @@ def run_figures(run_dir: Path, wall: float, peak: int) -> dict[str, Any]:
         "fallbacks": int(solved["n_fallback"].sum()),
         # NLPs answered only by a retry from another start (feasibility.rescue): what the
         # retry rule costs and finds, in either setup.
-        "retried_first_nlps": int(
-            s["first_status"].fillna("").str.contains(RETRY, regex=False).sum()
-        ),
-        "retried_closed_loop_nlps": int(
-            solved["detail"].fillna("").str.count(re.escape(RETRY)).sum()
-        ),
+        "retried_first_nlps": int(s["first_retried_from"].notna().sum()),
+        "retried_closed_loop_nlps": int(solved["retried_nlps"].map(_count).sum()),
     }
+
+
+def _count(values: Any) -> int:
+    """Entries of a list cell (0 for null)."""
+    missing = values is None or (isinstance(values, float) and math.isnan(values))
+    return 0 if missing else len(values)
 
 
 def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
@@ -90,7 +90,8 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         bool(np.array_equal(x, y)) and da == db
         for x, y, da, db in zip(sa["x0"], sb["x0"], sa["n_draws"], sb["n_draws"], strict=True)
     ]
-    same_class = float(((sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])).mean())
+    class_ok = (class_labels(sa) == class_labels(sb)) & (sa["sat_run"] == sb["sat_run"])
+    same_class = float(class_ok.mean())
     keys = ["sample_id", "controller", "scenario"]
     m = pd.merge(a.trajectories, b.trajectories, on=keys, suffixes=("_f", "_b"), how="outer")
     cost_ok = np.isclose(m["cost_f"], m["cost_b"], rtol=1e-6, atol=1e-12)
@@ -111,7 +112,6 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         x, y = ra["distribution"][f], rb["distribution"].get(f)
         if f.endswith("_pct") and isinstance(x, float) and isinstance(y, float):
             pp = max(pp, abs(x - y))
-    class_ok = (sa["bound"] == sb["bound"]) & (sa["sat_run"] == sb["sat_run"])
 
     def where(mask: Any) -> list[str]:
         rows = m[~mask]

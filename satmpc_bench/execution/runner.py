@@ -216,7 +216,6 @@ def failed_chunk(indices: Sequence[int], reason: str) -> ChunkResult:
                 **{k: None for k in SAMPLE_COLUMNS},
                 "sample_id": i,
                 "status": "worker_failed",
-                "bound": "none",
                 "sat_run": 0,
                 "n_draws": 0,
                 "decide_seconds": 0.0,

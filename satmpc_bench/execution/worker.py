@@ -300,12 +300,12 @@ class Worker:
             return out
         first = draw.solution
         sat = saturation(first.u, pb.u_min, pb.u_max, exp.saturation.tol)
-        row = _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bound, sat.run)
+        row = _sample_row(index, "ok", draw.x0, first, draw, pb.horizon, sat.bounds, sat.run)
         for srow, _, _ in out:
             append_row(srow, row)
         scenarios: list[tuple[str, np.ndarray | None]] = [("nominal", None)]
         d = exp.disturbance
-        if d.enabled and (d.samples == "all" or all_saturated(sat.bound)):
+        if d.enabled and (d.samples == "all" or all_saturated(sat.bounds)):
             rng_w = disturbance_rng(exp.sampling.seed, index)
             w = disturbance_sequence(rng_w, np.array(d.bound), exp.closed_loop.max_steps)
             scenarios.append(("disturbed", w))
@@ -421,7 +421,7 @@ def _sample_row(
     first: Solution | None,
     draw: Any,
     horizon: int,
-    bound: str = "none",
+    bounds: Sequence[str] | None = None,
     run: int = 0,
 ) -> dict[str, Any]:
     return {
@@ -429,12 +429,15 @@ def _sample_row(
         "status": status,
         "detail": "",
         "x0": None if x0 is None else x0.tolist(),
-        "bound": bound,
+        # The class, one entry per input; null where the sample has no first NLP.
+        "bound": None if bounds is None else list(bounds),
         "sat_run": run,
         "n_draws": draw.n_draws,
         "decide_seconds": draw.decide_seconds,
         "u_pred": None if first is None else first.u.ravel().tolist(),
         "first_status": None if first is None else first.status,
+        # The start a retry answered the first NLP from (feasibility.rescue), else null.
+        "first_retried_from": None if first is None else first.retried_from,
         # Null where the solver keeps no count (compiled generated code: -1), not a number.
         "first_iterations": None if first is None or first.iterations < 0 else first.iterations,
         "first_seconds": None if first is None else first.seconds,
@@ -457,6 +460,9 @@ def _trajectory_row(
         # The sum where every NLP's count is known; null where one of them is not.
         "iterations": None if (t.iterations < 0).any() else int(t.iterations.sum()),
         "n_fallback": int(t.fallbacks.sum()),
+        # Each NLP a retry answered (feasibility.rescue): its number and the start.
+        "retried_nlps": [nlp for nlp, _ in t.retried],
+        "retried_from": [start for _, start in t.retried],
         "copied": copied,
         "u_gap_max": float(t.u_gaps.max()) if t.u_gaps.size else None,
         "u_gap_mean": float(t.u_gaps.mean()) if t.u_gaps.size else None,

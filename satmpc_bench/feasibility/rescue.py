@@ -16,8 +16,8 @@ setup and in the baseline alike, :class:`Rescue`:
 2. otherwise retries IPOPT from other starts, in order: the starts the caller has (the
    shifted previous plan in a closed loop; the fast solver's iterate), the phase-1
    solution (a point meeting every constraint), the rollout of the local LQR law clipped
-   to U. The first that converges answers, and its status says which start it was
-   (``... (retry from phase-1 solution)``).
+   to U. The first that converges answers, and its ``retried_from`` names the start
+   (``"phase-1 solution"``); its status is the solver's own.
 
 Every second spent is added to the failed solve's time, so timings stay honest.
 """
@@ -34,14 +34,6 @@ from satmpc_bench.core.problem import OCPSolver, Problem, Solution, split_w
 from satmpc_bench.core.systems.terminal import dlqr, linearise
 from satmpc_bench.feasibility.outer import OuterSet
 from satmpc_bench.feasibility.phase1 import Phase1
-
-RETRY = " (retry from "  # a rescued solve's status: "<status> (retry from <start>)"
-
-
-def retry_note(nlp: int, sol: Solution) -> str:
-    """A trajectory's note of its NLP number ``nlp`` answered by a retry: "NLP 4 (retry
-    from shifted plan)" (the closed loops' ``detail``)."""
-    return f"NLP {nlp}{sol.status[sol.status.index(RETRY) :]}"
 
 
 def lqr_gain(problem: Problem) -> FloatArray | None:
@@ -109,7 +101,7 @@ class Rescue:
                 if sol.success:
                     return replace(
                         sol,
-                        status=f"{sol.status}{RETRY}{name})",
+                        retried_from=name,
                         seconds=failed.seconds + spent,
                         fallback=failed.fallback or sol.fallback,
                         rescued=True,

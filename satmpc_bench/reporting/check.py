@@ -36,7 +36,13 @@ from numpy.typing import NDArray
 
 from satmpc_bench.core.policies import all_saturated
 from satmpc_bench.reporting.paper import PAPER
-from satmpc_bench.reporting.report import TABLE_FIELDS, classes, paired, table_keys
+from satmpc_bench.reporting.report import (
+    TABLE_FIELDS,
+    class_labels,
+    classes,
+    paired,
+    table_keys,
+)
 
 Mode = Literal["exact", "permutation", "report", "paper"]
 Verdict = Literal["ok", "within tolerance", "regression", "known", "not tested"]
@@ -218,12 +224,15 @@ def sample_sums(samples: pd.DataFrame, trajectories: pd.DataFrame) -> SampleSums
     s = samples.sort_values("sample_id").reset_index(drop=True)
     ids = s["sample_id"].to_numpy(dtype=np.int64)
     feas = (s["status"] == "ok").to_numpy()
-    bound = s["bound"].astype(str).to_numpy()
+    bound = class_labels(s).to_numpy()
+    saturated = [
+        feasible and all_saturated(b) for b, feasible in zip(s["bound"], feas, strict=True)
+    ]
     pair = trajectories[trajectories["controller"].isin(["classic", "reuse"])]
     cols: dict[str, NDArray[np.float64]] = {
         "feas": feas.astype(float),
         "draws": s["n_draws"].to_numpy(dtype=float),
-        "sat": (feas & np.array([all_saturated(b) for b in bound], dtype=bool)).astype(float),
+        "sat": np.array(saturated, dtype=float),
     }
     bounds = classes(samples)
     for b in bounds:

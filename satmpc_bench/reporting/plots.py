@@ -21,7 +21,9 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from satmpc_bench.core.errors import UserError
+from satmpc_bench.core.policies import class_label
 from satmpc_bench.reporting.model import Policies, Report
+from satmpc_bench.reporting.report import class_labels
 from satmpc_bench.storage.runs import Run
 
 COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
@@ -83,11 +85,11 @@ def view_of(manifest: dict[str, Any], states: Sequence[str] | None = None) -> Vi
     return View(names, lo, hi, P, alpha, pair, shifted)
 
 
-def _colour(bound: str) -> str:
+def _colour(bounds: tuple[str, ...]) -> str:
     """One input: the paper's colours. Several: grey unless every input is saturated."""
-    if bound in COLOURS:
-        return COLOURS[bound]
-    parts = set(bound.split(","))
+    if len(bounds) == 1 and bounds[0] in COLOURS:
+        return COLOURS[bounds[0]]
+    parts = set(bounds)
     if parts == {"none"}:
         return "black"
     if "none" in parts:
@@ -97,8 +99,9 @@ def _colour(bound: str) -> str:
     )
 
 
-def _label(bound: str) -> str:
-    return LABELS.get(bound, f"u(0) at ({bound})")
+def _label(bounds: tuple[str, ...]) -> str:
+    label = class_label(bounds)
+    return LABELS.get(label, f"u(0) at ({label})")
 
 
 def _ellipse(P: np.ndarray, alpha: float, n: int = 200) -> np.ndarray:
@@ -140,20 +143,22 @@ def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
     fig, ax = plt.subplots(figsize=(COLUMN[0], COLUMN[0]), layout="constrained")
     ok = samples[samples["status"] == "ok"]
     i, j = view.pair
-    present = set(ok["bound"].astype(str))
-    if any("," in b for b in present):
-        labels = sorted(present, key=lambda b: ("none" not in b, b))
+    present = {tuple(b) for b in ok["bound"]}
+    if any(len(b) > 1 for b in present):
+        kinds = sorted(present, key=lambda b: ("none" not in b, b))
     else:  # one input: the paper's three classes, even an empty one
-        labels = ["none", "lower", "upper"]
-    for bound in labels:
-        pts = np.array(ok.loc[ok["bound"] == bound, "x0"].tolist()).reshape(-1, len(view.names))
+        kinds = [("none",), ("lower",), ("upper",)]
+    label_of = class_labels(ok)
+    for bounds in kinds:
+        members = label_of == class_label(bounds)
+        pts = np.array(ok.loc[members, "x0"].tolist()).reshape(-1, len(view.names))
         ax.scatter(
             pts[:, i],
             pts[:, j],
             s=1.5,
-            color=_colour(bound),
+            color=_colour(bounds),
             lw=0,
-            label=f"{_label(bound)} ({len(pts)})",
+            label=f"{_label(bounds)} ({len(pts)})",
             rasterized=True,
         )
     _frame(ax, view)
@@ -161,7 +166,7 @@ def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
     if len(view.names) > 2:
         title += ", projected"
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=5 if len(labels) > 3 else 6, markerscale=4, loc="upper right")
+    ax.legend(fontsize=5 if len(kinds) > 3 else 6, markerscale=4, loc="upper right")
     return fig
 
 
@@ -171,11 +176,12 @@ def default_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> int:
     pair = [c for c in ("classic", "reuse") if (trajectories["controller"] == c).any()]
     t = t[t["controller"].isin(pair)]
     ok_ids = set(t.groupby("sample_id").size().loc[lambda s: s == len(pair)].index)
-    cand = samples[(samples["bound"] == "lower") & samples["sample_id"].isin(ok_ids)]
+    label = class_labels(samples)
+    cand = samples[(label == "lower") & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
         cand = samples[(samples["sat_run"] >= 2) & samples["sample_id"].isin(ok_ids)]
     if cand.empty:
-        cand = samples[(samples["bound"] != "none") & samples["sample_id"].isin(ok_ids)]
+        cand = samples[(label != "none") & samples["sample_id"].isin(ok_ids)]
     if cand.empty:  # nothing saturated (a small run): any sample whose loops both reached T
         cand = samples[samples["sample_id"].isin(ok_ids)]
     if cand.empty:

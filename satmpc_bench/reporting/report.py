@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from satmpc_bench.core.policies import all_saturated
+from satmpc_bench.core.policies import all_saturated, class_label
 from satmpc_bench.reporting.paper import PAPER
 
 BOUNDS = ("lower", "upper")
@@ -60,10 +60,20 @@ def classes(samples: pd.DataFrame) -> tuple[str, ...]:
     One input: lower and upper (always, as in the paper). Several inputs: every tuple
     of bounds of u(0) (``upper,none``, ...) that has samples, except all-unsaturated.
     """
-    labels = sorted(set(samples.loc[samples["status"] == "ok", "bound"].astype(str)))
-    if not any("," in b for b in labels):
+    ok = samples.loc[samples["status"] == "ok", "bound"]
+    if not any(len(b) > 1 for b in ok):
         return BOUNDS
-    return tuple(b for b in labels if set(b.split(",")) != {"none"})
+    return tuple(sorted({class_label(b) for b in ok if set(b) != {"none"}}))
+
+
+def class_labels(samples: pd.DataFrame) -> pd.Series:
+    """Each sample's class as its label (:func:`~satmpc_bench.core.policies.class_label`
+    of its ``bound`` list: "lower", "upper,none"); "" where it has none (no first NLP)."""
+    return samples["bound"].map(lambda b: class_label(b) if _has_class(b) else "")
+
+
+def _has_class(bounds: Any) -> bool:
+    return bounds is not None and not (isinstance(bounds, float) and math.isnan(bounds))
 
 
 def table_keys(samples: pd.DataFrame) -> tuple[str, ...]:
@@ -110,9 +120,9 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     n = len(ok)
     draws = int(samples["n_draws"].sum())
     out: dict[str, Any] = {}
-    labels = sorted(set(ok["bound"].astype(str)))
-    if any("," in b for b in labels):
-        shares = {b: (ok["bound"] == b).to_numpy(dtype=float) for b in labels}
+    label = class_labels(ok)
+    if any(len(b) > 1 for b in ok["bound"]):
+        shares = {b: (label == b).to_numpy(dtype=float) for b in sorted(set(label))}
         out |= {f"{b}_pct": _pct(float(v.sum()), n) for b, v in shares.items()}
         if n:
             boot = bootstrap_stats(
@@ -120,8 +130,8 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
             )
             out |= {f"{b}_pct_ci": percentile_interval(boot[b]) for b in shares}
     else:
-        is_lower = (ok["bound"] == "lower").to_numpy(dtype=float)
-        is_upper = (ok["bound"] == "upper").to_numpy(dtype=float)
+        is_lower = (label == "lower").to_numpy(dtype=float)
+        is_upper = (label == "upper").to_numpy(dtype=float)
         out |= {
             "lower_pct": _pct(float(is_lower.sum()), n),
             "upper_pct": _pct(float(is_upper.sum()), n),
@@ -269,7 +279,7 @@ def table(
     Besides the paper's columns: the solver wall time of both controllers (total, per
     trajectory, per NLP) and the share of it saved, since users pay in seconds.
     """
-    ids = samples.loc[(samples["status"] == "ok") & (samples["bound"] == bound), "sample_id"]
+    ids = samples.loc[(samples["status"] == "ok") & (class_labels(samples) == bound), "sample_id"]
     w = paired(trajectories, scenario, ids)
     ok = w[w["ok"]]
     out: dict[str, Any] = {"n": len(ok), "n_removed": int(len(w) - len(ok))}
@@ -329,7 +339,7 @@ def overall(
     tr = np.where(ok, w["time_reuse"].to_numpy(dtype=float), 0.0)
     jc = np.where(ok, w["cost_classic"].to_numpy(dtype=float), 0.0)
     jr = np.where(ok, w["cost_reuse"].to_numpy(dtype=float), 0.0)
-    sat = feasible["bound"].astype(str).map(all_saturated).to_numpy(dtype=float)
+    sat = feasible["bound"].map(all_saturated).to_numpy(dtype=float)
     out: dict[str, Any] = {
         "nlp_saving_pct": weighted,
         "nlp_saving_total_pct": _pct(total_c - total_r, total_c),
@@ -369,7 +379,8 @@ def overall(
     out["time_saving_total_pct_ci"] = percentile_interval(boot["time"])
     out["cost_change_total_pct_ci"] = percentile_interval(boot["cost"])
     # Bootstrap over all feasible samples: shares and savings move together.
-    members = [(feasible["bound"] == b).to_numpy() for b in bounds]
+    label = class_labels(feasible)
+    members = [(label == b).to_numpy() for b in bounds]
 
     def savings(idx: NDArray[np.intp]) -> dict[str, Any]:
         cb, rb = c[idx], r[idx]

@@ -26,8 +26,7 @@ from satmpc_bench.core.policies import (
     SolveInfo,
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution
-from satmpc_bench.feasibility.rescue import retry_note
-from satmpc_bench.solvers.fallback import RescueFn
+from satmpc_bench.solvers.fallback import RescueFn, answer_failed
 
 Status = Literal["ok", "infeasible", "max_steps", "state_violation", "nonfinite", "policy_error"]
 STATUSES: tuple[Status, ...] = (
@@ -49,6 +48,9 @@ class Trajectory:
     solve_seconds: FloatArray  # (n_nlp,): wall time of each NLP, a failed last one included
     iterations: NDArray[np.int64]  # (n_nlp,)
     detail: str = ""  # the failing solver status for "infeasible"
+    # (NLP number from 1, the start that answered) of each NLP a retry answered
+    # (feasibility.rescue): the trajectories' retried_nlps and retried_from columns
+    retried: tuple[tuple[int, str], ...] = ()
     solvers: list[str] = field(default_factory=list)  # which solver answered each NLP
     # (n_nlp,): the NLP was answered by the reference after the fast solver failed
     fallbacks: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
@@ -169,7 +171,7 @@ def closed_loop(
     cost = 0.0
     status: Status = "ok"
     detail = ""
-    retried: list[str] = []  # NLPs answered by a retry from another start, and which
+    retried: list[tuple[int, str]] = []  # (NLP number, start) of NLPs a retry answered
     prev: Solution | None = None
     plan_u: FloatArray | None = None  # the inputs of the current plan
     plan_len = 0  # how many of them may be applied
@@ -224,9 +226,10 @@ def closed_loop(
                         sol = _rti_answer(sol, x, guess, converged, check, gaps)
                     if not sol.success and rescue is not None and not sol.rescued:
                         plan = guess or (shifted_guess(problem, prev, x) if prev else None)
-                        sol = rescue(x, sol, [("shifted plan", plan)])
-                if sol.rescued and sol.success and sol is not first:  # first: samples table
-                    retried.append(retry_note(len(secs) + 1, sol))
+                        sol = answer_failed(x, sol, reference=None, rescue=rescue,
+                                            starts=[("shifted plan", plan)])  # fmt: skip
+                if sol.retried_from is not None and sol is not first:  # first: samples
+                    retried.append((len(secs) + 1, sol.retried_from))
                 secs.append(sol.seconds)
                 iters.append(sol.iterations)
                 names.append(sol.solver)
@@ -270,7 +273,8 @@ def closed_loop(
         nlp=np.array(flags, dtype=bool),
         solve_seconds=np.array(secs, dtype=float),
         iterations=np.array(iters, dtype=np.int64),
-        detail=detail or "; ".join(retried),
+        detail=detail,
+        retried=tuple(retried),
         solvers=names,
         fallbacks=np.array(fell, dtype=bool),
         u_gaps=np.array(gaps, dtype=float),

@@ -23,7 +23,7 @@ from __future__ import annotations
 import ctypes
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -42,11 +42,10 @@ from satmpc_bench.core.policies import (
     ReuseOptions,
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
-from satmpc_bench.feasibility.rescue import retry_note
 from satmpc_bench.native.cache import library, note
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
 from satmpc_bench.solvers.buffered import StallCheck
-from satmpc_bench.solvers.fallback import RescueFn
+from satmpc_bench.solvers.fallback import RescueFn, answer_failed
 from satmpc_bench.solvers.nlp import map_function
 
 # The C function's arguments: integers, doubles and pointers, by name. Python and C
@@ -307,7 +306,7 @@ class CompiledLoop:
         fell: dict[int, bool] = {0: first.fallback}
         status: Status = "ok"
         detail = ""
-        retried: list[str] = []  # as closed_loop's: NLPs a retry answered, and from where
+        retried: list[tuple[int, str]] = []  # as closed_loop's: NLPs a retry answered
         while True:
             code = self._loop(iv.ctypes.data, dv.ctypes.data, self._ptrs)
             if code == DONE:
@@ -328,15 +327,17 @@ class CompiledLoop:
                 iv[idx("n_nlp")] = i + 1
                 iv[idx("pending")] = 1
                 continue
-            # Where the solver did not converge: as FallbackSolver, once more from the
-            # primal start alone, then a second solver from the start with its multipliers
-            # (the multiple shooting behind the Riccati one: the order of RiccatiSqp's own
-            # call, which its docstring explains).
+            # Where the solver did not converge: the cascade (fallback.answer_failed), as
+            # FallbackSolver's: once more from the primal start alone, then a second
+            # solver from the start with its multipliers (the multiple shooting behind
+            # the Riccati one: the order of RiccatiSqp's own call, which its docstring
+            # explains), then the reference from a cold start, then its retries from the
+            # shifted previous plan (the Python loop's warm start).
             w0 = fx["w0"].copy()
             u0, x0s = pb.layout.split(w0, x)
             have_lam = bool(iv[idx("have_lam")])
-            tries: list[tuple[OCPSolver, Solution]] = []
             back = self.handback
+            tries: list[tuple[OCPSolver, Solution | None]] = []
             if back.restart is not None and have_lam:
                 tries.append(
                     (back.restart, Solution(u0, x0s, True, "guess", 0, 0.0, "shift", w=w0))
@@ -347,44 +348,33 @@ class CompiledLoop:
                     u0, x0s, True, "guess", 0, 0.0, "shift", w=w0, lam_w=lw0, lam_g=lg0
                 )
                 tries.append((back.second, guess))
-            answered = False
-            for solver, start in tries:
-                again = solver.solve(x, start)
-                out["secs"][i] += again.seconds
-                if again.success:
-                    assert again.w is not None
-                    assert again.lam_w is not None and again.lam_g is not None
-                    fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = again.w, again.lam_w, again.lam_g
-                    iterations[i] = again.iterations
-                    names[i] = again.solver
-                    fell[i] = False
-                    iv[idx("have_lam")] = 1
-                    iv[idx("n_nlp")] = i + 1
-                    iv[idx("pending")] = 1
-                    answered = True
-                    break
-            if answered:
-                continue
-            # FALLBACK, as FallbackSolver: the reference from a cold start, both times.
-            ref = self.reference.solve(x)
-            if not ref.success and back.rescue is not None:
-                # The shifted previous plan, as the Python loop's warm start would be.
-                w = pb.layout.shift(fx["wp"].copy(), pb.step)
-                u_p, x_p = pb.layout.split(w, x)
-                plan = Solution(u_p, x_p, True, "guess", 0, 0.0, "shift", w=w)
-                ref = back.rescue(x, replace(ref, fallback=True), [("shifted plan", plan)])
-                if ref.success:
-                    retried.append(retry_note(i + 1, ref))
-            out["secs"][i] += ref.seconds
-            iterations[i] = ref.iterations
-            names[i] = ref.solver
-            fell[i] = True
+            # The shifted previous plan, as the Python loop's warm start would be.
+            w = pb.layout.shift(fx["wp"].copy(), pb.step)
+            u_p, x_p = pb.layout.split(w, x)
+            plan = Solution(u_p, x_p, True, "guess", 0, 0.0, "shift", w=w)
+            failed = Solution(u0, x0s, False, "compiled solve failed", -1, 0.0, "sqp", w=w0)
+            got = answer_failed(
+                x, failed, reference=self.reference, tries=tries, rescue=back.rescue,
+                starts=[("shifted plan", plan)],
+            )  # fmt: skip
+            out["secs"][i] += got.seconds  # (the compiled attempt's time is in already)
+            iterations[i] = got.iterations
+            names[i] = got.solver
+            fell[i] = got.fallback
             iv[idx("n_nlp")] = i + 1
-            if not ref.success:
-                status, detail = "infeasible", ref.status
+            if got.retried_from is not None:
+                retried.append((i + 1, got.retried_from))
+            if not got.success:
+                status, detail = "infeasible", got.status
                 break
-            fx["wp"][:] = join_w(ref.u, ref.x)
-            iv[idx("have_lam")] = 0
+            if not got.fallback:  # a try answered: its iterate and multipliers
+                assert got.w is not None
+                assert got.lam_w is not None and got.lam_g is not None
+                fx["wp"][:], fx["lwp"][:], fx["lgp"][:] = got.w, got.lam_w, got.lam_g
+                iv[idx("have_lam")] = 1
+            else:  # the reference's (or a retry's) plan, without multipliers
+                fx["wp"][:] = join_w(got.u, got.x)
+                iv[idx("have_lam")] = 0
             iv[idx("pending")] = 1
         k, n_nlp = int(iv[idx("k")]), int(iv[idx("n_nlp")])
         xs = out["xs"][: (k + 1) * n].reshape(k + 1, n).copy()
@@ -409,7 +399,8 @@ class CompiledLoop:
             nlp=out["flags"][:k].astype(bool),
             solve_seconds=out["secs"][:n_nlp].copy(),
             iterations=iters,
-            detail=detail or "; ".join(retried),
+            detail=detail,
+            retried=tuple(retried),
             solvers=solvers,
             fallbacks=fallbacks,
         )

@@ -51,12 +51,63 @@ def restarts(guess: Solution | None) -> bool:
     return guess is not None and guess.lam_w is not None and guess.lam_g is not None
 
 
-class FallbackSolver:
-    """Try a fast solver; when it does not converge, the reference answers instead.
+Start = tuple[str, "Solution | None"]  # a named start for the retries
 
-    A warm start that carried multipliers is first tried once more without them (see
-    :func:`restarts`). The returned solution's ``seconds`` include every failed attempt,
-    so timings stay honest.
+
+def answer_failed(
+    x0: FloatArray,
+    failed: Solution,
+    *,
+    reference: OCPSolver | None,
+    tries: Sequence[tuple[OCPSolver, Solution | None]] = (),
+    rescue: RescueFn | None = None,
+    starts: Sequence[Start] = (),
+    iterate_start: str | None = None,
+    accepts: Callable[[Solution], bool] | None = None,
+) -> Solution:
+    """The one fallback cascade: what answers an NLP its solver did not converge on.
+
+    Every path calls it (the Python closed loop, the compiled loop's hand-back, the
+    first NLP, the feasibility decisions' reference), in this order:
+
+    1. each of ``tries`` (a solver and its start), in order: the first answer
+       ``accepts`` takes (default: converged) is the answer;
+    2. the ``reference`` from its cold start (None: ``failed`` is the reference's
+       answer already); its answer is marked ``fallback``;
+    3. where it did not converge, ``rescue``: its retries from ``starts``, then, where
+       ``iterate_start`` names it, from the last failed attempt's iterate
+       (:mod:`satmpc_bench.feasibility.rescue` adds the phase-1 solution and the LQR
+       rollout, and records the start that answered in ``retried_from``).
+
+    The answer's ``seconds`` include every failed attempt's, ``failed``'s too, so
+    timings stay honest.
+    """
+    ok = accepts or (lambda sol: sol.success)
+    spent = failed.seconds
+    last = failed
+    for solver, start in tries:
+        again = solver.solve(x0, start)
+        spent += again.seconds
+        if ok(again):
+            return replace(again, seconds=spent)
+        last = again
+    if reference is None:
+        ref = failed
+    else:
+        got = reference.solve(x0)
+        ref = Solution(got.u, got.x, got.success, got.status, got.iterations,
+                       got.seconds + spent, got.solver, fallback=True)  # fmt: skip
+    if ref.success or rescue is None:
+        return ref
+    more = [*starts, *([(iterate_start, last)] if iterate_start is not None else [])]
+    return rescue(x0, ref, more)
+
+
+class FallbackSolver:
+    """Try a fast solver; when it does not converge, the cascade answers
+    (:func:`answer_failed`): a warm start that carried multipliers is first tried once
+    more without them (see :func:`restarts`), then the reference, then its retries from
+    the warm start and the fast solver's last iterate.
     """
 
     def __init__(
@@ -73,38 +124,27 @@ class FallbackSolver:
         self.weak_bounds_of = weak_bounds_of
         self.name = f"{fast.name}+{reference.name}"
 
-    def _weak(self, sol: Solution) -> bool:
-        if self.weak_bounds_of is None:
+    def _accepts(self, sol: Solution) -> bool:
+        if not sol.success:
             return False
+        if self.weak_bounds_of is None:
+            return True
         problem, sat_tol = self.weak_bounds_of
-        return weakly_active(problem, sol, sat_tol)
+        return not weakly_active(problem, sol, sat_tol)
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         sol = self.fast.solve(x0, guess)
-        weak = self._weak(sol)
-        if sol.success and not weak:
+        if self._accepts(sol):
             return sol
+        tries: list[tuple[OCPSolver, Solution | None]] = []
         if not sol.success and restarts(guess):
             assert guess is not None
-            again = self.fast.solve(x0, without_duals(guess))
-            again = replace(again, seconds=again.seconds + sol.seconds)
-            if again.success and not self._weak(again):
-                return again
-            sol = again
-        ref = self.reference.solve(x0)
-        out = Solution(
-            ref.u,
-            ref.x,
-            ref.success,
-            ref.status,
-            ref.iterations,
-            ref.seconds + sol.seconds,
-            ref.solver,
-            fallback=True,
-        )
-        if out.success or self.rescue is None:
-            return out
-        return self.rescue(x0, out, [("warm start", guess), ("fast iterate", sol)])
+            tries.append((self.fast, without_duals(guess)))
+        return answer_failed(
+            x0, sol, reference=self.reference, tries=tries, rescue=self.rescue,
+            starts=[("warm start", guess)], iterate_start="fast iterate",
+            accepts=self._accepts,
+        )  # fmt: skip
 
 
 class RescuedSolver:
@@ -120,7 +160,7 @@ class RescuedSolver:
 
     def solve(self, x0: FloatArray, guess: Solution | None = None) -> Solution:
         sol = self.solver.solve(x0, guess)
-        return sol if sol.success else self.rescue(x0, sol, [])
+        return sol if sol.success else answer_failed(x0, sol, reference=None, rescue=self.rescue)
 
 
 def with_retries(solver: OCPSolver, rescue: RescueFn | None) -> OCPSolver:

@@ -34,12 +34,23 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from satmpc_bench.core.errors import ResultsError, UserError, WriteError
-from satmpc_bench.storage.schema import COLUMNS, FLOAT_LIST, SORT_KEYS, TABLES
+from satmpc_bench.storage.schema import (
+    COLUMNS,
+    FLOAT_LIST,
+    INT_LIST,
+    SORT_KEYS,
+    STRING_LIST,
+    TABLES,
+)
 
 # 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
 # the converged u(0)); version-1 runs are read with those columns empty.
-SCHEMA_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+# 3: a sample's class is a list (the bound of each input, ``bound``), and retries are
+# fields, not text: samples' ``first_retried_from``, trajectories' ``retried_nlps`` and
+# ``retried_from`` (version-2 runs said "(retry from X)" in first_status and detail, and
+# "upper,none" in bound); older runs are read into this form (:func:`_upgrade`).
+SCHEMA_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
 META_KEY = b"satmpc_bench"
@@ -50,6 +61,8 @@ _ARROW_TYPES = {
     "string": pa.string(),
     "bool": pa.bool_(),
     FLOAT_LIST: pa.list_(pa.float64()),
+    INT_LIST: pa.list_(pa.int64()),
+    STRING_LIST: pa.list_(pa.string()),
 }
 SCHEMAS: dict[str, pa.Schema] = {
     table: pa.schema([(name, _ARROW_TYPES[kind]) for name, kind in columns])
@@ -76,7 +89,7 @@ class Run:
         be kept without it, as the library systems' are in the repository), checked
         against the manifest's checksum when it is read."""
         verify_tables(self.path, self.manifest, ("steps",))
-        return _read_table(self.path, "steps")
+        return _read_table(self.path, "steps", self.manifest.get("schema_version"))
 
 
 def has_steps(run_dir: Path) -> bool:
@@ -647,7 +660,7 @@ def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
     }
 
 
-def _read_table(path: Path, name: str) -> pd.DataFrame:
+def _read_table(path: Path, name: str, version: int | None = SCHEMA_VERSION) -> pd.DataFrame:
     file = path / f"{name}.parquet"
     if not file.is_file():
         raise ResultsError(f"{file}: missing (the run directory is incomplete)")
@@ -656,10 +669,71 @@ def _read_table(path: Path, name: str) -> pd.DataFrame:
     except (pa.ArrowInvalid, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
+    if version is not None and version < 3:
+        df = _upgrade(name, df)
     for col in SCHEMAS[name].names:  # columns an older schema version did not have
         if col not in df:
             df[col] = np.nan
     return df
+
+
+_RETRY_TEXT = " (retry from "  # how version-2 runs wrote a retry into a status or detail
+
+
+def _upgrade(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """A version-1 or -2 table in version 3's form: the class as a list (null where the
+    sample has no first NLP), retries as fields (parsed from the text they were)."""
+    df = df.copy()
+    if name == "samples":
+        ok = df["status"] == "ok"
+        classes = [str(b).split(",") if keep else None
+                   for b, keep in zip(df["bound"], ok, strict=True)]  # fmt: skip
+        df["bound"] = pd.Series(classes, index=df.index, dtype=object)
+        first = df["first_status"].astype(object)
+        parts = [_split_retry(v) for v in first]
+        df["first_status"] = [p[0] for p in parts]
+        df["first_retried_from"] = [p[1] for p in parts]
+    elif name == "trajectories":
+        nlps: list[list[int]] = []
+        starts: list[list[str]] = []
+        details: list[str | None] = []
+        for text in df["detail"]:
+            got = _retry_notes(text)
+            if got is None:
+                nlps.append([])
+                starts.append([])
+                details.append(text)
+            else:
+                nlps.append([n for n, _ in got])
+                starts.append([s for _, s in got])
+                details.append("")
+        df["detail"] = details
+        df["retried_nlps"] = nlps
+        df["retried_from"] = starts
+    return df
+
+
+def _split_retry(status: Any) -> tuple[Any, str | None]:
+    """("Solve_Succeeded", "phase-1 solution") from "Solve_Succeeded (retry from phase-1
+    solution)"; a status without a retry unchanged, with None."""
+    if not isinstance(status, str) or _RETRY_TEXT not in status or not status.endswith(")"):
+        return status, None
+    head, _, start = status.partition(_RETRY_TEXT)
+    return head, start[:-1]
+
+
+def _retry_notes(detail: Any) -> list[tuple[int, str]] | None:
+    """[(4, "shifted plan"), ...] from a version-2 detail "NLP 4 (retry from shifted
+    plan); ..."; None where the detail is something else (a failure's status)."""
+    if not isinstance(detail, str) or not detail.startswith("NLP "):
+        return None
+    out = []
+    for note in detail.split("; "):
+        head, start = _split_retry(note)
+        if start is None or not str(head).startswith("NLP ") or not head[4:].isdigit():
+            return None
+        out.append((int(head[4:]), start))
+    return out
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
@@ -715,7 +789,9 @@ def read_run(path: Path) -> Run:
     """Read a complete run directory (samples and trajectories; steps on demand)."""
     manifest = read_manifest(path)
     verify_tables(path, manifest, ("samples", "trajectories"))
-    return Run(path, manifest, _read_table(path, "samples"), _read_table(path, "trajectories"))
+    version = manifest.get("schema_version")
+    samples = _read_table(path, "samples", version)
+    return Run(path, manifest, samples, _read_table(path, "trajectories", version))
 
 
 def newest_run(results_dir: Path) -> Path:

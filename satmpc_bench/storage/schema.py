@@ -7,6 +7,8 @@ module without importing the Parquet stack (the driver makes the Arrow tables).
 from __future__ import annotations
 
 FLOAT_LIST = "list<float64>"
+INT_LIST = "list<int64>"
+STRING_LIST = "list<string>"
 
 COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
     "samples": (
@@ -14,12 +16,13 @@ COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
         ("status", "string"),
         ("detail", "string"),
         ("x0", FLOAT_LIST),
-        ("bound", "string"),
+        ("bound", STRING_LIST),  # the class: the bound of each input of u(0)
         ("sat_run", "int64"),
         ("n_draws", "int64"),
         ("decide_seconds", "float64"),
         ("u_pred", FLOAT_LIST),
         ("first_status", "string"),
+        ("first_retried_from", "string"),
         ("first_iterations", "int64"),
         ("first_seconds", "float64"),
     ),
@@ -35,6 +38,8 @@ COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
         ("solve_seconds", "float64"),
         ("iterations", "int64"),
         ("n_fallback", "int64"),
+        ("retried_nlps", INT_LIST),
+        ("retried_from", STRING_LIST),
         ("copied", "bool"),
         ("u_gap_max", "float64"),
         ("u_gap_mean", "float64"),

@@ -20,7 +20,7 @@ from satmpc_bench.native.cache import compiler, daqp_available, generated_code, 
 from satmpc_bench.simulation import compiled_loop as compiled_loop_module
 from satmpc_bench.simulation.compiled_loop import CompiledLoop
 from satmpc_bench.solvers import riccati
-from tests.helpers import CONFIGS
+from tests.helpers import CONFIGS, ROOT
 
 pytestmark = pytest.mark.native
 
@@ -131,3 +131,105 @@ def test_the_c_programs_return_named_codes() -> None:
     assert enum is not None
     values = [int(v) for v in re.findall(r"= (-?\d+)", enum.group(1))]
     assert len(values) >= 8 and len(set(values)) == len(values)
+
+
+# The three hand-written programs: (package folder, name, its #defines and arrays as the
+# tool writes them for the paper's problem).
+def _programs() -> list[tuple[str, str, str]]:
+    problem = problem_of(load_config(CONFIGS / "paper.yaml"))
+    out = [
+        ("solvers", "riccati_sqp", riccati.program(problem, 1e-8, 50)[1]),
+        ("simulation", "compiled_loop", CompiledLoop.program(problem)[1]),
+    ]
+    got = quick_sqp.program(problem, 20, 1e-8, 1e-8)
+    if got is not None:
+        out.append(("feasibility", "quick_sqp", got[1]))
+    return out
+
+
+PACKAGE = ROOT / "satmpc_bench"
+REQUIRED = re.compile(r"^#ifndef (\w+)\n#error", re.M)
+KIND = re.compile(r'^#error "\w+\.c needs (\w+), (a double|an integer) \(', re.M)
+ARRAY_DOC = re.compile(r"^ \*   array ([\w ]+?) (\w+): ", re.M)
+WRITTEN = re.compile(r"^#define (\w+)", re.M)
+WRITTEN_ARRAY = re.compile(r"^static const ([\w ]+?) (\w+)\[\]", re.M)
+
+
+def _header(folder: str, name: str) -> str:
+    return (PACKAGE / folder / f"{name}.h").read_text()
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_the_macros_and_arrays_the_tool_writes_are_what_the_header_asks_for(index: int) -> None:
+    """Each program's header lists the macros (#ifndef / #error) and constant arrays it
+    needs; the Python that writes them before it writes exactly those (the compiled
+    loop's index macros come from compiled_loop.py's tables, checked below)."""
+    programs = _programs()
+    if index >= len(programs):
+        pytest.skip("CasADi without DAQP: no quick test program")
+    folder, name, source = programs[index]
+    header = _header(folder, name)
+    written_part = source.split(f"/* {name}.h:")[0]  # the defines, before the header
+    written = set(WRITTEN.findall(written_part))
+    if name == "compiled_loop":
+        written = {m for m in written if not re.match(r"[IDP]_", m)}
+    assert written == set(REQUIRED.findall(header))
+    assert sorted(WRITTEN_ARRAY.findall(written_part)) == sorted(ARRAY_DOC.findall(header))
+    assert f'#include "{name}.h"' not in source  # the header is in the source, inlined
+
+
+def test_the_compiled_loops_index_names_are_its_tables() -> None:
+    """Every I_, D_ and P_ name compiled_loop.c uses is a name of INTS, DOUBLES or
+    POINTERS (the one place the buffers' layout is listed)."""
+    text = (PACKAGE / "simulation" / "compiled_loop.c").read_text()
+    ints = set(re.findall(r"\bIV\((\w+)\)", text)) | set(re.findall(r"\bI_(\w+)", text))
+    doubles = set(re.findall(r"\bD_(\w+)", text))
+    pointers = set(re.findall(r"\bPTR\([^,]+, (\w+)\)", text)) | set(re.findall(r"\bP_(\w+)", text))
+    ints, pointers = ints - {"name"}, pointers - {"name"}  # (the macros' own parameter)
+    assert ints and doubles and pointers
+    assert ints <= set(compiled_loop_module.INTS)
+    assert doubles <= set(compiled_loop_module.DOUBLES)
+    assert pointers <= set(compiled_loop_module.POINTERS)
+
+
+@pytest.mark.parametrize(
+    ("folder", "name"),
+    [("solvers", "riccati_sqp"), ("feasibility", "quick_sqp"), ("simulation", "compiled_loop")],
+)
+def test_each_c_program_compiles_on_its_own(tmp_path: Path, folder: str, name: str) -> None:
+    """With nothing but what its header asks for (a placeholder for each macro and array,
+    CasADi's two types), the .c file compiles, warning-free under -Wall -Wextra
+    -Wconversion -Werror: its header's list is complete, and no array it lists is unused."""
+    cc = compiler()
+    if cc is None:
+        pytest.skip("no C compiler")
+    header = _header(folder, name)
+    lines = ["typedef long long casadi_int;", "typedef double casadi_real;",
+             "#define CASADI_SYMBOL_EXPORT"]  # fmt: skip
+    kinds = dict(KIND.findall(header))
+    assert set(kinds) == set(REQUIRED.findall(header))  # each says what it is
+    lines += [f"#define {m} {'0.5' if k == 'a double' else '2'}" for m, k in kinds.items()]
+    lines += [f"static const {t} {a}[] = {{0}};" for t, a in ARRAY_DOC.findall(header)]
+    if name == "compiled_loop":
+        for prefix, names in (("I", compiled_loop_module.INTS),
+                              ("D", compiled_loop_module.DOUBLES),
+                              ("P", compiled_loop_module.POINTERS)):  # fmt: skip
+            lines += [f"#define {prefix}_{k} {i}" for i, k in enumerate(names)]
+    config = tmp_path / "config.h"
+    config.write_text("\n".join(lines) + "\n")
+    source = PACKAGE / folder / f"{name}.c"
+    flags = ["-Wall", "-Wextra", "-Wconversion", "-Werror"]
+    proc = subprocess.run(
+        [cc, *flags, "-c", "-include", str(config), f"-I{source.parent}", str(source),
+         "-o", str(tmp_path / f"{name}.o")],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    # And the check means something: without one macro the header asks for, it fails.
+    first = REQUIRED.findall(header)[0]
+    config.write_text(re.sub(rf"^#define {first} .*\n", "", config.read_text(), flags=re.M))
+    proc = subprocess.run(
+        [cc, *flags, "-fsyntax-only", "-include", str(config), f"-I{source.parent}", str(source)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode != 0 and f"needs {first}" in proc.stderr

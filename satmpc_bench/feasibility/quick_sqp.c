@@ -1,24 +1,10 @@
-/* Compiled after CasADi's generated code for this problem (which defines casadi_real,
- * casadi_int and the functions called here) and the problem's #defines (sizes,
- * indices, bounds), which quick_sqp.py writes before this file.
- *
- * Interface (quick_sqp.py binds it with ctypes, argtypes set):
- *   size_t satmpc_quick_work_doubles(void), satmpc_quick_work_ints(void): the workspace
- *     a caller allocates once and passes to every call (nothing is allocated here);
- *   int satmpc_quick_sqp(w0, p, z_out, iters, work, iwork, qp_failures);
- *   int satmpc_quick_test(x0, u, xs, iters, viol, work, iwork, qp_failures).
- * Both return an enum satmpc_quick_code (quick_sqp.py's QuickCode holds the same values,
- * written from it into the source it compiles: QS_* below).
- * Macros the file needs (quick_sqp.program writes them): NW NG NU NXS NA MAX_ITER
- * MAX_ITER_LS TOL_PR TOL_DU MIN_STEP SZ_IW SZ_W ARG_MAX RES_MAX QP_SZ_ARG QP_SZ_RES QT_NX
- * QT_NM QT_N ALPHA QS_OK QS_EVAL_FAILED QS_GUESS_NOT_FINITE QS_INPUTS_NOT_FINITE, and the
- * arrays ROW_OF UCOL_OF X_INDEX U_INDEX STATE_OF_ROW H_COLIND H_ROW PMAT X_MIN X_MAX U_MIN
- * U_MAX LBZ UBZ. tests/test_native_sources.py compiles it with -Wall -Wextra -Wconversion. */
+/* satmpc-bench's quick feasibility test in C: sqpmethod's loop around condensed QPs
+ * (see quick_sqp.py). What it needs before it (CasADi's generated code, the problem's
+ * macros and arrays), what it provides and its return codes: quick_sqp.h. */
+#include "quick_sqp.h"
 #include <math.h>
 #include <stddef.h>
 #include <string.h>
-
-/* satmpc-bench: sqpmethod's loop around condensed QPs (see quick_sqp.py). */
 
 enum satmpc_quick_code {
   QUICK_OK = QS_OK,                          /* the SQP stopped (converged or at a limit) */

@@ -33,10 +33,10 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import daqp_available, fingerprint, library
-from satmpc_bench.native.csource import doubles, ints
+from satmpc_bench.native.csource import doubles, ints, program_source
 from satmpc_bench.solvers.nlp import build_nlp, check_states, convex_hessian, map_function
 
-_SOURCE = (resources.files(__package__) / "quick_sqp.c").read_text(encoding="utf-8")
+_SOURCE = program_source(resources.files(__package__), "quick_sqp")
 
 
 class QuickCode(IntEnum):

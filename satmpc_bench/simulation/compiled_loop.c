@@ -1,6 +1,7 @@
-/* Compiled after CasADi's generated code for this problem (which defines casadi_real,
- * casadi_int and the functions called here) and the problem's #defines (sizes,
- * indices, bounds), which compiled_loop.py writes before this file. */
+/* satmpc-bench's closed loop of one trajectory in C (see compiled_loop.py). What it
+ * needs before it (CasADi's generated code for the model's map, the buffers' index
+ * macros), what it provides and its return codes: compiled_loop.h. */
+#include "compiled_loop.h"
 #include <math.h>
 #include <string.h>
 #include <time.h>

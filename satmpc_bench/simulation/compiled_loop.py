@@ -43,6 +43,7 @@ from satmpc_bench.core.policies import (
 )
 from satmpc_bench.core.problem import OCPSolver, Problem, Solution, join_w
 from satmpc_bench.native.cache import library, note
+from satmpc_bench.native.csource import program_source
 from satmpc_bench.simulation.closed_loop import Status, Trajectory
 from satmpc_bench.solvers.buffered import StallCheck
 from satmpc_bench.solvers.fallback import RescueFn, answer_failed
@@ -71,7 +72,7 @@ DONE, FALLBACK = 0, 1
 # build a loop per thread): one thread at a time.
 _SLOTS = threading.Lock()
 
-_SOURCE = (resources.files(__package__) / "compiled_loop.c").read_text(encoding="utf-8")
+_SOURCE = program_source(resources.files(__package__), "compiled_loop")
 
 
 @dataclass(frozen=True)

@@ -43,11 +43,11 @@ import numpy as np
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Problem
 from satmpc_bench.native.cache import fingerprint, library, passes_self_check
-from satmpc_bench.native.csource import doubles, ints
+from satmpc_bench.native.csource import doubles, ints, program_source
 from satmpc_bench.solvers.buffered import BufferedSqp, ExternalSqp
 from satmpc_bench.solvers.nlp import build_nlp, check_solutions, map_function
 
-_SOURCE = (resources.files(__package__) / "riccati_sqp.c").read_text(encoding="utf-8")
+_SOURCE = program_source(resources.files(__package__), "riccati_sqp")
 
 # An iterate's complementarity: each bound met to within this, or its multiplier below
 # it. Far below the saturation test's tolerance (1e-6 on the library systems) and the

@@ -1,6 +1,7 @@
-/* Compiled after CasADi's generated code for this problem (the stage function
- * satmpc_rstage and the model's map satmpc_rdyn) and the problem's #defines (sizes,
- * bounds, weights, tolerances), which riccati.py writes before this file. */
+/* What this file needs before it (CasADi's generated code for the problem, the stage
+ * function satmpc_rstage and the model's map satmpc_rdyn, and the problem's macros and
+ * arrays, which riccati.py writes) and what it provides: riccati_sqp.h. */
+#include "riccati_sqp.h"
 #include <math.h>
 #include <string.h>
 

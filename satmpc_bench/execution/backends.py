@@ -178,8 +178,8 @@ class LokyExecutor:
     #: With tasks in flight and nothing finished for this long, check the workers live.
     WATCHDOG_SECONDS = 10.0
     #: Tasks in flight per worker: with one, a worker that finishes waits for the driver
-    #: to receive its result and send the next (~2-3 ms a task: the paper's 61 lattice
-    #: rows took 0.42 s with one, 0.36 s with two, mean of 9 runs each). A task that
+    #: to receive its result and send the next (the paper's 61 lattice rows took a
+    #: seventh longer with one: docs/performance-log.md, "PER_WORKER"). A task that
     #: kills its worker still runs alone on its retry (see _fill).
     PER_WORKER = 2
     #: On an interrupt, running tasks get this long to finish before workers are killed.
@@ -222,7 +222,7 @@ class LokyExecutor:
                 results, bug = _collect(_settle({f: inflight.pop(f) for f in done}, broken))
                 if not broken and bug is None:
                     # The next tasks first, then the results: the caller writes each
-                    # chunk (~10 ms), and a worker should not wait for that.
+                    # chunk, and a worker should not wait for that.
                     self._fill(pool, queue, inflight, strikes)
                 yield from results
                 if bug is not None:

@@ -133,11 +133,12 @@ def _needs_outer(exp: Experiment) -> bool:
     """Does this run build the proven outer bound of F? (See the reasons inside.)"""
     f = exp.solver.feasibility
     # Used for draws by the fast setup without a lattice (with one, its trusted blocks
-    # already answer the draws far from F at a lookup: on the paper's system the bound's
-    # 0.25 s bought nothing measurable), and by the baseline to spare the retries before
+    # already answer the draws far from F at a lookup: on the paper's system the bound
+    # bought nothing measurable), and by the baseline to spare the retries before
     # "infeasible" at states it proves infeasible (its verdicts are IPOPT's either way).
     # Beyond 3 states the cells are too coarse to rule much out: on the library's 4-state
-    # systems (32 cells per axis) the bound kept 71-100 % of X and cost 3.1-4.0 s.
+    # systems (32 cells per axis) the bound kept 71-100 % of X, at seconds of cost
+    # (docs/performance-log.md, "_needs_outer").
     fast = f.method == "sqp" and not f.grid
     baseline = f.method == "ipopt" and exp.solver.reference.retry
     return f.outer == "auto" and (fast or baseline) and problem_of(exp).n <= 3
@@ -177,8 +178,8 @@ def _decide_grid(
     points = exp.solver.feasibility.grid
     pb = problem_of(exp)
     lattice = FeasibilityGrid.lattice(pb.x_min, pb.x_max, points)
-    # The reachability bound at every point at once (~10 ms for the paper's 3721 points,
-    # against ~4 ms per row of 61 in the workers: its interval program is vectorised).
+    # The reachability bound at every point at once, in the driver: its interval program
+    # is vectorised, so all points cost about what one row costs in a worker.
     ruled_out = ReachBound(pb).infeasible(lattice).tolist()
     rows_of = lattice.tolist()
     tasks = [

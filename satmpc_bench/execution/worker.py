@@ -70,13 +70,12 @@ GridValues = list[list[bool | None]]
 
 # Samples from which a run compiles its large generated solvers (above
 # native.cache.SMALL_SOURCE: the 4-state systems' at N = 20, three solvers of 0.5-2.7 MB,
-# 25-36 s of gcc -O1 in all, once per machine); shorter runs use CasADi's library solver
-# (the same answers) unless the compiled ones are in the cache already, or the config
-# says ``solver.sqp.compiled: always``. Where a compile pays within one run (measured,
-# 200 samples each, library against compiled): quadruple tank 27 ms saved per sample
-# against ~28 s of compiling (~1000 samples), van de Vusse 78 ms against ~36 s (~460),
-# cart-pendulum 155 ms against ~30 s (~200). 500 is the middle of that: a first short
-# run is not kept waiting, a study of the library's size (2000) pays it back.
+# half a minute of gcc in all, once per machine); shorter runs use CasADi's library
+# solver (the same answers) unless the compiled ones are in the cache already, or the
+# config says ``solver.sqp.compiled: always``. A compile pays within one run from about
+# 1000 samples on the quadruple tank, 460 on van de Vusse and 200 on the cart-pendulum
+# (docs/performance-log.md, "LARGE_COMPILE_MIN_SAMPLES"). 500 is the middle of that: a
+# first short run is not kept waiting, a study of the library's size (2000) pays it back.
 LARGE_COMPILE_MIN_SAMPLES = 500
 
 
@@ -199,8 +198,8 @@ class Worker:
             # Multiple shooting from the same start where the stage-wise SQP does not
             # converge: RiccatiSqp's own call. Measured on 175 / 200 certified states of
             # the quadruple tank / van de Vusse: converged at 164 / 195, to multiple
-            # shooting's answer (w within 4e-10 relative), in 0.27 / 0.29 ms against
-            # 1.45 / 1.78 ms.
+            # shooting's answer (w within 4e-10 relative), in a fifth of its time
+            # (docs/performance-log.md, "the first NLP, stage-wise").
             fast = self._first_built(sqp, plan[Role.FIRST].candidates, *tm)
             plan = plan.realised(Role.FIRST, _method_of(fast), fast.compiled)
             # The first NLP classifies the sample: where SQP and IPOPT could classify a

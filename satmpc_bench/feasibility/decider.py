@@ -49,11 +49,12 @@ from satmpc_bench.storage.memo import remembered
 
 # The interval bound screens draws where, at REACH_PROBE_STATES seeded states of the
 # sampling box, it rules out at least this share (measured once per machine and problem).
-# One call costs ~30-160 ms whatever the batch (Python over the model's instructions),
-# against a phase-1 solve per infeasible draw (~5-15 ms on a 4-state system): it pays
-# where most draws are far from F. Measured on a textbook 4-state model (two masses, a
-# cubic spring; F ~0.5 % of its box): 48 % of the draws ruled out at 35 ms a batch;
-# on the library's 4-state systems, whose F fills most of the box, none (so no screen).
+# One call costs about the same whatever the batch (Python over the model's
+# instructions), against a phase-1 solve per infeasible draw: it pays where most draws
+# are far from F. Measured on a textbook 4-state model (two masses, a cubic spring; F
+# ~0.5 % of its box): 48 % of the draws ruled out; on the library's 4-state systems,
+# whose F fills most of the box, none, so no screen (docs/performance-log.md,
+# "REACH_SCREEN_SHARE").
 REACH_SCREEN_SHARE = 0.25
 REACH_PROBE_STATES = 256
 
@@ -61,7 +62,7 @@ REACH_PROBE_STATES = 256
 def reach_screens(problem: Problem, bound: ReachBound | None = None) -> bool:
     """Does the interval bound on the reachable states (``bound``, built here if not
     given) rule out REACH_SCREEN_SHARE of the sampling box, at REACH_PROBE_STATES seeded
-    states? (Once per machine and problem: storage.memo; ~30-160 ms to find out.)"""
+    states? (Once per machine and problem: storage.memo.)"""
     pb = problem
     arrays = (pb.x_min, pb.x_max, pb.u_min, pb.u_max, pb.box_min, pb.box_max, pb.P)
     key = fingerprint(
@@ -150,13 +151,13 @@ class Decider:
         brings it; an unchanged one is kept)."""
         if data is None:
             self.outer = None
-        elif data != self._outer_data:  # ~1 ms for 65k cells, against a rebuild
+        elif data != self._outer_data:  # (a comparison, against a rebuild)
             self.outer = OuterSet.from_data(data)
         self._outer_data = data
 
     def use_grid(self, values: list[list[bool | None]] | None) -> None:
         """The lattice to trust; every chunk brings it, so an unchanged one is kept (its
-        per-cell answers cost ~20 ms to derive)."""
+        per-cell answers take a while to derive)."""
         if values is None:
             self.grid = None
             return
@@ -250,15 +251,15 @@ class Decider:
             # the cold start: a converged SQP meets every constraint (to 1e-10), which is
             # a certificate; where it does not converge the reference answers, which is
             # the baseline's own verdict. Measured on 600 paper samples: never failed,
-            # the same solution as from the quick test's certificate, in 140 us against
-            # 285 us for test plus solve.
+            # the same solution as from the quick test's certificate, in half the time
+            # of test plus solve (docs/performance-log.md, "grid+first").
             return self._first(x0, None, time.perf_counter() - t0, "grid+first")
         if self.warm_first and self.grid is not None and self.grid.corners_feasible(x0):
             # Near F's edge, but the own cell's corners are feasible: most such states
             # are. The first NLP from the cold start, as inside a trusted block: a
             # converged SQP is a certificate, else the reference answers (the baseline's
-            # own verdict). Spares the quick test (~450 us) where it would only have
-            # found the certificate to start the same solve from.
+            # own verdict). Spares the quick test where it would only have found the
+            # certificate to start the same solve from.
             return self._first(x0, None, time.perf_counter() - t0, "cell+first")
         verdict, guess, _ = self.quick.test(x0)
         if verdict == "feasible":

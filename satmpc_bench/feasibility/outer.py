@@ -42,7 +42,8 @@ BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
 # About this many (cell, input piece) pairs: one interval evaluation of the map for each,
-# ~1 s on the library's systems; finer grids rule out more but cost in proportion.
+# about a second on the library's systems; finer grids rule out more but cost in
+# proportion (docs/performance-log.md, "TARGET_PAIRS").
 TARGET_PAIRS = 1 << 18
 # Interval evaluations per call (memory: every register of the map's program is live).
 BATCH = 1 << 15
@@ -114,10 +115,10 @@ def grid_size(problem: Problem) -> tuple[int, int]:
     Up to 2 states U is split (paper's system at 1024 cells: a share of 0.218 of X kept
     with U whole, 0.194 at 512 cells with U in 4 pieces, in half the time); from 3 states
     on the cells' width matters more (a 3-state, 2-input system at 64 cells: 0.63 with U
-    whole in 0.46 s, 0.60 with U in 2 x 2 pieces in 2.1 s), so U stays whole and the
-    pairs go to cells (4 TARGET_PAIRS: 101 cells per axis at 3 states, 0.43 of X kept in
-    ~1.5 s, where 80 cells kept 0.54 in 0.8 s: each draw of the difference would have cost
-    a phase-1 solve of ~15 ms).
+    whole, 0.60 with U in 2 x 2 pieces at four times the cost), so U stays whole and the
+    pairs go to cells (4 TARGET_PAIRS: 101 cells per axis at 3 states, 0.43 of X kept,
+    where 80 cells kept 0.54: each draw of the difference would have cost a phase-1
+    solve; timings: docs/performance-log.md, "grid_size").
     """
     if problem.n >= 3:
         return max(int((4 * TARGET_PAIRS) ** (1.0 / problem.n) + 1e-9), 4), 1
@@ -128,8 +129,8 @@ def grid_size(problem: Problem) -> tuple[int, int]:
 
 # The refinement's full budget pays from this many samples on; a smaller study gets a
 # proportionally smaller one (at least the first grid): the bound is a fixed cost before
-# the first sample (the pendulum of the docs: 1.2 s at the full budget, 1024 cells per
-# axis, against 0.2 s at 256), and its draws ruled out save ~2 ms each.
+# the first sample (docs/performance-log.md, "FULL_BUDGET_SAMPLES"), and each draw it
+# rules out saves a decision.
 FULL_BUDGET_SAMPLES = 1000
 
 
@@ -151,7 +152,7 @@ def build_outer(
     grids twice as fine, each evaluating only the cells inside a coarser cell that was
     possible at some step (a cell ruled out at every step stays ruled out in its parts),
     while the pairs to evaluate stay within ``budget``. On the paper's system the share
-    of X left falls from 0.24 (256 cells) to 0.19 (512, ~0.2 s), against F's 0.126.
+    of X left falls from 0.24 (256 cells) to 0.19 (512), against F's 0.126.
     """
     g, s = grid_size(problem)
     g, s = cells or g, pieces or s

@@ -43,17 +43,17 @@ PHASE1_CONFIRM_BELOW = 1e-2
 PHASE1_SQP_MAX_ITER = 30
 # Its Hessian: the terminal constraint's curvature (where its multiplier is positive)
 # plus this multiple of the identity. The objective sum(s) is linear, so without it each
-# QP is an LP, and qrqp took 46 ms per state on a 3-state system; with 0.1, 4.5 ms (0.01:
-# 5.5 ms, 1e-4: 7.5 ms), converged at 59 of 60 states near F, every verdict IPOPT's.
-# (DAQP, dense, was slower here: 21-34 ms.) The term shapes the steps, not the KKT
-# conditions a converged point meets.
+# QP is an LP, which qrqp solves ten times slower; 0.1 was the fastest of the values
+# tried, converged at 59 of 60 states near F, every verdict IPOPT's (measurements:
+# docs/performance-log.md, "PHASE1_SQP_REGULARIZATION"). The term shapes the steps, not
+# the KKT conditions a converged point meets.
 PHASE1_SQP_REGULARIZATION = 0.1
 # ... and only up to this many states. On 2- and 3-state systems it settles most
 # infeasible states in 7-25 iterations (the oscillator and 3-state benchmarks, library
 # solver: 57 of 60 and 60 of 60); on the 4-state systems it settled none: 0 of 20 on the
-# quadruple tank (30 iterations, 17 ms each, before IPOPT's 2 x 17 ms) and 0 of 22 on the
-# cart-pendulum (14-135 ms each), 12-13 % of a worker's time spent for nothing, besides
-# compiling its 1.3 MB of C. (Its convex Hessian leaves out the dynamics' curvature, which
+# quadruple tank and 0 of 22 on the cart-pendulum, 12-13 % of a worker's time spent for
+# nothing, besides compiling its 1.3 MB of C (docs/performance-log.md,
+# "PHASE1_SQP_MAX_STATES"). (Its convex Hessian leaves out the dynamics' curvature, which
 # RK4 through 4 nonlinear states makes matter: the steps are poor, convergence linear.)
 PHASE1_SQP_MAX_STATES = 3
 # Beyond that, FATROP (feasibility.stagewise), where at this many seeded states of the box
@@ -68,9 +68,9 @@ FATROP_TRUST_STATES = 40
 # both starts), while from the cold start FATROP ends in IPOPT's minimum to 1e-13
 # (median) and the infeasible draws' violations spread over 0.05-400 (median 1.6). Above
 # 0.5 (seven times the largest miss) from both starts: 754 of those states, no miss, IPOPT
-# finding a violation above PHASE1_CONFIRM_BELOW at every one; IPOPT's two starts (~25 ms
-# each) had been ~15 % of the cart-pendulum study's time. The bench checks every draw's
-# verdict against the baseline's.
+# finding a violation above PHASE1_CONFIRM_BELOW at every one; IPOPT's two starts had
+# been ~15 % of the cart-pendulum study's time (docs/performance-log.md,
+# "FATROP_SURE_ABOVE"). The bench checks every draw's verdict against the baseline's.
 FATROP_SURE_ABOVE = 0.5
 
 
@@ -144,7 +144,7 @@ class Phase1:
                 {"x0": self._cold_start(x0), "p": x0, **bounds} for x0 in check_states(problem)
             ]
         # Built when first needed: van de Vusse's draws are all certified, and its phase-1
-        # derivatives are 2 MB of C (~12 s to compile once per machine). The build keeps
+        # derivatives are 2 MB of C (a long compile, once per machine). The build keeps
         # the rules of the worker's build (native.cache.build_rules).
         rules = self._rules = current_build_rules()
 
@@ -157,7 +157,7 @@ class Phase1:
         self._last: tuple[bytes, float, FloatArray | None] | None = None
         # The same problem by a convex-Hessian SQP in generated C, tried first: where it
         # converges to a violation well above the threshold, that is the verdict (IPOPT
-        # would take ~15 ms to say the same); anything else goes to IPOPT as before.
+        # would take many times longer to say the same); anything else goes to IPOPT.
         # Built when first asked, as IPOPT is: most draws of a small model never get here
         # (the quick test certifies or the outer bound rules them out), and its compile
         # is a good part of a first try's wait.
@@ -238,7 +238,7 @@ class Phase1:
 
     def prepare(self) -> None:
         """Do now what the first decision would do once per machine (FATROP's build and
-        trust check, ~1-2 s): a bench's untimed warm-up calls this, so that its timed
+        trust check, a second or two): a bench's untimed warm-up calls this, so that its timed
         runs measure the setup's speed, not the machine's first contact with a problem."""
         if self._use_fatrop:
             self._fatrop_trusted()
@@ -319,7 +319,7 @@ class Phase1:
         ``trusted``, else FATROP_SURE_ABOVE). The second start runs where the first leaves
         a violation, and where not ``trusted`` only where the first is clear (else IPOPT
         confirms from both starts anyway: FATROP's second start would only add its
-        ~5 ms). (From the cold start alone, 2 of the ~770 phase-1 states of the
+        time). (From the cold start alone, 2 of the ~770 phase-1 states of the
         cart-pendulum's 2000 samples were called infeasible where the rollout start
         finds them feasible, as IPOPT's second start does, and the OCP then converges:
         the baseline's verdict. Sample 603's first draw: FATROP's cold start ends at

@@ -44,7 +44,8 @@ TestParts = tuple[FloatArray, FloatArray, int, float]
 # The quick test's QPs: from far outside the feasible set their linearisations are
 # infeasible and qrqp spends its iteration limit on them. 20 iterations instead of 200
 # gave the same verdict at every one of the 3721 lattice points of the paper's system
-# (and at 10) in 3.1 s instead of 4.1 s; the certificate, not the QP, decides "feasible".
+# (and at 10), in three quarters of the time (docs/performance-log.md, "QP_MAX_ITER");
+# the certificate, not the QP, decides "feasible".
 QP_MAX_ITER = 20
 # The quick test's QPs are strictly convex (see convex_hessian): DAQP, a dense dual
 # active-set solver, solves small ones faster than qrqp's sparse QR, with the same
@@ -122,9 +123,10 @@ class SqpFeasibility:
         # convex-Hessian SQP with stage-wise QPs (solvers.riccati.build_convex), where the
         # caller confirms every verdict but "feasible" (``stage_wise``: a phase-1 problem
         # and no lattice), as a certificate is checked by its rollout whichever SQP found
-        # it. Measured on 300 cart-pendulum draws (max_iter 15): 1.5 ms per test against
-        # 4.7 ms, 181 certificates where the multiple-shooting SQP found 202 (the others
-        # go to the phase-1 problem, ~5 ms each), no certificate the other one refutes.
+        # it. Measured on 300 cart-pendulum draws (max_iter 15): a third of the time per
+        # test, 181 certificates where the multiple-shooting SQP found 202 (the others go
+        # to the phase-1 problem), no certificate the other one refutes
+        # (docs/performance-log.md, "SqpFeasibility stage_wise").
         self._stagewise: RiccatiSqp | None = None
         if stage_wise and compiled and self._sqp is not None:
             self._stagewise = build_convex(problem, self._sqp, tol, 1e-6, max_iter)

@@ -1,17 +1,17 @@
 """The phase-1 (minimum-violation) problem in stage order, solved by FATROP.
 
-IPOPT's phase-1 solve takes ~13 ms per start on the library's 4-state systems (two
-starts where the state is infeasible: 27-34 ms), and a compiled SQP on the same problem
-did not converge there (see ``phase1.PHASE1_SQP_MAX_STATES``). FATROP is IPOPT's
+IPOPT's phase-1 solve is the costly part of a 4-state system's uncertified draws
+(two starts where the state is infeasible), and a compiled SQP on the same problem did
+not converge there (see ``phase1.PHASE1_SQP_MAX_STATES``). FATROP is IPOPT's
 algorithm (filter line search, the same barrier updates, bounds relaxed by 1e-8 alike)
 with a Riccati recursion over the stages in place of a sparse LDL' factorisation of the
 whole KKT matrix. From IPOPT's cold start it found IPOPT's local minimum of the violation
 at 46 of 46 infeasible states of the quadruple tank and the cart-pendulum; from IPOPT's
 second start (the rollout of u = 0) at 30 of 30 on the quadruple tank but 11 of 16 on the
 cart-pendulum, whose violation has several local minima. So the decider uses it only
-where a trust check finds IPOPT's minima (``phase1.Phase1._fatrop_trusted``): 5.5 ms per
-uncertified quadruple-tank state with its functions as compiled C (7 ms with CasADi's),
-against 31.5 ms for IPOPT's two starts. ``tests/test_stagewise.py`` checks both systems.
+where a trust check finds IPOPT's minima (``phase1.Phase1._fatrop_trusted``), at a
+fraction of IPOPT's two starts (docs/performance-log.md, "feasibility/stagewise.py").
+``tests/test_stagewise.py`` checks both systems.
 Its value is a verdict only where it is far from the threshold, as the compiled SQP's is
 (:meth:`satmpc_bench.feasibility.phase1.Phase1.violation`).
 

@@ -84,7 +84,8 @@ _LARGE: ContextVar[bool] = ContextVar("satmpc_bench_large_sources", default=True
 def large_sources(allowed: bool) -> Iterator[None]:
     """Within this block, compile sources above SMALL_SOURCE only if ``allowed`` (else
     such a solver is loaded from the cache when it is there, and is the library solver
-    when not): a compile of up to ~30 s pays only in a run that is long enough."""
+    when not): such a compile pays only in a run that is long enough (see
+    execution.worker.LARGE_COMPILE_MIN_SAMPLES)."""
     token = _LARGE.set(allowed)
     try:
         yield
@@ -276,8 +277,8 @@ def _ensure(
         if target.exists():
             return True
         size = src.stat().st_size
-        # A wait the user should not sit through silently: say what it is and how long.
-        # Measured (gcc 12): -O0 ~2.3 s per MB of generated C, -O1 4.4-6.6, -O3 ~8.
+        # A wait the user should not sit through silently: say what it is and how long
+        # (SECONDS_PER_MB, by flag level: docs/performance-log.md, "SECONDS_PER_MB").
         seconds = SECONDS_PER_MB.get(flags[0], 8) * size / 1e6
         if seconds >= 0.5:
             say(
@@ -361,11 +362,12 @@ def _target(
 
 # The generated code is a function of the CasADi functions it is generated from (their
 # serialisation: graph, options, nested solvers), the code generator's options and
-# CasADi's version. Generating it only to hash it took 0.27-0.44 s of each worker's
-# start on a 4-state system (1.2 MB of C for one solver); serialising the same functions
-# takes a third of that. So an index file, named after that hash, points to the
-# library the code was compiled into; the library itself stays named after the code's
-# hash, and a missing index or library falls back to generating the code.
+# CasADi's version. Generating it only to hash it was a good part of each worker's start
+# on a 4-state system (1.2 MB of C for one solver); serialising the same functions takes
+# a third of that (docs/performance-log.md, "the cache's index"). So an index file,
+# named after that hash, points to the library the code was compiled into; the library
+# itself stays named after the code's hash, and a missing index or library falls back to
+# generating the code.
 CODEGEN_OPTIONS = {"with_header": False, "thread_safe": True}
 
 
@@ -537,8 +539,8 @@ def checked_oracles(
             return fast, True
     solver = plain()
     if not large_sources_allowed():
-        # A short run (large_sources): compiling (1-3 s for a small NLP, up to ~12 s for
-        # van de Vusse's derivatives) would not pay for itself in the solves it has.
+        # A short run (large_sources): compiling (longest for van de Vusse's derivatives)
+        # would not pay for itself in the solves it has.
         return solver, False
     path = library(name, [solver.get_function(f) for f in oracles], identity=identity)
     fast = None if path is None else with_library(path)

@@ -34,13 +34,13 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from satmpc_bench.core.policies import all_saturated
 from satmpc_bench.reporting.paper import PAPER
 from satmpc_bench.reporting.report import (
     TABLE_FIELDS,
     class_labels,
     classes,
     paired,
+    saturated,
     table_keys,
 )
 
@@ -225,14 +225,12 @@ def sample_sums(samples: pd.DataFrame, trajectories: pd.DataFrame) -> SampleSums
     ids = s["sample_id"].to_numpy(dtype=np.int64)
     feas = (s["status"] == "ok").to_numpy()
     bound = class_labels(s).to_numpy()
-    saturated = [
-        feasible and all_saturated(b) for b, feasible in zip(s["bound"], feas, strict=True)
-    ]
+    sat = [feasible and saturated(b) for b, feasible in zip(s["bound"], feas, strict=True)]
     pair = trajectories[trajectories["controller"].isin(["classic", "reuse"])]
     cols: dict[str, NDArray[np.float64]] = {
         "feas": feas.astype(float),
         "draws": s["n_draws"].to_numpy(dtype=float),
-        "sat": np.array(saturated, dtype=float),
+        "sat": np.array(sat, dtype=float),
     }
     bounds = classes(samples)
     for b in bounds:

@@ -13,13 +13,13 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from satmpc_bench.core.policies import all_saturated
 from satmpc_bench.reporting.report import (
     bootstrap_stats,
     class_labels,
     paired,
     percentile_interval,
     relative_change,
+    saturated,
 )
 from satmpc_bench.reporting.sections import TEXT_WIDTH, format_ci, format_value
 
@@ -37,7 +37,7 @@ def per_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFram
     ok = w["ok"].fillna(False).to_numpy(dtype=bool)
     df = pd.DataFrame(index=feasible.index)
     df["bound"] = class_labels(feasible)  # (a label per class: what tables are keyed by)
-    df["sat"] = feasible["bound"].map(all_saturated).astype(float)
+    df["sat"] = feasible["bound"].map(saturated).astype(float)
     df["ok"] = ok
     for col in ("n_nlp_classic", "n_nlp_reuse", "time_classic", "time_reuse",
                 "cost_classic", "cost_reuse"):  # fmt: skip
@@ -87,8 +87,8 @@ def compare(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, Any]:
     same_x0 = bool(len(common)) and all(
         np.array_equal(np.asarray(a.at[i, "x0"]), np.asarray(b.at[i, "x0"])) for i in common
     )
-    saturated = set(a.loc[a["sat"] > 0, "bound"]) & set(b.loc[b["sat"] > 0, "bound"])
-    classes = tuple(sorted(saturated))
+    in_both = set(a.loc[a["sat"] > 0, "bound"]) & set(b.loc[b["sat"] > 0, "bound"])
+    classes = tuple(sorted(in_both))
     if same_x0:
         a, b = a.loc[common], b.loc[common]
         n = len(common)

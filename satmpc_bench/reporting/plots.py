@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from satmpc_bench.core.errors import UserError
 from satmpc_bench.core.policies import class_label
 from satmpc_bench.reporting.model import Policies, Report
-from satmpc_bench.reporting.report import class_labels
+from satmpc_bench.reporting.report import class_labels, has_class
 from satmpc_bench.storage.runs import Run
 
 COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
@@ -143,7 +143,7 @@ def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
     fig, ax = plt.subplots(figsize=(COLUMN[0], COLUMN[0]), layout="constrained")
     ok = samples[samples["status"] == "ok"]
     i, j = view.pair
-    present = {tuple(b) for b in ok["bound"]}
+    present = {tuple(b) for b in ok["bound"] if has_class(b)}
     if any(len(b) > 1 for b in present):
         kinds = sorted(present, key=lambda b: ("none" not in b, b))
     else:  # one input: the paper's three classes, even an empty one

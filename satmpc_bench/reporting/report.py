@@ -60,7 +60,7 @@ def classes(samples: pd.DataFrame) -> tuple[str, ...]:
     One input: lower and upper (always, as in the paper). Several inputs: every tuple
     of bounds of u(0) (``upper,none``, ...) that has samples, except all-unsaturated.
     """
-    ok = samples.loc[samples["status"] == "ok", "bound"]
+    ok = [b for b in samples.loc[samples["status"] == "ok", "bound"] if has_class(b)]
     if not any(len(b) > 1 for b in ok):
         return BOUNDS
     return tuple(sorted({class_label(b) for b in ok if set(b) != {"none"}}))
@@ -69,11 +69,17 @@ def classes(samples: pd.DataFrame) -> tuple[str, ...]:
 def class_labels(samples: pd.DataFrame) -> pd.Series:
     """Each sample's class as its label (:func:`~satmpc_bench.core.policies.class_label`
     of its ``bound`` list: "lower", "upper,none"); "" where it has none (no first NLP)."""
-    return samples["bound"].map(lambda b: class_label(b) if _has_class(b) else "")
+    return samples["bound"].map(lambda b: class_label(b) if has_class(b) else "")
 
 
-def _has_class(bounds: Any) -> bool:
+def has_class(bounds: Any) -> bool:
+    """Does a ``bound`` cell hold a class (not null)?"""
     return bounds is not None and not (isinstance(bounds, float) and math.isnan(bounds))
+
+
+def saturated(bounds: Any) -> bool:
+    """A ``bound`` cell's class has every input at a bound (False where it has none)."""
+    return has_class(bounds) and all_saturated(bounds)
 
 
 def table_keys(samples: pd.DataFrame) -> tuple[str, ...]:
@@ -121,7 +127,7 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     draws = int(samples["n_draws"].sum())
     out: dict[str, Any] = {}
     label = class_labels(ok)
-    if any(len(b) > 1 for b in ok["bound"]):
+    if any(has_class(b) and len(b) > 1 for b in ok["bound"]):
         shares = {b: (label == b).to_numpy(dtype=float) for b in sorted(set(label))}
         out |= {f"{b}_pct": _pct(float(v.sum()), n) for b, v in shares.items()}
         if n:
@@ -339,7 +345,7 @@ def overall(
     tr = np.where(ok, w["time_reuse"].to_numpy(dtype=float), 0.0)
     jc = np.where(ok, w["cost_classic"].to_numpy(dtype=float), 0.0)
     jr = np.where(ok, w["cost_reuse"].to_numpy(dtype=float), 0.0)
-    sat = feasible["bound"].map(all_saturated).to_numpy(dtype=float)
+    sat = feasible["bound"].map(saturated).to_numpy(dtype=float)
     out: dict[str, Any] = {
         "nlp_saving_pct": weighted,
         "nlp_saving_total_pct": _pct(total_c - total_r, total_c),

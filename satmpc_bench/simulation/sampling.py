@@ -31,7 +31,7 @@ def state_rng(seed: int, index: int) -> np.random.Generator:
 
 def disturbance_rng(seed: int, index: int) -> np.random.Generator:
     """The generator of sample ``index``'s disturbance sequence (built only for the samples
-    that get a disturbed loop: seeding costs ~30 us, a tenth of a sample's Python)."""
+    that get a disturbed loop: seeding costs a tenth of a sample's Python)."""
     dist = np.random.SeedSequence(entropy=seed, spawn_key=(index, _DISTURBANCE_STREAM))
     return np.random.default_rng(dist)
 
@@ -52,7 +52,7 @@ class Draw:
 
 
 # Draws are taken in batches, growing from FIRST_BATCH to MAX_BATCH: a batch of 16 costs
-# about what one draw costs (~17 us per call to the generator), and a batch's values are
+# about what one draw costs (the generator's call dominates), and a batch's values are
 # the draws one at a time would give, so the states, and which draw is accepted, do not
 # depend on it. The paper's system needs ~8 draws per sample.
 FIRST_BATCH = 16

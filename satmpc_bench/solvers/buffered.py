@@ -182,8 +182,9 @@ QP_MAX_ITER = 50
 class BufferedSqp(SqpBuffers):
     """CasADi ``sqpmethod`` + ``qrqp`` called through preallocated buffers.
 
-    A plain ``solver(x0=..., p=...)`` call spends 100-150 us converting NumPy arguments;
-    binding arrays once with ``Function.buffer`` cuts that to a few microseconds.
+    A plain ``solver(x0=..., p=...)`` call spends more time converting NumPy arguments
+    than a small warm solve takes; binding arrays once with ``Function.buffer`` removes
+    nearly all of it (docs/performance-log.md, "BufferedSqp").
 
     ``compiled``: the same solver as generated C (:mod:`satmpc_bench.native.cache`; the
     library solver where no compiler is found). Generated code keeps no statistics, so
@@ -280,7 +281,7 @@ class BufferedSqp(SqpBuffers):
         """What the generated solver is a function of, for the cache's index: the NLP and
         its bounds, the options (a function-valued one by its serialisation) and the code
         that wraps the solver with its convergence test (this module and solvers.nlp).
-        Cheaper than serialising the solver itself (4.2 MB, 43 ms on the quadruple tank)."""
+        Cheaper than serialising the solver itself (4.2 MB on the quadruple tank)."""
         options = repr(
             sorted(
                 (k, v.serialize() if isinstance(v, ca.Function) else str(v))
@@ -376,8 +377,8 @@ class BufferedSqp(SqpBuffers):
         confirmed). Only a last iterate that passes the scaled test needs the library's
         status (a stall, or the iteration limit?). Measured on the cart-pendulum (500
         samples): most confirmations go on for 1-16 iterations before the library
-        converges (~1 ms per iteration in CasADi's virtual machine, ~0.3 compiled), and
-        one ran 50 iterations (0.26 s) to its limit.
+        converges, and one ran 50 iterations to its limit (docs/performance-log.md,
+        "confirms_stall").
         """
         if not (np.isfinite(w).all() and np.isfinite(g).all() and kkt[0] < self.tol_pr):
             return False

@@ -8,8 +8,8 @@ constraints in u) leaves a dense QP in the N m inputs, whose Hessian (the reduce
 Hessian of the Lagrangian) is positive definite near a strict local minimum; DAQP, a
 dual active-set solver for dense strictly convex QPs, solves it in a few microseconds.
 Measured on the paper's system (60 closed loops, warm starts, generated C, gcc -O3):
-median 19 us / mean 25 us per solve against 30 / 47 us for multiple shooting + qrqp,
-every converged u within 5e-10 of it.
+about two thirds of multiple shooting + qrqp's median solve time, every converged u
+within 5e-10 of it (docs/performance-log.md, "solvers/condensed.py").
 
 The solver is wrapped so that it is a drop-in replacement for the multiple-shooting
 one: the same signature (w0, p, lam_w0, lam_g0) -> (w, g, lam_w, lam_g, kkt) in the
@@ -55,9 +55,9 @@ from satmpc_bench.solvers.nlp import (
 # Bytes of generated C compiled at most, the multiple-shooting solver it falls back on
 # (150-210 KB) included. The substituted expressions grow with N (and with a stiff
 # model), and with them the cost of evaluating the dense derivatives: on the paper's
-# system 210 / 366 / 806 / 2467 KB at N = 6 / 12 / 24 / 48; median closed-loop solve at
-# N = 6 16 us against 27 us for multiple shooting, at N = 12 35 against 50, but at N = 24
-# 96 against 78 (and 8 s of gcc). With a second input (N = 12) it is 507 KB.
+# system 210 / 366 / 806 / 2467 KB at N = 6 / 12 / 24 / 48; faster than multiple
+# shooting at N = 6 and 12, slower at N = 24 (docs/performance-log.md, "MAX_SOURCE").
+# With a second input (N = 12) it is 507 KB.
 MAX_SOURCE = 600_000
 
 
@@ -203,7 +203,8 @@ def build(problem: Problem, ms: BufferedSqp, tol: float, max_iter: int) -> Conde
     ms_bytes = source_bytes(ms.generated) if ms.generated is not None else None
     if ms_bytes is None or ms_bytes > MAX_SOURCE:
         # The condensed source is larger than the multiple-shooting one it contains:
-        # not worth building (~1.3 s of CasADi on a 4-state system) to throw away.
+        # not worth building (CasADi's part alone is long on a 4-state system) to throw
+        # away.
         return None
     got = compiled_solver(condensed_function(problem, ms, tol, max_iter), MAX_SOURCE)
     if got is None:

@@ -42,7 +42,7 @@ def restarts(guess: Solution | None) -> bool:
     (a quarter less solver time) and a bad one in a few places: on van de Vusse's
     reactor near its operating point the Hessian they weight makes the second QP fail,
     sqpmethod stops with "Search_Direction_Becomes_Too_Small" after 2 iterations, and
-    IPOPT answered (~20 ms). From the same primal start with zero multipliers the SQP
+    IPOPT answered. From the same primal start with zero multipliers the SQP
     converged in 3 iterations at each of 12 such solves (60 samples), to IPOPT's own
     cold-start answer (w within 3e-8 relative, cost 1e-13); on the cart-pendulum at 9 of
     20 (the other 11 stall again and IPOPT answers, as before). A converged restart is a

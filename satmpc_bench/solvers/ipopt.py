@@ -40,11 +40,11 @@ def ipopt_nlpsol(
     NLP are generated as C (once per machine, :mod:`satmpc_bench.native.cache`) and
     handed back to IPOPT: the same algorithm on the same arithmetic (IEEE operations in
     the same order, the same libm), so the same iterates, without CasADi's virtual
-    machine. Measured on the cart-pendulum's OCP (cold solves, bit-identical): 17 ms
-    each in the library; 10.2 with the three derivatives compiled, 9.6 with all five
-    (800 solves each, alternating in one process). Used only where, on this machine,
-    every probe gives the library solver's outputs and statistics bit for bit (checked
-    once per library file and problem); else the library solver. Compiled only where
+    machine. Measured on the cart-pendulum's OCP (cold solves, bit-identical): about 40 %
+    less time per solve with all five compiled (docs/performance-log.md,
+    "ipopt_nlpsol"). Used only where, on this machine, every probe gives the library
+    solver's outputs and statistics bit for bit (checked once per library file and
+    problem); else the library solver. Compiled only where
     the run may compile large sources (runs of >= 500 samples, or ``compiled: always``,
     as for the 4-state solvers); found in the cache in any run.
     """
@@ -57,8 +57,8 @@ def ipopt_nlpsol(
 def oracle_identity(kind: str, nlp: dict[str, ca.SX], extra: str = "") -> str:
     """What the ORACLE functions CasADi builds for ``nlp`` are a function of, for the
     cache's index (with its version, which the cache's key holds): the NLP's
-    serialisation identifies them at a fraction of theirs (0.1 of 0.12 s on van de
-    Vusse's 2 MB of derivatives), and without building them."""
+    serialisation identifies them at a fraction of the cost of theirs, and without
+    building them."""
     oracle = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
     return "\0".join([kind, *ORACLE, oracle.serialize(), *([extra] if extra else [])])
 

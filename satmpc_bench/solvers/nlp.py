@@ -45,8 +45,8 @@ def map_function(problem: Problem, name: str = "map") -> ca.Function:
 
 # The NLPs built, per problem object (held, so that its id is not reused): a worker's
 # solvers (closed loop, quick test, phase-1 problem, IPOPT) each start from the same
-# expressions, which on a 4-state system take ~0.12 s to build (4 builds: 0.48 s of a
-# 1.0 s worker build). SX expressions are immutable; the bounds are copied per call.
+# expressions, whose four builds were half of a 4-state system's worker build
+# (docs/performance-log.md, "_NLPS"). SX expressions are immutable; the bounds are copied per call.
 _NLPS: dict[int, tuple[Problem, dict[str, ca.SX], dict[str, FloatArray]]] = {}
 _NLPS_KEPT = 8
 
@@ -74,8 +74,7 @@ def _new_nlp(problem: Problem) -> tuple[dict[str, ca.SX], dict[str, FloatArray]]
     J = ca.SX(0)
     # The model's map traced once into a function, then called per stage: the same
     # expression graph as tracing it N times (the NLP's serialisation is byte-identical,
-    # so are the generated sources and the cache's keys), in a tenth of the time (0.1 s
-    # of every 4-state worker's build).
+    # so are the generated sources and the cache's keys), in a tenth of the time.
     xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
     step = ca.Function(
         "step", [xs, us], [ca.vertcat(*problem.model.map(ca.vertsplit(xs), ca.vertsplit(us)))]

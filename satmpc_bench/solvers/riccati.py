@@ -3,8 +3,9 @@
 Why: the multiple-shooting SQP hands ``qrqp`` one sparse QP in all N (n + m) variables
 per iteration and ``qrqp`` refactorises its KKT matrix at every active-set change; the
 condensed form (:mod:`satmpc_bench.solvers.condensed`) is dense in the N m inputs and its
-derivatives grow as N^2. On the 4-state library systems (N = 20) either costs 0.3-2 ms
-per warm solve, and the cost grows faster than N. The QP of an OCP has a chain
+derivatives grow as N^2. On the 4-state library systems (N = 20) either is the larger
+part of a warm solve, and the cost grows faster than N (docs/performance-log.md,
+"solvers/riccati.py"). The QP of an OCP has a chain
 structure: its Newton system is solved by a backward Riccati recursion over the stages,
 O(N (n + m)^3), linear in N. Here each QP is solved first by its predicted active set
 (the bounds the current multipliers say are active, held at their bounds: one Riccati
@@ -247,7 +248,8 @@ class RiccatiSqp(ExternalSqp):
         Why this order: measured on the cart-pendulum (200 samples, every controller and
         disturbed loop), the multipliers of the shifted solution were the bad part of a
         failed warm start: the Riccati SQP from the primal alone answered 150 of 154 such
-        solves in 2.7 ms each, multiple shooting with the multipliers 215 of 467 in 28 ms.
+        solves, multiple shooting with the multipliers 215 of 467 at ten times the time
+        (docs/performance-log.md, "RiccatiSqp.__call__").
         The study's tables came out identical either way (200 samples; docs/performance.md).
         """
         w, ok, status, iters, seconds = self.stage_wise(w0, x0, lam_w0, lam_g0)

@@ -1,7 +1,8 @@
 """Results of deterministic precomputations, remembered per machine.
 
-A computed terminal set (``cost.terminal: {method: auto}``) costs 0.2-0.8 s of IPOPT
-solves at the start of every run of a library system, the same answer each time. It is
+A computed terminal set (``cost.terminal: {method: auto}``) costs IPOPT solves at the
+start of every run of a library system (a good part of a short run's wait), the same
+answer each time. It is
 kept as JSON beside the compiled solvers (:func:`satmpc_bench.native.cache.cache_dir`),
 under a hash of everything the answer depends on (the caller's key: the model's map as
 CasADi serialises it, the weights and bounds, the code that computes it, the library

@@ -177,8 +177,8 @@ def to_table(name: str, df: pd.DataFrame, meta: dict[str, Any] | None) -> pa.Tab
 def rows_to_table(name: str, rows: Mapping[str, Sequence[Any]]) -> pa.Table:
     """A table straight from a worker's column lists, the same as :func:`to_table` of
     their DataFrame (NaN is null, as from pandas) without making one: the driver converts
-    every chunk, and the DataFrame alone cost more than Arrow's conversion (4 + 5 ms
-    against 1 ms per 100 paper samples)."""
+    every chunk, and the DataFrame alone cost more than Arrow's conversion
+    (docs/performance-log.md, "rows_to_table")."""
     schema = SCHEMAS[name]
     if not rows or len(rows[schema.names[0]]) == 0:
         return schema.empty_table()
@@ -205,8 +205,8 @@ def _in_final_order(name: str, table: pa.Table) -> pa.Table:
     """A chunk's rows in the order of the final table (its sort keys), in its schema.
 
     Done as each chunk is written, while the workers compute the next ones, so that
-    assembling the final tables (the run's serial tail) only reads and writes: on the
-    paper's study the tail went from 0.30-0.34 s to 0.24-0.30 s (two runs each).
+    assembling the final tables (the run's serial tail) only reads and writes
+    (docs/performance-log.md, "_in_final_order").
     """
     order = [(k, "ascending") for k in SORT_KEYS[name]]
     return table.sort_by(order).cast(SCHEMAS[name])
@@ -250,7 +250,8 @@ def chunk_damage(chunks: Path, number: int) -> str | None:
 
 
 # Chunk files live until the run is assembled: written and read once, uncompressed
-# (zstd cost ~3 ms per chunk to write and again to read; the final tables keep it).
+# (zstd's time per chunk, to write and again to read, buys nothing for a file read once;
+# the final tables keep it: docs/performance-log.md, "CHUNK_COMPRESSION").
 CHUNK_COMPRESSION = "none"
 # Rows per row group of a final table: chunks are gathered to at least this many before
 # they are written (one row group per chunk of 100 samples cost 3x the time to write and
@@ -682,31 +683,28 @@ _RETRY_TEXT = " (retry from "  # how version-2 runs wrote a retry into a status 
 
 def _upgrade(name: str, df: pd.DataFrame) -> pd.DataFrame:
     """A version-1 or -2 table in version 3's form: the class as a list (null where the
-    sample has no first NLP), retries as fields (parsed from the text they were)."""
+    sample has no first NLP), retries as fields (parsed from the text they were). Only
+    what is there in the old form is changed: a damaged table stays for the checks that
+    follow to name."""
     df = df.copy()
-    if name == "samples":
-        ok = df["status"] == "ok"
-        classes = [str(b).split(",") if keep else None
+    if name == "samples" and "bound" in df:
+        ok = df["status"] == "ok" if "status" in df else pd.Series(True, index=df.index)
+        classes = [(b.split(",") if keep else None) if isinstance(b, str) else b
                    for b, keep in zip(df["bound"], ok, strict=True)]  # fmt: skip
         df["bound"] = pd.Series(classes, index=df.index, dtype=object)
-        first = df["first_status"].astype(object)
-        parts = [_split_retry(v) for v in first]
+    if name == "samples" and "first_status" in df:
+        parts = [_split_retry(v) for v in df["first_status"].astype(object)]
         df["first_status"] = [p[0] for p in parts]
         df["first_retried_from"] = [p[1] for p in parts]
-    elif name == "trajectories":
+    if name == "trajectories" and "detail" in df:
         nlps: list[list[int]] = []
         starts: list[list[str]] = []
-        details: list[str | None] = []
+        details: list[Any] = []
         for text in df["detail"]:
             got = _retry_notes(text)
-            if got is None:
-                nlps.append([])
-                starts.append([])
-                details.append(text)
-            else:
-                nlps.append([n for n, _ in got])
-                starts.append([s for _, s in got])
-                details.append("")
+            nlps.append([n for n, _ in got or []])
+            starts.append([s for _, s in got or []])
+            details.append(text if got is None else "")
         df["detail"] = details
         df["retried_nlps"] = nlps
         df["retried_from"] = starts

@@ -37,6 +37,9 @@ def test_validate_ok() -> None:
     r = runner.invoke(app, ["validate", str(CONFIGS / "paper.yaml")])
     assert r.exit_code == 0, r.output
     assert "ok" in r.output
+    # the solver plan, rendered from the same pure function the workers build from
+    plan = next(line for line in r.output.splitlines() if line.startswith("solvers planned"))
+    assert "closed loop:" in plan and "first:" in plan and "reference: ipopt" in plan
 
 
 def test_validate_bad_is_one_line_exit_2(tmp_path: Path) -> None:

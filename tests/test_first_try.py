@@ -171,9 +171,10 @@ def test_validate_finds_what_run_would_find_before_its_first_sample(tmp_path: Pa
     )
     ok = tmp_path / "pendulum.yaml"
     ok.write_text(yaml.safe_dump(PENDULUM))
-    head, terminal = validate(ok).splitlines()
+    head, terminal, plan = validate(ok).splitlines()
     assert head == f"{ok}: ok (pendulum: 5000 samples, N = 15)"
     assert terminal.startswith("terminal set computed (kappa 1.1): alpha = ")
+    assert plan.startswith("solvers planned here: reference: ipopt")
 
 
 def test_no_raw_warning_from_any_packaged_or_bad_config(tmp_path: Path) -> None:

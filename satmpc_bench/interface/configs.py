@@ -1,8 +1,9 @@
 """The commands that only read configs: validate, list and write out packaged ones.
 
 Kept apart from :mod:`satmpc_bench.interface.api` (which this module's functions are
-re-exported from) so that ``validate`` loads the config layer and CasADi, not the
-runner, pandas and the solvers: it answers in a fraction of a second.
+re-exported from) so that ``validate`` loads the config layer, CasADi and the solver
+plan (execution.plan, which names the solvers without building any), not the runner or
+pandas: it answers in a fraction of a second.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from satmpc_bench.config import packaged
+from satmpc_bench.config.models import Experiment
 from satmpc_bench.config.problem import preflight, problem_record
 from satmpc_bench.config.reading import parse_config, read_yaml
 from satmpc_bench.config.sweeps import expand
@@ -36,7 +38,21 @@ def validate(config: Path) -> str:
     except ConfigError as err:  # found while preparing the run (terminal ingredients)
         raise err.within(config) from None
     head = f"{config}: ok ({exp.name}: {exp.sampling.n_samples} samples, N = {exp.horizon})"
-    return "\n".join([head, *problem_lines(problem_record(resolved, terminal))])
+    lines = [head, *problem_lines(problem_record(resolved, terminal)), plan_line(resolved)]
+    return "\n".join(lines)
+
+
+def plan_line(exp: Experiment) -> str:
+    """Which solver would answer each kind of NLP on this machine, as the solver plan
+    says before anything is built (a run's manifest records what was built: a candidate
+    whose compile or self-check fails leaves the next one)."""
+    from satmpc_bench.execution.plan import Capabilities, plan_solvers, resolve_solver
+
+    resolved = resolve_solver(exp)[0]
+    n, m = len(resolved.constraints.x_min), len(resolved.constraints.u_min)
+    plan = plan_solvers(resolved, Capabilities.detect(n, m, resolved.horizon))
+    roles = "; ".join(f"{role.replace('_', ' ')}: {label}" for role, label in plan.labels().items())
+    return f"solvers planned here: {roles}"
 
 
 def problem_lines(prob: Mapping[str, Any]) -> list[str]:

@@ -116,7 +116,13 @@ class Worker:
     def _build(self, exp: Experiment) -> None:
         """Build what the solver plan says (execution.plan), role by role, and record
         what was built (``self.plan``, the manifest's ``plan``; ``self.solvers``, its
-        labels): a candidate that does not build leaves the next one."""
+        labels): a candidate that does not build leaves the next one.
+
+        One function of about 130 lines on purpose: each role takes a few lines, and
+        each uses what the roles before it built (the reference, the retries, the SQP
+        solver and its stage-wise view, the closed loop's solver for the C loop), in the
+        plan's order; split into a function per role, each would take and return most
+        of the others'."""
         self.exp = exp
         self.problem = pb = problem_of(exp)
         s, f = exp.solver, exp.solver.feasibility

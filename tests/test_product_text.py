@@ -3,10 +3,10 @@ pairs, "used to", "earlier" or issue numbers in the package's code comments, C s
 and configs, nor in the benchmarks' C. The record of what changed what lives in
 CHANGELOG.md and docs/performance-log.md (the code points there by name).
 
-docs/performance.md is checked too: today's figures (rendered from results/bench/ at
-build time, so its source holds no date), how the fast path works, how to reproduce.
-The other docs pages are not checked yet (findings.md and ci.md cite the dates of the
-results they discuss).
+The docs pages are checked too, all but docs/performance-log.md: docs/performance.md
+holds today's figures (rendered from results/bench/ at build time, so its source holds
+no date), how the fast path works, how to reproduce; a page that discusses a result
+names its file, and the file its date.
 
 Timing quotes ("~15 ms", "0.26 s") are kept out of the package's Python and C as well:
 a comment says why a constant is what it is and names the entry of the log that holds
@@ -22,7 +22,7 @@ from tests.helpers import ROOT
 HISTORY = re.compile(
     r"20\d\d-\d\d-\d\d"  # a date
     r"|\d(?:\.\d+)? ?m?s ?(?:->|→) ?\d"  # a timing before -> after
-    r"|\bused to\b|\b[Ee]arlier\b"  # narration
+    r"|\bused to\b|\b[Ee]arlier\b(?! than)"  # narration ("earlier than" compares)
     r"|\b[Ii]ssue \d+"  # an issue reference
 )
 TIMING = re.compile(
@@ -39,7 +39,7 @@ CHECKED = [
     *(ROOT / "satmpc_bench").rglob("*.c"),
     *(ROOT / "satmpc_bench" / "configs").rglob("*.yaml"),
     *(ROOT / "benchmarks").glob("*.c"),
-    ROOT / "docs" / "performance.md",
+    *(p for p in (ROOT / "docs").glob("*.md") if p.name != "performance-log.md"),
 ]
 
 

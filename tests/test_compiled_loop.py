@@ -48,7 +48,9 @@ def _assert_same(
     np.testing.assert_array_equal(np.array(ua), np.array(ub))
 
 
-@pytest.mark.parametrize("system", ["paper", "two inputs"])
+@pytest.mark.parametrize(
+    "system", ["paper", pytest.param("two inputs", marks=pytest.mark.slow)]
+)  # (budget)
 def test_the_c_loop_gives_the_python_loops_trajectories(system: str, tmp_path: Path) -> None:
     config = CONFIGS / "paper.yaml" if system == "paper" else two_inputs_config(tmp_path)
     samples = range(12)

@@ -46,7 +46,9 @@ def _warm_starts(problem: Problem, ms: SqpSolver, count: int) -> list[tuple[Any,
     return out
 
 
-@pytest.mark.parametrize("system", ["paper", "two inputs"])
+@pytest.mark.parametrize(
+    "system", ["paper", pytest.param("two inputs", marks=pytest.mark.slow)]
+)  # (budget)
 def test_closed_loops_agree_with_multiple_shooting(system: str, tmp_path: Path) -> None:
     """Every controller and scenario of 12 samples: the same statuses, NLP counts, steps
     and copies; costs and applied inputs to the solvers' tolerance."""

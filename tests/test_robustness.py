@@ -381,6 +381,7 @@ def _read_all(master: int, p: subprocess.Popen[bytes], timeout: float) -> str:
     return out.decode(errors="replace")
 
 
+@pytest.mark.slow  # (budget: SIGTERM, the same path, stays in make test)
 def test_ctrl_c_in_a_terminal_then_printed_command(override_run: Path, tmp_path: Path) -> None:
     """Ctrl-C as a terminal sends it (SIGINT to the whole foreground group, workers too)."""
     out = tmp_path / "ctrl-c"
@@ -471,7 +472,9 @@ def test_worker_killed_twice_records_the_chunk_as_failed(smoke_run: Path, tmp_pa
     assert "samples worker_failed" in stdout
 
 
-@pytest.mark.parametrize("once", [True, False], ids=["once", "always"])
+@pytest.mark.parametrize(
+    "once", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["once", "always"]
+)  # (budget: "always" under make test-slow)
 def test_worker_killed_while_deciding_the_lattice(
     smoke_run: Path, tmp_path: Path, once: bool
 ) -> None:

@@ -10,6 +10,7 @@ plan against what it built.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -42,8 +43,9 @@ def _exp(config: Path, **sqp: str) -> Experiment:
 
 
 def _caps(exp: Experiment, **have: bool) -> Capabilities:
-    n, m = len(exp.constraints.x_min), len(exp.constraints.u_min)
-    return Capabilities(**{**EVERYTHING, **have}, states=n, qp_variables=exp.horizon * (n + m))
+    # this machine's sizes, with the capabilities the test says
+    found = Capabilities.detect(exp)
+    return replace(found, **{**EVERYTHING, **have})
 
 
 def _methods(config: Path, **have: bool) -> dict[str, tuple[str, bool]]:

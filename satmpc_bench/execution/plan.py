@@ -88,18 +88,19 @@ class Capabilities:
     qp_variables: int
 
     @classmethod
-    def detect(cls, states: int, inputs: int, horizon: int) -> Capabilities:
-        """This machine's capabilities for a problem of these sizes."""
+    def detect(cls, exp: Experiment) -> Capabilities:
+        """This machine's capabilities for ``exp``'s problem (its sizes from the config)."""
         import casadi as ca
 
         from satmpc_bench.native.cache import compiler, daqp_available
 
+        states, inputs = len(exp.constraints.x_min), len(exp.constraints.u_min)
         return cls(
             compiler=compiler() is not None,
             daqp=daqp_available(),
             fatrop=bool(ca.has_nlpsol("fatrop")),
             states=states,
-            qp_variables=horizon * (states + inputs),
+            qp_variables=exp.horizon * (states + inputs),
         )
 
 

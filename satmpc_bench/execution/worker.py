@@ -126,7 +126,7 @@ class Worker:
         self.exp = exp
         self.problem = pb = problem_of(exp)
         s, f = exp.solver, exp.solver.feasibility
-        plan = plan_solvers(exp, Capabilities.detect(pb.n, pb.m, pb.horizon))
+        plan = plan_solvers(exp, Capabilities.detect(exp))
         compiled = s.sqp.compiled != "off"
         ref_plan = plan[Role.REFERENCE]
         self.reference: OCPSolver = IpoptSolver(

@@ -49,8 +49,7 @@ def plan_line(exp: Experiment) -> str:
     from satmpc_bench.execution.plan import Capabilities, plan_solvers, resolve_solver
 
     resolved = resolve_solver(exp)[0]
-    n, m = len(resolved.constraints.x_min), len(resolved.constraints.u_min)
-    plan = plan_solvers(resolved, Capabilities.detect(n, m, resolved.horizon))
+    plan = plan_solvers(resolved, Capabilities.detect(resolved))
     roles = "; ".join(f"{role.replace('_', ' ')}: {label}" for role, label in plan.labels().items())
     return f"solvers planned here: {roles}"
 

@@ -36,7 +36,7 @@ def per_sample(samples: pd.DataFrame, trajectories: pd.DataFrame) -> pd.DataFram
     w = paired(trajectories, "nominal", feasible.index.to_series()).reindex(feasible.index)
     ok = w["ok"].fillna(False).to_numpy(dtype=bool)
     df = pd.DataFrame(index=feasible.index)
-    df["bound"] = class_labels(feasible)  # (a label per class: what tables are keyed by)
+    df["label"] = class_labels(feasible)  # the class's label: what tables are keyed by
     df["sat"] = feasible["bound"].map(saturated).astype(float)
     df["ok"] = ok
     for col in ("n_nlp_classic", "n_nlp_reuse", "time_classic", "time_reuse",
@@ -63,7 +63,7 @@ def _sample_stats(df: pd.DataFrame, idx: NDArray[np.intp], keys: tuple[str, ...]
             col["cost_reuse"].sum(1), col["cost_classic"].sum(1)
         ),
     }
-    bound = df["bound"].to_numpy()[idx]
+    bound = df["label"].to_numpy()[idx]
     ok = df["ok"].to_numpy()[idx]
     for key in keys:
         member = (bound == key) & ok
@@ -87,7 +87,7 @@ def compare(a: pd.DataFrame, b: pd.DataFrame) -> dict[str, Any]:
     same_x0 = bool(len(common)) and all(
         np.array_equal(np.asarray(a.at[i, "x0"]), np.asarray(b.at[i, "x0"])) for i in common
     )
-    in_both = set(a.loc[a["sat"] > 0, "bound"]) & set(b.loc[b["sat"] > 0, "bound"])
+    in_both = set(a.loc[a["sat"] > 0, "label"]) & set(b.loc[b["sat"] > 0, "label"])
     classes = tuple(sorted(in_both))
     if same_x0:
         a, b = a.loc[common], b.loc[common]

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from satmpc_bench.core.errors import UserError
 from satmpc_bench.core.policies import class_label
 from satmpc_bench.reporting.model import Policies, Report
-from satmpc_bench.reporting.report import class_labels, has_class
+from satmpc_bench.reporting.report import class_labels, has_class, several_inputs
 from satmpc_bench.storage.runs import Run
 
 COLOURS = {"upper": "tab:red", "lower": "tab:blue", "none": "black"}
@@ -144,7 +144,7 @@ def feasible_set(samples: pd.DataFrame, view: View) -> Figure:
     ok = samples[samples["status"] == "ok"]
     i, j = view.pair
     present = {tuple(b) for b in ok["bound"] if has_class(b)}
-    if any(len(b) > 1 for b in present):
+    if several_inputs(present):
         kinds = sorted(present, key=lambda b: ("none" not in b, b))
     else:  # one input: the paper's three classes, even an empty one
         kinds = [("none",), ("lower",), ("upper",)]

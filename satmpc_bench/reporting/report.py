@@ -9,7 +9,7 @@ class whose classic *and* reuse trajectories ended ``ok`` (pairs stay pairs).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -61,7 +61,7 @@ def classes(samples: pd.DataFrame) -> tuple[str, ...]:
     of bounds of u(0) (``upper,none``, ...) that has samples, except all-unsaturated.
     """
     ok = [b for b in samples.loc[samples["status"] == "ok", "bound"] if has_class(b)]
-    if not any(len(b) > 1 for b in ok):
+    if not several_inputs(ok):
         return BOUNDS
     return tuple(sorted({class_label(b) for b in ok if set(b) != {"none"}}))
 
@@ -75,6 +75,12 @@ def class_labels(samples: pd.DataFrame) -> pd.Series:
 def has_class(bounds: Any) -> bool:
     """Does a ``bound`` cell hold a class (not null)?"""
     return bounds is not None and not (isinstance(bounds, float) and math.isnan(bounds))
+
+
+def several_inputs(bounds: Iterable[Any]) -> bool:
+    """Do these ``bound`` cells hold classes of several inputs (the tables then are one
+    per class present, not the paper's lower and upper)?"""
+    return any(has_class(b) and len(b) > 1 for b in bounds)
 
 
 def saturated(bounds: Any) -> bool:
@@ -127,7 +133,7 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     draws = int(samples["n_draws"].sum())
     out: dict[str, Any] = {}
     label = class_labels(ok)
-    if any(has_class(b) and len(b) > 1 for b in ok["bound"]):
+    if several_inputs(ok["bound"]):
         shares = {b: (label == b).to_numpy(dtype=float) for b in sorted(set(label))}
         out |= {f"{b}_pct": _pct(float(v.sum()), n) for b, v in shares.items()}
         if n:

@@ -113,9 +113,16 @@ def test_parquet_contract(smoke_run: Path) -> None:
     ):
         assert str(t.schema.field(col).type) == typ
     assert str(s.schema.field("first_retried_from").type) == "string"
+    # every draw's decision: its route and seconds, one entry per draw
+    routes, seconds = s.column("decision_routes").to_pylist(), s.column("decision_seconds")
+    assert [len(r) for r in routes] == s.column("n_draws").to_pylist()
+    assert [len(t) for t in seconds.to_pylist()] == s.column("n_draws").to_pylist()
+    known = {"screen", "proof", "grid", "grid+first", "cell+first", "certificate", "quick test",
+             "phase1", "phase1+reference", "reference"}  # fmt: skip
+    assert {r for rs in routes for r in rs} <= known
     assert set(t.column("controller").to_pylist()) == {"classic", "reuse"}
     meta = json.loads(s.schema.metadata[b"satmpc_bench"])
-    assert meta["schema_version"] == 3 and meta["config"]["name"] == "smoke"
+    assert meta["schema_version"] == 4 and meta["config"]["name"] == "smoke"
     assert {"casadi", "numpy", "python"} <= set(meta["versions"])
     manifest = json.loads((smoke_run / "manifest.json").read_text())
     assert manifest["complete"] is True and manifest["wall_seconds"] > 0

@@ -63,7 +63,7 @@ def test_batched_draws_are_the_one_at_a_time_draws(monkeypatch: pytest.MonkeyPat
 
         def decide(x: np.ndarray) -> Decision:
             asked.append(x)
-            return Decision(accept(x), 0.0)
+            return Decision(accept(x), 0.001 * len(asked), how="certificate")
 
         def screen(xs: np.ndarray) -> np.ndarray:
             return np.array([x[0] > 1.0 for x in xs])  # rules out infeasible draws only
@@ -87,6 +87,18 @@ def test_batched_draws_are_the_one_at_a_time_draws(monkeypatch: pytest.MonkeyPat
         expected = [x for x in sequential if not (screened and x[0] > 1.0)]
         assert len(asked) == len(expected)
         assert all(np.array_equal(a, b) for a, b in zip(asked, expected, strict=True))
+        # every draw's route, in draw order: screened ones are the screen's, the rest
+        # the decision's, with the decision's own seconds (plus a share of the screen's)
+        assert len(draw.routes) == len(draw.route_seconds) == draw.n_draws
+        routes = ["screen" if screened and x[0] > 1.0 else "certificate" for x in sequential]
+        assert list(draw.routes) == routes
+        own = np.array([0.001 * (i + 1) for i in range(len(asked))])
+        decided = np.array(
+            [t for r, t in zip(draw.routes, draw.route_seconds, strict=True) if r != "screen"]
+        )
+        assert np.all(decided >= own) and np.all(decided - own < 1e-3)
+        # (the screen's share of draws after the accepted one is no decision's)
+        assert sum(draw.route_seconds) <= draw.decide_seconds + 1e-12
     never = sampling.draw_feasible(
         np.random.default_rng(9), lo, hi, lambda x: Decision(False, 0.0), 37
     )

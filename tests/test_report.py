@@ -180,3 +180,36 @@ def test_batched_resamples_are_the_one_shot_draw(n: int) -> None:
     one_shot = np.random.default_rng([BOOTSTRAP_SEED, 3, n]).integers(0, n, (BOOTSTRAP, n))
     batched = np.concatenate(list(resample_batches(n, salt=3)))
     np.testing.assert_array_equal(batched, one_shot)
+
+
+def test_decision_routes_counted_and_timed_by_hand() -> None:
+    """Every draw's route is counted once, with the median and total of its seconds; the
+    text report shows a line per route (most used first) and one for all decisions."""
+    samples, trajectories = _synthetic()
+    samples["decision_routes"] = [
+        ["phase1", "phase1", "certificate"], ["certificate"],
+        ["screen", "phase1", "screen", "certificate"], ["phase1+reference", "certificate"],
+        ["screen"] * 10,
+    ]  # fmt: skip
+    samples["decision_seconds"] = [
+        [0.010, 0.030, 0.001], [0.002], [0.0001, 0.020, 0.0001, 0.003], [0.050, 0.004],
+        [0.0001] * 10,
+    ]  # fmt: skip
+    rep = build_report(samples, trajectories)
+    d = rep["decisions"]
+    assert d["n"] == 20 and list(d["routes"]) == [
+        "screen", "certificate", "phase1", "phase1+reference"
+    ]  # fmt: skip
+    screen, cert, phase1 = (d["routes"][k] for k in ("screen", "certificate", "phase1"))
+    assert screen["n"] == 12 and screen["share_pct"] == pytest.approx(60.0)
+    assert cert["n"] == 4 and cert["median_ms"] == pytest.approx(2.5)  # 1, 2, 3, 4 ms
+    assert phase1["n"] == 3 and phase1["median_ms"] == pytest.approx(20.0)
+    assert phase1["total_seconds"] == pytest.approx(0.060)
+    assert d["total_seconds"] == pytest.approx(0.1212)
+    assert d["median_ms"] == pytest.approx(0.1)  # 12 screened draws of 0.1 ms: the middle
+    text = render(rep, "text")
+    assert re.search(r"^  phase1 +3 +15\.0 +20\.000 +", text, re.M)
+    assert re.search(r"^  all decisions +20 +100\.0 +0\.100 ", text, re.M)
+    # a run without routes (schema version < 4) has no such section
+    old = build_report(*_synthetic())
+    assert old["decisions"] is None and "Feasibility decisions by route" not in render(old, "text")

@@ -439,6 +439,8 @@ def _sample_row(
         "sat_run": run,
         "n_draws": draw.n_draws,
         "decide_seconds": draw.decide_seconds,
+        "decision_routes": [str(r) for r in draw.routes],
+        "decision_seconds": list(draw.route_seconds),
         "u_pred": None if first is None else first.u.ravel().tolist(),
         "first_status": None if first is None else first.status,
         # The start a retry answered the first NLP from (feasibility.rescue), else null.

@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +83,22 @@ def reach_screens(problem: Problem, bound: ReachBound | None = None) -> bool:
     return float(remembered("reach-screen", key, compute)[0]["share"]) >= REACH_SCREEN_SHARE
 
 
+class Route(StrEnum):
+    """Which test decided a draw (stored per decision in the samples table, counted and
+    timed per route in the report: where a model's sampling time goes)."""
+
+    SCREEN = "screen"  # a batch screen: the outer bound, the lattice, the interval bound
+    PROOF = "proof"  # outside the proven outer bound of F
+    GRID = "grid"  # a lattice cell trusted infeasible
+    GRID_FIRST = "grid+first"  # a trusted feasible cell: the first NLP from a cold start
+    CELL_FIRST = "cell+first"  # the own cell's corners feasible: the same
+    CERTIFICATE = "certificate"  # the quick test's certificate, then the first NLP
+    QUICK_TEST = "quick test"  # the quick test's "infeasible", the lattice silent
+    PHASE1 = "phase1"  # the minimum violation above its threshold
+    PHASE1_REFERENCE = "phase1+reference"  # a small violation: the baseline's verdict
+    REFERENCE = "reference"  # IPOPT on the OCP, then its retries (the baseline)
+
+
 @dataclass(frozen=True)
 class Decision:
     """A feasibility decision at one state; ``solution`` is the first NLP when known."""
@@ -89,7 +106,7 @@ class Decision:
     feasible: bool
     seconds: float
     solution: Solution | None = None
-    how: str = ""  # which test decided: grid, certificate, phase1, reference
+    how: str = Route.REFERENCE  # which test decided (a Route)
 
 
 class Decider:
@@ -194,7 +211,7 @@ class Decider:
                 out.append(verdict == "feasible")
         return out
 
-    def _reference(self, x0: FloatArray, t0: float, how: str = "reference") -> Decision:
+    def _reference(self, x0: FloatArray, t0: float, how: str = Route.REFERENCE) -> Decision:
         sol = self._verdict.solve(x0)
         return Decision(sol.success, time.perf_counter() - t0, sol if sol.success else None, how)
 
@@ -240,12 +257,12 @@ class Decider:
         t0 = time.perf_counter()
         if self.quick is None:
             sol = self._verdict.solve(x0)
-            return Decision(sol.success, sol.seconds, sol if sol.success else None, "reference")
+            return Decision(sol.success, sol.seconds, sol if sol.success else None, Route.REFERENCE)
         if self.outer is not None and self.outer.excludes(x0):
-            return Decision(False, time.perf_counter() - t0, None, "proof")
+            return Decision(False, time.perf_counter() - t0, None, Route.PROOF)
         trusted = self.grid.lookup(x0) if self.grid is not None else None
         if trusted is False:
-            return Decision(False, time.perf_counter() - t0, None, "grid")
+            return Decision(False, time.perf_counter() - t0, None, Route.GRID)
         if trusted is True and self.warm_first:
             # Inside a block the grid vouches for, solve the first NLP straight away from
             # the cold start: a converged SQP meets every constraint (to 1e-10), which is
@@ -253,31 +270,31 @@ class Decider:
             # the baseline's own verdict. Measured on 600 paper samples: never failed,
             # the same solution as from the quick test's certificate, in half the time
             # of test plus solve (docs/performance-log.md, "grid+first").
-            return self._first(x0, None, time.perf_counter() - t0, "grid+first")
+            return self._first(x0, None, time.perf_counter() - t0, Route.GRID_FIRST)
         if self.warm_first and self.grid is not None and self.grid.corners_feasible(x0):
             # Near F's edge, but the own cell's corners are feasible: most such states
             # are. The first NLP from the cold start, as inside a trusted block: a
             # converged SQP is a certificate, else the reference answers (the baseline's
             # own verdict). Spares the quick test where it would only have found the
             # certificate to start the same solve from.
-            return self._first(x0, None, time.perf_counter() - t0, "cell+first")
+            return self._first(x0, None, time.perf_counter() - t0, Route.CELL_FIRST)
         verdict, guess, _ = self.quick.test(x0)
         if verdict == "feasible":
             guess = guess if self.warm_first else None
-            return self._first(x0, guess, time.perf_counter() - t0, "certificate")
+            return self._first(x0, guess, time.perf_counter() - t0, Route.CERTIFICATE)
         if self.grid is not None:
             if verdict == "infeasible" and trusted is None:
-                return Decision(False, time.perf_counter() - t0, None, "quick test")
+                return Decision(False, time.perf_counter() - t0, None, Route.QUICK_TEST)
             if self.phase1 is None:
                 return self._reference(x0, t0)  # unsure, or the grid and the test disagree
         if self.phase1 is not None:
             v = self.phase1.violation(x0)
             if v > max(self.phase1.infeasible_above, PHASE1_CONFIRM_BELOW):
-                return Decision(False, time.perf_counter() - t0, None, "phase1")
+                return Decision(False, time.perf_counter() - t0, None, Route.PHASE1)
             # Feasible, or a small local minimum of the violation, which may be a local
             # solver's miss: the baseline's own computation decides (IPOPT on the OCP,
             # then the retries, whose phase-1 problem is IPOPT's, as in the baseline).
-            return self._reference(x0, t0, "phase1+reference")
+            return self._reference(x0, t0, Route.PHASE1_REFERENCE)
         if verdict == "infeasible":
-            return Decision(False, time.perf_counter() - t0, None, "quick test")
+            return Decision(False, time.perf_counter() - t0, None, Route.QUICK_TEST)
         return self._reference(x0, t0)

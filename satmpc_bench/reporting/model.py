@@ -155,6 +155,36 @@ class Policies:
 
 
 @dataclass(frozen=True)
+class RouteRow:
+    """The feasibility decisions one route took (report.decision_routes)."""
+
+    n: int
+    share_pct: float
+    median_ms: float
+    p95_ms: float
+    total_seconds: float
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """Every feasibility decision of a run, by route (most used first)."""
+
+    n: int
+    median_ms: float
+    total_seconds: float
+    routes: dict[str, RouteRow]
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> Decisions:
+        return cls(
+            n=int(d["n"]),
+            median_ms=float(d["median_ms"]),
+            total_seconds=float(d["total_seconds"]),
+            routes={str(k): RouteRow(**v) for k, v in d["routes"].items()},
+        )
+
+
+@dataclass(frozen=True)
 class RunInfo:
     """Where the report's numbers come from."""
 
@@ -189,6 +219,7 @@ class Report:
     flags: list[str]  # "table.field" where the paper's value lies outside our interval
     policies: Policies | None
     few_samples: list[str]  # blocks whose intervals rest on too few samples (report.is_few)
+    decisions: Decisions | None = None  # None for runs before schema version 4
 
     @classmethod
     def from_json(cls, rep: Mapping[str, Any]) -> Report:
@@ -209,4 +240,5 @@ class Report:
             flags=list(rep.get("flags") or []),
             policies=Policies.from_json(policies) if policies else None,
             few_samples=list(rep.get("few_samples") or []),
+            decisions=Decisions.from_json(rep["decisions"]) if rep.get("decisions") else None,
         )

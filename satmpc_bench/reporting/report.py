@@ -175,6 +175,41 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     }
 
 
+def decision_routes(samples: pd.DataFrame) -> dict[str, Any] | None:
+    """Every feasibility decision of the run by its route (which test decided: count,
+    share, median and total seconds), and the median over all of them: where a model's
+    sampling time goes. None for a run that did not record routes (schema version < 4)."""
+    if "decision_routes" not in samples:
+        return None
+    routes: list[str] = []
+    seconds: list[float] = []
+    for r, t in zip(samples["decision_routes"], samples["decision_seconds"], strict=True):
+        if isinstance(r, list | np.ndarray) and isinstance(t, list | np.ndarray):
+            routes += [str(v) for v in r]
+            seconds += [float(v) for v in t]
+    if not routes:
+        return None
+    times = pd.Series(seconds, dtype=float)
+    by = times.groupby(pd.Series(routes, dtype=object))
+    order = by.size().sort_values(ascending=False, kind="stable").index
+    total = len(routes)
+    return {
+        "n": total,
+        "median_ms": 1e3 * float(times.median()),
+        "total_seconds": float(times.sum()),
+        "routes": {
+            str(route): {
+                "n": int(by.size()[route]),
+                "share_pct": 100.0 * float(by.size()[route]) / total,
+                "median_ms": 1e3 * float(by.median()[route]),
+                "p95_ms": 1e3 * float(by.quantile(0.95)[route]),
+                "total_seconds": float(by.sum()[route]),
+            }
+            for route in order
+        },
+    }
+
+
 def paired(trajectories: pd.DataFrame, scenario: str, ids: pd.Series | None) -> pd.DataFrame:
     """One row per sample: classic and reuse status, cost and NLP count side by side."""
     t = trajectories[trajectories["scenario"] == scenario]
@@ -523,6 +558,7 @@ def build_report(
         if is_paper_system(meta) and set(tables) == set(TABLE_KEYS) and has_reuse
         else None,
         "statuses": status_counts(samples, trajectories),
+        "decisions": decision_routes(samples),
         "run": meta or {},
     }
     if set(controllers) - {"classic", "reuse"}:

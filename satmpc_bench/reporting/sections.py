@@ -239,7 +239,53 @@ def sections(rep: Report) -> list[Section]:
             tuple(rows),
         )
     )
+    if rep.decisions is not None:
+        out.append(decision_section(rep))
     return out
+
+
+def decision_section(rep: Report) -> Section:
+    """The feasibility decisions by route (timings: this machine's, like solver times)."""
+    d = rep.decisions
+    assert d is not None
+    rows = [
+        Row(
+            route,
+            (
+                str(r.n),
+                f"{r.share_pct:.1f}",
+                f"{r.median_ms:.3f}",
+                f"{r.p95_ms:.3f}",
+                f"{r.total_seconds:.3f}",
+            ),
+            cells=(
+                Estimate(r.n),
+                Estimate(r.share_pct),
+                Estimate(r.median_ms),
+                Estimate(r.p95_ms),
+                Estimate(r.total_seconds),
+            ),
+        )
+        for route, r in d.routes.items()
+    ]
+    rows.append(
+        Row(
+            "all decisions",
+            (str(d.n), "100.0", f"{d.median_ms:.3f}", "", f"{d.total_seconds:.3f}"),
+            cells=(
+                Estimate(d.n),
+                Estimate(100.0),
+                Estimate(d.median_ms),
+                None,
+                Estimate(d.total_seconds),
+            ),
+        )
+    )
+    return Section(
+        "Feasibility decisions by route (which test decided each draw; times on this machine)",
+        ("count", "share %", "median ms", "p95 ms", "total s"),
+        tuple(rows),
+    )
 
 
 def policy_sections(rep: Report) -> list[Section]:

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from satmpc_bench.core.arrays import FloatArray
 from satmpc_bench.core.problem import Solution
-from satmpc_bench.feasibility.decider import Decision
+from satmpc_bench.feasibility.decider import Decision, Route
 
 # Keys of the two child streams of a sample; fixed forever so old runs stay reproducible.
 _STATE_STREAM, _DISTURBANCE_STREAM = 0, 1
@@ -49,6 +49,10 @@ class Draw:
     n_draws: int
     decide_seconds: float
     solution: Solution | None  # the reference NLP at x0
+    # Each decision's route (a decider.Route; a draw a batch screen ruled out costs the
+    # batch's screen time shared by its draws) and its seconds, in draw order.
+    routes: tuple[str, ...] = ()
+    route_seconds: tuple[float, ...] = ()
 
 
 # Draws are taken in batches, growing from FIRST_BATCH to MAX_BATCH: a batch of 16 costs
@@ -75,17 +79,29 @@ def draw_feasible(
     spent = 0.0
     n = 0
     batch = FIRST_BATCH
+    routes: list[str] = []
+    seconds: list[float] = []
     while n < max_draws:
         k = min(batch, max_draws - n)
         xs = rng.uniform(x_min, x_max, size=(k, x_min.size))
         t0 = time.perf_counter()
         ruled_out = screen(xs) if screen is not None else None
-        spent += time.perf_counter() - t0
-        for j in range(k) if ruled_out is None else np.flatnonzero(~ruled_out).tolist():
+        screen_time = time.perf_counter() - t0
+        spent += screen_time
+        share = screen_time / k
+        for j in range(k):
+            if ruled_out is not None and ruled_out[j]:
+                routes.append(Route.SCREEN)
+                seconds.append(share)
+                continue
             d = decide(xs[j].copy())
             spent += d.seconds
+            routes.append(d.how)
+            seconds.append(d.seconds + (share if ruled_out is not None else 0.0))
             if d.feasible:
-                return Draw(xs[j].copy(), n + j + 1, spent, d.solution)
+                return Draw(
+                    xs[j].copy(), n + j + 1, spent, d.solution, tuple(routes), tuple(seconds)
+                )
         n += k
         batch = min(2 * batch, MAX_BATCH)
-    return Draw(None, max_draws, spent, None)
+    return Draw(None, max_draws, spent, None, tuple(routes), tuple(seconds))

@@ -50,8 +50,10 @@ from satmpc_bench.storage.upgrade import upgraded
 # fields, not text: samples' ``first_retried_from``, trajectories' ``retried_nlps`` and
 # ``retried_from`` (version-2 runs said "(retry from X)" in first_status and detail, and
 # "upper,none" in bound); older runs are read into this form (storage.upgrade).
-SCHEMA_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+# 4: samples gained each draw's decision route and seconds (``decision_routes``,
+# ``decision_seconds``); version-3 runs are read with those columns empty.
+SCHEMA_VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
 META_KEY = b"satmpc_bench"

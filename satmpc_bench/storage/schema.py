@@ -20,6 +20,10 @@ COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
         ("sat_run", "int64"),
         ("n_draws", "int64"),
         ("decide_seconds", "float64"),
+        # Each draw's decision, in draw order: its route (feasibility.decider.Route) and
+        # its seconds (a version-3 run has neither: null).
+        ("decision_routes", STRING_LIST),
+        ("decision_seconds", FLOAT_LIST),
         ("u_pred", FLOAT_LIST),
         ("first_status", "string"),
         ("first_retried_from", "string"),

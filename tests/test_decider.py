@@ -324,3 +324,35 @@ def test_the_reachability_bound_screens_draws_where_f_is_small(tmp_path: Path) -
     assert again is not None and not again.any()
     cart = problem_of(resolve_terminal(load_config(CONFIGS / "systems/cart_pendulum.yaml"))[0])
     assert not reach_screens(cart)
+
+
+def test_uncertified_states_get_certificates_from_the_first_nlps_sqp() -> None:
+    """A new user's process model (the Haldane chemostat, no solver block, no lattice):
+    where the quick test does not certify a state, the first NLP's SQP from the cold
+    start (``cold+first``), or from the phase-1 problem's plan (``phase1+first``),
+    gives the certificate. Each verdict is the baseline's (IPOPT on the OCP with its
+    retries, asked independently), and each such first NLP is IPOPT's optimum and meets
+    every constraint when rolled out."""
+    from satmpc_bench.config.problem import resolve_terminal
+    from satmpc_bench.feasibility.quick import violation
+    from satmpc_bench.solvers.fallback import with_retries
+    from tests.helpers import ROOT
+
+    exp = resolve_terminal(load_config(ROOT / "benchmarks" / "configs" / "chemostat.yaml"))[0]
+    worker = Worker(exp)
+    pb, decide = worker.problem, worker.decide
+    baseline = with_retries(decide.reference, worker.rescue)
+    rng = np.random.default_rng(3)
+    routes: dict[str, int] = {}
+    for x in pb.box_min + (pb.box_max - pb.box_min) * rng.random((240, pb.n)):
+        got = decide(x)
+        routes[got.how] = routes.get(got.how, 0) + 1
+        ref = baseline.solve(x)
+        assert got.feasible == ref.success, (x, got.how)
+        if got.how in ("cold+first", "phase1+first"):
+            sol = got.solution
+            assert sol is not None and sol.success
+            assert violation(pb, pb.rollout(x, sol.u)) <= 1e-8
+            assert np.max(np.abs(sol.u - ref.u)) <= 1e-5, (x, got.how)
+    assert routes.get("cold+first", 0) >= 5 and routes.get("phase1+first", 0) >= 1, routes
+    assert routes.get("phase1", 0) >= 5, routes  # (infeasible states: FATROP behind the SQP)

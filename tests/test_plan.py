@@ -70,6 +70,11 @@ def test_the_plans_labels_are_what_the_reference_runs_workers_recorded(name: str
     plan = plan_solvers(exp, _caps(exp))
     recorded = {role: labels[0] for role, labels in manifest["solvers"].items()}
     assert all(len(labels) == 1 for labels in manifest["solvers"].values())
+    # Since those runs, FATROP answers behind the phase-1 SQP where its verdict is
+    # unsure (up to 3 states): that one label, and no other, is new.
+    sqp_only = label_of(Role.PHASE1, Method.PHASE1_SQP, True)
+    if recorded.get("phase1") == sqp_only:
+        recorded["phase1"] = label_of(Role.PHASE1, Method.PHASE1_SQP_FATROP, True)
     assert plan.labels() == recorded
 
 
@@ -78,10 +83,25 @@ def test_the_fast_setup_on_the_papers_system() -> None:
     assert plan == {
         "reference": ("ipopt", True),
         "feasibility": ("quick_condensed", True),
-        "phase1": ("phase1_sqp", True),
+        "phase1": ("phase1_sqp_fatrop", True),
         "first": ("sqp_stagewise", True),
         "closed_loop": ("sqp_stagewise", True),
     }
+    without_fatrop = _methods(CONFIGS / "paper.yaml", fatrop=False)
+    assert without_fatrop["phase1"] == ("phase1_sqp", True)
+
+
+def test_without_a_lattice_the_first_nlps_sqp_tries_before_the_phase1_problem() -> None:
+    """A state the quick test does not certify: the first NLP's SQP from the cold start
+    (the ``first`` fallback), then the phase-1 problem; with a lattice (the paper's
+    config) not, and not where the first NLP is IPOPT's (``first: ipopt``)."""
+    for name, chain in [
+        ("smoke/chen_allgower", (Fallback.FIRST, Fallback.PHASE1, Fallback.REFERENCE)),
+        ("paper", (Fallback.PHASE1, Fallback.REFERENCE)),
+        ("systems/cart_pendulum", (Fallback.PHASE1, Fallback.REFERENCE)),
+    ]:
+        exp = _exp(CONFIGS / f"{name}.yaml")
+        assert plan_solvers(exp, _caps(exp))[Role.FEASIBILITY].fallback == chain, name
 
 
 def test_without_a_compiler_everything_is_casadis_library_code() -> None:
@@ -113,7 +133,7 @@ def test_four_states_plan_stage_wise_tests_and_fatrop_where_casadi_has_it() -> N
     q = plan[Role.FEASIBILITY]
     # (beyond DAQP's size: no condensed quick test)
     assert q.candidates == (Method.QUICK_STAGEWISE, Method.SQP)
-    assert q.fallback == (Fallback.PHASE1, Fallback.REFERENCE)
+    assert q.fallback == (Fallback.FIRST, Fallback.PHASE1, Fallback.REFERENCE)
     assert plan[Role.PHASE1].method is Method.PHASE1_FATROP
     assert plan_solvers(exp, _caps(exp, fatrop=False))[Role.PHASE1].method is Method.IPOPT
 

@@ -72,7 +72,7 @@ def test_fatrop_finds_ipopts_minimum_violation() -> None:
     kinds = set()
     for x0 in _uncertified(worker, 10, seed=5):
         with large_sources(False):
-            value, clear = phase1._fatrop_violation(x0, True)
+            value, clear, _ = phase1._fatrop_violation(x0, True)
         assert value <= threshold or clear
         assert value <= threshold or value > PHASE1_SQP_CLEAR * threshold
         phase1._last = None
@@ -131,7 +131,7 @@ def test_a_state_fatrop_finds_feasible_is_decided_by_the_reference() -> None:
         assert not phase1._fatrop_trusted()
     for x0 in _uncertified(worker, 40, seed=5):
         with large_sources(False):
-            value, _ = phase1._fatrop_violation(x0, False)
+            value, _, _ = phase1._fatrop_violation(x0, False)
         if value <= phase1.infeasible_above:
             break
     else:
@@ -155,7 +155,7 @@ def test_fatrops_infeasible_is_confirmed_by_ipopt_where_untrusted() -> None:
     x0 = np.array(CART_603)
     with large_sources(False):
         assert not phase1._fatrop_trusted()
-        fatrop, _ = phase1._fatrop_violation(x0, False)
+        fatrop, _, _ = phase1._fatrop_violation(x0, False)
         phase1._last = None
         value = phase1.violation(x0)
     assert fatrop > PHASE1_CONFIRM_BELOW
@@ -190,7 +190,7 @@ def test_where_untrusted_fatrop_decides_only_clearly_infeasible_states() -> None
     for x0 in [*_uncertified(worker, 30, seed=7), np.array(CART_228), np.array(CART_603)]:
         phase1._last = None
         asked.clear()
-        fatrop, clear = phase1._fatrop_violation(x0, False)
+        fatrop, clear, _ = phase1._fatrop_violation(x0, False)
         value = phase1.violation(x0)
         if clear:
             assert asked == [] and value == fatrop > FATROP_SURE_ABOVE

@@ -59,6 +59,8 @@ class Method(StrEnum):
     QUICK_STAGEWISE = "quick_stagewise"  # the quick test with stage-wise convex QPs
     PHASE1_SQP = "phase1_sqp"  # a compiled SQP on the phase-1 problem, IPOPT where unsure
     PHASE1_FATROP = "phase1_fatrop"  # FATROP on the phase-1 problem, IPOPT where unsure
+    # the compiled SQP, FATROP where its verdict is unsure, IPOPT where FATROP's is
+    PHASE1_SQP_FATROP = "phase1_sqp_fatrop"
     RTI = "rti"  # one convex-Hessian SQP iteration
 
 
@@ -70,6 +72,9 @@ class Fallback(StrEnum):
     REFERENCE = "reference"  # IPOPT from its cold start
     RETRIES = "retries"  # IPOPT from other starts, the phase-1 problem before "infeasible"
     PHASE1 = "phase1"  # the phase-1 problem decides (a feasibility decision)
+    # the first NLP's SQP alone from the cold start: converged, it is a certificate (and
+    # the sample's first NLP); a feasibility decision's, before the phase-1 problem
+    FIRST = "first"
 
 
 @dataclass(frozen=True)
@@ -169,6 +174,10 @@ def label_of(role: Role, method: Method, compiled: bool) -> str:
         Method.QUICK_CONDENSED: "sqp, condensed QPs by DAQP (compiled C)",
         Method.QUICK_STAGEWISE: "sqp, convex Hessian, stage-wise QPs (Riccati; compiled C)",
         Method.PHASE1_SQP: "sqp (compiled C) first, ipopt where unsure",
+        Method.PHASE1_SQP_FATROP: (
+            "sqp (compiled C) first, fatrop where unsure (its infeasible verdicts where its"
+            f" trust check passes, else above {FATROP_SURE_ABOVE:g} only), ipopt where both are"
+        ),
         Method.PHASE1_FATROP: (
             "fatrop (stage-wise interior point) first; its infeasible verdicts where its"
             f" trust check passes, else above {FATROP_SURE_ABOVE:g} only, and ipopt's below"
@@ -270,7 +279,8 @@ def plan_solvers(exp: Experiment, caps: Capabilities) -> SolverPlan:
     # "infeasible" (the same computation: both setups reach the same verdict).
     phase1_object = s.reference.retry or f.confirm == "phase1"
     if compiled and caps.states <= PHASE1_SQP_MAX_STATES and caps.compiler:
-        phase1_method = Method.PHASE1_SQP
+        # FATROP behind the SQP where CasADi has it (feasibility.phase1, ``then_fatrop``)
+        phase1_method = Method.PHASE1_SQP_FATROP if caps.fatrop else Method.PHASE1_SQP
     elif caps.states > PHASE1_SQP_MAX_STATES and caps.fatrop:
         phase1_method = Method.PHASE1_FATROP
     else:
@@ -295,7 +305,13 @@ def plan_solvers(exp: Experiment, caps: Capabilities) -> SolverPlan:
                if cands[0] is Method.QUICK_STAGEWISE
                else "CasADi's sqpmethod" + (" as generated C" if can_compile else ""))
         )  # fmt: skip
-        chain = (Fallback.PHASE1, Fallback.REFERENCE) if decision_phase1 else (Fallback.REFERENCE,)
+        chain: tuple[Fallback, ...] = (
+            (Fallback.PHASE1, Fallback.REFERENCE) if decision_phase1 else (Fallback.REFERENCE,)
+        )
+        if decision_phase1 and s.first == "sqp" and not f.grid:
+            # A state the quick test does not certify: the first NLP's SQP from the cold
+            # start before the phase-1 problem (see feasibility.decider, "cold+first").
+            chain = (Fallback.FIRST, *chain)
         roles[Role.FEASIBILITY] = RolePlan(
             cands[0], compiled and (cands[0] is not Method.SQP or can_compile), why,
             candidates=tuple(cands), fallback=chain,
@@ -309,10 +325,13 @@ def plan_solvers(exp: Experiment, caps: Capabilities) -> SolverPlan:
         if decision_phase1:
             roles[Role.PHASE1] = RolePlan(
                 phase1_method,
-                phase1_method is Method.PHASE1_SQP,
+                phase1_method in (Method.PHASE1_SQP, Method.PHASE1_SQP_FATROP),
                 {
                     Method.PHASE1_SQP: "the phase-1 problem by a compiled SQP (up to "
                     f"{PHASE1_SQP_MAX_STATES} states), IPOPT where its verdict is unsure",
+                    Method.PHASE1_SQP_FATROP: "the phase-1 problem by a compiled SQP (up to "
+                    f"{PHASE1_SQP_MAX_STATES} states), FATROP where its verdict is unsure, "
+                    "IPOPT where FATROP's is",
                     Method.PHASE1_FATROP: "the phase-1 problem by FATROP in stage order "
                     f"(beyond {PHASE1_SQP_MAX_STATES} states), IPOPT where unsure",
                     Method.IPOPT: "the phase-1 problem by IPOPT",

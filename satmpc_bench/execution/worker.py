@@ -135,6 +135,7 @@ class Worker:
         plan = plan.realised(Role.REFERENCE, Method.IPOPT, self.reference.compiled)
         first_by: dict[Method, Literal["sqp", "fatrop", "ipopt"]] = {
             Method.PHASE1_SQP: "sqp",
+            Method.PHASE1_SQP_FATROP: "sqp",
             Method.PHASE1_FATROP: "fatrop",
         }
         phase1_any = None
@@ -144,6 +145,7 @@ class Worker:
                 compiled=compiled,
                 compiled_ipopt=ref_plan.compiled,
                 first=first_by.get(plan.phase1_method, "ipopt"),
+                then_fatrop=plan.phase1_method is Method.PHASE1_SQP_FATROP,
             )
         self.rescue: Rescue | None = None
         if s.reference.retry and phase1_any is not None:
@@ -200,13 +202,14 @@ class Worker:
         # baseline's verdict is (a state it fails on is not rejected before them), or
         # the SQP from the certificate with the reference behind it
         self.first_solver: OCPSolver = with_retries(self.reference, self.rescue)
+        fast_first: SqpSolver | None = None
         if sqp is not None and Role.FIRST in sqp_roles:
             # Multiple shooting from the same start where the stage-wise SQP does not
             # converge: RiccatiSqp's own call. Measured on 175 / 200 certified states of
             # the quadruple tank / van de Vusse: converged at 164 / 195, to multiple
             # shooting's answer (w within 4e-10 relative), in a fifth of its time
             # (docs/performance-log.md, "the first NLP, stage-wise").
-            fast = self._first_built(sqp, plan[Role.FIRST].candidates, *tm)
+            fast = fast_first = self._first_built(sqp, plan[Role.FIRST].candidates, *tm)
             plan = plan.realised(Role.FIRST, _method_of(fast), fast.compiled)
             # The first NLP classifies the sample: where SQP and IPOPT could classify a
             # weakly active bound differently, the reference decides.
@@ -216,6 +219,9 @@ class Worker:
                 weak_bounds_of=(pb, exp.saturation.tol),
                 rescue=self.rescue,
             )
+        attempt = None
+        if fast_first is not None and Fallback.FIRST in q_plan.fallback:
+            attempt = fast_first.attempt
         self.decide = Decider(
             pb,
             self.reference,
@@ -224,6 +230,7 @@ class Worker:
             phase1,
             Role.FIRST in sqp_roles,
             rescue=self.rescue,
+            attempt=attempt,
         )
         self.classic: Policy = Classic(NoOptions(), exp.horizon, "classic")
         self.rti_solver: OCPSolver | None = None
@@ -257,10 +264,11 @@ class Worker:
         plan = self._built_plan
         phase1 = self._phase1_of_plan
         if phase1 is not None and plan.get(Role.PHASE1) is not None:
-            got = {"sqp": Method.PHASE1_SQP, "fatrop": Method.PHASE1_FATROP}.get(
+            sqp_method = Method.PHASE1_SQP_FATROP if phase1.then_fatrop else Method.PHASE1_SQP
+            got = {"sqp": sqp_method, "fatrop": Method.PHASE1_FATROP}.get(
                 phase1.first, Method.IPOPT
             )
-            plan = plan.realised(Role.PHASE1, got, got is Method.PHASE1_SQP)
+            plan = plan.realised(Role.PHASE1, got, got is sqp_method)
         return plan
 
     @property

@@ -23,7 +23,7 @@ fast path decides with the same verdicts:
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -93,9 +93,11 @@ class Route(StrEnum):
     GRID_FIRST = "grid+first"  # a trusted feasible cell: the first NLP from a cold start
     CELL_FIRST = "cell+first"  # the own cell's corners feasible: the same
     CERTIFICATE = "certificate"  # the quick test's certificate, then the first NLP
+    COLD_FIRST = "cold+first"  # no certificate: the first NLP's SQP from the cold start
     QUICK_TEST = "quick test"  # the quick test's "infeasible", the lattice silent
     PHASE1 = "phase1"  # the minimum violation above its threshold
     PHASE1_REFERENCE = "phase1+reference"  # a small violation: the baseline's verdict
+    PHASE1_FIRST = "phase1+first"  # feasible by phase 1: the first NLP from its plan
     REFERENCE = "reference"  # IPOPT on the OCP, then its retries (the baseline)
 
 
@@ -124,10 +126,15 @@ class Decider:
     4. the quick test certifies it: the first NLP from the certificate, which must
        converge (SQP, else IPOPT) or the state is rejected after all (``certificate``);
     5. with a lattice: the quick test's "infeasible" where the lattice has no verdict
-       (``quick test``); without a phase-1 problem, the reference otherwise;
+       (``quick test``); without a phase-1 problem, the reference otherwise; without a
+       lattice, with a phase-1 problem and ``attempt`` (the plan's ``first`` fallback of
+       the feasibility role): the first NLP's SQP from the cold start; converged is a
+       certificate (``cold+first``);
     6. the phase-1 problem: a violation above its threshold (and above
        PHASE1_CONFIRM_BELOW) is infeasible (``phase1``); a smaller one, a possible local
-       miss, goes to the reference, then its retries (``phase1+reference``);
+       miss, goes to the reference, then its retries (``phase1+reference``); within the
+       threshold, with ``attempt``, the first NLP's SQP from the phase-1 plan first: a
+       certificate where it converges (``phase1+first``);
     7. without a phase-1 problem: the quick test's "infeasible" (``quick test``), else
        the reference (``reference``).
 
@@ -145,6 +152,7 @@ class Decider:
         phase1: Phase1 | None,
         warm_first: bool = True,
         rescue: RescueFn | None = None,
+        attempt: Callable[[FloatArray, FloatArray | None], Solution] | None = None,
     ) -> None:
         self.problem = problem
         # Start the first NLP from the certificate (SQP), or cold as the baseline does
@@ -157,6 +165,9 @@ class Decider:
         self.first = first
         self.quick = quick
         self.phase1 = phase1
+        # The first NLP's SQP alone from the cold start, tried where the quick test does
+        # not certify a state and no lattice answers (the class docstring, step 5).
+        self.attempt = attempt
         self.grid: FeasibilityGrid | None = None
         self.outer: OuterSet | None = None
         self._outer_data: object = None
@@ -287,10 +298,29 @@ class Decider:
                 return Decision(False, time.perf_counter() - t0, None, Route.QUICK_TEST)
             if self.phase1 is None:
                 return self._reference(x0, t0)  # unsure, or the grid and the test disagree
+        if self.attempt is not None and self.warm_first and self.phase1 is not None:
+            # Uncertified, no lattice: the first NLP's SQP from the cold start. Converged,
+            # it meets every constraint (to 1e-10), a certificate, and the first NLP
+            # starts from it; the phase-1 problem and IPOPT then decide only what it
+            # leaves. Measured on the Haldane chemostat (benchmarks/configs): 15 of 20
+            # such feasible states converged, in 0.07-0.25 ms, where the phase-1
+            # problem and the reference took ~11 ms; on infeasible ones it fails in
+            # 0.2-1.5 ms (docs/performance-log.md, "cold+first").
+            tried = self.attempt(x0, None)
+            if tried.success:
+                return self._first(x0, tried, time.perf_counter() - t0, Route.COLD_FIRST)
         if self.phase1 is not None:
             v = self.phase1.violation(x0)
             if v > max(self.phase1.infeasible_above, PHASE1_CONFIRM_BELOW):
                 return Decision(False, time.perf_counter() - t0, None, Route.PHASE1)
+            attempt = self.attempt
+            plan = self.phase1.feasible_plan(x0) if attempt is not None else None
+            if attempt is not None and plan is not None and self.warm_first:
+                # Feasible by the phase-1 problem, whose plan is feasible: the first NLP's
+                # SQP from it; converged, a certificate as at step 5.
+                tried = attempt(x0, plan)
+                if tried.success:
+                    return self._first(x0, tried, time.perf_counter() - t0, Route.PHASE1_FIRST)
             # Feasible, or a small local minimum of the violation, which may be a local
             # solver's miss: the baseline's own computation decides (IPOPT on the OCP,
             # then the retries, whose phase-1 problem is IPOPT's, as in the baseline).

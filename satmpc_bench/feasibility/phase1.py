@@ -104,6 +104,7 @@ class Phase1:
         compiled: bool = False,
         compiled_ipopt: bool = False,
         first: Literal["sqp", "fatrop", "ipopt"] = "ipopt",
+        then_fatrop: bool = False,
     ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
@@ -173,6 +174,16 @@ class Phase1:
         # first asked, as IPOPT is.
         self._fatrop: StagewisePhase1 | None = None
         self._use_fatrop = first == "fatrop"
+        # ``then_fatrop`` (the plan's candidates: the SQP, FATROP, IPOPT): where the SQP's
+        # verdict is unsure, FATROP before IPOPT, as beyond 3 states. Measured on the
+        # Haldane chemostat's uncertified draws: the SQP converged on none of 22
+        # infeasible ones in its 30 iterations (1.3-7 ms), IPOPT then took ~6-7 ms from
+        # each of its two starts; FATROP 1.1-2.2 ms per start, IPOPT's value at each
+        # (docs/performance-log.md, "then_fatrop").
+        self._fatrop_after_sqp = first == "sqp" and then_fatrop
+        # The plan (w) of the last state whose violation was within the threshold, from
+        # the solve that found it: a feasible start for the OCP (feasible_plan).
+        self._plan: tuple[bytes, FloatArray] | None = None
         self._compiled = compiled
         self._trusted: bool | None = None
         self._stagewise = (
@@ -204,6 +215,11 @@ class Phase1:
         if self._sqp is not None or (self._sqp_planned and not self._sqp_built):
             return "sqp"
         return "fatrop" if self._use_fatrop else "ipopt"
+
+    @property
+    def then_fatrop(self) -> bool:
+        """FATROP answers where the SQP's verdict is unsure (before IPOPT)."""
+        return self._fatrop_after_sqp
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""
@@ -264,11 +280,37 @@ class Phase1:
         starts, as before. This is the decider's question only; the retries ask
         :meth:`solve_at`.
         """
-        if self._use_fatrop:
-            value, clear = self._fatrop_violation(x0, self._fatrop_trusted())
+        key = np.asarray(x0, dtype=float).tobytes()
+        if self._use_fatrop or self._fatrop_after_sqp:
+            if self._fatrop_after_sqp:
+                got = self._sqp_solve(x0)
+                if got is not None and self._clear(got):
+                    return got[0]
+                if got is not None and got[0] <= self.infeasible_above:
+                    # Converged within the threshold: the caller asks the OCP, which the
+                    # baseline's verdict rests on, and may start it from this plan.
+                    self._plan = (key, got[1])
+                    return got[0]
+            value, clear, w = self._fatrop_violation(x0, self._fatrop_trusted())
+            if value <= self.infeasible_above:
+                self._plan = (key, w)
             if value <= self.infeasible_above or clear:
                 return value
-        return self.solve_at(x0)[0]
+            best, w2, _ = self.solve_at(x0, sqp=not self._fatrop_after_sqp)
+        else:
+            best, w2, _ = self.solve_at(x0)
+        if best <= self.infeasible_above and w2 is not None:
+            self._plan = (key, w2)
+        return best
+
+    def feasible_plan(self, x0: FloatArray) -> FloatArray | None:
+        """The plan w (inputs and states, the OCP's layout) the last :meth:`violation` call
+        at this state found within the threshold, else None: a start from which the OCP's
+        SQP may converge where its cold start did not."""
+        key = np.asarray(x0, dtype=float).tobytes()
+        if self._plan is None or self._plan[0] != key:
+            return None
+        return self._plan[1].copy()
 
     def _fatrop_trusted(self) -> bool:
         """Does FATROP find IPOPT's local minimum from each of IPOPT's two starts, at
@@ -313,7 +355,7 @@ class Phase1:
 
         return bool(remembered("phase1-fatrop", key, compute)[0]["trusted"])
 
-    def _fatrop_violation(self, x0: FloatArray, trusted: bool) -> tuple[float, bool]:
+    def _fatrop_violation(self, x0: FloatArray, trusted: bool) -> tuple[float, bool, FloatArray]:
         """FATROP from IPOPT's two starts: (the smaller violation, clear: converged from
         both to a violation above the level, PHASE1_SQP_CLEAR times the threshold where
         ``trusted``, else FATROP_SURE_ABOVE). The second start runs where the first leaves
@@ -327,30 +369,47 @@ class Phase1:
         assert self._fatrop is not None  # (built by _fatrop_trusted)
         threshold = self.infeasible_above
         level = PHASE1_SQP_CLEAR * threshold if trusted else FATROP_SURE_ABOVE
-        value, _, ok = self._fatrop.solve(x0, self._cold_start(x0))
+        value, w, ok = self._fatrop.solve(x0, self._cold_start(x0))
         if value <= threshold or not (trusted or (ok and value > level)):
-            return value, False
-        other, _, ok2 = self._fatrop.solve(x0, self._start(self._rollout_guess(x0)))
-        return min(value, other), ok and ok2 and value > level and other > level
+            return value, False, w
+        other, w2, ok2 = self._fatrop.solve(x0, self._start(self._rollout_guess(x0)))
+        clear = ok and ok2 and value > level and other > level
+        return (other, clear, w2) if other < value else (value, clear, w)
 
-    def solve_at(self, x0: FloatArray) -> tuple[float, FloatArray | None, float]:
+    def _sqp_solve(self, x0: FloatArray) -> tuple[float, FloatArray] | None:
+        """The compiled SQP's converged (violation, w) from the cold start, else None (not
+        built or not converged). A violation PHASE1_SQP_CLEAR times the threshold is a
+        verdict, remembered as :meth:`solve_at`'s."""
+        sqp = self.phase1_sqp()
+        if sqp is None:
+            return None
+        pb = self.problem
+        w_all, ok, _, _, _ = sqp(self._cold_start(x0), x0)
+        nw = pb.horizon * pb.layout.block
+        value = float(np.sum(w_all[nw:])) if ok else math.nan
+        if not ok or not math.isfinite(value):
+            return None
+        if value > PHASE1_SQP_CLEAR * self.infeasible_above:
+            key = np.asarray(x0, dtype=float).tobytes()
+            self._last = (key, value, w_all[:nw].copy())
+        return value, w_all[:nw].copy()
+
+    def _clear(self, got: tuple[float, FloatArray] | None) -> bool:
+        return got is not None and got[0] > PHASE1_SQP_CLEAR * self.infeasible_above
+
+    def solve_at(self, x0: FloatArray, sqp: bool = True) -> tuple[float, FloatArray | None, float]:
         """(violation, the decision vector w of the better start, seconds), remembered for
         the last state asked: the feasibility decision and the retries of
-        :mod:`satmpc_bench.feasibility.rescue` ask for the same state one after the other."""
+        :mod:`satmpc_bench.feasibility.rescue` ask for the same state one after the other.
+        ``sqp``: try the compiled SQP first (the caller has not)."""
         key = np.asarray(x0, dtype=float).tobytes()
         if self._last is not None and self._last[0] == key:
             return self._last[1], self._last[2], 0.0
         t0 = time.perf_counter()
         pb = self.problem
-        sqp = self.phase1_sqp()
-        if sqp is not None:
-            start = self._cold_start(x0)
-            w_all, ok, _, _, _ = sqp(start, x0)
-            nw = pb.horizon * pb.layout.block
-            value = float(np.sum(w_all[nw:])) if ok else math.nan
-            if ok and value > PHASE1_SQP_CLEAR * self.infeasible_above:
-                self._last = (key, value, w_all[:nw].copy())
-                return value, w_all[:nw].copy(), time.perf_counter() - t0
+        got = self._sqp_solve(x0) if sqp else None
+        if got is not None and self._clear(got):
+            return got[0], got[1], time.perf_counter() - t0
         best, w = self._solve(x0, np.tile(x0, (pb.horizon + 1, 1)))
         if best > self.infeasible_above:
             other, w2 = self._solve(x0, self._rollout_guess(x0))

@@ -61,6 +61,19 @@ class SqpSolver:
         return Solution(u, x, ok, status, iters, seconds, self.name, w=w,
                         lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
 
+    def attempt(self, x0: FloatArray, w0: FloatArray | None = None) -> Solution:
+        """The SQP alone from the cold start (or the plan ``w0``): the stage-wise one
+        where this solver is stage-wise, without the multiple-shooting second try that
+        :meth:`solve` makes (a feasibility decision's try: where it does not converge,
+        other tests decide)."""
+        w0 = cold_guess(self.problem, x0) if w0 is None else w0
+        sqp = self._sqp
+        call = sqp.stage_wise if isinstance(sqp, RiccatiSqp) else sqp
+        w, ok, status, iters, seconds = call(w0, x0)
+        u, x = split_w(self.problem, w, x0)
+        return Solution(u, x, ok, status, iters, seconds, self.name, w=w,
+                        lam_w=sqp.lam_w.copy(), lam_g=sqp.lam_g.copy())  # fmt: skip
+
     @property
     def compiled(self) -> bool:
         """Runs as compiled C (else CasADi's library solver)."""

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from satmpc_bench.config.models import Experiment
-from satmpc_bench.execution.bench import agreement_of, baseline_of
+from satmpc_bench.execution.bench import agreement_of, baseline_of, differing_pairs, summary
 from satmpc_bench.execution.plan import Capabilities, label_of_record
 from satmpc_bench.execution.runner import run_chunk, run_experiment
 from satmpc_bench.native.cache import compiler
@@ -126,3 +126,25 @@ def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:
         expected = to_table(name, getattr(frames, name), None)
         assert expected.num_rows > 0
         assert direct.tables[name].equals(expected), name
+
+
+def test_every_differing_pair_gets_its_category_and_cost_difference() -> None:
+    """The bench names each trajectory whose answers differ, by outcome: a status that
+    differs is a solver's failure, costs within 1e-4 relative a tolerance, farther apart
+    another optimum; the cost difference is given also where the NLP counts differ."""
+    m = pd.DataFrame({
+        "sample_id": [3, 4, 5], "controller": ["classic", "reuse", "classic"],
+        "scenario": ["nominal"] * 3,
+        "status_f": ["ok", "ok", "ok"], "status_b": ["ok", "ok", "infeasible"],
+        "n_nlp_f": [14, 12, 14], "n_nlp_b": [16, 12, 10],
+        "cost_f": [53.9, 2.0000001, 20.0], "cost_b": [49.4, 2.0, 13.8],
+    })  # fmt: skip
+    got = differing_pairs(m)
+    assert [p["category"] for p in got] == ["another optimum", "tolerance", "solver failure"]
+    assert got[0]["cost_difference_pct"] == pytest.approx(100 * 4.5 / 49.4)
+    assert got[0]["n_nlp"] == [14, 16] and got[2]["status"] == ["ok", "infeasible"]
+    fig = {"wall_seconds": 1.0}
+    text = summary({"setups": {"fast": fig, "baseline": fig}, "speedup": 1.0,
+                    "agreement": {"differing_pairs": got}})  # fmt: skip
+    assert "3/classic/nominal: another optimum; status ok, ok; NLPs 14, 16" in text
+    assert "(+9.11 %)" in text

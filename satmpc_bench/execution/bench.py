@@ -127,6 +127,7 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
     }
     return {
         "disagreements": disagreements,
+        "differing_pairs": differing_pairs(m[~same.to_numpy()]),
         "same_samples": same_x0,
         "samples_with_all_decisions_agreeing_share": float(np.mean(same_draws)),
         "draws": [int(sa["n_draws"].sum()), int(sb["n_draws"].sum())],
@@ -135,6 +136,41 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         "trajectories_compared": len(m),
         "max_table_difference_pp": pp,
     }
+
+
+# Costs closer than this (relative) count as the same optimum reached to another
+# tolerance; farther apart, with the same statuses, as another optimum (or another path).
+SAME_OPTIMUM_RTOL = 1e-4
+
+
+def differing_pairs(m: pd.DataFrame) -> list[dict[str, Any]]:
+    """Every trajectory whose fast and baseline answers differ (``m``: the merged rows,
+    suffixes _f and _b), with both statuses, NLP counts and costs, the cost difference
+    (fast over baseline, %) and its category by outcome: ``solver failure`` (the
+    statuses differ: one setup's solver stopped the loop), ``tolerance`` (costs within
+    SAME_OPTIMUM_RTOL), ``another optimum`` (both ended alike at costs farther apart:
+    a different local optimum or path somewhere along the loop; which one is the NLP's
+    better optimum is not checked here)."""
+    out = []
+    rows: list[dict[Any, Any]] = m.to_dict("records")
+    for r in rows:
+        cf, cb = float(r["cost_f"]), float(r["cost_b"])
+        diff = 100.0 * (cf - cb) / abs(cb) if np.isfinite(cf) and np.isfinite(cb) and cb else None
+        if r["status_f"] != r["status_b"]:
+            kind = "solver failure"
+        elif np.isclose(cf, cb, rtol=SAME_OPTIMUM_RTOL, atol=1e-12):
+            kind = "tolerance"
+        else:
+            kind = "another optimum"
+        out.append({
+            "trajectory": f"{r['sample_id']}/{r['controller']}/{r['scenario']}",
+            "category": kind,
+            "status": [str(r["status_f"]), str(r["status_b"])],
+            "n_nlp": [int(r["n_nlp_f"]), int(r["n_nlp_b"])],
+            "cost": [cf, cb],
+            "cost_difference_pct": diff,
+        })  # fmt: skip
+    return out
 
 
 def prepare_machine(exp: Experiment) -> Worker:
@@ -237,9 +273,21 @@ def summary(result: dict[str, Any]) -> str:
         lines.append(f"{a} walls (first before {b}, the rest after): {shown} s; median used")
     lines.append(f"ratio ({b} wall / {a} wall): {result['speedup']:.2f}x")
     for k, v in result["agreement"].items():
-        if k != "disagreements":
+        if k not in ("disagreements", "differing_pairs"):
             lines.append(f"{k}: {v}")
     for kind, where in result["agreement"].get("disagreements", {}).items():
         shown = ", ".join(map(str, where[:10])) + (" ..." if len(where) > 10 else "")
         lines.append(f"disagreements, {kind}: {len(where)}" + (f" ({shown})" if where else ""))
+    pairs = result["agreement"].get("differing_pairs", [])
+    if pairs:
+        lines.append("differing trajectories (fast, baseline):")
+    for p in pairs[:20]:
+        diff = p["cost_difference_pct"]
+        lines.append(
+            f"  {p['trajectory']}: {p['category']}; status {p['status'][0]}, {p['status'][1]};"
+            f" NLPs {p['n_nlp'][0]}, {p['n_nlp'][1]}; cost {p['cost'][0]:.6g}, {p['cost'][1]:.6g}"
+            + (f" ({diff:+.3g} %)" if diff is not None else "")
+        )
+    if len(pairs) > 20:
+        lines.append(f"  ... {len(pairs) - 20} more (--json has them all)")
     return "\n".join(lines)

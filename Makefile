@@ -41,6 +41,13 @@ docs: $(STAMP)
 bench: $(STAMP)
 	$(if $(SYSTEM),$(BIN)/satmpc-bench bench configs/systems/$(SYSTEM).yaml --samples $(BENCH_SAMPLES) --repeats 3 --json results/bench/bench-$(SYSTEM)-$(BENCH_SAMPLES).json,$(BIN)/python -m benchmarks.bench --samples $(BENCH_SAMPLES))
 
+# The textbook models of benchmarks/configs, as a new user writes them (no solver block),
+# each against its baseline on the same samples: docs/performance.md, "Your own model".
+MODELS := oscillator:400 pendulum:200 three_state:200 chemostat:400 exothermic_cstr:200
+
+bench-models: $(STAMP)
+	for m in $(MODELS); do n=$${m%%:*}; k=$${m##*:}; $(BIN)/satmpc-bench bench benchmarks/configs/$$n.yaml --samples $$k --repeats 3 --quiet --json results/bench/bench-$$n-$$k.json > /dev/null || exit 1; done
+
 bench-dask: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --dask --samples $(BENCH_SAMPLES)
 

@@ -21,7 +21,7 @@ from satmpc_bench.storage.runs import read_run
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
-TIMING = {"decide_seconds", "first_seconds", "solve_seconds"}
+TIMING = {"decide_seconds", "decision_seconds", "first_seconds", "solve_seconds"}
 
 
 def tables_without_timings(path: Path) -> dict[str, pd.DataFrame]:

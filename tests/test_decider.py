@@ -355,4 +355,4 @@ def test_uncertified_states_get_certificates_from_the_first_nlps_sqp() -> None:
             assert violation(pb, pb.rollout(x, sol.u)) <= 1e-8
             assert np.max(np.abs(sol.u - ref.u)) <= 1e-5, (x, got.how)
     assert routes.get("cold+first", 0) >= 5 and routes.get("phase1+first", 0) >= 1, routes
-    assert routes.get("phase1", 0) >= 5, routes  # (infeasible states: FATROP behind the SQP)
+    assert routes.get("phase1", 0) >= 5, routes

@@ -70,11 +70,6 @@ def test_the_plans_labels_are_what_the_reference_runs_workers_recorded(name: str
     plan = plan_solvers(exp, _caps(exp))
     recorded = {role: labels[0] for role, labels in manifest["solvers"].items()}
     assert all(len(labels) == 1 for labels in manifest["solvers"].values())
-    # Since those runs, FATROP answers behind the phase-1 SQP where its verdict is
-    # unsure (up to 3 states): that one label, and no other, is new.
-    sqp_only = label_of(Role.PHASE1, Method.PHASE1_SQP, True)
-    if recorded.get("phase1") == sqp_only:
-        recorded["phase1"] = label_of(Role.PHASE1, Method.PHASE1_SQP_FATROP, True)
     assert plan.labels() == recorded
 
 
@@ -83,12 +78,10 @@ def test_the_fast_setup_on_the_papers_system() -> None:
     assert plan == {
         "reference": ("ipopt", True),
         "feasibility": ("quick_condensed", True),
-        "phase1": ("phase1_sqp_fatrop", True),
+        "phase1": ("phase1_sqp", True),
         "first": ("sqp_stagewise", True),
         "closed_loop": ("sqp_stagewise", True),
     }
-    without_fatrop = _methods(CONFIGS / "paper.yaml", fatrop=False)
-    assert without_fatrop["phase1"] == ("phase1_sqp", True)
 
 
 def test_without_a_lattice_the_first_nlps_sqp_tries_before_the_phase1_problem() -> None:

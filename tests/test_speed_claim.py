@@ -15,7 +15,7 @@ import pytest
 
 from satmpc_bench.config.models import Experiment
 from satmpc_bench.execution.bench import agreement_of, baseline_of, differing_pairs, summary
-from satmpc_bench.execution.plan import Capabilities, label_of_record
+from satmpc_bench.execution.plan import label_of_record
 from satmpc_bench.execution.runner import run_chunk, run_experiment
 from satmpc_bench.native.cache import compiler
 from satmpc_bench.storage.runs import RunWriter, new_meta, read_run
@@ -28,9 +28,7 @@ def baseline_run(tmp_path_factory: pytest.TempPathFactory, smoke_exp: Experiment
     return out
 
 
-def test_fast_setup_equals_the_ipopt_baseline(
-    smoke_run: Path, baseline_run: Path, smoke_exp: Experiment
-) -> None:
+def test_fast_setup_equals_the_ipopt_baseline(smoke_run: Path, baseline_run: Path) -> None:
     fast, base = read_run(smoke_run), read_run(baseline_run)
     assert fast.manifest["config"]["solver"]["sqp"]["compiled"] == "auto"
     assert base.manifest["config"]["solver"]["closed_loop"] == "ipopt"
@@ -48,8 +46,7 @@ def test_fast_setup_equals_the_ipopt_baseline(
     assert reference in ([("ipopt", True)], [("ipopt", False)])
     if not cc:
         assert reference == [("ipopt", False)]
-    fatrop = Capabilities.detect(smoke_exp).fatrop  # (FATROP behind the phase-1 SQP)
-    phase1 = [("phase1_sqp_fatrop" if fatrop else "phase1_sqp", True)] if cc else [("ipopt", False)]
+    phase1 = [("phase1_sqp", True)] if cc else [("ipopt", False)]
     assert plan == {"feasibility": quick, "first": stagewise,
                     "closed_loop": stagewise, "phase1": phase1}  # fmt: skip
     assert fast.manifest["solvers"] == {

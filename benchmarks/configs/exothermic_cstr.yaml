@@ -27,6 +27,6 @@ cost:
   terminal: {method: auto}
 horizon: 15
 sampling:
-  n_samples: 100
+  n_samples: 200
 disturbance:
   bound: [0.001, 0.1]

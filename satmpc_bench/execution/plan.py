@@ -59,8 +59,6 @@ class Method(StrEnum):
     QUICK_STAGEWISE = "quick_stagewise"  # the quick test with stage-wise convex QPs
     PHASE1_SQP = "phase1_sqp"  # a compiled SQP on the phase-1 problem, IPOPT where unsure
     PHASE1_FATROP = "phase1_fatrop"  # FATROP on the phase-1 problem, IPOPT where unsure
-    # the compiled SQP, FATROP where its verdict is unsure, IPOPT where FATROP's is
-    PHASE1_SQP_FATROP = "phase1_sqp_fatrop"
     RTI = "rti"  # one convex-Hessian SQP iteration
 
 
@@ -174,10 +172,6 @@ def label_of(role: Role, method: Method, compiled: bool) -> str:
         Method.QUICK_CONDENSED: "sqp, condensed QPs by DAQP (compiled C)",
         Method.QUICK_STAGEWISE: "sqp, convex Hessian, stage-wise QPs (Riccati; compiled C)",
         Method.PHASE1_SQP: "sqp (compiled C) first, ipopt where unsure",
-        Method.PHASE1_SQP_FATROP: (
-            "sqp (compiled C) first, fatrop where unsure (its infeasible verdicts where its"
-            f" trust check passes, else above {FATROP_SURE_ABOVE:g} only), ipopt where both are"
-        ),
         Method.PHASE1_FATROP: (
             "fatrop (stage-wise interior point) first; its infeasible verdicts where its"
             f" trust check passes, else above {FATROP_SURE_ABOVE:g} only, and ipopt's below"
@@ -279,8 +273,7 @@ def plan_solvers(exp: Experiment, caps: Capabilities) -> SolverPlan:
     # "infeasible" (the same computation: both setups reach the same verdict).
     phase1_object = s.reference.retry or f.confirm == "phase1"
     if compiled and caps.states <= PHASE1_SQP_MAX_STATES and caps.compiler:
-        # FATROP behind the SQP where CasADi has it (feasibility.phase1, ``then_fatrop``)
-        phase1_method = Method.PHASE1_SQP_FATROP if caps.fatrop else Method.PHASE1_SQP
+        phase1_method = Method.PHASE1_SQP
     elif caps.states > PHASE1_SQP_MAX_STATES and caps.fatrop:
         phase1_method = Method.PHASE1_FATROP
     else:
@@ -325,13 +318,10 @@ def plan_solvers(exp: Experiment, caps: Capabilities) -> SolverPlan:
         if decision_phase1:
             roles[Role.PHASE1] = RolePlan(
                 phase1_method,
-                phase1_method in (Method.PHASE1_SQP, Method.PHASE1_SQP_FATROP),
+                phase1_method is Method.PHASE1_SQP,
                 {
                     Method.PHASE1_SQP: "the phase-1 problem by a compiled SQP (up to "
                     f"{PHASE1_SQP_MAX_STATES} states), IPOPT where its verdict is unsure",
-                    Method.PHASE1_SQP_FATROP: "the phase-1 problem by a compiled SQP (up to "
-                    f"{PHASE1_SQP_MAX_STATES} states), FATROP where its verdict is unsure, "
-                    "IPOPT where FATROP's is",
                     Method.PHASE1_FATROP: "the phase-1 problem by FATROP in stage order "
                     f"(beyond {PHASE1_SQP_MAX_STATES} states), IPOPT where unsure",
                     Method.IPOPT: "the phase-1 problem by IPOPT",

@@ -135,7 +135,6 @@ class Worker:
         plan = plan.realised(Role.REFERENCE, Method.IPOPT, self.reference.compiled)
         first_by: dict[Method, Literal["sqp", "fatrop", "ipopt"]] = {
             Method.PHASE1_SQP: "sqp",
-            Method.PHASE1_SQP_FATROP: "sqp",
             Method.PHASE1_FATROP: "fatrop",
         }
         phase1_any = None
@@ -145,7 +144,6 @@ class Worker:
                 compiled=compiled,
                 compiled_ipopt=ref_plan.compiled,
                 first=first_by.get(plan.phase1_method, "ipopt"),
-                then_fatrop=plan.phase1_method is Method.PHASE1_SQP_FATROP,
             )
         self.rescue: Rescue | None = None
         if s.reference.retry and phase1_any is not None:
@@ -264,11 +262,10 @@ class Worker:
         plan = self._built_plan
         phase1 = self._phase1_of_plan
         if phase1 is not None and plan.get(Role.PHASE1) is not None:
-            sqp_method = Method.PHASE1_SQP_FATROP if phase1.then_fatrop else Method.PHASE1_SQP
-            got = {"sqp": sqp_method, "fatrop": Method.PHASE1_FATROP}.get(
+            got = {"sqp": Method.PHASE1_SQP, "fatrop": Method.PHASE1_FATROP}.get(
                 phase1.first, Method.IPOPT
             )
-            plan = plan.realised(Role.PHASE1, got, got is sqp_method)
+            plan = plan.realised(Role.PHASE1, got, got is Method.PHASE1_SQP)
         return plan
 
     @property

@@ -302,10 +302,10 @@ class Decider:
             # Uncertified, no lattice: the first NLP's SQP from the cold start. Converged,
             # it meets every constraint (to 1e-10), a certificate, and the first NLP
             # starts from it; the phase-1 problem and IPOPT then decide only what it
-            # leaves. Measured on the Haldane chemostat (benchmarks/configs): 15 of 20
-            # such feasible states converged, in 0.07-0.25 ms, where the phase-1
-            # problem and the reference took ~11 ms; on infeasible ones it fails in
-            # 0.2-1.5 ms (docs/performance-log.md, "cold+first").
+            # leaves. On the Haldane chemostat (benchmarks/configs) it answered 15 of 20
+            # such feasible states at a fraction of the phase-1 problem's and the
+            # reference's cost, and fails fast on infeasible ones (docs/performance-log.md,
+            # "cold+first").
             tried = self.attempt(x0, None)
             if tried.success:
                 return self._first(x0, tried, time.perf_counter() - t0, Route.COLD_FIRST)

@@ -104,7 +104,6 @@ class Phase1:
         compiled: bool = False,
         compiled_ipopt: bool = False,
         first: Literal["sqp", "fatrop", "ipopt"] = "ipopt",
-        then_fatrop: bool = False,
     ) -> None:
         self.problem = problem
         self.infeasible_above = infeasible_above
@@ -174,13 +173,6 @@ class Phase1:
         # first asked, as IPOPT is.
         self._fatrop: StagewisePhase1 | None = None
         self._use_fatrop = first == "fatrop"
-        # ``then_fatrop`` (the plan's candidates: the SQP, FATROP, IPOPT): where the SQP's
-        # verdict is unsure, FATROP before IPOPT, as beyond 3 states. Measured on the
-        # Haldane chemostat's uncertified draws: the SQP converged on none of 22
-        # infeasible ones in its 30 iterations (1.3-7 ms), IPOPT then took ~6-7 ms from
-        # each of its two starts; FATROP 1.1-2.2 ms per start, IPOPT's value at each
-        # (docs/performance-log.md, "then_fatrop").
-        self._fatrop_after_sqp = first == "sqp" and then_fatrop
         # The plan (w) of the last state whose violation was within the threshold, from
         # the solve that found it: a feasible start for the OCP (feasible_plan).
         self._plan: tuple[bytes, FloatArray] | None = None
@@ -215,11 +207,6 @@ class Phase1:
         if self._sqp is not None or (self._sqp_planned and not self._sqp_built):
             return "sqp"
         return "fatrop" if self._use_fatrop else "ipopt"
-
-    @property
-    def then_fatrop(self) -> bool:
-        """FATROP answers where the SQP's verdict is unsure (before IPOPT)."""
-        return self._fatrop_after_sqp
 
     def _cold_start(self, x0: FloatArray) -> FloatArray:
         """IPOPT's cold start for the OCP with the slacks that make it feasible."""
@@ -281,24 +268,27 @@ class Phase1:
         :meth:`solve_at`.
         """
         key = np.asarray(x0, dtype=float).tobytes()
-        if self._use_fatrop or self._fatrop_after_sqp:
-            if self._fatrop_after_sqp:
-                got = self._sqp_solve(x0)
-                if got is not None and self._clear(got):
-                    return got[0]
-                if got is not None and got[0] <= self.infeasible_above:
-                    # Converged within the threshold: the caller asks the OCP, which the
-                    # baseline's verdict rests on, and may start it from this plan.
-                    self._plan = (key, got[1])
-                    return got[0]
+        if self._use_fatrop:
             value, clear, w = self._fatrop_violation(x0, self._fatrop_trusted())
             if value <= self.infeasible_above:
                 self._plan = (key, w)
             if value <= self.infeasible_above or clear:
                 return value
-            best, w2, _ = self.solve_at(x0, sqp=not self._fatrop_after_sqp)
-        else:
             best, w2, _ = self.solve_at(x0)
+        else:
+            got = self._sqp_solve(x0)
+            if got is not None and self._clear(got):
+                return got[0]
+            if got is not None and got[0] <= self.infeasible_above:
+                # Converged within the threshold: a feasible plan. The caller asks the
+                # OCP, which the verdict rests on (its SQP from this plan, else the
+                # reference as in the baseline); IPOPT's phase-1 solve would only say
+                # the same. On the Haldane chemostat's feasible uncertified draws the SQP
+                # converged to 0 at each, in a fraction of IPOPT's time
+                # (docs/performance-log.md, "phase1+first").
+                self._plan = (key, got[1])
+                return got[0]
+            best, w2, _ = self.solve_at(x0, sqp=False)
         if best <= self.infeasible_above and w2 is not None:
             self._plan = (key, w2)
         return best

@@ -41,6 +41,21 @@ from satmpc_bench.solvers.nlp import check_states
 OPTIONS: dict[str, Any] = {"print_level": 0, "tol": 1e-9, "max_iter": 200}
 
 
+# FATROP freezes, in its own code, where a constraint evaluates to +-inf (CasADi issue
+# #3857, "FATROP / Python: Program freezes after inf evaluations"; seen here with CasADi
+# 3.8.2 on the exothermic CSTR of benchmarks/configs, whose Arrhenius term overflows at
+# one of the check states). Its constraints are clipped to +-INF_CLIP, NaN left as it
+# is (an evaluation error, which FATROP handles): where every value is finite, the
+# problem is the same, its answers too.
+INF_CLIP = 1e30
+
+
+def _finite_or_nan(g: ca.SX) -> ca.SX:
+    """``g`` with +-inf replaced by +-INF_CLIP (see INF_CLIP)."""
+    out: ca.SX = ca.if_else(g > INF_CLIP, INF_CLIP, ca.if_else(g < -INF_CLIP, -INF_CLIP, g))
+    return out
+
+
 class StagewisePhase1:
     """FATROP on the phase-1 problem of ``problem``; :meth:`solve` maps its answer back to
     the multiple-shooting layout (w = [u(0), x(1), ..., x(N)]) and the slacks' sum."""
@@ -79,7 +94,7 @@ class StagewisePhase1:
             "x": ca.vertcat(*(variables[i] for i in z)),
             "p": nlp["p"],
             "f": nlp["f"],
-            "g": nlp["g"][order_g],
+            "g": _finite_or_nan(nlp["g"][order_g]),
         }
         self._bounds = {
             "lbx": bounds["lbx"][self._z],

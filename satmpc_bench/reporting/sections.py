@@ -283,7 +283,7 @@ def decision_section(rep: Report) -> Section:
     )
     return Section(
         "Feasibility decisions by route (which test decided each draw; times on this machine)",
-        ("count", "share %", "median ms", "p95 ms", "total s"),
+        ("count", "share %", "median (ms)", "p95 (ms)", "total (s)"),
         tuple(rows),
     )
 

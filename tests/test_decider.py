@@ -339,7 +339,11 @@ def test_uncertified_states_get_certificates_from_the_first_nlps_sqp() -> None:
     from tests.helpers import ROOT
 
     exp = resolve_terminal(load_config(ROOT / "benchmarks" / "configs" / "chemostat.yaml"))[0]
-    worker = Worker(exp)
+    data = exp.model_dump(mode="json")
+    # CasADi's library SQPs: no compile in the suite (a run uses the compiled ones only
+    # where they pass their self-check against these: native.cache)
+    data["solver"]["sqp"]["compiled"] = "off"
+    worker = Worker(Experiment.model_validate(data))
     pb, decide = worker.problem, worker.decide
     baseline = with_retries(decide.reference, worker.rescue)
     rng = np.random.default_rng(3)

@@ -145,3 +145,34 @@ def test_every_differing_pair_gets_its_category_and_cost_difference() -> None:
                     "agreement": {"differing_pairs": got}})  # fmt: skip
     assert "3/classic/nominal: another optimum; status ok, ok; NLPs 14, 16" in text
     assert "(+9.11 %)" in text
+
+
+def test_the_first_nlps_of_a_differing_pair_are_compared_as_plans() -> None:
+    """Two plans of the paper's OCP at one state: the one with the lower objective
+    (its rollout's sum x'Qx + u'Ru plus x(N)'Px(N), computed here independently of the
+    tool's function) is the better optimum; the same inputs are ``same``; a plan whose
+    rollout misses the constraints makes the comparison ``unknown``."""
+    from satmpc_bench.config.problem import problem_of, resolve_terminal
+    from satmpc_bench.config.reading import load_config
+    from satmpc_bench.execution.bench import first_nlp_comparison
+    from tests.helpers import CONFIGS
+
+    pb = problem_of(resolve_terminal(load_config(CONFIGS / "paper.yaml"))[0])
+    x0 = np.array([0.1, -0.1])
+    good = np.zeros(pb.horizon)  # u = 0 from a state near the origin: feasible
+    worse = np.full(pb.horizon, 0.01)
+
+    def objective(u: np.ndarray) -> float:
+        xs = [x0]
+        for k in range(pb.horizon):
+            xs.append(pb.step(xs[-1], u[k : k + 1]))
+        stage = sum(x @ pb.Q @ x + pb.R[0, 0] * u[k] ** 2 for k, x in enumerate(xs[:-1]))
+        return float(stage + xs[-1] @ pb.P @ xs[-1])
+
+    got = first_nlp_comparison(pb, x0, worse, good)
+    assert got is not None and got["better"] == "baseline"
+    assert got["objective"] == pytest.approx([objective(worse), objective(good)], rel=1e-12)
+    assert first_nlp_comparison(pb, x0, good, good + 1e-9)["better"] == "same"  # type: ignore[index]
+    far = np.full(pb.horizon, 2.0)  # the upper bound all along: leaves X
+    assert first_nlp_comparison(pb, x0, far, good)["better"] == "unknown"  # type: ignore[index]
+    assert first_nlp_comparison(pb, x0, None, good) is None

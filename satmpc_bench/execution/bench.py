@@ -21,10 +21,12 @@ import numpy as np
 import pandas as pd
 
 from satmpc_bench.config.models import BASELINE_FEASIBILITY_FIXES, BASELINE_FIXES, Experiment
-from satmpc_bench.config.problem import resolve_terminal
+from satmpc_bench.config.problem import problem_of, resolve_terminal
+from satmpc_bench.core.problem import Problem
 from satmpc_bench.execution.memory import PeakMemory
 from satmpc_bench.execution.runner import run_experiment
 from satmpc_bench.execution.worker import Worker
+from satmpc_bench.feasibility.quick import violation
 from satmpc_bench.reporting.report import build_report, class_labels
 from satmpc_bench.solvers.nlp import BUILD_LOCK
 from satmpc_bench.storage.runs import read_run
@@ -125,9 +127,20 @@ def agreement_of(fast: Path, base: Path) -> dict[str, Any]:
         "nlp_count": where(same_nlp | ~same_status),
         "cost": where(cost_ok | ~same_status | ~same_nlp),
     }
+    pairs = differing_pairs(m[~same.to_numpy()])
+    if pairs:
+        exp = Experiment.model_validate(a.manifest["config"])
+        pb = problem_of(resolve_terminal(exp)[0])
+        firsts = {int(p["trajectory"].split("/")[0]) for p in pairs}
+        compared = {
+            i: first_nlp_comparison(pb, sa.loc[i, "x0"], sa.loc[i, "u_pred"], sb.loc[i, "u_pred"])
+            for i in sorted(firsts)
+        }
+        for p in pairs:
+            p["first_nlp"] = compared[int(p["trajectory"].split("/")[0])]
     return {
         "disagreements": disagreements,
-        "differing_pairs": differing_pairs(m[~same.to_numpy()]),
+        "differing_pairs": pairs,
         "same_samples": same_x0,
         "samples_with_all_decisions_agreeing_share": float(np.mean(same_draws)),
         "draws": [int(sa["n_draws"].sum()), int(sb["n_draws"].sum())],
@@ -171,6 +184,46 @@ def differing_pairs(m: pd.DataFrame) -> list[dict[str, Any]]:
             "cost_difference_pct": diff,
         })  # fmt: skip
     return out
+
+
+# A first NLP's plan counts as feasible when its inputs, rolled out, meet every
+# constraint to this (the quick test's certificate tolerance is 1e-8; the stored inputs
+# carry the solvers' own tolerances).
+FEASIBLE_ROLLOUT = 1e-6
+
+
+def first_nlp_comparison(pb: Problem, x0: Any, u_fast: Any, u_base: Any) -> dict[str, Any] | None:
+    """The two setups' first NLPs at one sample, as plans of the same OCP: each plan's
+    objective (its inputs rolled out from x0: sum x'Qx + u'Ru over the horizon plus
+    x(N)'Px(N)) and its largest constraint violation, and which is the better optimum
+    (``fast``, ``baseline``, ``same`` where the inputs agree to 1e-6, ``unknown`` where a
+    plan's rollout misses the constraints by more than FEASIBLE_ROLLOUT). None where a
+    setup has no first NLP. A pair whose first NLPs are the same diverged later in the
+    closed loop."""
+    if not isinstance(u_fast, list | np.ndarray) or not isinstance(u_base, list | np.ndarray):
+        return None
+    x = np.asarray(x0, dtype=float)
+    plans = [np.asarray(u, dtype=float).reshape(pb.horizon, pb.m) for u in (u_fast, u_base)]
+    objective, worst = [], []
+    with np.errstate(all="ignore"):  # (a rollout that leaves the model's domain: inf)
+        for u in plans:
+            xs = pb.rollout(x, u)
+            cost = sum(pb.stage_cost(xs[k], u[k]) for k in range(pb.horizon))
+            objective.append(float(cost + pb.terminal_form(xs[-1])))
+            worst.append(float(violation(pb, xs)))
+    if float(np.max(np.abs(plans[0] - plans[1]))) <= 1e-6:
+        better = "same"
+    elif not all(v <= FEASIBLE_ROLLOUT for v in worst):
+        # An unstable model amplifies the stored inputs' rounding along the open-loop
+        # rollout: the plans cannot be compared so.
+        better = "unknown"
+    else:
+        better = "fast" if objective[0] < objective[1] else "baseline"
+
+    def finite(values: list[float]) -> list[float | None]:  # (JSON has no inf, NaN)
+        return [v if math.isfinite(v) else None for v in values]
+
+    return {"objective": finite(objective), "violation": finite(worst), "better": better}
 
 
 def prepare_machine(exp: Experiment) -> Worker:
@@ -283,10 +336,20 @@ def summary(result: dict[str, Any]) -> str:
         lines.append("differing trajectories (fast, baseline):")
     for p in pairs[:20]:
         diff = p["cost_difference_pct"]
+        first = p.get("first_nlp")
+        where = ""
+        if first is not None and first["better"] == "same":
+            where = "; the same first NLP: they part later in the loop"
+        elif first is not None and first["better"] == "unknown":
+            where = "; the first NLPs differ (their rollouts cannot be compared)"
+        elif first is not None:
+            jf, jb = first["objective"]
+            where = f"; first NLP objective {jf:.6g}, {jb:.6g}: the {first['better']}'s is better"
         lines.append(
             f"  {p['trajectory']}: {p['category']}; status {p['status'][0]}, {p['status'][1]};"
             f" NLPs {p['n_nlp'][0]}, {p['n_nlp'][1]}; cost {p['cost'][0]:.6g}, {p['cost'][1]:.6g}"
             + (f" ({diff:+.3g} %)" if diff is not None else "")
+            + where
         )
     if len(pairs) > 20:
         lines.append(f"  ... {len(pairs) - 20} more (--json has them all)")

@@ -360,3 +360,35 @@ def test_uncertified_states_get_certificates_from_the_first_nlps_sqp() -> None:
             assert np.max(np.abs(sol.u - ref.u)) <= 1e-5, (x, got.how)
     assert routes.get("cold+first", 0) >= 5 and routes.get("phase1+first", 0) >= 1, routes
     assert routes.get("phase1", 0) >= 5, routes
+
+
+def test_a_certificate_started_first_nlp_in_a_worse_optimum_gets_the_cold_starts() -> None:
+    """The exothermic CSTR (benchmarks/configs), samples 68 and 150 of its 200-sample
+    bench: the SQP from the quick test's certificate converges to a worse local optimum
+    of the first NLP than from the cold start. The decision's second start finds the
+    better one, which is IPOPT's from its cold start (asked independently): the
+    sample's class and plan are the baseline's."""
+    from satmpc_bench.config.problem import resolve_terminal
+    from satmpc_bench.feasibility.decider import plan_objective
+    from tests.helpers import ROOT
+
+    config = ROOT / "benchmarks" / "configs" / "exothermic_cstr.yaml"
+    data = resolve_terminal(load_config(config))[0].model_dump(mode="json")
+    data["solver"]["sqp"]["compiled"] = "off"  # (the library SQPs: no compile here)
+    worker = Worker(Experiment.model_validate(data))
+    pb, decide = worker.problem, worker.decide
+    assert decide.quick is not None
+    for x0 in ([0.18723707950685614, -3.7633949687557298],
+               [0.36918903675133136, -6.201956044864847]):  # fmt: skip
+        x = np.array(x0)
+        verdict, certificate, _ = decide.quick.test(x)
+        assert verdict == "feasible"
+        from_certificate = decide.first.solve(x, certificate)
+        got = decide(x)
+        ipopt = decide.reference.solve(x)
+        assert got.how == "certificate" and got.solution is not None and ipopt.success
+        j_cert = plan_objective(pb, from_certificate)
+        j_got, j_ipopt = plan_objective(pb, got.solution), plan_objective(pb, ipopt)
+        assert j_got == pytest.approx(j_ipopt, rel=1e-6)
+        assert j_cert > 1.2 * j_ipopt  # the certificate's start: a clearly worse optimum
+        assert np.max(np.abs(got.solution.u - ipopt.u)) <= 1e-5

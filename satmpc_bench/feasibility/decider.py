@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -101,6 +101,14 @@ class Route(StrEnum):
     REFERENCE = "reference"  # IPOPT on the OCP, then its retries (the baseline)
 
 
+def plan_objective(problem: Problem, sol: Solution) -> float:
+    """The OCP's objective at a solution's plan: sum x'Qx + u'Ru over the horizon plus
+    x(N)'Px(N), on its own predicted states."""
+    u, x = sol.u, sol.x
+    stage = sum(problem.stage_cost(x[k], u[k]) for k in range(problem.horizon))
+    return float(stage + problem.terminal_form(x[-1]))
+
+
 @dataclass(frozen=True)
 class Decision:
     """A feasibility decision at one state; ``solution`` is the first NLP when known."""
@@ -125,6 +133,8 @@ class Decider:
        certificate, else the reference decides (``grid+first``, ``cell+first``);
     4. the quick test certifies it: the first NLP from the certificate, which must
        converge (SQP, else IPOPT) or the state is rejected after all (``certificate``);
+       with ``attempt``, the first NLP's SQP from the cold start too, whose answer
+       counts where its objective is lower (several local optima);
     5. with a lattice: the quick test's "infeasible" where the lattice has no verdict
        (``quick test``); without a phase-1 problem, the reference otherwise; without a
        lattice, with a phase-1 problem and ``attempt`` (the plan's ``first`` fallback of
@@ -230,6 +240,19 @@ class Decider:
         """The first NLP at a state found feasible (the first solver brings its retries
         before "infeasible": ``solvers.fallback.with_retries`` or FallbackSolver's)."""
         sol = self.first.solve(x0, guess)
+        if how == Route.CERTIFICATE and sol.success and self.attempt is not None:
+            # A second start for the first NLP, which classifies the sample: the SQP from
+            # the cold start. Where it converges to a lower objective, the OCP has
+            # several local optima and the certificate's start found the worse one.
+            # (Its time is the first NLP's: ``seconds`` counts every solve of it.)
+            cold = self.attempt(x0, None)
+            total = sol.seconds + cold.seconds
+            mine = plan_objective(self.problem, sol)
+            if cold.success and plan_objective(self.problem, cold) < mine - 1e-9 * (1 + abs(mine)):
+                better = self.first.solve(x0, cold)
+                total += better.seconds
+                sol = better if better.success else sol
+            sol = replace(sol, seconds=total)
         return Decision(sol.success, spent, sol if sol.success else None, how)
 
     def screen(self, xs: FloatArray) -> NDArray[np.bool_] | None:

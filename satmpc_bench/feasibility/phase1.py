@@ -253,8 +253,10 @@ class Phase1:
         so that the local minimum found is the one IPOPT's verdict rests on; and, if
         that one leaves a violation, the rollout of zero inputs. The smaller counts.
         Where the compiled SQP (``compiled=True``, up to 3 states) converges from the
-        first start to a violation PHASE1_SQP_CLEAR times the threshold, that value is
-        the answer and IPOPT is not asked.
+        first start to a violation PHASE1_SQP_CLEAR times the threshold, or within the
+        threshold (a feasible plan, kept for :meth:`feasible_plan`: the caller then asks
+        the OCP, which the verdict rests on), that value is the answer and IPOPT is not
+        asked.
 
         Beyond 3 states FATROP (:mod:`satmpc_bench.feasibility.stagewise`) solves it first,
         from the same two starts. A violation within the threshold from either sends the

@@ -77,6 +77,12 @@ class Problem:
     def stage_cost(self, x: FloatArray, u: FloatArray) -> float:
         return float(x @ self.Q @ x + u @ self.R @ u)
 
+    def objective(self, xs: FloatArray, u: FloatArray) -> float:
+        """The OCP's objective at a plan: sum x'Qx + u'Ru over the horizon plus
+        x(N)'Px(N), on the states ``xs`` (N+1, n) and inputs ``u`` (N, m)."""
+        stage = sum(self.stage_cost(xs[k], u[k]) for k in range(self.horizon))
+        return float(stage + self.terminal_form(xs[-1]))
+
 
 @dataclass(frozen=True)
 class Solution:

@@ -208,8 +208,7 @@ def first_nlp_comparison(pb: Problem, x0: Any, u_fast: Any, u_base: Any) -> dict
     with np.errstate(all="ignore"):  # (a rollout that leaves the model's domain: inf)
         for u in plans:
             xs = pb.rollout(x, u)
-            cost = sum(pb.stage_cost(xs[k], u[k]) for k in range(pb.horizon))
-            objective.append(float(cost + pb.terminal_form(xs[-1])))
+            objective.append(pb.objective(xs, u))
             worst.append(float(violation(pb, xs)))
     if float(np.max(np.abs(plans[0] - plans[1]))) <= 1e-6:
         better = "same"

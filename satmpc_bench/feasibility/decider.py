@@ -104,9 +104,7 @@ class Route(StrEnum):
 def plan_objective(problem: Problem, sol: Solution) -> float:
     """The OCP's objective at a solution's plan: sum x'Qx + u'Ru over the horizon plus
     x(N)'Px(N), on its own predicted states."""
-    u, x = sol.u, sol.x
-    stage = sum(problem.stage_cost(x[k], u[k]) for k in range(problem.horizon))
-    return float(stage + problem.terminal_form(x[-1]))
+    return problem.objective(sol.x, sol.u)
 
 
 @dataclass(frozen=True)

@@ -105,7 +105,7 @@ def test_chunks_finished_out_of_order_give_sorted_tables(
     expected = t.sort_values(["sample_id", "scenario", "controller"]).reset_index(drop=True)
     pd.testing.assert_frame_equal(t.reset_index(drop=True), expected)
     whole = pd.concat([results[n].samples for n in range(3)], ignore_index=True)
-    assert run.samples["x0"].map(tuple).tolist() == whole["x0"].map(tuple).tolist()
+    assert [tuple(x) for x in run.samples["x0"]] == [tuple(x) for x in whole["x0"]]
 
 
 def test_arrow_tables_equal_the_dataframe_path(smoke_exp: Experiment) -> None:

@@ -321,14 +321,19 @@ def statistical_numbers(samples: pd.DataFrame, trajectories: pd.DataFrame) -> li
     return sorted(_point(sample_sums(samples, trajectories)))
 
 
+def _missing(x: Any) -> bool:
+    """A null cell: None, or pd.NA as a list column read as Arrow gives it."""
+    return x is None or x is pd.NA
+
+
 def same_samples(a: SampleSums, b: SampleSums) -> bool:
     """Do both runs hold the same samples with the same initial states (same seed)?"""
     if len(a.ids) != len(b.ids) or not np.array_equal(a.ids, b.ids):
         return False
     for x, y in zip(a.x0, b.x0, strict=True):
-        if (x is None) != (y is None):
+        if _missing(x) != _missing(y):
             return False
-        if x is not None and not np.array_equal(np.asarray(x), np.asarray(y)):
+        if not _missing(x) and not np.array_equal(np.asarray(x), np.asarray(y)):
             return False
     return True
 

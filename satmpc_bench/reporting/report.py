@@ -73,8 +73,11 @@ def class_labels(samples: pd.DataFrame) -> pd.Series:
 
 
 def has_class(bounds: Any) -> bool:
-    """Does a ``bound`` cell hold a class (not null)?"""
-    return bounds is not None and not (isinstance(bounds, float) and math.isnan(bounds))
+    """Does a ``bound`` cell hold a class (not null: None, NaN, or pd.NA as a list
+    column read as Arrow gives it)?"""
+    if bounds is None or bounds is pd.NA:
+        return False
+    return not (isinstance(bounds, float) and math.isnan(bounds))
 
 
 def several_inputs(bounds: Iterable[Any]) -> bool:

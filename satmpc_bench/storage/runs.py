@@ -44,6 +44,14 @@ from satmpc_bench.storage.schema import (
 )
 from satmpc_bench.storage.upgrade import upgraded
 
+# Arrow's default allocator (mimalloc) keeps a heap per thread and returns little of it:
+# the final assembly's three threads left the driver 120 MB above its floor for 20 MB
+# allocated at most, and reading a table back doubled its size in resident memory. The
+# system allocator returns it (the run's peak, the report's; docs/performance-log.md,
+# "system memory pool"). A user's own choice (ARROW_DEFAULT_MEMORY_POOL) stands.
+if "ARROW_DEFAULT_MEMORY_POOL" not in os.environ:
+    pa.set_memory_pool(pa.system_memory_pool())
+
 # 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
 # the converged u(0)); version-1 runs are read with those columns empty.
 # 3: a sample's class is a list (the bound of each input, ``bound``), and retries are
@@ -664,12 +672,24 @@ def new_meta(config: dict[str, Any], command: list[str]) -> dict[str, Any]:
     }
 
 
+def _list_as_arrow(t: pa.DataType) -> pd.ArrowDtype | None:
+    return pd.ArrowDtype(t) if pa.types.is_list(t) else None
+
+
 def _read_table(path: Path, name: str, version: int | None = SCHEMA_VERSION) -> pd.DataFrame:
     file = path / f"{name}.parquet"
     if not file.is_file():
         raise ResultsError(f"{file}: missing (the run directory is incomplete)")
     try:
-        df: pd.DataFrame = pq.read_table(file).to_pandas()
+        table = pq.read_table(file)
+        # List columns stay Arrow arrays (pd.ArrowDtype; an element reads as a list):
+        # as NumPy objects, one array per row and column, they were three quarters of a
+        # report's memory (200,000 samples: 585 MB read, 327 MB so). A null cell reads
+        # as pd.NA (``reporting.report.has_class`` knows it). The steps keep NumPy
+        # cells: the plots read one sample's, element by element.
+        arrow = name != "steps" and (version is None or version >= 3)
+        df: pd.DataFrame = table.to_pandas(types_mapper=_list_as_arrow if arrow else None)
+        del table
     except (pa.ArrowInvalid, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None

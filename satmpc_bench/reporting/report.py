@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
 from numpy.typing import NDArray
 
 from satmpc_bench.core.policies import all_saturated, class_label
@@ -178,23 +180,38 @@ def distribution(samples: pd.DataFrame) -> dict[str, Any]:
     }
 
 
+def _flat(column: pd.Series) -> pa.Array:
+    """A list column's values, all rows' in row order, as one Arrow array (nulls
+    skipped): no Python object per value (200,000 samples: 560,000 decisions) where the
+    column is Arrow's, else (a frame made by hand, an older run) cell by cell."""
+    if isinstance(column.dtype, pd.ArrowDtype):
+        flat = pc.list_flatten(pa.array(column))
+        return flat.combine_chunks() if isinstance(flat, pa.ChunkedArray) else flat
+    return pa.array([v for cell in column if isinstance(cell, list | np.ndarray) for v in cell])
+
+
 def decision_routes(samples: pd.DataFrame) -> dict[str, Any] | None:
     """Every feasibility decision of the run by its route (which test decided: count,
     share, median and total seconds), and the median over all of them: where a model's
     sampling time goes. None for a run that did not record routes (schema version < 4)."""
     if "decision_routes" not in samples:
         return None
-    routes: list[str] = []
-    seconds: list[float] = []
-    for r, t in zip(samples["decision_routes"], samples["decision_seconds"], strict=True):
-        if isinstance(r, list | np.ndarray) and isinstance(t, list | np.ndarray):
-            routes += [str(v) for v in r]
-            seconds += [float(v) for v in t]
-    if not routes:
+    both = samples["decision_routes"].notna() & samples["decision_seconds"].notna()
+    routes = _flat(samples.loc[both, "decision_routes"])
+    seconds = _flat(samples.loc[both, "decision_seconds"])
+    if len(routes) != len(seconds) or not len(routes):
         return None
-    times = pd.Series(seconds, dtype=float)
-    by = times.groupby(pd.Series(routes, dtype=object))
-    order = by.size().sort_values(ascending=False, kind="stable").index
+    times = pd.Series(np.asarray(seconds.to_numpy(zero_copy_only=False), dtype=float))
+    # The routes as codes into their (few) names, sorted: groups in name order, as a
+    # group-by on the names themselves gives them, without a string object per decision.
+    encoded = pc.dictionary_encode(routes.cast(pa.string()))
+    names = [str(v) for v in encoded.dictionary.to_pylist()]
+    rank = np.argsort(np.argsort(np.array(names, dtype=object)))
+    codes = rank[np.asarray(encoded.indices.to_numpy(zero_copy_only=False))]
+    groups = pd.Categorical.from_codes(codes, categories=pd.Index(sorted(names)))
+    by = times.groupby(pd.Series(groups), observed=True)
+    size, median, p95, total_s = by.size(), by.median(), by.quantile(0.95), by.sum()
+    order = size.sort_values(ascending=False, kind="stable").index
     total = len(routes)
     return {
         "n": total,
@@ -202,11 +219,11 @@ def decision_routes(samples: pd.DataFrame) -> dict[str, Any] | None:
         "total_seconds": float(times.sum()),
         "routes": {
             str(route): {
-                "n": int(by.size()[route]),
-                "share_pct": 100.0 * float(by.size()[route]) / total,
-                "median_ms": 1e3 * float(by.median()[route]),
-                "p95_ms": 1e3 * float(by.quantile(0.95)[route]),
-                "total_seconds": float(by.sum()[route]),
+                "n": int(size[route]),
+                "share_pct": 100.0 * float(size[route]) / total,
+                "median_ms": 1e3 * float(median[route]),
+                "p95_ms": 1e3 * float(p95[route]),
+                "total_seconds": float(total_s[route]),
             }
             for route in order
         },
@@ -242,11 +259,12 @@ LEVEL = 0.95
 
 
 # Resamples are drawn and reduced a batch of rows at a time, so a report's memory does not
-# grow with B x n (20,000 samples: 320 MB per index array at once). The generator's stream
+# grow with B x n (20,000 samples: 320 MB per index array at once; a batch of 1,000,000
+# values and the statistics of it, about 50 MB). The generator's stream
 # does not depend on the batching as long as every batch draws an even number of values
 # (numpy draws bounded 32-bit integers in pairs), so the intervals are the same as from
 # one (B, n) draw: tested.
-BATCH_VALUES = 2_000_000
+BATCH_VALUES = 1_000_000
 
 
 def batch_rows(n: int) -> int:

@@ -264,10 +264,13 @@ def chunk_damage(chunks: Path, number: int) -> str | None:
 # (zstd's time per chunk, to write and again to read, buys nothing for a file read once;
 # the final tables keep it: docs/performance-log.md, "CHUNK_COMPRESSION").
 CHUNK_COMPRESSION = "none"
-# Rows per row group of a final table: chunks are gathered to at least this many before
-# they are written (one row group per chunk of 100 samples cost 3x the time to write and
-# made larger files); memory stays one row group, whatever the run's size.
-ROW_GROUP_ROWS = 65536
+# Bytes (in Arrow) per row group of a final table: chunks are gathered to at least this
+# much before they are written (one row group per chunk of 100 samples cost 3x the time
+# to write and made larger files); memory stays one row group, whatever the run's size.
+# Counted in bytes, not rows: a sample row (its lists) is ten times a step row, and
+# 65,536 sample rows held the driver 76 MB above its floor (60,000 samples), 4 MB groups
+# 37 MB, for 1 % more file (docs/performance-log.md, "ROW_GROUP_BYTES").
+ROW_GROUP_BYTES = 8 * 2**20
 
 
 RUN_START = "run.json"
@@ -529,8 +532,8 @@ class RunWriter:
                     table = _in_final_order(name, table)
                 group.append(table.cast(schema))
                 rows += table.num_rows
-                grouped += table.num_rows
-                if grouped >= ROW_GROUP_ROWS:
+                grouped += table.nbytes
+                if grouped >= ROW_GROUP_BYTES:
                     writer.write_table(pa.concat_tables(group))
                     group, grouped = [], 0
             if group or not files:

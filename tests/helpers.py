@@ -140,11 +140,15 @@ def base_config() -> dict[str, Any]:
     return read_yaml(CONFIGS / "paper.yaml")
 
 
-def assert_same_results(a: Path, b: Path) -> None:
-    """Identical Parquet contents, every column but the timings."""
+def assert_same_results(a: Path, b: Path, ignore: tuple[str, ...] = ()) -> None:
+    """Identical Parquet contents, every column but the timings (and ``ignore``)."""
     ta, tb = tables_without_timings(a), tables_without_timings(b)
     for name in ta:
-        pd.testing.assert_frame_equal(ta[name], tb[name], check_exact=True, obj=name)
+        left, right = ta[name], tb[name]
+        drop = [c for c in ignore if c in left]
+        pd.testing.assert_frame_equal(
+            left.drop(columns=drop), right.drop(columns=drop), check_exact=True, obj=name
+        )
 
 
 # Feasible states of both classes and unsaturated ones (from the smoke run's samples).

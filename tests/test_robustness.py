@@ -492,8 +492,19 @@ def test_worker_killed_while_deciding_the_lattice(
         assert "grid_failed_rows" not in manifest
     else:
         assert manifest["grid_failed_rows"] == [3]
-    # Near an untrusted row the quick test (and IPOPT where unsure) decides: same verdicts.
-    assert_same_results(out, smoke_run)
+    # Near an untrusted row the quick test (and IPOPT where unsure) decides: same verdicts,
+    # and where the grid's screen ruled a draw out the quick test did (its route says so).
+    assert_same_results(out, smoke_run, ignore=("decision_routes",))
+    mine = pd.read_parquet(out / "samples.parquet", columns=["decision_routes"])
+    ref = pd.read_parquet(smoke_run / "samples.parquet", columns=["decision_routes"])
+    changed = 0
+    for a, b in zip(mine["decision_routes"], ref["decision_routes"], strict=True):
+        assert len(a) == len(b)
+        for ra, rb in zip(a, b, strict=True):
+            if ra != rb:
+                assert (ra, rb) == ("quick test", "screen")
+                changed += 1
+    assert changed > 0 if not once else changed == 0
 
 
 def test_two_threads_with_their_own_solvers_equal_one(smoke_exp: Any) -> None:

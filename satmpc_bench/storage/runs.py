@@ -21,7 +21,6 @@ import shutil
 import subprocess
 import tempfile
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
@@ -45,12 +44,17 @@ from satmpc_bench.storage.schema import (
 from satmpc_bench.storage.upgrade import upgraded
 
 # Arrow's default allocator (mimalloc) keeps a heap per thread and returns little of it:
-# the final assembly's three threads left the driver 120 MB above its floor for 20 MB
-# allocated at most, and reading a table back doubled its size in resident memory. The
-# system allocator returns it (the run's peak, the report's; docs/performance-log.md,
-# "system memory pool"). A user's own choice (ARROW_DEFAULT_MEMORY_POOL) stands.
+# the final assembly left the driver 120 MB above its floor for 20 MB allocated at most,
+# and reading a table back doubled its size in resident memory. jemalloc returns it
+# (20,000 samples, assembly: +138 MB with mimalloc, +61 with the system's malloc, +32
+# with jemalloc; a report of 200,000: 475 MB peak, 524 with malloc); the system's malloc
+# where a pyarrow build has no jemalloc (docs/performance-log.md, "memory pool"). A
+# user's own choice (ARROW_DEFAULT_MEMORY_POOL) stands.
 if "ARROW_DEFAULT_MEMORY_POOL" not in os.environ:
-    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        pa.set_memory_pool(pa.jemalloc_memory_pool())
+    except NotImplementedError:
+        pa.set_memory_pool(pa.system_memory_pool())
 
 # 2: trajectories gained u_gap_max / u_gap_mean (the real-time iteration's distance to
 # the converged u(0)); version-1 runs are read with those columns empty.
@@ -562,11 +566,11 @@ class RunWriter:
             ) from None
 
     def _finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
-        # One thread per table: Arrow reads, sorts, compresses and writes without the GIL
-        # (the run's last serial step, so its wall time is the run's tail).
-        with ThreadPoolExecutor(len(TABLES)) as pool:
-            counts = dict(zip(TABLES, pool.map(lambda name: self._assemble(name, meta), TABLES),
-                              strict=True))  # fmt: skip
+        # One table after another: Arrow reads, compresses and writes on its own threads
+        # either way, and a thread per table cost a heap per thread (20,000 samples: 1.5 s
+        # and 18 MB more at the peak than 1.4 s one by one; docs/performance-log.md,
+        # "memory pool").
+        counts = {name: self._assemble(name, meta) for name in TABLES}
         manifest = {**meta, "complete": True, "rows": counts,
                     "sha256": {name: self.checksums[name] for name in TABLES}}  # fmt: skip
         atomic_write_bytes(self.path / MANIFEST, (json.dumps(manifest, indent=2) + "\n").encode())

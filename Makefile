@@ -63,7 +63,7 @@ bench-first-run: $(STAMP)
 	$(BIN)/python -m benchmarks.bench --first-run $(or $(CONFIG),benchmarks/configs/pendulum.yaml) --samples $(or $(FIRST_SAMPLES),3) --jobs -1
 
 bench-memory: $(STAMP)
-	$(BIN)/python -m benchmarks.bench --memory 20000,100000
+	$(BIN)/python -m benchmarks.bench --memory 20000,200000
 
 golden: $(STAMP)
 	$(BIN)/python -m tests.make_golden

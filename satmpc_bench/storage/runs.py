@@ -567,9 +567,8 @@ class RunWriter:
 
     def _finalize(self, meta: dict[str, Any]) -> dict[str, Any]:
         # One table after another: Arrow reads, compresses and writes on its own threads
-        # either way, and a thread per table cost a heap per thread (20,000 samples: 1.5 s
-        # and 18 MB more at the peak than 1.4 s one by one; docs/performance-log.md,
-        # "memory pool").
+        # either way, and a thread per table cost a heap per thread (20,000 samples: 18 MB
+        # more at the peak, and no faster; docs/performance-log.md, "memory pool").
         counts = {name: self._assemble(name, meta) for name in TABLES}
         manifest = {**meta, "complete": True, "rows": counts,
                     "sha256": {name: self.checksums[name] for name in TABLES}}  # fmt: skip

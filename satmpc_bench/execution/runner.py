@@ -50,6 +50,7 @@ from satmpc_bench.execution.worker import (
 )
 from satmpc_bench.feasibility.lattice import FeasibilityGrid
 from satmpc_bench.feasibility.outer import budget_for, build_outer
+from satmpc_bench.feasibility.quick import DAQP_MAX_VARIABLES
 from satmpc_bench.feasibility.reach import ReachBound
 from satmpc_bench.storage.runs import RunWriter, new_meta, rows_to_table, to_table
 from satmpc_bench.storage.schema import TABLES
@@ -139,9 +140,17 @@ def _needs_outer(exp: Experiment) -> bool:
     # Beyond 3 states the cells are too coarse to rule much out: on the library's 4-state
     # systems (32 cells per axis) the bound kept 71-100 % of X, at seconds of cost
     # (docs/performance-log.md, "_needs_outer").
-    fast = f.method == "sqp" and not f.grid
+    # With a lattice too where its quick test is beyond the condensed C's size (the
+    # multiple-shooting QP above DAQP_MAX_VARIABLES: CasADi's sqpmethod with qrqp, which
+    # spends its iteration limit at every lattice point far from F): the paper's system
+    # at N = 48 spent most of its lattice there, and the bound's proof rules out 1686 of
+    # its 1829 such points (docs/performance-log.md, "outer bound with a lattice"). A
+    # point it rules out is one every test calls infeasible: the lattice is the same.
+    pb = problem_of(exp)
+    beyond = exp.horizon * (pb.n + pb.m) > DAQP_MAX_VARIABLES
+    fast = f.method == "sqp" and (not f.grid or beyond)
     baseline = f.method == "ipopt" and exp.solver.reference.retry
-    return f.outer == "auto" and (fast or baseline) and problem_of(exp).n <= 3
+    return f.outer == "auto" and (fast or baseline) and pb.n <= 3
 
 
 def _outer_bound(exp: Experiment, bar: Any) -> tuple[dict[str, Any] | None, dict[str, Any]]:

@@ -213,3 +213,20 @@ def test_decision_routes_counted_and_timed_by_hand() -> None:
     # a run without routes (schema version < 4) has no such section
     old = build_report(*_synthetic())
     assert old["decisions"] is None and "Feasibility decisions by route" not in render(old, "text")
+
+
+def test_a_report_of_its_columns_is_the_report_of_every_column(smoke_run: Path) -> None:
+    """A report reads only REPORT_COLUMNS (its memory at large sizes): the same report,
+    every number, as from every column of a real run; and only those columns read."""
+    from satmpc_bench.reporting.report import REPORT_COLUMNS
+    from satmpc_bench.storage.runs import read_run
+
+    full, part = read_run(smoke_run), read_run(smoke_run, columns=REPORT_COLUMNS)
+    assert list(part.samples.columns) == list(REPORT_COLUMNS["samples"])
+    assert list(part.trajectories.columns) == list(REPORT_COLUMNS["trajectories"])
+    assert len(full.samples.columns) > len(part.samples.columns)
+    meta = {"config": full.manifest.get("config", {})}
+    a = build_report(full.samples, full.trajectories, meta)
+    b = build_report(part.samples, part.trajectories, meta)
+    assert a["decisions"] is not None and a["tables"]  # a run with routes and tables
+    assert json.dumps(a, sort_keys=True, default=str) == json.dumps(b, sort_keys=True, default=str)

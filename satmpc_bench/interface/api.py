@@ -28,7 +28,7 @@ from satmpc_bench.interface.configs import (  # re-exported: the notebook API is
     problem_lines,
 )
 from satmpc_bench.reporting.render import render
-from satmpc_bench.reporting.report import build_report
+from satmpc_bench.reporting.report import REPORT_COLUMNS, build_report
 from satmpc_bench.reporting.sweep import render_sweep, sweep_rows
 from satmpc_bench.storage.runs import (
     Run,
@@ -187,8 +187,8 @@ def report(run_dir: Path | None = None, fmt: str = "text") -> str:
     if is_sweep(path):
         return sweep_report(path, fmt)
     if fmt == "html":
-        return _html_run(read_run(path))
-    return _render(read_run(path), fmt)
+        return _html_run(read_run(path))  # (its figures read the states too)
+    return _render(read_run(path, columns=REPORT_COLUMNS), fmt)
 
 
 def _pngs(make: Any) -> dict[str, bytes]:
@@ -471,7 +471,7 @@ def finished(run_dir: Path) -> str:
             f"sweep: {run_dir} (each point is a run under {run_dir}/points; "
             f"report: satmpc-bench report {run_dir})"
         )
-    r = read_run(run_dir)
+    r = read_run(run_dir, columns=REPORT_COLUMNS)  # (the summary's columns are in it)
     return _render(r, "text") + _summary(r)
 
 

@@ -197,35 +197,38 @@ def decision_routes(samples: pd.DataFrame) -> dict[str, Any] | None:
     if "decision_routes" not in samples:
         return None
     both = samples["decision_routes"].notna() & samples["decision_seconds"].notna()
-    routes = _flat(samples.loc[both, "decision_routes"])
-    seconds = _flat(samples.loc[both, "decision_seconds"])
+    rows = samples if bool(both.all()) else samples.loc[both]
+    routes = _flat(rows["decision_routes"])
+    seconds = _flat(rows["decision_seconds"])
     if len(routes) != len(seconds) or not len(routes):
         return None
-    times = pd.Series(np.asarray(seconds.to_numpy(zero_copy_only=False), dtype=float))
-    # The routes as codes into their (few) names, sorted: groups in name order, as a
-    # group-by on the names themselves gives them, without a string object per decision.
+    times = np.asarray(seconds.to_numpy(zero_copy_only=False), dtype=float)
+    # The routes as codes into their (few) names, and the times sorted by route once:
+    # each route's figures from its slice, without a string object per decision.
     encoded = pc.dictionary_encode(routes.cast(pa.string()))
     names = [str(v) for v in encoded.dictionary.to_pylist()]
-    rank = np.argsort(np.argsort(np.array(names, dtype=object)))
-    codes = rank[np.asarray(encoded.indices.to_numpy(zero_copy_only=False))]
-    groups = pd.Categorical.from_codes(codes, categories=pd.Index(sorted(names)))
-    by = times.groupby(pd.Series(groups), observed=True)
-    size, median, p95, total_s = by.size(), by.median(), by.quantile(0.95), by.sum()
-    order = size.sort_values(ascending=False, kind="stable").index
-    total = len(routes)
+    codes = np.asarray(encoded.indices.to_numpy(zero_copy_only=False))
+    order = np.argsort(codes, kind="stable")
+    by_route = times[order]
+    edges = np.searchsorted(codes[order], np.arange(len(names) + 1))
+    slices = {name: by_route[edges[i] : edges[i + 1]] for i, name in enumerate(names)}
+    # Most decisions first; ties in name order.
+    ranked = sorted(slices, key=lambda name: (-len(slices[name]), name))
+    total = len(times)
     return {
         "n": total,
-        "median_ms": 1e3 * float(times.median()),
+        "median_ms": 1e3 * float(np.median(times)),
         "total_seconds": float(times.sum()),
         "routes": {
-            str(route): {
-                "n": int(size[route]),
-                "share_pct": 100.0 * float(size[route]) / total,
-                "median_ms": 1e3 * float(median[route]),
-                "p95_ms": 1e3 * float(p95[route]),
-                "total_seconds": float(total_s[route]),
+            name: {
+                "n": len(v),
+                "share_pct": 100.0 * len(v) / total,
+                "median_ms": 1e3 * float(np.median(v)),
+                "p95_ms": 1e3 * float(np.quantile(v, 0.95)),
+                "total_seconds": float(v.sum()),
             }
-            for route in order
+            for name in ranked
+            for v in (slices[name],)
         },
     }
 
@@ -554,6 +557,17 @@ def policy_comparison(
         "order": others,
         **{s: {c: policy_row(samples, trajectories, c, s) for c in others} for s in scenarios},
     }
+
+
+#: The columns :func:`build_report` reads, per table: a report reads only these
+#: (``storage.runs.read_run(path, columns=REPORT_COLUMNS)``). tests/test_report.py
+#: checks that a report of them equals one of every column.
+REPORT_COLUMNS: dict[str, tuple[str, ...]] = {
+    "samples": ("sample_id", "status", "bound", "n_draws", "decision_routes",
+                "decision_seconds"),
+    "trajectories": ("sample_id", "controller", "scenario", "status", "n_nlp", "cost",
+                     "solve_seconds", "n_fallback", "u_gap_max", "u_gap_mean"),
+}  # fmt: skip
 
 
 def build_report(

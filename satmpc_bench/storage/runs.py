@@ -682,12 +682,25 @@ def _list_as_arrow(t: pa.DataType) -> pd.ArrowDtype | None:
     return pd.ArrowDtype(t) if pa.types.is_list(t) else None
 
 
-def _read_table(path: Path, name: str, version: int | None = SCHEMA_VERSION) -> pd.DataFrame:
+def _read_table(
+    path: Path,
+    name: str,
+    version: int | None = SCHEMA_VERSION,
+    columns: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """One table as a DataFrame; only ``columns`` (those the file has) where given and
+    the run is of schema version 3 or later (an older one is upgraded whole)."""
     file = path / f"{name}.parquet"
     if not file.is_file():
         raise ResultsError(f"{file}: missing (the run directory is incomplete)")
+    if version is not None and version < 3:
+        columns = None
     try:
-        table = pq.read_table(file)
+        if columns is not None:
+            present = set(pq.read_schema(file).names)
+            table = pq.read_table(file, columns=[c for c in columns if c in present])
+        else:
+            table = pq.read_table(file)
         # List columns stay Arrow arrays (pd.ArrowDtype; an element reads as a list):
         # as NumPy objects, one array per row and column, they were three quarters of a
         # report's memory (200,000 samples: 585 MB read, 327 MB so). A null cell reads
@@ -701,7 +714,7 @@ def _read_table(path: Path, name: str, version: int | None = SCHEMA_VERSION) -> 
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
     if version is not None and version < 3:
         df = upgraded(name, df)
-    for col in SCHEMAS[name].names:  # columns an older schema version did not have
+    for col in columns or SCHEMAS[name].names:  # columns an older version did not have
         if col not in df:
             df[col] = np.nan
     return df
@@ -756,13 +769,18 @@ def verify_tables(
             )
 
 
-def read_run(path: Path) -> Run:
-    """Read a complete run directory (samples and trajectories; steps on demand)."""
+def read_run(path: Path, columns: Mapping[str, Sequence[str]] | None = None) -> Run:
+    """Read a complete run directory (samples and trajectories; steps on demand).
+
+    ``columns``: per table, only these (a report needs a few of each: at 200,000 samples
+    the others were a third of its memory); the Run then holds just them."""
     manifest = read_manifest(path)
     verify_tables(path, manifest, ("samples", "trajectories"))
     version = manifest.get("schema_version")
-    samples = _read_table(path, "samples", version)
-    return Run(path, manifest, samples, _read_table(path, "trajectories", version))
+    want = columns or {}
+    samples = _read_table(path, "samples", version, want.get("samples"))
+    return Run(path, manifest, samples, _read_table(path, "trajectories", version,
+                                                    want.get("trajectories")))  # fmt: skip
 
 
 def newest_run(results_dir: Path) -> Path:

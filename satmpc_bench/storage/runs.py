@@ -272,8 +272,8 @@ CHUNK_COMPRESSION = "none"
 # much before they are written (one row group per chunk of 100 samples cost 3x the time
 # to write and made larger files); memory stays one row group, whatever the run's size.
 # Counted in bytes, not rows: a sample row (its lists) is ten times a step row, and
-# 65,536 sample rows held the driver 76 MB above its floor (60,000 samples), 4 MB groups
-# 37 MB, for 1 % more file (docs/performance-log.md, "ROW_GROUP_BYTES").
+# 65,536 sample rows held the driver 76 MB above its floor (60,000 samples), 8 MB groups
+# 47 MB (4 MB: 37 MB, for 0.4 % more file; docs/performance-log.md, "ROW_GROUP_BYTES").
 ROW_GROUP_BYTES = 8 * 2**20
 
 

@@ -39,6 +39,7 @@ from satmpc_bench.reporting.report import (
     TABLE_FIELDS,
     class_labels,
     classes,
+    is_null,
     paired,
     saturated,
     table_keys,
@@ -321,19 +322,14 @@ def statistical_numbers(samples: pd.DataFrame, trajectories: pd.DataFrame) -> li
     return sorted(_point(sample_sums(samples, trajectories)))
 
 
-def _missing(x: Any) -> bool:
-    """A null cell: None, or pd.NA as a list column read as Arrow gives it."""
-    return x is None or x is pd.NA
-
-
 def same_samples(a: SampleSums, b: SampleSums) -> bool:
     """Do both runs hold the same samples with the same initial states (same seed)?"""
     if len(a.ids) != len(b.ids) or not np.array_equal(a.ids, b.ids):
         return False
     for x, y in zip(a.x0, b.x0, strict=True):
-        if _missing(x) != _missing(y):
+        if is_null(x) != is_null(y):
             return False
-        if not _missing(x) and not np.array_equal(np.asarray(x), np.asarray(y)):
+        if not is_null(x) and not np.array_equal(np.asarray(x), np.asarray(y)):
             return False
     return True
 

@@ -74,12 +74,15 @@ def class_labels(samples: pd.DataFrame) -> pd.Series:
     return samples["bound"].map(lambda b: class_label(b) if has_class(b) else "")
 
 
+def is_null(cell: Any) -> bool:
+    """A null cell of a list column: None, NaN, or pd.NA (as a column read as Arrow
+    gives it)."""
+    return cell is None or cell is pd.NA or (isinstance(cell, float) and math.isnan(cell))
+
+
 def has_class(bounds: Any) -> bool:
-    """Does a ``bound`` cell hold a class (not null: None, NaN, or pd.NA as a list
-    column read as Arrow gives it)?"""
-    if bounds is None or bounds is pd.NA:
-        return False
-    return not (isinstance(bounds, float) and math.isnan(bounds))
+    """Does a ``bound`` cell hold a class (not null)?"""
+    return not is_null(bounds)
 
 
 def several_inputs(bounds: Iterable[Any]) -> bool:
@@ -219,17 +222,18 @@ def decision_routes(samples: pd.DataFrame) -> dict[str, Any] | None:
         "n": total,
         "median_ms": 1e3 * float(np.median(times)),
         "total_seconds": float(times.sum()),
-        "routes": {
-            name: {
-                "n": len(v),
-                "share_pct": 100.0 * len(v) / total,
-                "median_ms": 1e3 * float(np.median(v)),
-                "p95_ms": 1e3 * float(np.quantile(v, 0.95)),
-                "total_seconds": float(v.sum()),
-            }
-            for name in ranked
-            for v in (slices[name],)
-        },
+        "routes": {name: _route_figures(slices[name], total) for name in ranked},
+    }
+
+
+def _route_figures(seconds: NDArray[np.float64], total: int) -> dict[str, Any]:
+    """One route's line: its decisions' count, share of ``total``, median, p95, sum."""
+    return {
+        "n": len(seconds),
+        "share_pct": 100.0 * len(seconds) / total,
+        "median_ms": 1e3 * float(np.median(seconds)),
+        "p95_ms": 1e3 * float(np.quantile(seconds, 0.95)),
+        "total_seconds": float(seconds.sum()),
     }
 
 

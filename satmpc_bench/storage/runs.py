@@ -693,7 +693,8 @@ def _read_table(
     file = path / f"{name}.parquet"
     if not file.is_file():
         raise ResultsError(f"{file}: missing (the run directory is incomplete)")
-    if version is not None and version < 3:
+    modern = version is None or version >= 3  # older: upgraded whole, lists as NumPy
+    if not modern:
         columns = None
     try:
         if columns is not None:
@@ -706,13 +707,13 @@ def _read_table(
         # report's memory (200,000 samples: 585 MB read, 327 MB so). A null cell reads
         # as pd.NA (``reporting.report.has_class`` knows it). The steps keep NumPy
         # cells: the plots read one sample's, element by element.
-        arrow = name != "steps" and (version is None or version >= 3)
+        arrow = modern and name != "steps"
         df: pd.DataFrame = table.to_pandas(types_mapper=_list_as_arrow if arrow else None)
         del table
     except (pa.ArrowInvalid, OSError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ResultsError(f"{file}: not a readable Parquet file: {msg}") from None
-    if version is not None and version < 3:
+    if not modern:
         df = upgraded(name, df)
     for col in columns or SCHEMAS[name].names:  # columns an older version did not have
         if col not in df:
@@ -778,9 +779,10 @@ def read_run(path: Path, columns: Mapping[str, Sequence[str]] | None = None) -> 
     verify_tables(path, manifest, ("samples", "trajectories"))
     version = manifest.get("schema_version")
     want = columns or {}
-    samples = _read_table(path, "samples", version, want.get("samples"))
-    return Run(path, manifest, samples, _read_table(path, "trajectories", version,
-                                                    want.get("trajectories")))  # fmt: skip
+    samples, trajectories = (
+        _read_table(path, name, version, want.get(name)) for name in ("samples", "trajectories")
+    )
+    return Run(path, manifest, samples, trajectories)
 
 
 def newest_run(results_dir: Path) -> Path:
